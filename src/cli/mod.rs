@@ -1,0 +1,65 @@
+//! The `flowmatch` command line. `main.rs` only parses and dispatches; each subcommand lives in
+//! its own file with an `Args` struct and a `run` function.
+
+pub mod basis;
+pub mod bench;
+pub mod bim;
+pub mod eval;
+pub mod fmap;
+pub mod matching;
+pub mod mesh_info;
+pub mod serve;
+
+use clap::{Parser, Subcommand};
+
+/// Error type of CLI commands: any error with a readable message chain.
+pub type CliResult = Result<(), Box<dyn std::error::Error + Send + Sync>>;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "flowmatch",
+    version,
+    about = "Continuous shape correspondence by vector field flow"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run the HTTP matching service.
+    Serve(serve::Args),
+    /// Print the validation report of a mesh as JSON.
+    MeshInfo(mesh_info::Args),
+    /// Compute the Laplace-Beltrami eigenbasis of a mesh.
+    Basis(basis::Args),
+    /// Estimate a functional map between two meshes (and its NN / ZoomOut point maps).
+    Fmap(fmap::Args),
+    /// Match two meshes: optimal vector field flow from an initial map.
+    Match(matching::Args),
+    /// Blended Intrinsic Maps: a continuous initial map between two genus-0 meshes.
+    Bim(bim::Args),
+    /// Evaluate methods on a benchmark dataset.
+    Eval(eval::Args),
+    /// Benchmarks of the numerical kernels.
+    Bench(bench::Args),
+}
+
+pub fn run(cli: Cli) -> CliResult {
+    match cli.command {
+        Command::Serve(a) => serve::run(a),
+        Command::MeshInfo(a) => mesh_info::run(a),
+        Command::Basis(a) => basis::run(a),
+        Command::Fmap(a) => fmap::run(a),
+        Command::Match(a) => matching::run(a),
+        Command::Bim(a) => bim::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Bench(a) => bench::run(a),
+    }
+}
+
+/// Placeholder error for commands whose issue has not landed yet.
+pub(crate) fn not_built(what: &str) -> CliResult {
+    Err(format!("`flowmatch {what}` is not built yet").into())
+}

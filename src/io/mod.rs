@@ -1,0 +1,3 @@
+//! File formats that are not meshes: NumPy `.npy` arrays, vertex-map text files.
+
+pub mod npy;

@@ -1,0 +1,222 @@
+//! Triangle meshes: geometry and topology, readers/writers, validation, generated test shapes.
+//!
+//! Conventions (DESIGN.md §1): faces are counter-clockwise seen from outside (outward normals),
+//! indices are 0-based `u32`, a point on a mesh is a [`SurfacePoint`].
+
+pub mod generate;
+pub mod io;
+pub mod topology;
+pub mod validate;
+
+pub use topology::Topology;
+
+use serde::{Deserialize, Serialize};
+
+/// A triangle mesh: vertex positions and CCW triangles (0-based vertex ids).
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct Mesh {
+    pub vertices: Vec<[f64; 3]>,
+    pub faces: Vec<[u32; 3]>,
+}
+
+/// A point on a mesh: a face and barycentric weights (sum 1, all >= -1e-12) with respect to the
+/// face's vertices in order.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SurfacePoint {
+    pub face: u32,
+    pub bary: [f64; 3],
+}
+
+impl SurfacePoint {
+    /// The 3-D position of the point on `mesh`.
+    pub fn position(&self, mesh: &Mesh) -> [f64; 3] {
+        let f = mesh.faces[self.face as usize];
+        let mut p = [0.0; 3];
+        for (c, &v) in f.iter().enumerate() {
+            let x = mesh.vertices[v as usize];
+            for d in 0..3 {
+                p[d] += self.bary[c] * x[d];
+            }
+        }
+        p
+    }
+
+    /// The vertex of the face with the largest barycentric weight (first on ties).
+    pub fn nearest_vertex(&self, mesh: &Mesh) -> u32 {
+        let f = mesh.faces[self.face as usize];
+        let mut best = 0;
+        for c in 1..3 {
+            if self.bary[c] > self.bary[best] {
+                best = c;
+            }
+        }
+        f[best]
+    }
+
+    /// The surface point sitting exactly on vertex `v`, using the first face incident to it.
+    /// `vertex_faces` is [`Topology::vertex_faces`].
+    pub fn at_vertex(mesh: &Mesh, vertex_faces: &[Vec<u32>], v: u32) -> Option<SurfacePoint> {
+        let &face = vertex_faces.get(v as usize)?.first()?;
+        let f = mesh.faces[face as usize];
+        let mut bary = [0.0; 3];
+        for c in 0..3 {
+            if f[c] == v {
+                bary[c] = 1.0;
+            }
+        }
+        Some(SurfacePoint { face, bary })
+    }
+}
+
+#[inline]
+pub fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+#[inline]
+pub fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+#[inline]
+pub fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+#[inline]
+pub fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+#[inline]
+pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+#[inline]
+pub fn norm(a: [f64; 3]) -> f64 {
+    dot(a, a).sqrt()
+}
+
+impl Mesh {
+    pub fn new(vertices: Vec<[f64; 3]>, faces: Vec<[u32; 3]>) -> Self {
+        Mesh { vertices, faces }
+    }
+    pub fn n_vertices(&self) -> usize {
+        self.vertices.len()
+    }
+    pub fn n_faces(&self) -> usize {
+        self.faces.len()
+    }
+
+    /// Corner positions of face `f`.
+    #[inline]
+    pub fn face_points(&self, f: usize) -> [[f64; 3]; 3] {
+        let [a, b, c] = self.faces[f];
+        [
+            self.vertices[a as usize],
+            self.vertices[b as usize],
+            self.vertices[c as usize],
+        ]
+    }
+
+    /// Un-normalised face normal `(p1 - p0) x (p2 - p0)`; its length is twice the area.
+    #[inline]
+    pub fn face_normal_scaled(&self, f: usize) -> [f64; 3] {
+        let [p0, p1, p2] = self.face_points(f);
+        cross(sub(p1, p0), sub(p2, p0))
+    }
+
+    /// Area of every face (length n_faces).
+    pub fn face_areas(&self) -> Vec<f64> {
+        (0..self.n_faces())
+            .map(|f| 0.5 * norm(self.face_normal_scaled(f)))
+            .collect()
+    }
+
+    /// Unit outward normal of every face (zero vector for a degenerate face).
+    pub fn face_normals(&self) -> Vec<[f64; 3]> {
+        (0..self.n_faces())
+            .map(|f| {
+                let n = self.face_normal_scaled(f);
+                let l = norm(n);
+                if l > 0.0 { scale(n, 1.0 / l) } else { [0.0; 3] }
+            })
+            .collect()
+    }
+
+    /// Area-weighted unit vertex normals (length n_vertices).
+    pub fn vertex_normals(&self) -> Vec<[f64; 3]> {
+        let mut n = vec![[0.0; 3]; self.n_vertices()];
+        for f in 0..self.n_faces() {
+            let fn_ = self.face_normal_scaled(f);
+            for &v in &self.faces[f] {
+                n[v as usize] = add(n[v as usize], fn_);
+            }
+        }
+        for x in &mut n {
+            let l = norm(*x);
+            if l > 0.0 {
+                *x = scale(*x, 1.0 / l);
+            }
+        }
+        n
+    }
+
+    /// Total surface area.
+    pub fn area(&self) -> f64 {
+        self.face_areas().iter().sum()
+    }
+
+    /// Axis-aligned bounding box `(min, max)`; `None` for a mesh without vertices.
+    pub fn bounding_box(&self) -> Option<([f64; 3], [f64; 3])> {
+        let first = *self.vertices.first()?;
+        let mut lo = first;
+        let mut hi = first;
+        for v in &self.vertices {
+            for d in 0..3 {
+                lo[d] = lo[d].min(v[d]);
+                hi[d] = hi[d].max(v[d]);
+            }
+        }
+        Some((lo, hi))
+    }
+
+    /// A 32-byte content hash (BLAKE3) of the vertex coordinates (bit patterns) and faces, as hex.
+    /// Two meshes with the same hash have identical geometry and connectivity.
+    pub fn content_hash(&self) -> String {
+        let mut h = blake3::Hasher::new();
+        h.update(b"flowmatch-mesh-v1");
+        h.update(&(self.vertices.len() as u64).to_le_bytes());
+        h.update(&(self.faces.len() as u64).to_le_bytes());
+        for v in &self.vertices {
+            for c in v {
+                h.update(&c.to_bits().to_le_bytes());
+            }
+        }
+        for f in &self.faces {
+            for c in f {
+                h.update(&c.to_le_bytes());
+            }
+        }
+        h.finalize().to_hex().to_string()
+    }
+
+    /// Apply `x -> s * R x + t` to every vertex (`r` row-major 3x3).
+    pub fn transformed(&self, r: [[f64; 3]; 3], s: f64, t: [f64; 3]) -> Mesh {
+        let vertices = self
+            .vertices
+            .iter()
+            .map(|p| {
+                let mut q = [0.0; 3];
+                for i in 0..3 {
+                    q[i] = s * (r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2]) + t[i];
+                }
+                q
+            })
+            .collect();
+        Mesh {
+            vertices,
+            faces: self.faces.clone(),
+        }
+    }
+}
