@@ -1,0 +1,10 @@
+//! `flowmatch bench flow`.
+
+use crate::cli::CliResult;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> CliResult {
+    crate::cli::not_built("bench flow")
+}
