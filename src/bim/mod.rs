@@ -1,18 +1,693 @@
 //! Blended Intrinsic Maps (Kim, Lipman, Funkhouser, SIGGRAPH 2011): the continuous initial map
-//! T0 when the user has none. (Issue 7.)
+//! T0 when the user has none (issue 7; NOTES-algorithms §1).
+//!
+//! Steps ([`blended_intrinsic_map`]):
+//! 1. per shape: edge-graph geodesics, approximate AGD, feature points (AGD maxima), mid-edge
+//!    flattening cut at the min-AGD vertex ([`flatten`]), point locator ([`locate`]);
+//! 2. candidate Möbius maps from feature triplets, confidence at farthest-point samples of the
+//!    source ([`candidates`]);
+//! 3. blending matrix, compatible groups, one blended map per group scored by area distortion
+//!    on the samples' one-rings; the best group is evaluated at every source vertex ([`blend`]).
+//!
+//! The map goes from `source` (N) to `target` (M), one [`SurfacePoint`] per source vertex.
+//! Both meshes must be closed, connected, genus 0 and consistently outward-oriented (a mirrored
+//! mesh would make every direct conformal map orientation-reversing).
 
+pub mod blend;
+pub mod candidates;
 pub mod flatten;
 pub mod geodesic;
 pub mod locate;
 pub mod mobius;
+pub mod sampling;
+
+use crate::mesh::{Mesh, SurfacePoint, Topology, add, cross, dot, norm, sub};
+use geodesic::EdgeGraph;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
 
 /// Why BIM failed.
 #[derive(Debug, thiserror::Error)]
 pub enum BimError {
     #[error("{mesh} mesh is not a closed genus-0 surface: {reason}")]
     NotGenusZero { mesh: &'static str, reason: String },
+    #[error("{mesh} mesh: {reason}")]
+    TooFewFeatures { mesh: &'static str, reason: String },
     #[error("numerical failure: {0}")]
     Numerical(String),
     #[error("canceled")]
     Canceled,
+}
+
+/// How the final group is chosen among the compatible groups.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum GroupChoice {
+    /// The group seeded by the largest entry of B's top eigenvector (the maximiser of BIM's
+    /// objective `E(w) = w^T B w`, |w| = 1). Default: on SCAPE the area score below could not
+    /// tell the right group from a front/back-swapped one (orientation-preserving and nearly
+    /// isometric for tube-like bodies), the top eigenvector could (3 of 3 pairs checked).
+    #[default]
+    TopEigenvector,
+    /// Kim's rule: the best area-distortion confidence of the blended map.
+    AreaScore,
+}
+
+/// Parameters (defaults from the paper and Kim's code where known, NOTES §1.8).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BimOptions {
+    /// Feature points (AGD maxima) per shape.
+    pub max_features: usize,
+    /// AGD maxima must be maximal, and apart, within this geodesic radius (× √Area).
+    pub feature_radius: f64,
+    /// Farthest-point samples of the source (P_even).
+    pub samples: usize,
+    /// FPS samples used to approximate AGD.
+    pub agd_samples: usize,
+    /// Random pruning of the candidate list.
+    pub max_candidates: usize,
+    /// Best-scored candidates entering the blending matrix.
+    pub max_blend_candidates: usize,
+    /// σ² of the pair consistency (distances in units of √Area).
+    pub sigma2: f64,
+    /// σ of the weight smoothing (× √Area).
+    pub smoothing_sigma: f64,
+    pub eigen_ratio: f64,
+    pub entry_frac: f64,
+    pub seed_frac: f64,
+    pub max_eigenvectors: usize,
+    /// Groups whose blended maps are scored (in eigenvector order).
+    pub max_groups: usize,
+    pub group_choice: GroupChoice,
+    /// Use this group instead of the chosen one (diagnostics).
+    pub force_group: Option<usize>,
+    /// Also return every group's blended map (diagnostics).
+    pub all_group_maps: bool,
+    pub seed: u64,
+}
+
+impl Default for BimOptions {
+    fn default() -> Self {
+        BimOptions {
+            max_features: 10,
+            feature_radius: 0.05,
+            samples: 256,
+            agd_samples: 48,
+            max_candidates: 4000,
+            max_blend_candidates: 300,
+            sigma2: 0.25,
+            smoothing_sigma: 0.1,
+            eigen_ratio: 0.75,
+            entry_frac: 0.25,
+            seed_frac: 0.75,
+            max_eigenvectors: 4,
+            max_groups: 8,
+            group_choice: GroupChoice::TopEigenvector,
+            force_group: None,
+            all_group_maps: false,
+            seed: 0x5eed,
+        }
+    }
+}
+
+/// Counts and timings of one run.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct BimInfo {
+    pub source_features: usize,
+    pub target_features: usize,
+    pub candidates: usize,
+    pub blend_candidates: usize,
+    pub groups: usize,
+    pub group_sizes: Vec<usize>,
+    /// Area-distortion confidence of each group's blended map on the samples' one-rings.
+    pub group_scores: Vec<f64>,
+    /// BIM objective `w^T B w / |w|^2` of each group's 0/1 weights.
+    pub group_energies: Vec<f64>,
+    /// Mean `|ln(area ratio)|` of each group's blended map on the samples' one-rings.
+    pub group_log_distortion: Vec<f64>,
+    pub chosen_group: usize,
+    /// Point locations that fell outside the flat mesh and were snapped to the nearest node.
+    pub location_fallbacks_candidates: usize,
+    pub location_fallbacks_map: usize,
+    /// Source vertices where no candidate could be evaluated (mapped to the best map's image).
+    pub unmapped_vertices: usize,
+    /// Source faces whose image triangle points against the target normals.
+    pub flipped_faces: usize,
+    pub source_foldovers: usize,
+    pub target_foldovers: usize,
+    /// Pinched (non-manifold) vertices split before flattening.
+    pub source_split_vertices: usize,
+    pub target_split_vertices: usize,
+    pub timings_s: Vec<(String, f64)>,
+}
+
+/// The dense map (one target surface point per source vertex) and its info.
+#[derive(Clone, Debug)]
+pub struct BimResult {
+    pub map: Vec<SurfacePoint>,
+    pub info: BimInfo,
+    /// The blended map of every group (only with `BimOptions::all_group_maps`).
+    pub group_maps: Vec<Vec<SurfacePoint>>,
+}
+
+/// Everything BIM precomputes on one shape.
+pub struct Shape {
+    pub mesh: Mesh,
+    pub topo: Topology,
+    pub graph: EdgeGraph,
+    pub area: f64,
+    pub face_areas: Vec<f64>,
+    pub face_normals: Vec<[f64; 3]>,
+    pub agd: Vec<f64>,
+    pub features: Vec<usize>,
+    /// Geodesic distances between features and their AGD, in units of √Area.
+    pub feature_dist: Vec<Vec<f64>>,
+    pub feature_agd: Vec<f64>,
+    pub flat: flatten::Flattening,
+    pub locator: locate::Locator,
+    /// Pinched vertices split (copies appended after the input's vertices).
+    pub split_vertices: usize,
+}
+
+/// Split every non-manifold ("pinched") vertex, whose incident faces form several edge-connected
+/// fans, into one vertex per fan; the copies are appended after the original vertices, face ids
+/// are unchanged (so surface points stay valid on the original mesh). SCAPE meshes have one such
+/// vertex (Euler characteristic 1 although closed and edge-manifold).
+pub fn split_pinched_vertices(mesh: &Mesh, topo: &Topology) -> (Mesh, usize) {
+    let mut out = mesh.clone();
+    let mut splits = 0;
+    for v in 0..mesh.n_vertices() {
+        let faces = &topo.vertex_faces[v];
+        if faces.len() < 2 {
+            continue;
+        }
+        // label fans by flood fill across the edges incident to v
+        let mut label = vec![usize::MAX; faces.len()];
+        let mut fans = 0;
+        for start in 0..faces.len() {
+            if label[start] != usize::MAX {
+                continue;
+            }
+            let mut stack = vec![start];
+            label[start] = fans;
+            while let Some(k) = stack.pop() {
+                let f = faces[k] as usize;
+                let Some(c) = mesh.faces[f].iter().position(|&u| u as usize == v) else {
+                    continue;
+                };
+                for e in [(c + 1) % 3, (c + 2) % 3] {
+                    if let Some(g) = topo.neighbour(f, e)
+                        && let Some(kg) = faces.iter().position(|&h| h == g)
+                        && label[kg] == usize::MAX
+                    {
+                        label[kg] = fans;
+                        stack.push(kg);
+                    }
+                }
+            }
+            fans += 1;
+        }
+        for fan in 1..fans {
+            let nv = out.vertices.len() as u32;
+            out.vertices.push(mesh.vertices[v]);
+            for (k, &f) in faces.iter().enumerate() {
+                if label[k] == fan {
+                    for u in out.faces[f as usize].iter_mut() {
+                        if *u as usize == v {
+                            *u = nv;
+                        }
+                    }
+                }
+            }
+            splits += 1;
+        }
+    }
+    (out, splits)
+}
+
+/// Check that `mesh` is closed, edge-manifold and of Euler characteristic 2.
+pub fn check_genus_zero(mesh: &Mesh, topo: &Topology, which: &'static str) -> Result<(), BimError> {
+    let err = |reason: String| BimError::NotGenusZero {
+        mesh: which,
+        reason,
+    };
+    if mesh.n_faces() < 4 {
+        return Err(err(format!("only {} faces", mesh.n_faces())));
+    }
+    if let Some(e) = (0..topo.n_edges()).find(|&e| topo.is_boundary_edge(e)) {
+        let [i, j] = topo.edges[e];
+        return Err(err(format!(
+            "edge ({i}, {j}) is on a boundary (the surface is not closed)"
+        )));
+    }
+    let chi = mesh.n_vertices() as i64 - topo.n_edges() as i64 + mesh.n_faces() as i64;
+    if chi != 2 {
+        return Err(err(format!(
+            "Euler characteristic {chi} (genus {} if connected), expected 2",
+            (2 - chi) / 2
+        )));
+    }
+    Ok(())
+}
+
+impl Shape {
+    /// Precompute everything for one shape.
+    pub fn new(
+        input: &Mesh,
+        opts: &BimOptions,
+        which: &'static str,
+        cancel: &AtomicBool,
+    ) -> Result<Shape, BimError> {
+        let topo0 = Topology::new(input);
+        let (split, n_split) = split_pinched_vertices(input, &topo0);
+        let (mesh, topo) = if n_split > 0 {
+            let t = Topology::new(&split);
+            (&split, t)
+        } else {
+            (input, topo0)
+        };
+        check_genus_zero(mesh, &topo, which)?;
+        let graph = EdgeGraph::new(mesh);
+        let area = mesh.area();
+        let agd = sampling::average_geodesic_distance(&graph, opts.agd_samples, cancel)
+            .ok_or(BimError::Canceled)?;
+        if agd.iter().any(|d| !d.is_finite()) {
+            return Err(BimError::NotGenusZero {
+                mesh: which,
+                reason: "the mesh is not connected".into(),
+            });
+        }
+        let features = sampling::agd_maxima(
+            &graph,
+            &agd,
+            opts.feature_radius * area.sqrt(),
+            opts.max_features,
+        );
+        if features.len() < 3 {
+            return Err(BimError::TooFewFeatures {
+                mesh: which,
+                reason: format!("{} AGD maxima found, at least 3 are needed", features.len()),
+            });
+        }
+        let cut_vertex = (0..agd.len())
+            .min_by(|&a, &b| agd[a].total_cmp(&agd[b]))
+            .unwrap_or(0);
+        let cut_face = flatten::best_face_at(mesh, &topo, cut_vertex)
+            .ok_or_else(|| BimError::Numerical(format!("vertex {cut_vertex} has no face")))?;
+        let d_cut = graph.distances_from(cut_vertex);
+        let far = (0..d_cut.len())
+            .max_by(|&a, &b| d_cut[a].total_cmp(&d_cut[b]))
+            .unwrap_or(0);
+        let flat = flatten::flatten(mesh, &topo, cut_face, far)?;
+        let locator = locate::Locator::new(mesh, &topo, &flat);
+        let sa = area.sqrt();
+        let feature_dist = features
+            .par_iter()
+            .map(|&f| {
+                let d = graph.distances_from(f);
+                features.iter().map(|&g| d[g] / sa).collect()
+            })
+            .collect();
+        let feature_agd = features.iter().map(|&f| agd[f] / sa).collect();
+        Ok(Shape {
+            feature_dist,
+            feature_agd,
+            mesh: mesh.clone(),
+            face_areas: mesh.face_areas(),
+            face_normals: mesh.face_normals(),
+            topo,
+            graph,
+            area,
+            agd,
+            features,
+            flat,
+            locator,
+            split_vertices: n_split,
+        })
+    }
+}
+
+/// Count source faces whose mapped triangle has a normal opposite to the target's normals at
+/// the images (orientation reversal) or is degenerate.
+pub fn count_flipped_faces(source: &Mesh, target: &Mesh, map: &[SurfacePoint]) -> usize {
+    let normals = target.face_normals();
+    source
+        .faces
+        .iter()
+        .filter(|t| {
+            let p = t.map(|v| map[v as usize].position(target));
+            let n = cross(sub(p[1], p[0]), sub(p[2], p[0]));
+            let mut nt = [0.0; 3];
+            for &v in t.iter() {
+                nt = add(nt, normals[map[v as usize].face as usize]);
+            }
+            norm(n) > 0.0 && dot(n, nt) <= 0.0
+        })
+        .count()
+}
+
+/// Blended Intrinsic Maps from `source` to `target` (both closed genus-0, validated).
+pub fn blended_intrinsic_map(
+    source: &Mesh,
+    target: &Mesh,
+    opts: &BimOptions,
+    cancel: &AtomicBool,
+) -> Result<BimResult, BimError> {
+    let mut info = BimInfo::default();
+    let t0 = Instant::now();
+    let lap = |info: &mut BimInfo, name: &str, t: &mut Instant| {
+        info.timings_s
+            .push((name.to_string(), t.elapsed().as_secs_f64()));
+        *t = Instant::now();
+    };
+    let mut t = t0;
+    let (src, tgt) = rayon::join(
+        || Shape::new(source, opts, "source", cancel),
+        || Shape::new(target, opts, "target", cancel),
+    );
+    let (src, tgt) = (src?, tgt?);
+    info.source_features = src.features.len();
+    info.target_features = tgt.features.len();
+    info.source_foldovers = src.flat.foldovers;
+    info.source_split_vertices = src.split_vertices;
+    info.target_split_vertices = tgt.split_vertices;
+    info.target_foldovers = tgt.flat.foldovers;
+    lap(&mut info, "shapes", &mut t);
+
+    // P_even on the source, seeded at the min-AGD vertex.
+    let seed = (0..src.agd.len())
+        .min_by(|&a, &b| src.agd[a].total_cmp(&src.agd[b]))
+        .unwrap_or(0);
+    let (samples, cover) = src.graph.farthest_points(seed, opts.samples.max(3));
+    let cover_radius = cover.iter().cloned().fold(0.0, f64::max);
+    let cands = candidates::generate(&src, &tgt, opts.max_candidates, opts.seed);
+    info.candidates = cands.len();
+    if cands.is_empty() {
+        return Err(BimError::Numerical(
+            "no non-degenerate candidate map".into(),
+        ));
+    }
+    let (mut evals, fb) =
+        candidates::evaluate(&src, &tgt, &samples, cands, cancel).ok_or(BimError::Canceled)?;
+    info.location_fallbacks_candidates = fb;
+    lap(&mut info, "candidates", &mut t);
+
+    evals.sort_by(|a, b| b.mean_conf.total_cmp(&a.mean_conf));
+    evals.truncate(opts.max_blend_candidates.max(1));
+    let maps: Vec<&candidates::Evaluated> = evals.iter().collect();
+    info.blend_candidates = maps.len();
+    let bmat = blend::blending_matrix(&maps, opts.sigma2, tgt.area);
+    let mut groups = blend::compatible_groups(
+        &bmat,
+        &maps,
+        opts.eigen_ratio,
+        opts.entry_frac,
+        opts.seed_frac,
+        opts.max_eigenvectors,
+    );
+    groups.truncate(opts.max_groups.max(1));
+    if groups.is_empty() {
+        groups.push(vec![0]);
+    }
+    info.groups = groups.len();
+    info.group_sizes = groups.iter().map(|g| g.len()).collect();
+    if cancel.load(Ordering::Relaxed) {
+        return Err(BimError::Canceled);
+    }
+    lap(&mut info, "consistency", &mut t);
+
+    let splats = blend::sample_splats(&src, &samples, cover_radius, opts.smoothing_sigma);
+    // Score each group on the closed one-rings of the samples.
+    let mut ring: Vec<usize> = Vec::new();
+    {
+        let mut mark = vec![false; src.mesh.n_vertices()];
+        for &s in &samples {
+            for &f in &src.topo.vertex_faces[s] {
+                for &u in &src.mesh.faces[f as usize] {
+                    if !mark[u as usize] {
+                        mark[u as usize] = true;
+                        ring.push(u as usize);
+                    }
+                }
+            }
+        }
+    }
+    let mut scores = Vec::new();
+    let mut log_dist = Vec::new();
+    let score_groups = opts.group_choice == GroupChoice::AreaScore || opts.all_group_maps;
+    for g in groups.iter().filter(|_| score_groups) {
+        let gm: Vec<&candidates::Evaluated> = g.iter().map(|&i| maps[i]).collect();
+        let imgs: Vec<(usize, Option<SurfacePoint>)> = ring
+            .par_iter()
+            .map(|&v| {
+                let w = blend::weights_at(&gm, &splats[v]);
+                (v, blend::blend_at(&src, &tgt, &gm, &w, v).0)
+            })
+            .collect();
+        let mut lookup = vec![None; src.mesh.n_vertices()];
+        for (v, p) in imgs {
+            lookup[v] = p.map(|p| (p, p.position(target)));
+        }
+        let image = |u: usize| lookup[u];
+        let per: Vec<(f64, f64)> = samples
+            .iter()
+            .map(|&s| blend::vertex_map_confidence(&src, &tgt, s, &image))
+            .collect();
+        let ns = samples.len() as f64;
+        scores.push(per.iter().map(|p| p.0).sum::<f64>() / ns);
+        log_dist.push(per.iter().map(|p| p.1).sum::<f64>() / ns);
+        if cancel.load(Ordering::Relaxed) {
+            return Err(BimError::Canceled);
+        }
+    }
+    // Choice among groups (see [`GroupChoice`]); energies and scores are reported either way.
+    let energies: Vec<f64> = groups
+        .iter()
+        .map(|g| {
+            let mut e = 0.0;
+            for &i in g {
+                for &j in g {
+                    e += bmat[(i, j)];
+                }
+            }
+            e / g.len() as f64
+        })
+        .collect();
+    let best = match opts.group_choice {
+        GroupChoice::TopEigenvector => 0,
+        GroupChoice::AreaScore => (0..groups.len())
+            .max_by(|&a, &b| scores[a].total_cmp(&scores[b]))
+            .unwrap_or(0),
+    };
+    info.group_scores = scores;
+    info.group_energies = energies;
+    info.group_log_distortion = log_dist;
+    info.chosen_group = best;
+    lap(&mut info, "groups", &mut t);
+
+    // The chosen blended map at every vertex (every group's map on request).
+    let best = opts
+        .force_group
+        .filter(|&g| g < groups.len())
+        .unwrap_or(best);
+    info.chosen_group = best;
+    let dense = |g: &[usize], info: &mut BimInfo| -> Result<Vec<SurfacePoint>, BimError> {
+        let gm: Vec<&candidates::Evaluated> = g.iter().map(|&i| maps[i]).collect();
+        let results: Vec<(Option<SurfacePoint>, usize)> = (0..source.n_vertices())
+            .into_par_iter()
+            .map(|v| {
+                if cancel.load(Ordering::Relaxed) {
+                    return (None, 0);
+                }
+                let w = blend::weights_at(&gm, &splats[v]);
+                blend::blend_at(&src, &tgt, &gm, &w, v)
+            })
+            .collect();
+        if cancel.load(Ordering::Relaxed) {
+            return Err(BimError::Canceled);
+        }
+        let mut map = Vec::with_capacity(results.len());
+        for (p, fb) in results {
+            info.location_fallbacks_map += fb;
+            match p {
+                Some(p) => map.push(p),
+                None => {
+                    info.unmapped_vertices += 1;
+                    map.push(SurfacePoint {
+                        face: 0,
+                        bary: [1.0 / 3.0; 3],
+                    });
+                }
+            }
+        }
+        Ok(map)
+    };
+    let map = dense(&groups[best], &mut info)?;
+    info.flipped_faces = count_flipped_faces(source, target, &map);
+    let mut group_maps = Vec::new();
+    if opts.all_group_maps {
+        let mut scratch = BimInfo::default();
+        for g in &groups {
+            group_maps.push(dense(g, &mut scratch)?);
+        }
+    }
+    lap(&mut info, "blend", &mut t);
+    info.timings_s
+        .push(("total".into(), t0.elapsed().as_secs_f64()));
+    Ok(BimResult {
+        map,
+        info,
+        group_maps,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::generate;
+
+    /// An asymmetric genus-0 test shape: a capsule along x with three bumps of different sizes
+    /// pointing along ±y (no mirror or rotational symmetry), 1250 vertices.
+    pub fn bumpy_capsule() -> Mesh {
+        let mut m = generate::capsule(0.4, 1.2, 32, 24, 8);
+        let bumps = [(-0.5, 1.0, 0.55), (0.3, -1.0, 0.4), (0.95, 1.0, 0.3)];
+        for p in m.vertices.iter_mut() {
+            let rho = (p[1] * p[1] + p[2] * p[2]).sqrt();
+            if rho < 1e-9 {
+                continue;
+            }
+            let mut grow = 0.0;
+            for &(x0, dir, h) in &bumps {
+                let c = [x0, 0.4 * dir, 0.0];
+                let d2 = (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2);
+                grow += h * (-d2 / (0.22 * 0.22)).exp();
+            }
+            let s = (rho + grow) / rho;
+            p[1] *= s;
+            p[2] *= s;
+        }
+        m
+    }
+
+    fn errors(source: &Mesh, target: &Mesh, map: &[SurfacePoint]) -> Vec<f64> {
+        let s = target.area().sqrt();
+        (0..source.n_vertices())
+            .map(|v| norm(sub(map[v].position(target), target.vertices[v])) / s)
+            .collect()
+    }
+
+    fn check_map(source: &Mesh, target: &Mesh, what: &str) {
+        let res = blended_intrinsic_map(
+            source,
+            target,
+            &BimOptions::default(),
+            &AtomicBool::new(false),
+        )
+        .unwrap();
+        let e = errors(source, target, &res.map);
+        let mean = e.iter().sum::<f64>() / e.len() as f64;
+        let within = e.iter().filter(|&&x| x <= 0.05).count() as f64 / e.len() as f64;
+        eprintln!(
+            "{what}: mean {mean:.4}, <=0.05: {within:.3}, info {:?}",
+            res.info
+        );
+        assert!(mean < 0.03, "{what}: mean error {mean}");
+        assert!(within > 0.85, "{what}: fraction within 0.05 = {within}");
+        assert_eq!(res.info.flipped_faces, 0, "{what}: flipped faces");
+        // continuity: images of the two ends of every edge stay close
+        let s = target.area().sqrt();
+        let topo = Topology::new(source);
+        let worst_edge = topo
+            .edges
+            .iter()
+            .map(|&[i, j]| {
+                let d = norm(sub(
+                    res.map[i as usize].position(target),
+                    res.map[j as usize].position(target),
+                ));
+                d / s
+            })
+            .fold(0.0, f64::max);
+        assert!(
+            worst_edge < 0.1,
+            "{what}: an edge is stretched to {worst_edge} √A"
+        );
+    }
+
+    /// Ground truth is the identity on vertex ids (the copies keep the connectivity; BIM never
+    /// uses vertex ids). The shape is asymmetric, so the direct map is the only good answer and
+    /// errors are measured without allowing symmetric flips (Euclidean distance / √Area).
+    #[test]
+    fn bim_recovers_a_rigid_motion_and_an_isometric_bend() {
+        let src = bumpy_capsule();
+        let r = generate::rotation([0.3, -0.5, 0.8], 1.1);
+        check_map(&src, &src.transformed(r, 1.0, [0.5, -2.0, 1.0]), "rigid");
+        // Bent by 30 degrees (bend radius 6, capsule radius 0.4: strain <= 7 %).
+        check_map(&src, &generate::bend_along_x(&src, 6.0), "bent");
+    }
+
+    #[test]
+    fn pinched_vertex_is_split() {
+        // Two spheres glued at one vertex: Euler characteristic 3; splitting restores 4.
+        let a = generate::icosphere(1);
+        let n = a.n_vertices() as u32;
+        let top = a.vertices[0];
+        let mut v = a.vertices.clone();
+        v.extend(a.vertices[1..].iter().map(|p| {
+            [
+                -p[0] + 2.0 * top[0],
+                -p[1] + 2.0 * top[1],
+                -p[2] + 2.0 * top[2],
+            ]
+        }));
+        let mut f = a.faces.clone();
+        // mirrored copy: reverse orientation to stay outward; its vertex 0 is glued to vertex 0
+        f.extend(a.faces.iter().map(|t| {
+            let m = |u: u32| if u == 0 { 0 } else { u + n - 1 };
+            [m(t[0]), m(t[2]), m(t[1])]
+        }));
+        let glued = Mesh::new(v, f);
+        let topo = Topology::new(&glued);
+        let chi = |m: &Mesh, t: &Topology| {
+            m.n_vertices() as i64 - t.n_edges() as i64 + m.n_faces() as i64
+        };
+        assert_eq!(chi(&glued, &topo), 3);
+        let (split, k) = split_pinched_vertices(&glued, &topo);
+        assert_eq!(k, 1);
+        assert_eq!(chi(&split, &Topology::new(&split)), 4);
+        assert_eq!(split.faces.len(), glued.faces.len());
+    }
+
+    #[test]
+    fn bim_refuses_non_genus_zero_and_honours_cancel() {
+        let torus = generate::torus(2.0, 0.5, 24, 12);
+        let sphere = generate::icosphere(2);
+        let e = blended_intrinsic_map(
+            &torus,
+            &sphere,
+            &BimOptions::default(),
+            &AtomicBool::new(false),
+        );
+        assert!(
+            matches!(e, Err(BimError::NotGenusZero { mesh: "source", .. })),
+            "{e:?}"
+        );
+        let rect = generate::rectangle(1.0, 1.0, 4, 4);
+        let e = blended_intrinsic_map(
+            &sphere,
+            &rect,
+            &BimOptions::default(),
+            &AtomicBool::new(false),
+        );
+        assert!(
+            matches!(e, Err(BimError::NotGenusZero { mesh: "target", .. })),
+            "{e:?}"
+        );
+        let src = bumpy_capsule();
+        let e = blended_intrinsic_map(&src, &src, &BimOptions::default(), &AtomicBool::new(true));
+        assert!(matches!(e, Err(BimError::Canceled)), "{e:?}");
+    }
 }

@@ -1,10 +1,56 @@
-//! `flowmatch bench bim`.
+//! `flowmatch bench bim SOURCE TARGET [--repeat R]`: wall-clock time of Blended Intrinsic Maps
+//! per stage. There is no maintained BIM peer to run beside it; the cotangent Dirichlet
+//! factorisation of the source (the flattening's solve) is timed in the same invocation as a
+//! machine-load reference.
 
+use crate::bim::{BimOptions, blended_intrinsic_map};
 use crate::cli::CliResult;
+use crate::mesh::io::load_mesh;
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    pub source: PathBuf,
+    pub target: PathBuf,
+    #[arg(long, default_value_t = 1)]
+    pub repeat: usize,
+    /// BIM options as a JSON object.
+    #[arg(long)]
+    pub options: Option<String>,
+}
 
-pub fn run(_args: Args) -> CliResult {
-    crate::cli::not_built("bench bim")
+pub fn run(args: Args) -> CliResult {
+    let opts: BimOptions = match &args.options {
+        Some(s) => serde_json::from_str(s)?,
+        None => BimOptions::default(),
+    };
+    let src = load_mesh(&args.source, None)?;
+    let tgt = load_mesh(&args.target, None)?;
+    for r in 0..args.repeat.max(1) {
+        let t = Instant::now();
+        let topo = crate::mesh::Topology::new(&src.mesh);
+        let cut = crate::bim::flatten::best_face_at(&src.mesh, &topo, 0).unwrap_or(0);
+        crate::bim::flatten::flatten(&src.mesh, &topo, cut, src.mesh.n_vertices() - 1)?;
+        let t_ref = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let res = blended_intrinsic_map(&src.mesh, &tgt.mesh, &opts, &AtomicBool::new(false))?;
+        let t_bim = t.elapsed().as_secs_f64();
+        println!(
+            "{}",
+            serde_json::json!({
+                "run": r,
+                "source_vertices": src.mesh.n_vertices(),
+                "target_vertices": tgt.mesh.n_vertices(),
+                "bim_s": t_bim,
+                "reference_flatten_s": t_ref,
+                "ratio_bim_over_flatten": t_bim / t_ref,
+                "stages_s": res.info.timings_s,
+                "candidates": res.info.candidates,
+                "groups": res.info.group_sizes,
+            })
+        );
+    }
+    Ok(())
 }
