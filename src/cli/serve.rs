@@ -1,10 +1,27 @@
-//! `flowmatch serve`.
+//! `flowmatch serve`: the HTTP matching service (see `crate::service` and README "HTTP service").
+//! Every setting has a default; flags and `FLOWMATCH_*` environment variables override them.
 
 use super::CliResult;
+use crate::service::Config;
 
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    #[command(flatten)]
+    pub config: Config,
+}
 
-pub fn run(_args: Args) -> CliResult {
-    super::not_built("serve")
+pub fn run(args: Args) -> CliResult {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("FLOWMATCH_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn")),
+        )
+        .with_writer(std::io::stderr)
+        .try_init()
+        .ok();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(crate::service::serve(args.config))?;
+    Ok(())
 }

@@ -1,1 +1,278 @@
-//! The HTTP matching service (axum + tokio, job queue on rayon, SQLite store). (Issue 6.)
+//! The HTTP matching service (issue 6): axum + tokio, a durable job queue in SQLite feeding rayon
+//! worker pools, an eigenbasis cache, content-addressed files. `flowmatch serve`.
+//!
+//! Modules: [`config`] (flags and `FLOWMATCH_*`), [`routes`] (handlers, route table),
+//! [`errors`] (the one error catalogue, RFC 9457), [`store`] (sqlx SQLite + migrations),
+//! [`files`] (atomic content-addressed files), [`jobs`] (queue and executor), [`cache`]
+//! (eigenbasis LRU, persisted), [`metrics`] (Prometheus text), [`request`] (job body).
+//! Middleware is assembled in one place, [`router`].
+
+pub mod cache;
+pub mod config;
+pub mod errors;
+pub mod files;
+pub mod jobs;
+pub mod metrics;
+pub mod request;
+pub mod routes;
+pub mod store;
+
+use axum::Router;
+use axum::extract::{DefaultBodyLimit, Request, State};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use errors::{ApiError, Code};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+use tower::ServiceBuilder;
+use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::compression::CompressionLayer;
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::trace::TraceLayer;
+
+pub use config::Config;
+
+/// Errors of service start-up.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error("data directory {path}: {source}")]
+    DataDir {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("database {url}: {source}")]
+    Database {
+        url: String,
+        #[source]
+        source: sqlx::Error,
+    },
+    #[error("cannot listen on {addr}: {source}")]
+    Listen {
+        addr: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot build the worker pool: {0}")]
+    Pool(#[from] rayon::ThreadPoolBuildError),
+}
+
+/// Shared state of the service.
+pub struct App {
+    pub config: Config,
+    pub store: store::Store,
+    pub files: files::Files,
+    pub cache: Arc<cache::BasisCache>,
+    pub metrics: Arc<metrics::Metrics>,
+    pub executor: Arc<jobs::Executor>,
+    pub shutting_down: AtomicBool,
+}
+
+impl App {
+    /// Open the data directory and database (applying migrations) and re-enqueue jobs that were
+    /// `processing` when the previous process stopped.
+    pub async fn open(config: Config) -> Result<Arc<App>, ServeError> {
+        let files = files::Files::open(&config.data_dir).map_err(|source| ServeError::DataDir {
+            path: config.data_dir.display().to_string(),
+            source,
+        })?;
+        let url = config.database_url();
+        let store = store::Store::open(&url)
+            .await
+            .map_err(|source| ServeError::Database {
+                url: url.clone(),
+                source,
+            })?;
+        let requeued = store
+            .requeue_processing()
+            .await
+            .map_err(|source| ServeError::Database { url, source })?;
+        if requeued > 0 {
+            tracing::info!(requeued, "re-enqueued jobs interrupted by the previous shutdown");
+        }
+        let cache = Arc::new(cache::BasisCache::new(Some(files.clone()), config.cache_bytes));
+        let metrics = Arc::new(metrics::Metrics::default());
+        let executor = jobs::Executor::new(
+            store.clone(),
+            files.clone(),
+            cache.clone(),
+            metrics.clone(),
+            config.clone(),
+        )?;
+        Ok(Arc::new(App {
+            config,
+            store,
+            files,
+            cache,
+            metrics,
+            executor,
+            shutting_down: AtomicBool::new(false),
+        }))
+    }
+}
+
+/// Request id into a task-local (for problem bodies and logs), a total timeout for every route
+/// but the streamed upload, and the response counter.
+async fn request_context(State(app): State<Arc<App>>, req: Request, next: Next) -> Response {
+    let id = req
+        .headers()
+        .get("x-request-id")
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("-")
+        .to_string();
+    let upload = req.method() == axum::http::Method::POST && req.uri().path() == "/v1/meshes";
+    let limit = Duration::from_secs(app.config.request_timeout_s);
+    let resp = errors::REQUEST_ID
+        .scope(id, async move {
+            if upload {
+                next.run(req).await
+            } else {
+                match tokio::time::timeout(limit, next.run(req)).await {
+                    Ok(r) => r,
+                    Err(_) => ApiError::new(
+                        Code::RequestTimeout,
+                        format!("the request took longer than {} s", limit.as_secs()),
+                    )
+                    .into_response(),
+                }
+            }
+        })
+        .await;
+    app.metrics.count_request(resp.status().as_u16());
+    resp
+}
+
+fn panic_response(err: Box<dyn std::any::Any + Send + 'static>) -> Response {
+    let msg = err
+        .downcast_ref::<String>()
+        .cloned()
+        .or_else(|| err.downcast_ref::<&str>().map(|s| s.to_string()))
+        .unwrap_or_else(|| "unknown panic".into());
+    ApiError::internal(format!("handler panicked: {msg}")).into_response()
+}
+
+/// The router with all middleware.
+pub fn router(app: Arc<App>) -> Router {
+    let mut r = Router::new();
+    for (_, path, handler) in routes::route_table() {
+        r = r.route(path, handler);
+    }
+    let middleware = ServiceBuilder::new()
+        .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
+        .layer(
+            TraceLayer::new_for_http().make_span_with(|req: &Request| {
+                let rid = req
+                    .headers()
+                    .get("x-request-id")
+                    .and_then(|v| v.to_str().ok())
+                    .unwrap_or("-");
+                tracing::info_span!("request", method = %req.method(), path = %req.uri().path(), request_id = %rid)
+            }),
+        )
+        .layer(PropagateRequestIdLayer::x_request_id())
+        .layer(CompressionLayer::new())
+        .layer(axum::middleware::from_fn_with_state(app.clone(), request_context))
+        .layer(CatchPanicLayer::custom(panic_response));
+    r.fallback(routes::route_not_found)
+        .method_not_allowed_fallback(routes::method_not_allowed)
+        .layer(DefaultBodyLimit::max(app.config.max_json_bytes))
+        .layer(middleware)
+        .with_state(app)
+}
+
+/// Run the service until SIGINT/SIGTERM; prints `flowmatch listening on http://ADDR` to stdout.
+pub async fn serve(config: Config) -> Result<(), ServeError> {
+    let app = App::open(config).await?;
+    let listener = tokio::net::TcpListener::bind(&app.config.addr)
+        .await
+        .map_err(|source| ServeError::Listen {
+            addr: app.config.addr.clone(),
+            source,
+        })?;
+    let local = listener.local_addr().map_err(|source| ServeError::Listen {
+        addr: app.config.addr.clone(),
+        source,
+    })?;
+    println!("flowmatch listening on http://{local}");
+    tracing::info!(
+        addr = %local,
+        data_dir = %app.config.data_dir.display(),
+        workers = app.config.workers(),
+        max_concurrent_jobs = app.config.max_concurrent_jobs,
+        "flowmatch serve started"
+    );
+    let dispatcher = tokio::spawn(app.executor.clone().dispatch());
+    let service = router(app.clone());
+
+    let mut builder =
+        hyper_util::server::conn::auto::Builder::new(hyper_util::rt::TokioExecutor::new());
+    builder
+        .http1()
+        .timer(hyper_util::rt::TokioTimer::new())
+        .header_read_timeout(Duration::from_secs(app.config.read_timeout_s));
+    let graceful = hyper_util::server::graceful::GracefulShutdown::new();
+    let mut signal = std::pin::pin!(shutdown_signal());
+    loop {
+        tokio::select! {
+            conn = listener.accept() => {
+                let (stream, _) = match conn {
+                    Ok(c) => c,
+                    Err(e) => {
+                        tracing::warn!(error = %e, "accept failed");
+                        tokio::time::sleep(Duration::from_millis(50)).await;
+                        continue;
+                    }
+                };
+                let io = hyper_util::rt::TokioIo::new(stream);
+                let svc = hyper_util::service::TowerToHyperService::new(
+                    tower::ServiceExt::map_request(service.clone(), |r: Request<hyper::body::Incoming>| {
+                        r.map(axum::body::Body::new)
+                    }),
+                );
+                let conn = builder.serve_connection_with_upgrades(io, svc).into_owned();
+                let fut = graceful.watch(conn);
+                tokio::spawn(async move {
+                    let _ = fut.await;
+                });
+            }
+            _ = &mut signal => break,
+        }
+    }
+    tracing::info!("shutting down: draining connections and jobs");
+    app.shutting_down.store(true, Ordering::SeqCst);
+    drop(listener);
+    let grace = Duration::from_secs(app.config.shutdown_grace_s);
+    let drain = async {
+        tokio::select! {
+            _ = graceful.shutdown() => {}
+            _ = tokio::time::sleep(Duration::from_secs(10)) => {}
+        }
+    };
+    tokio::join!(drain, app.executor.shutdown(grace));
+    dispatcher.abort();
+    app.store.pool.close().await;
+    tracing::info!("stopped");
+    Ok(())
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+}

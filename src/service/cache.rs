@@ -1,0 +1,406 @@
+//! Eigenbasis cache: per (content hash of the cleaned mesh, k, operator), in memory with a byte
+//! budget (least recently used evicted first) and persisted in `bases/` of the data directory, so
+//! a restart does not recompute. Concurrent requests for the same key compute it once: the first
+//! marks the key in flight, the others wait on a condition variable (never inside a shared rayon
+//! pool: each job has its own pool, see `jobs`, so a waiting thread cannot be asked to run the
+//! computation it waits for).
+
+use super::files::Files;
+use crate::mesh::Mesh;
+use crate::pipeline::BasisProvider;
+use crate::spectral::{
+    EigenOptions, Eigenbasis, EigenbasisKey, SpectralError, compute_eigenbasis, eigen::OPERATOR_ID,
+};
+use std::collections::{HashMap, HashSet};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+
+type ComputeFn = dyn Fn(&Mesh, usize) -> Result<Eigenbasis, SpectralError> + Send + Sync;
+
+/// Where a basis came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Source {
+    Memory,
+    Disk,
+    Computed,
+}
+
+struct Entry {
+    basis: Arc<Eigenbasis>,
+    bytes: u64,
+    last_used: u64,
+}
+
+#[derive(Default)]
+struct Inner {
+    entries: HashMap<EigenbasisKey, Entry>,
+    in_flight: HashSet<EigenbasisKey>,
+    tick: u64,
+    bytes: u64,
+}
+
+pub struct BasisCache {
+    files: Option<Files>,
+    budget: u64,
+    inner: Mutex<Inner>,
+    ready: Condvar,
+    compute: Box<ComputeFn>,
+    pub memory_hits: AtomicU64,
+    pub disk_hits: AtomicU64,
+    pub misses: AtomicU64,
+}
+
+/// Blake3 of the cleaned mesh (vertex count, face count, coordinates, indices; little endian).
+pub fn mesh_content_hash(mesh: &Mesh) -> String {
+    let mut h = blake3::Hasher::new();
+    h.update(&(mesh.n_vertices() as u64).to_le_bytes());
+    h.update(&(mesh.n_faces() as u64).to_le_bytes());
+    for v in &mesh.vertices {
+        for c in v {
+            h.update(&c.to_le_bytes());
+        }
+    }
+    for f in &mesh.faces {
+        for i in f {
+            h.update(&i.to_le_bytes());
+        }
+    }
+    h.finalize().to_hex().to_string()
+}
+
+impl BasisCache {
+    /// A cache using the crate's eigensolver, persisted in `files` when given.
+    pub fn new(files: Option<Files>, budget: u64) -> BasisCache {
+        BasisCache::with_compute(
+            files,
+            budget,
+            Box::new(|m, k| compute_eigenbasis(m, k, &EigenOptions::default())),
+        )
+    }
+
+    pub fn with_compute(files: Option<Files>, budget: u64, compute: Box<ComputeFn>) -> BasisCache {
+        BasisCache {
+            files,
+            budget,
+            inner: Mutex::new(Inner::default()),
+            ready: Condvar::new(),
+            compute,
+            memory_hits: AtomicU64::new(0),
+            disk_hits: AtomicU64::new(0),
+            misses: AtomicU64::new(0),
+        }
+    }
+
+    /// Bytes held in memory.
+    pub fn bytes(&self) -> u64 {
+        self.inner.lock().map(|g| g.bytes).unwrap_or(0)
+    }
+
+    pub fn entries(&self) -> usize {
+        self.inner.lock().map(|g| g.entries.len()).unwrap_or(0)
+    }
+
+    /// The basis of `mesh` with `k` eigenpairs, and where it came from.
+    pub fn get(&self, mesh: &Mesh, k: usize) -> Result<(Arc<Eigenbasis>, Source), SpectralError> {
+        let key = EigenbasisKey {
+            mesh_hash: mesh_content_hash(mesh),
+            k,
+            operator: OPERATOR_ID.to_string(),
+        };
+        {
+            let mut g = self.lock();
+            loop {
+                g.tick += 1;
+                let tick = g.tick;
+                if let Some(e) = g.entries.get_mut(&key) {
+                    e.last_used = tick;
+                    self.memory_hits.fetch_add(1, Ordering::Relaxed);
+                    return Ok((e.basis.clone(), Source::Memory));
+                }
+                if g.in_flight.contains(&key) {
+                    g = self.ready.wait(g).unwrap_or_else(|p| p.into_inner());
+                    continue;
+                }
+                g.in_flight.insert(key.clone());
+                break;
+            }
+        }
+        // This thread owns the key until it is removed from `in_flight`.
+        let (result, source) = match self.load(&key, mesh.n_vertices()) {
+            Some(b) => (Ok(b), Source::Disk),
+            None => {
+                let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    (self.compute)(mesh, k)
+                }))
+                .unwrap_or_else(|_| {
+                    Err(SpectralError::NoConvergence(
+                        "the eigensolver panicked".into(),
+                    ))
+                });
+                (
+                    r.map(|mut b| {
+                        b.key = key.clone();
+                        b
+                    }),
+                    Source::Computed,
+                )
+            }
+        };
+        let result = result.map(Arc::new);
+        if let (Ok(b), Source::Computed) = (&result, source) {
+            self.store(&key, b);
+        }
+        {
+            let mut g = self.lock();
+            g.in_flight.remove(&key);
+            if let Ok(b) = &result {
+                self.insert(&mut g, key, b.clone());
+            }
+        }
+        self.ready.notify_all();
+        match source {
+            Source::Disk => self.disk_hits.fetch_add(1, Ordering::Relaxed),
+            _ => self.misses.fetch_add(1, Ordering::Relaxed),
+        };
+        result.map(|b| (b, source))
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
+        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn insert(&self, g: &mut Inner, key: EigenbasisKey, basis: Arc<Eigenbasis>) {
+        let bytes = basis_bytes(&basis);
+        if bytes > self.budget {
+            return;
+        }
+        g.tick += 1;
+        let last_used = g.tick;
+        if let Some(old) = g.entries.insert(
+            key,
+            Entry {
+                basis,
+                bytes,
+                last_used,
+            },
+        ) {
+            g.bytes -= old.bytes;
+        }
+        g.bytes += bytes;
+        while g.bytes > self.budget {
+            let Some(lru) = g
+                .entries
+                .iter()
+                .min_by_key(|(_, e)| e.last_used)
+                .map(|(k, _)| k.clone())
+            else {
+                break;
+            };
+            if let Some(e) = g.entries.remove(&lru) {
+                g.bytes -= e.bytes;
+            }
+        }
+    }
+
+    fn file_name(key: &EigenbasisKey) -> String {
+        format!("{}-k{}-{}", key.mesh_hash, key.k, key.operator)
+    }
+
+    fn load(&self, key: &EigenbasisKey, n: usize) -> Option<Eigenbasis> {
+        let files = self.files.as_ref()?;
+        let bytes = std::fs::read(files.basis_path(&Self::file_name(key))).ok()?;
+        let b = decode(&bytes)?;
+        (b.n() == n && b.k() == key.k && &b.key == key).then_some(b)
+    }
+
+    fn store(&self, key: &EigenbasisKey, basis: &Eigenbasis) {
+        if let Some(files) = &self.files {
+            let path = files.basis_path(&Self::file_name(key));
+            if let Err(e) = files.write_atomic(&path, &encode(basis)) {
+                tracing::warn!(error = %e, "cannot persist eigenbasis");
+            }
+        }
+    }
+}
+
+/// Memory held by a basis (eigenvectors, eigenvalues, mass).
+pub fn basis_bytes(b: &Eigenbasis) -> u64 {
+    ((b.n() * b.k() + b.n() + b.k()) * 8) as u64
+}
+
+const MAGIC: &[u8; 8] = b"FMEB0001";
+
+/// Binary form: magic, n, k (u64), max_residual, key JSON (u64 length + bytes), evals (k),
+/// mass (n), evecs column-major (n * k); numbers little endian.
+pub fn encode(b: &Eigenbasis) -> Vec<u8> {
+    let (n, k) = (b.n(), b.k());
+    let key = serde_json::to_vec(&b.key).unwrap_or_default();
+    let mut out = Vec::with_capacity(40 + key.len() + 8 * (n * k + n + k));
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&(n as u64).to_le_bytes());
+    out.extend_from_slice(&(k as u64).to_le_bytes());
+    out.extend_from_slice(&b.max_residual.to_le_bytes());
+    out.extend_from_slice(&(key.len() as u64).to_le_bytes());
+    out.extend_from_slice(&key);
+    for x in &b.evals {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+    for x in &b.mass {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+    for j in 0..k {
+        for i in 0..n {
+            out.extend_from_slice(&b.evecs[(i, j)].to_le_bytes());
+        }
+    }
+    out
+}
+
+/// Inverse of [`encode`]; `None` for anything malformed or truncated.
+pub fn decode(bytes: &[u8]) -> Option<Eigenbasis> {
+    let mut pos = 0usize;
+    let mut take = |len: usize| -> Option<&[u8]> {
+        let s = bytes.get(pos..pos.checked_add(len)?)?;
+        pos += len;
+        Some(s)
+    };
+    if take(8)? != MAGIC {
+        return None;
+    }
+    let u = |s: &[u8]| u64::from_le_bytes(s.try_into().unwrap_or([0; 8]));
+    let f = |s: &[u8]| f64::from_le_bytes(s.try_into().unwrap_or([0; 8]));
+    let n = usize::try_from(u(take(8)?)).ok()?;
+    let k = usize::try_from(u(take(8)?)).ok()?;
+    let max_residual = f(take(8)?);
+    let key_len = usize::try_from(u(take(8)?)).ok()?;
+    let key: EigenbasisKey = serde_json::from_slice(take(key_len)?).ok()?;
+    let expect = n.checked_mul(k)?.checked_add(n)?.checked_add(k)?.checked_mul(8)?;
+    let rest = take(expect)?;
+    let vals: Vec<f64> = rest.chunks_exact(8).map(f).collect();
+    let evals = vals[..k].to_vec();
+    let mass = vals[k..k + n].to_vec();
+    let ev = &vals[k + n..];
+    let evecs = faer::Mat::from_fn(n, k, |i, j| ev[j * n + i]);
+    Some(Eigenbasis {
+        evals,
+        evecs,
+        mass,
+        max_residual,
+        key,
+    })
+}
+
+/// The [`BasisProvider`] handed to one job: the shared cache plus a tally of this job's hits and
+/// misses (reported in the result's timings).
+pub struct JobBases<'a> {
+    pub cache: &'a BasisCache,
+    pub hits: AtomicU64,
+    pub misses: AtomicU64,
+}
+
+impl<'a> JobBases<'a> {
+    pub fn new(cache: &'a BasisCache) -> Self {
+        JobBases {
+            cache,
+            hits: AtomicU64::new(0),
+            misses: AtomicU64::new(0),
+        }
+    }
+}
+
+impl BasisProvider for JobBases<'_> {
+    fn basis(&self, mesh: &Mesh, k: usize) -> Result<(Arc<Eigenbasis>, bool), SpectralError> {
+        let (b, src) = self.cache.get(mesh, k)?;
+        let hit = src != Source::Computed;
+        if hit {
+            self.hits.fetch_add(1, Ordering::Relaxed);
+        } else {
+            self.misses.fetch_add(1, Ordering::Relaxed);
+        }
+        Ok((b, hit))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::generate::icosphere;
+    use std::sync::atomic::AtomicUsize;
+
+    fn counting_cache(files: Option<Files>, budget: u64) -> (Arc<BasisCache>, Arc<AtomicUsize>) {
+        let count = Arc::new(AtomicUsize::new(0));
+        let c = count.clone();
+        let cache = BasisCache::with_compute(
+            files,
+            budget,
+            Box::new(move |m, k| {
+                c.fetch_add(1, Ordering::SeqCst);
+                // Slow enough that the other threads arrive while it is in flight.
+                std::thread::sleep(std::time::Duration::from_millis(100));
+                compute_eigenbasis(m, k, &EigenOptions::default())
+            }),
+        );
+        (Arc::new(cache), count)
+    }
+
+    #[test]
+    fn concurrent_requests_compute_once_and_restart_reads_disk() {
+        let dir = tempfile::tempdir().unwrap();
+        let files = Files::open(dir.path()).unwrap();
+        let mesh = Arc::new(icosphere(1)); // 42 vertices
+        let (cache, count) = counting_cache(Some(files.clone()), 1 << 30);
+        let handles: Vec<_> = (0..4)
+            .map(|_| {
+                let (c, m) = (cache.clone(), mesh.clone());
+                std::thread::spawn(move || c.get(&m, 10).unwrap())
+            })
+            .collect();
+        let got: Vec<_> = handles.into_iter().map(|h| h.join().unwrap()).collect();
+        assert_eq!(count.load(Ordering::SeqCst), 1);
+        assert_eq!(got.iter().filter(|g| g.1 == Source::Computed).count(), 1);
+        assert_eq!(cache.misses.load(Ordering::SeqCst), 1);
+        assert_eq!(cache.memory_hits.load(Ordering::SeqCst), 3);
+        // Sphere: lambda_0 = 0 and the next three are equal (l = 1 multiplicity 3).
+        let b = &got[0].0;
+        assert!(b.evals[0].abs() < 1e-8);
+        assert!((b.evals[1] - b.evals[3]).abs() < 1e-8 * b.evals[1]);
+        // A "restarted" cache finds it on disk and does not compute.
+        let (fresh, count2) = counting_cache(Some(files), 1 << 30);
+        let (b2, src) = fresh.get(&mesh, 10).unwrap();
+        assert_eq!(src, Source::Disk);
+        assert_eq!(count2.load(Ordering::SeqCst), 0);
+        assert_eq!(b2.evals, b.evals);
+        assert_eq!(b2.evecs, b.evecs);
+        assert_eq!(b2.mass, b.mass);
+    }
+
+    #[test]
+    fn lru_evicts_least_recently_used_within_budget() {
+        let a = icosphere(0); // 12 vertices
+        let b = crate::mesh::generate::subdivide_midpoint(&a); // 42
+        let one = ((12 * 5 + 12 + 5) * 8) as u64;
+        let two = ((42 * 5 + 42 + 5) * 8) as u64;
+        let (cache, count) = counting_cache(None, one + two);
+        cache.get(&a, 5).unwrap();
+        cache.get(&b, 5).unwrap();
+        assert_eq!(cache.bytes(), one + two);
+        cache.get(&a, 5).unwrap(); // a is now the most recent
+        cache.get(&a, 6).unwrap(); // over budget: b is evicted
+        assert_eq!(count.load(Ordering::SeqCst), 3);
+        assert!(cache.bytes() <= one + two);
+        cache.get(&a, 5).unwrap();
+        assert_eq!(count.load(Ordering::SeqCst), 3, "a must still be cached");
+        cache.get(&b, 5).unwrap();
+        assert_eq!(count.load(Ordering::SeqCst), 4, "b must have been evicted");
+    }
+
+    #[test]
+    fn decode_rejects_truncated_input() {
+        let b = compute_eigenbasis(&icosphere(0), 4, &EigenOptions::default()).unwrap();
+        let bytes = encode(&b);
+        assert!(decode(&bytes).is_some());
+        for cut in [0, 7, 20, bytes.len() - 1] {
+            assert!(decode(&bytes[..cut]).is_none());
+        }
+    }
+}

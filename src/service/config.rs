@@ -1,0 +1,94 @@
+//! Service configuration: one struct, read from flags and `FLOWMATCH_*` environment variables.
+//! Every field has a default so `flowmatch serve` works with no configuration.
+
+use std::path::PathBuf;
+
+/// Configuration of `flowmatch serve`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Config {
+    /// Address to listen on (`127.0.0.1:0` picks a free port; the bound address is printed).
+    #[arg(long, env = "FLOWMATCH_ADDR", default_value = "127.0.0.1:8080")]
+    pub addr: String,
+    /// Data directory: meshes, results and eigenbases as content-addressed files.
+    #[arg(long, env = "FLOWMATCH_DATA_DIR", default_value = "flowmatch-data")]
+    pub data_dir: PathBuf,
+    /// Database URL (default: `sqlite://<data-dir>/flowmatch.db`).
+    #[arg(long, env = "FLOWMATCH_DATABASE_URL")]
+    pub database_url: Option<String>,
+    /// Total rayon threads for job computation (default: available cores).
+    #[arg(long, env = "FLOWMATCH_WORKERS")]
+    pub workers: Option<usize>,
+    /// Jobs computed at the same time (each gets `workers / max_concurrent_jobs` threads);
+    /// 0 accepts and queues jobs without running them.
+    #[arg(long, env = "FLOWMATCH_MAX_CONCURRENT_JOBS", default_value_t = 1)]
+    pub max_concurrent_jobs: usize,
+    /// Maximum number of enqueued jobs; beyond it `POST /v1/jobs` answers 503 + Retry-After.
+    #[arg(long, env = "FLOWMATCH_QUEUE_BOUND", default_value_t = 1000)]
+    pub queue_bound: usize,
+    /// In-memory eigenbasis cache budget in bytes (LRU).
+    #[arg(long, env = "FLOWMATCH_CACHE_BYTES", default_value_t = 1 << 30)]
+    pub cache_bytes: u64,
+    /// Maximum size of a mesh upload in bytes (default 512 MiB).
+    #[arg(long, env = "FLOWMATCH_MAX_UPLOAD_BYTES", default_value_t = 512 << 20)]
+    pub max_upload_bytes: u64,
+    /// Maximum size of a JSON request body in bytes (job creation).
+    #[arg(long, env = "FLOWMATCH_MAX_JSON_BYTES", default_value_t = 64 << 20)]
+    pub max_json_bytes: usize,
+    /// Maximum number of vertices of an uploaded mesh (after cleaning).
+    #[arg(long, env = "FLOWMATCH_MAX_VERTICES", default_value_t = 500_000)]
+    pub max_vertices: usize,
+    /// Seconds a client may take to send request headers, and between two body chunks.
+    #[arg(long, env = "FLOWMATCH_READ_TIMEOUT_S", default_value_t = 30)]
+    pub read_timeout_s: u64,
+    /// Seconds a non-upload request may take in total.
+    #[arg(long, env = "FLOWMATCH_REQUEST_TIMEOUT_S", default_value_t = 60)]
+    pub request_timeout_s: u64,
+    /// On shutdown, seconds to let running jobs finish before they are re-enqueued.
+    #[arg(long, env = "FLOWMATCH_SHUTDOWN_GRACE_S", default_value_t = 10)]
+    pub shutdown_grace_s: u64,
+    /// Test aid: sleep this many milliseconds at every stage change of a job (0 = off). Used by
+    /// the integration tests to keep a job `processing` long enough to cancel or kill it.
+    #[arg(long, env = "FLOWMATCH_DEBUG_STAGE_DELAY_MS", default_value_t = 0, hide = true)]
+    pub debug_stage_delay_ms: u64,
+}
+
+impl Config {
+    /// Defaults, as `flowmatch serve` with no flags and no environment.
+    pub fn with_data_dir(data_dir: PathBuf) -> Config {
+        Config {
+            addr: "127.0.0.1:0".into(),
+            data_dir,
+            database_url: None,
+            workers: None,
+            max_concurrent_jobs: 1,
+            queue_bound: 1000,
+            cache_bytes: 1 << 30,
+            max_upload_bytes: 512 << 20,
+            max_json_bytes: 64 << 20,
+            max_vertices: 500_000,
+            read_timeout_s: 30,
+            request_timeout_s: 60,
+            shutdown_grace_s: 10,
+            debug_stage_delay_ms: 0,
+        }
+    }
+
+    pub fn database_url(&self) -> String {
+        self.database_url.clone().unwrap_or_else(|| {
+            format!("sqlite://{}", self.data_dir.join("flowmatch.db").display())
+        })
+    }
+
+    pub fn workers(&self) -> usize {
+        self.workers.unwrap_or_else(|| {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        })
+    }
+
+    /// Rayon threads given to each concurrently running job.
+    pub fn threads_per_job(&self) -> usize {
+        (self.workers() / self.max_concurrent_jobs.max(1)).max(1)
+    }
+}

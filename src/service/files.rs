@@ -1,0 +1,122 @@
+//! Content-addressed files in the data directory, written atomically.
+//!
+//! Layout: `meshes/<blake3>` (uploaded bytes), `results/<blake3>.json` (result JSON),
+//! `bases/<key>.bin` (eigenbases), `tmp/` (uploads in progress). Every write goes to a file in
+//! `tmp/`, is fsynced, then renamed into place (and the directory fsynced), so a reader never sees
+//! a half-written file and a crash leaves at most a stray temporary file (removed at start-up).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Debug)]
+pub struct Files {
+    root: PathBuf,
+}
+
+impl Files {
+    /// Create the directory layout under `root` and remove stale temporary files.
+    pub fn open(root: &Path) -> std::io::Result<Files> {
+        for d in ["meshes", "results", "bases", "tmp"] {
+            std::fs::create_dir_all(root.join(d))?;
+        }
+        for e in std::fs::read_dir(root.join("tmp"))?.flatten() {
+            let _ = std::fs::remove_file(e.path());
+        }
+        Ok(Files {
+            root: root.to_path_buf(),
+        })
+    }
+
+    /// A fresh temporary path (not created).
+    pub fn tmp_path(&self) -> PathBuf {
+        self.root
+            .join("tmp")
+            .join(format!("{}.tmp", uuid::Uuid::new_v4().simple()))
+    }
+
+    pub fn mesh_path(&self, hash: &str) -> PathBuf {
+        self.root.join("meshes").join(safe(hash))
+    }
+
+    pub fn result_path(&self, hash: &str) -> PathBuf {
+        self.root.join("results").join(format!("{}.json", safe(hash)))
+    }
+
+    pub fn basis_path(&self, name: &str) -> PathBuf {
+        self.root.join("bases").join(format!("{}.bin", safe(name)))
+    }
+
+    /// Move the finished temporary file `tmp` to `dst` atomically (fsync, rename, fsync dir).
+    /// When `dst` already exists (same content address) the temporary file is dropped.
+    pub fn commit(&self, tmp: &Path, dst: &Path) -> std::io::Result<()> {
+        if dst.exists() {
+            std::fs::remove_file(tmp)?;
+            return Ok(());
+        }
+        std::fs::File::open(tmp)?.sync_all()?;
+        std::fs::rename(tmp, dst)?;
+        if let Some(dir) = dst.parent()
+            && let Ok(d) = std::fs::File::open(dir)
+        {
+            let _ = d.sync_all();
+        }
+        Ok(())
+    }
+
+    /// Write `bytes` to `dst` atomically.
+    pub fn write_atomic(&self, dst: &Path, bytes: &[u8]) -> std::io::Result<()> {
+        let tmp = self.tmp_path();
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        drop(f);
+        self.commit(&tmp, dst)
+    }
+}
+
+/// Keep only characters that are safe in a file name (hashes and keys are already hex/ascii).
+fn safe(s: &str) -> String {
+    s.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect::<String>()
+        .trim_start_matches('.')
+        .to_string()
+}
+
+/// Blake3 hex digest of `bytes`.
+pub fn hash_bytes(bytes: &[u8]) -> String {
+    blake3::hash(bytes).to_hex().to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn atomic_write_is_content_addressed_and_leaves_no_temporary() {
+        let dir = tempfile::tempdir().unwrap();
+        let files = Files::open(dir.path()).unwrap();
+        let bytes = b"{\"a\":1}";
+        let h = hash_bytes(bytes);
+        let p = files.result_path(&h);
+        files.write_atomic(&p, bytes).unwrap();
+        files.write_atomic(&p, bytes).unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), bytes);
+        assert_eq!(std::fs::read_dir(dir.path().join("tmp")).unwrap().count(), 0);
+        // Path components cannot escape the directory.
+        assert!(
+            files
+                .mesh_path("../../etc/passwd")
+                .starts_with(dir.path().join("meshes"))
+        );
+        // A stray temporary file is removed at the next open.
+        std::fs::write(files.tmp_path(), b"partial").unwrap();
+        let _ = Files::open(dir.path()).unwrap();
+        assert_eq!(std::fs::read_dir(dir.path().join("tmp")).unwrap().count(), 0);
+    }
+}

@@ -1,0 +1,377 @@
+//! Job execution: the SQLite queue feeding rayon worker pools, bridged to tokio.
+//!
+//! A dispatcher task claims the oldest enqueued job when one of `max_concurrent_jobs` slots is
+//! free (woken by an in-process notification, polling every second as a fallback). Each slot owns
+//! a rayon pool of `threads_per_job` threads; the job runs there (`ThreadPool::spawn`) and reports
+//! back on a oneshot channel, so no compute runs on the async runtime and no job can be stolen
+//! into another job's stack. The job is wrapped in `catch_unwind` (a panic fails that job with
+//! code `internal`) and gets a cooperative cancel flag. A result file is written atomically before
+//! the job is marked `succeeded`, so a result is never half-written or lost.
+
+use super::cache::{BasisCache, JobBases};
+use super::config::Config;
+use super::files::{Files, hash_bytes};
+use super::metrics::Metrics;
+use super::request::JobRequest;
+use super::store::{JobRow, MeshRow, Store};
+use crate::mesh::Mesh;
+use crate::mesh::io::{MeshFormat, read_mesh_bytes};
+use crate::mesh::validate::{ValidationOptions, validate_and_clean};
+use crate::pipeline::{self, PipelineError, Stage};
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tracing::Instrument;
+
+/// In-memory state of a job being computed.
+pub struct Running {
+    pub cancel: Arc<AtomicBool>,
+    pub canceled_by: Mutex<Option<&'static str>>,
+    /// Current stage and fraction in [0, 1].
+    pub progress: Mutex<Option<(Stage, f64)>>,
+}
+
+/// Why a job did not succeed.
+struct Failure {
+    code: String,
+    message: String,
+}
+
+pub struct Executor {
+    pub store: Store,
+    pub files: Files,
+    pub cache: Arc<BasisCache>,
+    pub metrics: Arc<Metrics>,
+    pub config: Config,
+    pub running: Mutex<HashMap<String, Arc<Running>>>,
+    pub wake: tokio::sync::Notify,
+    pools: Mutex<Vec<Arc<rayon::ThreadPool>>>,
+    shutting_down: AtomicBool,
+    stopped: tokio::sync::Notify,
+}
+
+impl Executor {
+    pub fn new(
+        store: Store,
+        files: Files,
+        cache: Arc<BasisCache>,
+        metrics: Arc<Metrics>,
+        config: Config,
+    ) -> Result<Arc<Executor>, rayon::ThreadPoolBuildError> {
+        let mut pools = Vec::new();
+        for slot in 0..config.max_concurrent_jobs {
+            let p = rayon::ThreadPoolBuilder::new()
+                .num_threads(config.threads_per_job())
+                .thread_name(move |i| format!("flowmatch-job{slot}-{i}"))
+                .build()?;
+            pools.push(Arc::new(p));
+        }
+        Ok(Arc::new(Executor {
+            store,
+            files,
+            cache,
+            metrics,
+            config,
+            running: Mutex::new(HashMap::new()),
+            wake: tokio::sync::Notify::new(),
+            pools: Mutex::new(pools),
+            shutting_down: AtomicBool::new(false),
+            stopped: tokio::sync::Notify::new(),
+        }))
+    }
+
+    pub fn running_count(&self) -> usize {
+        self.running.lock().map(|r| r.len()).unwrap_or(0)
+    }
+
+    pub fn running_job(&self, id: &str) -> Option<Arc<Running>> {
+        self.running.lock().ok()?.get(id).cloned()
+    }
+
+    /// Ask a running job to stop; `false` when it is not running here.
+    pub fn cancel(&self, id: &str, by: &'static str) -> bool {
+        match self.running_job(id) {
+            Some(r) => {
+                if let Ok(mut c) = r.canceled_by.lock() {
+                    c.get_or_insert(by);
+                }
+                r.cancel.store(true, Ordering::SeqCst);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// The dispatcher loop; returns when shutdown starts.
+    pub async fn dispatch(self: Arc<Self>) {
+        let slots = self.config.max_concurrent_jobs;
+        if slots == 0 {
+            tracing::info!("max_concurrent_jobs = 0: jobs are queued but not run");
+            return;
+        }
+        let sem = Arc::new(tokio::sync::Semaphore::new(slots));
+        loop {
+            let Ok(permit) = sem.clone().acquire_owned().await else {
+                return;
+            };
+            if self.shutting_down.load(Ordering::SeqCst) {
+                return;
+            }
+            match self.store.claim_next().await {
+                Ok(Some(job)) => {
+                    let me = self.clone();
+                    let span = tracing::info_span!("job", job_id = %job.id);
+                    tokio::spawn(
+                        async move {
+                            me.run_job(job).await;
+                            drop(permit);
+                        }
+                        .instrument(span),
+                    );
+                }
+                Ok(None) => {
+                    drop(permit);
+                    tokio::select! {
+                        _ = self.wake.notified() => {}
+                        _ = self.stopped.notified() => return,
+                        _ = tokio::time::sleep(Duration::from_secs(1)) => {}
+                    }
+                }
+                Err(e) => {
+                    drop(permit);
+                    tracing::error!(error = %e, "cannot claim a job");
+                    tokio::time::sleep(Duration::from_secs(1)).await;
+                }
+            }
+        }
+    }
+
+    async fn run_job(self: &Arc<Self>, job: JobRow) {
+        let id = job.id.clone();
+        tracing::info!(attempt = job.attempts, "job started");
+        self.metrics.jobs_started.fetch_add(1, Ordering::Relaxed);
+        let running = Arc::new(Running {
+            cancel: Arc::new(AtomicBool::new(false)),
+            canceled_by: Mutex::new(None),
+            progress: Mutex::new(None),
+        });
+        if let Ok(mut r) = self.running.lock() {
+            r.insert(id.clone(), running.clone());
+        }
+        let outcome = match self.prepare(&job).await {
+            Ok((req, src, tgt)) => self.compute(req, src, tgt, running.clone()).await,
+            Err(f) => Err(f),
+        };
+        let canceled_by = running.canceled_by.lock().ok().and_then(|c| *c);
+        let res = match outcome {
+            Ok((hash, size)) => {
+                tracing::info!(job_id = %id, "job succeeded");
+                self.metrics.job_finished("succeeded");
+                self.store.finish_succeeded(&id, &hash, size as i64).await
+            }
+            Err(f) if f.code == "canceled" && canceled_by == Some("shutdown") => {
+                tracing::info!(job_id = %id, "job interrupted by shutdown, re-enqueued");
+                self.store.requeue(&id).await
+            }
+            Err(f) => {
+                let status = if f.code == "canceled" { "canceled" } else { "failed" };
+                tracing::info!(job_id = %id, code = %f.code, message = %f.message, "job {status}");
+                self.metrics.job_finished(status);
+                let by = (status == "canceled").then_some(canceled_by.unwrap_or("api"));
+                self.store.finish_error(&id, status, &f.code, &f.message, by).await
+            }
+        };
+        if let Err(e) = res {
+            tracing::error!(job_id = %id, error = %e, "cannot record the job outcome");
+        }
+        if let Ok(mut r) = self.running.lock() {
+            r.remove(&id);
+        }
+        self.stopped.notify_waiters();
+    }
+
+    async fn prepare(&self, job: &JobRow) -> Result<(JobRequest, MeshRow, MeshRow), Failure> {
+        let req: JobRequest = serde_json::from_str(&job.request).map_err(|e| Failure {
+            code: "internal".into(),
+            message: format!("stored request is unreadable: {e}"),
+        })?;
+        let get = |id: String| async move {
+            match self.store.get_mesh(&id).await {
+                Ok(Some(m)) => Ok(m),
+                Ok(None) => Err(Failure {
+                    code: "mesh_unavailable".into(),
+                    message: format!("mesh {id} no longer exists"),
+                }),
+                Err(e) => Err(Failure {
+                    code: "internal".into(),
+                    message: format!("database: {e}"),
+                }),
+            }
+        };
+        let s = get(req.source.clone()).await?;
+        let t = get(req.target.clone()).await?;
+        Ok((req, s, t))
+    }
+
+    /// Run the pipeline on a slot's rayon pool; returns the result file's hash and size.
+    async fn compute(
+        self: &Arc<Self>,
+        req: JobRequest,
+        src: MeshRow,
+        tgt: MeshRow,
+        running: Arc<Running>,
+    ) -> Result<(String, usize), Failure> {
+        let pool = self.pools.lock().ok().and_then(|mut p| p.pop());
+        let Some(pool) = pool else {
+            return Err(Failure {
+                code: "internal".into(),
+                message: "no free worker pool".into(),
+            });
+        };
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let me = self.clone();
+        pool.spawn(move || {
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                me.execute(&req, &src, &tgt, &running)
+            }));
+            let _ = tx.send(r);
+        });
+        let r = rx.await;
+        if let Ok(mut p) = self.pools.lock() {
+            p.push(pool);
+        }
+        match r {
+            Ok(Ok(x)) => x,
+            Ok(Err(panic)) => {
+                self.metrics.jobs_panicked.fetch_add(1, Ordering::Relaxed);
+                let msg = panic
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_else(|| "unknown panic".into());
+                tracing::error!(panic = %msg, "job panicked");
+                Err(Failure {
+                    code: "internal".into(),
+                    message: "the job failed with an internal error (a panic); see the server log"
+                        .into(),
+                })
+            }
+            Err(_) => Err(Failure {
+                code: "internal".into(),
+                message: "the worker disappeared".into(),
+            }),
+        }
+    }
+
+    /// Blocking part of a job (on a rayon pool thread).
+    fn execute(
+        &self,
+        req: &JobRequest,
+        src: &MeshRow,
+        tgt: &MeshRow,
+        running: &Running,
+    ) -> Result<(String, usize), Failure> {
+        let source = Arc::new(self.load_mesh(src)?);
+        let target = Arc::new(self.load_mesh(tgt)?);
+        let input = req.to_input(source, target);
+        let bases = JobBases::new(&self.cache);
+        let delay = self.config.debug_stage_delay_ms;
+        let stage_start: Mutex<Option<(Stage, Instant)>> = Mutex::new(None);
+        let progress = |stage: Stage, fraction: f64| {
+            if let Ok(mut p) = running.progress.lock() {
+                *p = Some((stage, fraction.clamp(0.0, 1.0)));
+            }
+            let mut changed = false;
+            if let Ok(mut s) = stage_start.lock() {
+                match *s {
+                    Some((st, _)) if st == stage => {}
+                    prev => {
+                        if let Some((st, t0)) = prev {
+                            self.metrics.stage_done(st.as_str(), t0.elapsed().as_secs_f64());
+                        }
+                        *s = Some((stage, Instant::now()));
+                        changed = true;
+                    }
+                }
+            }
+            if changed && delay > 0 {
+                let until = Instant::now() + Duration::from_millis(delay);
+                while Instant::now() < until && !running.cancel.load(Ordering::SeqCst) {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            }
+        };
+        let out = pipeline::run(&input, &bases, &progress, &running.cancel);
+        if let Ok(s) = stage_start.lock()
+            && let Some((st, t0)) = *s
+        {
+            self.metrics.stage_done(st.as_str(), t0.elapsed().as_secs_f64());
+        }
+        let mut result = out.map_err(|e| Failure {
+            code: match &e {
+                PipelineError::Canceled => "canceled".into(),
+                e => e.code().to_string(),
+            },
+            message: e.to_string(),
+        })?;
+        let hits = bases.hits.load(Ordering::Relaxed);
+        let misses = bases.misses.load(Ordering::Relaxed);
+        result
+            .timings_s
+            .insert("basis_cache_hits".into(), serde_json::json!(hits));
+        result
+            .timings_s
+            .insert("basis_cache_misses".into(), serde_json::json!(misses));
+        let bytes = serde_json::to_vec(&result).map_err(|e| Failure {
+            code: "internal".into(),
+            message: format!("cannot serialise the result: {e}"),
+        })?;
+        let hash = hash_bytes(&bytes);
+        self.files
+            .write_atomic(&self.files.result_path(&hash), &bytes)
+            .map_err(|e| Failure {
+                code: "internal".into(),
+                message: format!("cannot write the result: {e}"),
+            })?;
+        Ok((hash, bytes.len()))
+    }
+
+    fn load_mesh(&self, row: &MeshRow) -> Result<Mesh, Failure> {
+        let unavailable = |m: String| Failure {
+            code: "mesh_unavailable".into(),
+            message: format!("mesh {}: {m}", row.id),
+        };
+        let bytes = std::fs::read(self.files.mesh_path(&row.file_hash))
+            .map_err(|e| unavailable(format!("cannot read its file: {e}")))?;
+        let format = MeshFormat::from_name(&row.format)
+            .ok_or_else(|| unavailable(format!("unknown format {}", row.format)))?;
+        let read = read_mesh_bytes(&bytes, format, &row.id).map_err(|e| unavailable(e.to_string()))?;
+        let clean = validate_and_clean(&read.mesh, &ValidationOptions::default())
+            .map_err(|e| unavailable(e.to_string()))?;
+        Ok(clean.mesh)
+    }
+
+    /// Graceful shutdown: stop claiming, give running jobs `grace` to finish, then cancel them so
+    /// they are re-enqueued (a job still running at exit is re-enqueued at the next start-up).
+    pub async fn shutdown(&self, grace: Duration) {
+        self.shutting_down.store(true, Ordering::SeqCst);
+        self.stopped.notify_waiters();
+        let deadline = Instant::now() + grace;
+        while self.running_count() > 0 && Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let ids: Vec<String> = self
+            .running
+            .lock()
+            .map(|r| r.keys().cloned().collect())
+            .unwrap_or_default();
+        for id in &ids {
+            self.cancel(id, "shutdown");
+        }
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while self.running_count() > 0 && Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+}

@@ -1,0 +1,425 @@
+//! The SQLite store (sqlx): meshes and jobs. Migrations in `migrations/` are applied at start-up.
+//!
+//! The jobs table is the durable queue: a job is claimed atomically with
+//! `UPDATE ... WHERE seq = (SELECT ... LIMIT 1) RETURNING`, and jobs left `processing` by a crash
+//! are put back to `enqueued` by [`Store::requeue_processing`] at start-up.
+
+use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::{FromRow, SqlitePool};
+use std::str::FromStr;
+use std::time::Duration;
+
+/// SQL assembled only from the constants of this module (never from input): audited as safe.
+macro_rules! sql {
+    ($($t:tt)*) => {
+        sqlx::AssertSqlSafe(format!($($t)*))
+    };
+}
+
+/// RFC 3339 UTC timestamp with milliseconds, computed by SQLite.
+const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";
+
+#[derive(Clone, Debug)]
+pub struct Store {
+    pub pool: SqlitePool,
+}
+
+#[derive(Clone, Debug, FromRow)]
+pub struct MeshRow {
+    pub id: String,
+    pub created_at: String,
+    pub format: String,
+    pub file_hash: String,
+    pub file_size: i64,
+    pub content_hash: String,
+    pub vertices: i64,
+    pub faces: i64,
+    pub report: String,
+}
+
+#[derive(Clone, Debug, FromRow)]
+pub struct JobRow {
+    pub seq: i64,
+    pub id: String,
+    pub status: String,
+    pub source_id: String,
+    pub target_id: String,
+    pub request: String,
+    pub request_hash: String,
+    pub idempotency_key: Option<String>,
+    pub enqueued_at: String,
+    pub started_at: Option<String>,
+    pub finished_at: Option<String>,
+    pub attempts: i64,
+    pub error_code: Option<String>,
+    pub error_message: Option<String>,
+    pub canceled_by: Option<String>,
+    pub result_hash: Option<String>,
+    pub result_size: Option<i64>,
+    pub duration_s: Option<f64>,
+}
+
+const JOB_COLS: &str = "seq, id, status, source_id, target_id, request, request_hash, \
+    idempotency_key, enqueued_at, started_at, finished_at, attempts, error_code, error_message, \
+    canceled_by, result_hash, result_size, \
+    (julianday(finished_at) - julianday(started_at)) * 86400.0 AS duration_s";
+
+/// Outcome of [`Store::insert_job`].
+pub enum Inserted {
+    New(JobRow),
+    /// A job with the same Idempotency-Key already exists.
+    Existing(JobRow),
+}
+
+impl Store {
+    /// Connect (creating the SQLite file if needed) and apply the migrations.
+    pub async fn open(url: &str) -> Result<Store, sqlx::Error> {
+        let opts = SqliteConnectOptions::from_str(url)?
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(SqliteSynchronous::Full)
+            .busy_timeout(Duration::from_secs(10))
+            .foreign_keys(true);
+        let pool = SqlitePoolOptions::new()
+            .max_connections(8)
+            .connect_with(opts)
+            .await?;
+        sqlx::migrate!("./migrations").run(&pool).await?;
+        Ok(Store { pool })
+    }
+
+    pub async fn ping(&self) -> Result<(), sqlx::Error> {
+        sqlx::query_scalar::<_, i64>("SELECT 1")
+            .fetch_one(&self.pool)
+            .await
+            .map(|_| ())
+    }
+
+    // ---- meshes ----
+
+    pub async fn insert_mesh(&self, m: &MeshRow) -> Result<MeshRow, sqlx::Error> {
+        sqlx::query_as::<_, MeshRow>(sql!(
+            "INSERT INTO meshes (id, created_at, format, file_hash, file_size, content_hash, \
+             vertices, faces, report) VALUES (?, {NOW}, ?, ?, ?, ?, ?, ?, ?) RETURNING *"
+        ))
+        .bind(&m.id)
+        .bind(&m.format)
+        .bind(&m.file_hash)
+        .bind(m.file_size)
+        .bind(&m.content_hash)
+        .bind(m.vertices)
+        .bind(m.faces)
+        .bind(&m.report)
+        .fetch_one(&self.pool)
+        .await
+    }
+
+    pub async fn get_mesh(&self, id: &str) -> Result<Option<MeshRow>, sqlx::Error> {
+        sqlx::query_as::<_, MeshRow>("SELECT * FROM meshes WHERE id = ?")
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await
+    }
+
+    /// A page of meshes, oldest first, and the total count.
+    pub async fn list_meshes(
+        &self,
+        limit: i64,
+        offset: i64,
+    ) -> Result<(Vec<MeshRow>, i64), sqlx::Error> {
+        let rows = sqlx::query_as::<_, MeshRow>(
+            "SELECT * FROM meshes ORDER BY created_at, id LIMIT ? OFFSET ?",
+        )
+        .bind(limit)
+        .bind(offset)
+        .fetch_all(&self.pool)
+        .await?;
+        let total = sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM meshes")
+            .fetch_one(&self.pool)
+            .await?;
+        Ok((rows, total))
+    }
+
+    /// Delete a mesh unless an unfinished job uses it. `Ok(Err(()))` = in use;
+    /// `Ok(Ok(Some(file_hash)))` = deleted and its file is no longer referenced.
+    pub async fn delete_mesh(
+        &self,
+        id: &str,
+    ) -> Result<Result<Option<Option<String>>, ()>, sqlx::Error> {
+        let mut tx = self.pool.begin().await?;
+        let in_use = sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM jobs WHERE status IN ('enqueued', 'processing') \
+             AND (source_id = ?1 OR target_id = ?1)",
+        )
+        .bind(id)
+        .fetch_one(&mut *tx)
+        .await?;
+        if in_use > 0 {
+            return Ok(Err(()));
+        }
+        let hash = sqlx::query_scalar::<_, String>("DELETE FROM meshes WHERE id = ? RETURNING file_hash")
+            .bind(id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let Some(hash) = hash else {
+            return Ok(Ok(None));
+        };
+        let others = sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM meshes WHERE file_hash = ?")
+            .bind(&hash)
+            .fetch_one(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(Ok(Some(if others == 0 { Some(hash) } else { None })))
+    }
+
+    // ---- jobs ----
+
+    /// Insert an enqueued job, or return the job that already has this Idempotency-Key.
+    pub async fn insert_job(
+        &self,
+        id: &str,
+        source_id: &str,
+        target_id: &str,
+        request: &str,
+        request_hash: &str,
+        idempotency_key: Option<&str>,
+    ) -> Result<Inserted, sqlx::Error> {
+        if let Some(key) = idempotency_key
+            && let Some(j) = self.job_by_key(key).await?
+        {
+            return Ok(Inserted::Existing(j));
+        }
+        let res = sqlx::query_as::<_, JobRow>(sql!(
+            "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
+             idempotency_key, enqueued_at) VALUES (?, 'enqueued', ?, ?, ?, ?, ?, {NOW}) \
+             RETURNING {JOB_COLS}"
+        ))
+        .bind(id)
+        .bind(source_id)
+        .bind(target_id)
+        .bind(request)
+        .bind(request_hash)
+        .bind(idempotency_key)
+        .fetch_one(&self.pool)
+        .await;
+        match res {
+            Ok(j) => Ok(Inserted::New(j)),
+            // Two requests with the same key raced: the other one won.
+            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => {
+                match idempotency_key {
+                    Some(key) => match self.job_by_key(key).await? {
+                        Some(j) => Ok(Inserted::Existing(j)),
+                        None => Err(sqlx::Error::Database(e)),
+                    },
+                    None => Err(sqlx::Error::Database(e)),
+                }
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    async fn job_by_key(&self, key: &str) -> Result<Option<JobRow>, sqlx::Error> {
+        sqlx::query_as::<_, JobRow>(sql!(
+            "SELECT {JOB_COLS} FROM jobs WHERE idempotency_key = ?"
+        ))
+        .bind(key)
+        .fetch_optional(&self.pool)
+        .await
+    }
+
+    pub async fn get_job(&self, id: &str) -> Result<Option<JobRow>, sqlx::Error> {
+        sqlx::query_as::<_, JobRow>(sql!("SELECT {JOB_COLS} FROM jobs WHERE id = ?"))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await
+    }
+
+    /// A page of jobs in queue order (optionally of one status) and the total count.
+    pub async fn list_jobs(
+        &self,
+        status: Option<&str>,
+        limit: i64,
+        offset: i64,
+    ) -> Result<(Vec<JobRow>, i64), sqlx::Error> {
+        let rows = sqlx::query_as::<_, JobRow>(sql!(
+            "SELECT {JOB_COLS} FROM jobs WHERE (?1 IS NULL OR status = ?1) \
+             ORDER BY seq LIMIT ?2 OFFSET ?3"
+        ))
+        .bind(status)
+        .bind(limit)
+        .bind(offset)
+        .fetch_all(&self.pool)
+        .await?;
+        let total =
+            sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM jobs WHERE (?1 IS NULL OR status = ?1)")
+                .bind(status)
+                .fetch_one(&self.pool)
+                .await?;
+        Ok((rows, total))
+    }
+
+    /// Number of enqueued jobs ahead of the job with queue number `seq`.
+    pub async fn queue_position(&self, seq: i64) -> Result<i64, sqlx::Error> {
+        sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM jobs WHERE status = 'enqueued' AND seq < ?",
+        )
+        .bind(seq)
+        .fetch_one(&self.pool)
+        .await
+    }
+
+    pub async fn count_status(&self, status: &str) -> Result<i64, sqlx::Error> {
+        sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM jobs WHERE status = ?")
+            .bind(status)
+            .fetch_one(&self.pool)
+            .await
+    }
+
+    /// `(status, count)` for every status present.
+    pub async fn counts_by_status(&self) -> Result<Vec<(String, i64)>, sqlx::Error> {
+        sqlx::query_as::<_, (String, i64)>("SELECT status, COUNT(*) FROM jobs GROUP BY status")
+            .fetch_all(&self.pool)
+            .await
+    }
+
+    /// Claim the oldest enqueued job atomically (it becomes `processing`).
+    pub async fn claim_next(&self) -> Result<Option<JobRow>, sqlx::Error> {
+        sqlx::query_as::<_, JobRow>(sql!(
+            "UPDATE jobs SET status = 'processing', started_at = {NOW}, attempts = attempts + 1 \
+             WHERE seq = (SELECT seq FROM jobs WHERE status = 'enqueued' ORDER BY seq LIMIT 1) \
+             AND status = 'enqueued' RETURNING {JOB_COLS}"
+        ))
+        .fetch_optional(&self.pool)
+        .await
+    }
+
+    /// Mark a processing job succeeded with its (already written) result file.
+    pub async fn finish_succeeded(
+        &self,
+        id: &str,
+        result_hash: &str,
+        result_size: i64,
+    ) -> Result<(), sqlx::Error> {
+        sqlx::query(sql!(
+            "UPDATE jobs SET status = 'succeeded', finished_at = {NOW}, result_hash = ?, \
+             result_size = ? WHERE id = ? AND status = 'processing'"
+        ))
+        .bind(result_hash)
+        .bind(result_size)
+        .bind(id)
+        .execute(&self.pool)
+        .await
+        .map(|_| ())
+    }
+
+    /// Mark a processing job `failed` or `canceled` with an error.
+    pub async fn finish_error(
+        &self,
+        id: &str,
+        status: &str,
+        code: &str,
+        message: &str,
+        canceled_by: Option<&str>,
+    ) -> Result<(), sqlx::Error> {
+        sqlx::query(sql!(
+            "UPDATE jobs SET status = ?, finished_at = {NOW}, error_code = ?, error_message = ?, \
+             canceled_by = ? WHERE id = ? AND status = 'processing'"
+        ))
+        .bind(status)
+        .bind(code)
+        .bind(message)
+        .bind(canceled_by)
+        .bind(id)
+        .execute(&self.pool)
+        .await
+        .map(|_| ())
+    }
+
+    /// Cancel a job that is still enqueued; `true` when it was.
+    pub async fn cancel_enqueued(&self, id: &str) -> Result<bool, sqlx::Error> {
+        let r = sqlx::query(sql!(
+            "UPDATE jobs SET status = 'canceled', finished_at = {NOW}, error_code = 'canceled', \
+             error_message = 'canceled before it started', canceled_by = 'api' \
+             WHERE id = ? AND status = 'enqueued'"
+        ))
+        .bind(id)
+        .execute(&self.pool)
+        .await?;
+        Ok(r.rows_affected() == 1)
+    }
+
+    /// Put one processing job back in the queue (graceful shutdown).
+    pub async fn requeue(&self, id: &str) -> Result<(), sqlx::Error> {
+        sqlx::query(
+            "UPDATE jobs SET status = 'enqueued', started_at = NULL WHERE id = ? \
+             AND status = 'processing'",
+        )
+        .bind(id)
+        .execute(&self.pool)
+        .await
+        .map(|_| ())
+    }
+
+    /// Start-up: every job left `processing` goes back to `enqueued`. Returns how many.
+    pub async fn requeue_processing(&self) -> Result<u64, sqlx::Error> {
+        let r = sqlx::query(
+            "UPDATE jobs SET status = 'enqueued', started_at = NULL WHERE status = 'processing'",
+        )
+        .execute(&self.pool)
+        .await?;
+        Ok(r.rows_affected())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn queue_claims_in_order_and_requeues_after_crash() {
+        let dir = tempfile::tempdir().unwrap();
+        let url = format!("sqlite://{}", dir.path().join("t.db").display());
+        let store = Store::open(&url).await.unwrap();
+        for i in 0..3 {
+            let r = store
+                .insert_job(sql!("j{i}"), "s", "t", "{}", "h", None)
+                .await
+                .unwrap();
+            assert!(matches!(r, Inserted::New(_)));
+        }
+        // Idempotency: the same key returns the same job.
+        let a = store.insert_job("k1", "s", "t", "{}", "h", Some("key")).await.unwrap();
+        let b = store.insert_job("k2", "s", "t", "{}", "h", Some("key")).await.unwrap();
+        match (a, b) {
+            (Inserted::New(a), Inserted::Existing(b)) => assert_eq!(a.id, b.id),
+            _ => panic!("idempotency key not honoured"),
+        }
+        let first = store.claim_next().await.unwrap().unwrap();
+        assert_eq!(first.id, "j0");
+        assert_eq!(first.status, "processing");
+        let j1 = store.get_job("j1").await.unwrap().unwrap();
+        assert_eq!(store.queue_position(j1.seq).await.unwrap(), 0);
+        let j2 = store.get_job("j2").await.unwrap().unwrap();
+        assert_eq!(store.queue_position(j2.seq).await.unwrap(), 1);
+        // A "crash": reopen the database; the processing job is enqueued again, first in line.
+        drop(store);
+        let store = Store::open(&url).await.unwrap();
+        assert_eq!(store.requeue_processing().await.unwrap(), 1);
+        let again = store.claim_next().await.unwrap().unwrap();
+        assert_eq!(again.id, "j0");
+        assert_eq!(again.attempts, 2);
+        store.finish_succeeded("j0", "abc", 3).await.unwrap();
+        let done = store.get_job("j0").await.unwrap().unwrap();
+        assert_eq!(done.status, "succeeded");
+        assert!(done.duration_s.unwrap() >= 0.0);
+        // Finishing twice does not overwrite.
+        store
+            .finish_error("j0", "failed", "internal", "x", None)
+            .await
+            .unwrap();
+        assert_eq!(store.get_job("j0").await.unwrap().unwrap().status, "succeeded");
+        assert!(store.cancel_enqueued("j1").await.unwrap());
+        assert!(!store.cancel_enqueued("j1").await.unwrap());
+        assert_eq!(store.count_status("enqueued").await.unwrap(), 2);
+    }
+}
