@@ -1,1 +1,502 @@
 openapi: 3.1.0
+info:
+  title: flowmatch
+  version: 0.1.0
+  summary: Continuous dense correspondences between non-rigid 3D shapes by vector field flow.
+  description: |
+    Upload two meshes, post a matching job, poll it, fetch the correspondence and its metrics.
+    Jobs follow the task model `enqueued | processing | succeeded | failed | canceled`.
+    Every error is RFC 9457 `application/problem+json` with a stable `code`.
+    Vertex and face indices are 0-based and refer to the cleaned meshes (the counts reported by
+    `GET /v1/meshes/{id}`). Maps go from the source to the target.
+  license:
+    name: MIT OR Apache-2.0
+    identifier: MIT OR Apache-2.0
+servers:
+  - url: http://127.0.0.1:8080
+paths:
+  /healthz:
+    get:
+      operationId: healthz
+      summary: Liveness.
+      responses:
+        "200":
+          description: The process is alive.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Status"}
+  /readyz:
+    get:
+      operationId: readyz
+      summary: Readiness (database reachable, not shutting down).
+      responses:
+        "200":
+          description: Ready.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Status"}
+        "503": {$ref: "#/components/responses/Problem"}
+  /metrics:
+    get:
+      operationId: metrics
+      summary: Prometheus metrics (text format 0.0.4), names prefixed `flowmatch_`.
+      responses:
+        "200":
+          description: Metrics.
+          content:
+            text/plain:
+              schema: {type: string}
+  /openapi.yaml:
+    get:
+      operationId: openapi
+      summary: This document.
+      responses:
+        "200":
+          description: The OpenAPI document.
+          content:
+            application/yaml:
+              schema: {type: string}
+  /v1/meshes:
+    post:
+      operationId: uploadMesh
+      summary: Upload a mesh file (OBJ, OFF or PLY), streamed to disk and validated.
+      description: |
+        The format comes from the `format` query parameter, else from `Content-Type`
+        (`model/obj`, `model/x-off`, `model/x-ply`), else it is sniffed from the bytes
+        (`application/octet-stream`, `text/plain` or no Content-Type).
+      parameters:
+        - name: format
+          in: query
+          required: false
+          schema: {type: string, enum: [obj, off, ply]}
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema: {type: string, format: binary}
+          model/obj:
+            schema: {type: string, format: binary}
+          model/x-off:
+            schema: {type: string, format: binary}
+          model/x-ply:
+            schema: {type: string, format: binary}
+      responses:
+        "201":
+          description: The mesh was stored.
+          headers:
+            Location:
+              schema: {type: string}
+              description: URL of the new mesh.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Mesh"}
+        "400": {$ref: "#/components/responses/Problem"}
+        "408": {$ref: "#/components/responses/Problem"}
+        "413": {$ref: "#/components/responses/Problem"}
+        "415": {$ref: "#/components/responses/Problem"}
+        "422": {$ref: "#/components/responses/Problem"}
+    get:
+      operationId: listMeshes
+      summary: List meshes, oldest first.
+      parameters:
+        - $ref: "#/components/parameters/Limit"
+        - $ref: "#/components/parameters/Offset"
+      responses:
+        "200":
+          description: A page of meshes.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/MeshList"}
+        "400": {$ref: "#/components/responses/Problem"}
+  /v1/meshes/{id}:
+    parameters:
+      - $ref: "#/components/parameters/Id"
+    get:
+      operationId: getMesh
+      summary: A mesh's validation report.
+      responses:
+        "200":
+          description: The mesh.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Mesh"}
+        "404": {$ref: "#/components/responses/Problem"}
+    delete:
+      operationId: deleteMesh
+      summary: Delete a mesh (refused while an enqueued or processing job uses it).
+      responses:
+        "204":
+          description: Deleted.
+        "404": {$ref: "#/components/responses/Problem"}
+        "409": {$ref: "#/components/responses/Problem"}
+  /v1/meshes/{id}/file:
+    parameters:
+      - $ref: "#/components/parameters/Id"
+    get:
+      operationId: getMeshFile
+      summary: The uploaded file, byte for byte.
+      responses:
+        "200":
+          description: The file.
+          headers:
+            ETag:
+              schema: {type: string}
+          content:
+            model/obj:
+              schema: {type: string, format: binary}
+            model/x-off:
+              schema: {type: string, format: binary}
+            model/x-ply:
+              schema: {type: string, format: binary}
+        "404": {$ref: "#/components/responses/Problem"}
+  /v1/jobs:
+    post:
+      operationId: createJob
+      summary: Enqueue a matching job.
+      parameters:
+        - name: Idempotency-Key
+          in: header
+          required: false
+          description: Same key and same body return the same job; same key and another body get 422.
+          schema: {type: string, minLength: 1, maxLength: 255, pattern: "^[!-~]+$"}
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: "#/components/schemas/JobRequest"}
+      responses:
+        "202":
+          description: Enqueued (or replayed for a known Idempotency-Key).
+          headers:
+            Location:
+              schema: {type: string}
+            Retry-After:
+              schema: {type: string}
+              description: Suggested polling interval in seconds.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/JobSummary"}
+        "400": {$ref: "#/components/responses/Problem"}
+        "413": {$ref: "#/components/responses/Problem"}
+        "415": {$ref: "#/components/responses/Problem"}
+        "422": {$ref: "#/components/responses/Problem"}
+        "503":
+          description: The queue is full.
+          headers:
+            Retry-After:
+              schema: {type: string}
+          content:
+            application/problem+json:
+              schema: {$ref: "#/components/schemas/Problem"}
+    get:
+      operationId: listJobs
+      summary: List jobs in queue order.
+      parameters:
+        - name: status
+          in: query
+          required: false
+          schema: {$ref: "#/components/schemas/JobStatus"}
+        - $ref: "#/components/parameters/Limit"
+        - $ref: "#/components/parameters/Offset"
+      responses:
+        "200":
+          description: A page of jobs.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/JobList"}
+        "400": {$ref: "#/components/responses/Problem"}
+  /v1/jobs/{id}:
+    parameters:
+      - $ref: "#/components/parameters/Id"
+    get:
+      operationId: getJob
+      summary: A job's status, progress, timestamps and error.
+      responses:
+        "200":
+          description: The job.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Job"}
+        "404": {$ref: "#/components/responses/Problem"}
+  /v1/jobs/{id}/cancel:
+    parameters:
+      - $ref: "#/components/parameters/Id"
+    post:
+      operationId: cancelJob
+      summary: Cancel an enqueued job at once, or ask a processing job to stop.
+      responses:
+        "202":
+          description: Canceled, or cancellation requested (poll the job).
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Job"}
+        "404": {$ref: "#/components/responses/Problem"}
+        "409": {$ref: "#/components/responses/Problem"}
+  /v1/jobs/{id}/result:
+    parameters:
+      - $ref: "#/components/parameters/Id"
+    get:
+      operationId: getJobResult
+      summary: The result of a succeeded job (immutable; strong ETag; gzip on Accept-Encoding).
+      parameters:
+        - name: If-None-Match
+          in: header
+          required: false
+          schema: {type: string}
+      responses:
+        "200":
+          description: The result JSON (the same as `flowmatch match`).
+          headers:
+            ETag:
+              schema: {type: string}
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/MatchResult"}
+        "304":
+          description: Not modified.
+        "404": {$ref: "#/components/responses/Problem"}
+        "409": {$ref: "#/components/responses/Problem"}
+components:
+  parameters:
+    Id:
+      name: id
+      in: path
+      required: true
+      schema: {type: string}
+    Limit:
+      name: limit
+      in: query
+      required: false
+      schema: {type: integer, minimum: 1, maximum: 1000, default: 20}
+    Offset:
+      name: offset
+      in: query
+      required: false
+      schema: {type: integer, minimum: 0, maximum: 9223372036854775807, default: 0}
+  responses:
+    Problem:
+      description: An error (RFC 9457).
+      content:
+        application/problem+json:
+          schema: {$ref: "#/components/schemas/Problem"}
+  schemas:
+    Status:
+      type: object
+      required: [status]
+      properties:
+        status: {type: string}
+    Problem:
+      type: object
+      required: [type, title, status, detail, code, request_id]
+      properties:
+        type: {type: string}
+        title: {type: string}
+        status: {type: integer}
+        detail: {type: string}
+        code:
+          type: string
+          enum: [malformed_json, invalid_request, unknown_field, invalid_query,
+                 invalid_idempotency_key, unsupported_media_type, payload_too_large,
+                 request_timeout, route_not_found, method_not_allowed, mesh_not_found,
+                 job_not_found, unknown_mesh, mesh_parse_error, invalid_mesh, mesh_too_large,
+                 invalid_initial_map, invalid_functional_map, invalid_ground_truth,
+                 invalid_options, idempotency_key_reused, mesh_in_use, result_not_ready,
+                 job_finished, queue_full, not_ready, internal]
+        request_id: {type: string}
+    Mesh:
+      type: object
+      required: [id, created_at, format, file_size, file_hash, content_hash, vertices, faces,
+                 edges, input_vertices, input_faces, removed_unreferenced_vertices,
+                 removed_duplicate_faces, components, boundary_loops, euler_characteristic,
+                 genus, area, bounding_box, warnings, links]
+      properties:
+        id: {type: string}
+        created_at: {type: string}
+        format: {type: string, enum: [obj, off, ply]}
+        file_size: {type: integer, minimum: 0}
+        file_hash: {type: string, description: blake3 of the uploaded bytes}
+        content_hash: {type: string, description: blake3 of the cleaned mesh (eigenbasis cache key)}
+        vertices: {type: integer, minimum: 0}
+        faces: {type: integer, minimum: 0}
+        edges: {type: integer, minimum: 0}
+        input_vertices: {type: integer, minimum: 0}
+        input_faces: {type: integer, minimum: 0}
+        removed_unreferenced_vertices: {type: integer, minimum: 0}
+        removed_duplicate_faces: {type: integer, minimum: 0}
+        components: {type: integer, minimum: 0}
+        boundary_loops: {type: integer, minimum: 0}
+        euler_characteristic: {type: integer}
+        genus: {type: integer}
+        area: {type: number}
+        bounding_box:
+          type: array
+          minItems: 2
+          maxItems: 2
+          items: {type: array, minItems: 3, maxItems: 3, items: {type: number}}
+        warnings: {type: array, items: {type: string}}
+        links:
+          type: object
+          required: [self, file]
+          properties:
+            self: {type: string}
+            file: {type: string}
+    MeshList:
+      type: object
+      required: [items, total, limit, offset]
+      properties:
+        items: {type: array, items: {$ref: "#/components/schemas/Mesh"}}
+        total: {type: integer, minimum: 0}
+        limit: {type: integer}
+        offset: {type: integer}
+    VertexMap:
+      type: object
+      additionalProperties: false
+      required: [vertex]
+      properties:
+        vertex: {type: array, items: {type: integer, minimum: 0, maximum: 4294967295}}
+    PointsMap:
+      type: object
+      additionalProperties: false
+      required: [face, bary]
+      properties:
+        face: {type: array, items: {type: integer, minimum: 0, maximum: 4294967295}}
+        bary:
+          type: array
+          items: {type: array, minItems: 3, maxItems: 3, items: {type: number}}
+    Pairs:
+      type: object
+      additionalProperties: false
+      required: [source, target]
+      properties:
+        source: {type: array, items: {type: integer, minimum: 0, maximum: 4294967295}}
+        target: {type: array, items: {type: integer, minimum: 0, maximum: 4294967295}}
+        target_sym: {type: array, items: {type: integer, minimum: 0, maximum: 4294967295}}
+    PipelineOptions:
+      type: object
+      additionalProperties: false
+      properties:
+        k: {type: integer, minimum: 0, description: size of the Laplace-Beltrami basis (default 150)}
+        fields: {type: integer, minimum: 0, description: number of vector fields (default 50)}
+        eps: {type: number, description: nuclear-norm regularisation (default 1e-3)}
+        max_iters: {type: integer, minimum: 0}
+        field_basis: {type: string, enum: [hodge, laplace_beltrami]}
+        zoomout: {type: boolean}
+        metrics: {type: boolean}
+    JobRequest:
+      type: object
+      additionalProperties: false
+      required: [source, target]
+      properties:
+        source: {type: string, description: id of the source mesh}
+        target: {type: string, description: id of the target mesh}
+        initial_map:
+          description: T0, one image per source vertex (computed by BIM when absent).
+          anyOf:
+            - {$ref: "#/components/schemas/VertexMap"}
+            - {$ref: "#/components/schemas/PointsMap"}
+        functional_map:
+          description: C (k x k, list of rows); estimated from descriptors when absent.
+          type: array
+          items: {type: array, items: {type: number}}
+        ground_truth:
+          anyOf:
+            - {type: string, enum: [identity]}
+            - {$ref: "#/components/schemas/VertexMap"}
+            - {$ref: "#/components/schemas/Pairs"}
+        options: {$ref: "#/components/schemas/PipelineOptions"}
+    JobStatus:
+      type: string
+      enum: [enqueued, processing, succeeded, failed, canceled]
+    JobSummary:
+      type: object
+      required: [id, status, source, target, enqueued_at, queue_position]
+      properties:
+        id: {type: string}
+        status: {$ref: "#/components/schemas/JobStatus"}
+        source: {type: string}
+        target: {type: string}
+        enqueued_at: {type: string}
+        queue_position:
+          type: [integer, "null"]
+          description: enqueued jobs ahead of this one (null unless enqueued)
+    Job:
+      type: object
+      required: [id, status, source, target, enqueued_at, queue_position, started_at,
+                 finished_at, duration_s, attempts, stage, progress, error, canceled_by,
+                 options, result]
+      properties:
+        id: {type: string}
+        status: {$ref: "#/components/schemas/JobStatus"}
+        source: {type: string}
+        target: {type: string}
+        enqueued_at: {type: string}
+        queue_position: {type: [integer, "null"]}
+        started_at: {type: [string, "null"]}
+        finished_at: {type: [string, "null"]}
+        duration_s: {type: [number, "null"]}
+        attempts: {type: integer, minimum: 0}
+        stage:
+          type: [string, "null"]
+          enum: [basis, descriptors, functional_map, initial_map, vector_field_basis,
+                 optimisation, flow, metrics, null]
+        progress: {type: [number, "null"], minimum: 0, maximum: 1}
+        error:
+          oneOf:
+            - type: "null"
+            - type: object
+              required: [code, message]
+              properties:
+                code:
+                  type: string
+                  enum: [invalid_input, initial_map_required, numerical_failure, canceled,
+                         mesh_unavailable, internal]
+                message: {type: string}
+        canceled_by: {type: [string, "null"], enum: [api, shutdown, null]}
+        options:
+          oneOf:
+            - type: "null"
+            - {$ref: "#/components/schemas/PipelineOptions"}
+        result: {type: [string, "null"], description: URL of the result once succeeded}
+    JobList:
+      type: object
+      required: [items, total, limit, offset]
+      properties:
+        items: {type: array, items: {$ref: "#/components/schemas/Job"}}
+        total: {type: integer, minimum: 0}
+        limit: {type: integer}
+        offset: {type: integer}
+    MeshSummary:
+      type: object
+      required: [vertices, faces, area]
+      properties:
+        vertices: {type: integer, minimum: 0}
+        faces: {type: integer, minimum: 0}
+        area: {type: number}
+    MatchResult:
+      type: object
+      required: [source, target, options, map, baseline, vector_field, objective, metrics,
+                 timings_s, warnings]
+      properties:
+        source: {$ref: "#/components/schemas/MeshSummary"}
+        target: {$ref: "#/components/schemas/MeshSummary"}
+        options: {$ref: "#/components/schemas/PipelineOptions"}
+        map:
+          type: object
+          required: [face, bary, vertex]
+          description: T_C, one target surface point per source vertex, and its nearest vertex.
+          properties:
+            face: {type: array, items: {type: integer, minimum: 0}}
+            bary:
+              type: array
+              items: {type: array, minItems: 3, maxItems: 3, items: {type: number}}
+            vertex: {type: array, items: {type: integer, minimum: 0}}
+        baseline: {}
+        vector_field: {}
+        objective: {}
+        metrics: {}
+        timings_s:
+          type: object
+          properties:
+            basis_cache_hits: {type: integer, minimum: 0}
+            basis_cache_misses: {type: integer, minimum: 0}
+        warnings: {type: array, items: {type: string}}

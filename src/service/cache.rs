@@ -274,7 +274,11 @@ pub fn decode(bytes: &[u8]) -> Option<Eigenbasis> {
     let max_residual = f(take(8)?);
     let key_len = usize::try_from(u(take(8)?)).ok()?;
     let key: EigenbasisKey = serde_json::from_slice(take(key_len)?).ok()?;
-    let expect = n.checked_mul(k)?.checked_add(n)?.checked_add(k)?.checked_mul(8)?;
+    let expect = n
+        .checked_mul(k)?
+        .checked_add(n)?
+        .checked_add(k)?
+        .checked_mul(8)?;
     let rest = take(expect)?;
     let vals: Vec<f64> = rest.chunks_exact(8).map(f).collect();
     let evals = vals[..k].to_vec();

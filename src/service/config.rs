@@ -48,7 +48,12 @@ pub struct Config {
     pub shutdown_grace_s: u64,
     /// Test aid: sleep this many milliseconds at every stage change of a job (0 = off). Used by
     /// the integration tests to keep a job `processing` long enough to cancel or kill it.
-    #[arg(long, env = "FLOWMATCH_DEBUG_STAGE_DELAY_MS", default_value_t = 0, hide = true)]
+    #[arg(
+        long,
+        env = "FLOWMATCH_DEBUG_STAGE_DELAY_MS",
+        default_value_t = 0,
+        hide = true
+    )]
     pub debug_stage_delay_ms: u64,
 }
 
@@ -74,9 +79,9 @@ impl Config {
     }
 
     pub fn database_url(&self) -> String {
-        self.database_url.clone().unwrap_or_else(|| {
-            format!("sqlite://{}", self.data_dir.join("flowmatch.db").display())
-        })
+        self.database_url
+            .clone()
+            .unwrap_or_else(|| format!("sqlite://{}", self.data_dir.join("flowmatch.db").display()))
     }
 
     pub fn workers(&self) -> usize {

@@ -169,7 +169,11 @@ impl Code {
                 "The job has no result (yet)",
             ),
             Code::JobFinished => (S::CONFLICT, "job_finished", "The job has already finished"),
-            Code::QueueFull => (S::SERVICE_UNAVAILABLE, "queue_full", "The job queue is full"),
+            Code::QueueFull => (
+                S::SERVICE_UNAVAILABLE,
+                "queue_full",
+                "The job queue is full",
+            ),
             Code::NotReady => (S::SERVICE_UNAVAILABLE, "not_ready", "Service not ready"),
             Code::Internal => (S::INTERNAL_SERVER_ERROR, "internal", "Internal error"),
         }

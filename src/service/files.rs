@@ -39,7 +39,9 @@ impl Files {
     }
 
     pub fn result_path(&self, hash: &str) -> PathBuf {
-        self.root.join("results").join(format!("{}.json", safe(hash)))
+        self.root
+            .join("results")
+            .join(format!("{}.json", safe(hash)))
     }
 
     pub fn basis_path(&self, name: &str) -> PathBuf {
@@ -107,7 +109,10 @@ mod tests {
         files.write_atomic(&p, bytes).unwrap();
         files.write_atomic(&p, bytes).unwrap();
         assert_eq!(std::fs::read(&p).unwrap(), bytes);
-        assert_eq!(std::fs::read_dir(dir.path().join("tmp")).unwrap().count(), 0);
+        assert_eq!(
+            std::fs::read_dir(dir.path().join("tmp")).unwrap().count(),
+            0
+        );
         // Path components cannot escape the directory.
         assert!(
             files
@@ -117,6 +122,9 @@ mod tests {
         // A stray temporary file is removed at the next open.
         std::fs::write(files.tmp_path(), b"partial").unwrap();
         let _ = Files::open(dir.path()).unwrap();
-        assert_eq!(std::fs::read_dir(dir.path().join("tmp")).unwrap().count(), 0);
+        assert_eq!(
+            std::fs::read_dir(dir.path().join("tmp")).unwrap().count(),
+            0
+        );
     }
 }

@@ -175,11 +175,17 @@ impl Executor {
                 self.store.requeue(&id).await
             }
             Err(f) => {
-                let status = if f.code == "canceled" { "canceled" } else { "failed" };
+                let status = if f.code == "canceled" {
+                    "canceled"
+                } else {
+                    "failed"
+                };
                 tracing::info!(job_id = %id, code = %f.code, message = %f.message, "job {status}");
                 self.metrics.job_finished(status);
                 let by = (status == "canceled").then_some(canceled_by.unwrap_or("api"));
-                self.store.finish_error(&id, status, &f.code, &f.message, by).await
+                self.store
+                    .finish_error(&id, status, &f.code, &f.message, by)
+                    .await
             }
         };
         if let Err(e) = res {
@@ -288,7 +294,8 @@ impl Executor {
                     Some((st, _)) if st == stage => {}
                     prev => {
                         if let Some((st, t0)) = prev {
-                            self.metrics.stage_done(st.as_str(), t0.elapsed().as_secs_f64());
+                            self.metrics
+                                .stage_done(st.as_str(), t0.elapsed().as_secs_f64());
                         }
                         *s = Some((stage, Instant::now()));
                         changed = true;
@@ -306,7 +313,8 @@ impl Executor {
         if let Ok(s) = stage_start.lock()
             && let Some((st, t0)) = *s
         {
-            self.metrics.stage_done(st.as_str(), t0.elapsed().as_secs_f64());
+            self.metrics
+                .stage_done(st.as_str(), t0.elapsed().as_secs_f64());
         }
         let mut result = out.map_err(|e| Failure {
             code: match &e {
@@ -346,7 +354,8 @@ impl Executor {
             .map_err(|e| unavailable(format!("cannot read its file: {e}")))?;
         let format = MeshFormat::from_name(&row.format)
             .ok_or_else(|| unavailable(format!("unknown format {}", row.format)))?;
-        let read = read_mesh_bytes(&bytes, format, &row.id).map_err(|e| unavailable(e.to_string()))?;
+        let read =
+            read_mesh_bytes(&bytes, format, &row.id).map_err(|e| unavailable(e.to_string()))?;
         let clean = validate_and_clean(&read.mesh, &ValidationOptions::default())
             .map_err(|e| unavailable(e.to_string()))?;
         Ok(clean.mesh)

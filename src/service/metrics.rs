@@ -67,9 +67,19 @@ pub fn render(m: &Metrics, s: &Snapshot) -> String {
         .find(|(k, _)| k == "enqueued")
         .map(|x| x.1)
         .unwrap_or(0);
-    header(&mut o, "flowmatch_queue_depth", "gauge", "Jobs waiting in the queue.");
+    header(
+        &mut o,
+        "flowmatch_queue_depth",
+        "gauge",
+        "Jobs waiting in the queue.",
+    );
     let _ = writeln!(o, "flowmatch_queue_depth {depth}");
-    header(&mut o, "flowmatch_jobs", "gauge", "Jobs in the store by status.");
+    header(
+        &mut o,
+        "flowmatch_jobs",
+        "gauge",
+        "Jobs in the store by status.",
+    );
     for st in ["enqueued", "processing", "succeeded", "failed", "canceled"] {
         let n = s
             .jobs_by_status
@@ -79,43 +89,147 @@ pub fn render(m: &Metrics, s: &Snapshot) -> String {
             .unwrap_or(0);
         let _ = writeln!(o, "flowmatch_jobs{{status=\"{st}\"}} {n}");
     }
-    header(&mut o, "flowmatch_jobs_running", "gauge", "Jobs computing in this process.");
+    header(
+        &mut o,
+        "flowmatch_jobs_running",
+        "gauge",
+        "Jobs computing in this process.",
+    );
     let _ = writeln!(o, "flowmatch_jobs_running {}", s.running);
-    header(&mut o, "flowmatch_jobs_started_total", "counter", "Jobs started by this process.");
-    let _ = writeln!(o, "flowmatch_jobs_started_total {}", m.jobs_started.load(Ordering::Relaxed));
-    header(&mut o, "flowmatch_jobs_finished_total", "counter", "Jobs finished by this process, by status.");
+    header(
+        &mut o,
+        "flowmatch_jobs_started_total",
+        "counter",
+        "Jobs started by this process.",
+    );
+    let _ = writeln!(
+        o,
+        "flowmatch_jobs_started_total {}",
+        m.jobs_started.load(Ordering::Relaxed)
+    );
+    header(
+        &mut o,
+        "flowmatch_jobs_finished_total",
+        "counter",
+        "Jobs finished by this process, by status.",
+    );
     if let Ok(f) = m.jobs_finished.lock() {
         for (st, n) in f.iter() {
             let _ = writeln!(o, "flowmatch_jobs_finished_total{{status=\"{st}\"}} {n}");
         }
     }
-    header(&mut o, "flowmatch_jobs_panicked_total", "counter", "Jobs failed by a panic (code internal).");
-    let _ = writeln!(o, "flowmatch_jobs_panicked_total {}", m.jobs_panicked.load(Ordering::Relaxed));
-    header(&mut o, "flowmatch_jobs_rejected_total", "counter", "Job creations refused because the queue was full.");
-    let _ = writeln!(o, "flowmatch_jobs_rejected_total {}", m.jobs_rejected_queue_full.load(Ordering::Relaxed));
-    header(&mut o, "flowmatch_stage_duration_seconds", "summary", "Time spent in each pipeline stage.");
+    header(
+        &mut o,
+        "flowmatch_jobs_panicked_total",
+        "counter",
+        "Jobs failed by a panic (code internal).",
+    );
+    let _ = writeln!(
+        o,
+        "flowmatch_jobs_panicked_total {}",
+        m.jobs_panicked.load(Ordering::Relaxed)
+    );
+    header(
+        &mut o,
+        "flowmatch_jobs_rejected_total",
+        "counter",
+        "Job creations refused because the queue was full.",
+    );
+    let _ = writeln!(
+        o,
+        "flowmatch_jobs_rejected_total {}",
+        m.jobs_rejected_queue_full.load(Ordering::Relaxed)
+    );
+    header(
+        &mut o,
+        "flowmatch_stage_duration_seconds",
+        "summary",
+        "Time spent in each pipeline stage.",
+    );
     if let Ok(st) = m.stage_seconds.lock() {
         for (stage, (n, sum)) in st.iter() {
-            let _ = writeln!(o, "flowmatch_stage_duration_seconds_sum{{stage=\"{stage}\"}} {sum}");
-            let _ = writeln!(o, "flowmatch_stage_duration_seconds_count{{stage=\"{stage}\"}} {n}");
+            let _ = writeln!(
+                o,
+                "flowmatch_stage_duration_seconds_sum{{stage=\"{stage}\"}} {sum}"
+            );
+            let _ = writeln!(
+                o,
+                "flowmatch_stage_duration_seconds_count{{stage=\"{stage}\"}} {n}"
+            );
         }
     }
-    header(&mut o, "flowmatch_basis_cache_hits_total", "counter", "Eigenbasis cache hits, by tier.");
-    let _ = writeln!(o, "flowmatch_basis_cache_hits_total{{tier=\"memory\"}} {}", s.cache_memory_hits);
-    let _ = writeln!(o, "flowmatch_basis_cache_hits_total{{tier=\"disk\"}} {}", s.cache_disk_hits);
-    header(&mut o, "flowmatch_basis_cache_misses_total", "counter", "Eigenbases computed.");
+    header(
+        &mut o,
+        "flowmatch_basis_cache_hits_total",
+        "counter",
+        "Eigenbasis cache hits, by tier.",
+    );
+    let _ = writeln!(
+        o,
+        "flowmatch_basis_cache_hits_total{{tier=\"memory\"}} {}",
+        s.cache_memory_hits
+    );
+    let _ = writeln!(
+        o,
+        "flowmatch_basis_cache_hits_total{{tier=\"disk\"}} {}",
+        s.cache_disk_hits
+    );
+    header(
+        &mut o,
+        "flowmatch_basis_cache_misses_total",
+        "counter",
+        "Eigenbases computed.",
+    );
     let _ = writeln!(o, "flowmatch_basis_cache_misses_total {}", s.cache_misses);
-    header(&mut o, "flowmatch_basis_cache_bytes", "gauge", "Bytes of eigenbases held in memory.");
+    header(
+        &mut o,
+        "flowmatch_basis_cache_bytes",
+        "gauge",
+        "Bytes of eigenbases held in memory.",
+    );
     let _ = writeln!(o, "flowmatch_basis_cache_bytes {}", s.cache_bytes);
-    header(&mut o, "flowmatch_basis_cache_budget_bytes", "gauge", "Memory budget of the eigenbasis cache.");
+    header(
+        &mut o,
+        "flowmatch_basis_cache_budget_bytes",
+        "gauge",
+        "Memory budget of the eigenbasis cache.",
+    );
     let _ = writeln!(o, "flowmatch_basis_cache_budget_bytes {}", s.cache_budget);
-    header(&mut o, "flowmatch_basis_cache_entries", "gauge", "Eigenbases held in memory.");
+    header(
+        &mut o,
+        "flowmatch_basis_cache_entries",
+        "gauge",
+        "Eigenbases held in memory.",
+    );
     let _ = writeln!(o, "flowmatch_basis_cache_entries {}", s.cache_entries);
-    header(&mut o, "flowmatch_uploads_total", "counter", "Meshes uploaded.");
-    let _ = writeln!(o, "flowmatch_uploads_total {}", m.uploads.load(Ordering::Relaxed));
-    header(&mut o, "flowmatch_upload_bytes_total", "counter", "Bytes of accepted mesh uploads.");
-    let _ = writeln!(o, "flowmatch_upload_bytes_total {}", m.upload_bytes.load(Ordering::Relaxed));
-    header(&mut o, "flowmatch_http_requests_total", "counter", "HTTP responses by status code.");
+    header(
+        &mut o,
+        "flowmatch_uploads_total",
+        "counter",
+        "Meshes uploaded.",
+    );
+    let _ = writeln!(
+        o,
+        "flowmatch_uploads_total {}",
+        m.uploads.load(Ordering::Relaxed)
+    );
+    header(
+        &mut o,
+        "flowmatch_upload_bytes_total",
+        "counter",
+        "Bytes of accepted mesh uploads.",
+    );
+    let _ = writeln!(
+        o,
+        "flowmatch_upload_bytes_total {}",
+        m.upload_bytes.load(Ordering::Relaxed)
+    );
+    header(
+        &mut o,
+        "flowmatch_http_requests_total",
+        "counter",
+        "HTTP responses by status code.",
+    );
     if let Ok(h) = m.http_requests.lock() {
         for (code, n) in h.iter() {
             let _ = writeln!(o, "flowmatch_http_requests_total{{status=\"{code}\"}} {n}");

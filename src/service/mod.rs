@@ -29,7 +29,7 @@ use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::compression::CompressionLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
-use tower_http::trace::TraceLayer;
+use tower_http::trace::{DefaultOnResponse, TraceLayer};
 
 pub use config::Config;
 
@@ -89,9 +89,15 @@ impl App {
             .await
             .map_err(|source| ServeError::Database { url, source })?;
         if requeued > 0 {
-            tracing::info!(requeued, "re-enqueued jobs interrupted by the previous shutdown");
+            tracing::info!(
+                requeued,
+                "re-enqueued jobs interrupted by the previous shutdown"
+            );
         }
-        let cache = Arc::new(cache::BasisCache::new(Some(files.clone()), config.cache_bytes));
+        let cache = Arc::new(cache::BasisCache::new(
+            Some(files.clone()),
+            config.cache_bytes,
+        ));
         let metrics = Arc::new(metrics::Metrics::default());
         let executor = jobs::Executor::new(
             store.clone(),
@@ -168,7 +174,8 @@ pub fn router(app: Arc<App>) -> Router {
                     .and_then(|v| v.to_str().ok())
                     .unwrap_or("-");
                 tracing::info_span!("request", method = %req.method(), path = %req.uri().path(), request_id = %rid)
-            }),
+            })
+            .on_response(DefaultOnResponse::new().level(tracing::Level::INFO)),
         )
         .layer(PropagateRequestIdLayer::x_request_id())
         .layer(CompressionLayer::new())

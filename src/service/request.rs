@@ -105,14 +105,23 @@ impl JobRequest {
         if o.k < 2 || o.k > kmax {
             return Err(bad(
                 Code::InvalidOptions,
-                format!("options.k = {} must be in [2, {kmax}] (the smaller vertex count)", o.k),
+                format!(
+                    "options.k = {} must be in [2, {kmax}] (the smaller vertex count)",
+                    o.k
+                ),
             ));
         }
         if o.fields == 0 {
-            return Err(bad(Code::InvalidOptions, "options.fields must be >= 1".into()));
+            return Err(bad(
+                Code::InvalidOptions,
+                "options.fields must be >= 1".into(),
+            ));
         }
         if !(o.eps.is_finite() && o.eps > 0.0) {
-            return Err(bad(Code::InvalidOptions, format!("options.eps = {} must be > 0", o.eps)));
+            return Err(bad(
+                Code::InvalidOptions,
+                format!("options.eps = {} must be > 0", o.eps),
+            ));
         }
         match &self.initial_map {
             None => {}
@@ -127,7 +136,13 @@ impl JobRequest {
                         ),
                     ));
                 }
-                check_ids(&m.vertex, t.vertices, "initial_map.vertex", "target vertices: target", Code::InvalidInitialMap)?;
+                check_ids(
+                    &m.vertex,
+                    t.vertices,
+                    "initial_map.vertex",
+                    "target vertices: target",
+                    Code::InvalidInitialMap,
+                )?;
             }
             Some(InitialMapJson::Points(p)) => {
                 if p.face.len() != s.vertices || p.bary.len() != s.vertices {
@@ -141,13 +156,21 @@ impl JobRequest {
                         ),
                     ));
                 }
-                check_ids(&p.face, t.faces, "initial_map.face", "target faces: target", Code::InvalidInitialMap)?;
+                check_ids(
+                    &p.face,
+                    t.faces,
+                    "initial_map.face",
+                    "target faces: target",
+                    Code::InvalidInitialMap,
+                )?;
                 for (i, b) in p.bary.iter().enumerate() {
                     let sum: f64 = b.iter().sum();
                     if b.iter().any(|x| !x.is_finite() || *x < -1e-9) || (sum - 1.0).abs() > 1e-6 {
                         return Err(bad(
                             Code::InvalidInitialMap,
-                            format!("initial_map.bary[{i}] = {b:?} is not a barycentric triple (>= 0, sum 1)"),
+                            format!(
+                                "initial_map.bary[{i}] = {b:?} is not a barycentric triple (>= 0, sum 1)"
+                            ),
                         ));
                     }
                 }
@@ -157,19 +180,31 @@ impl JobRequest {
             if c.len() != o.k || c.iter().any(|r| r.len() != o.k) {
                 return Err(bad(
                     Code::InvalidFunctionalMap,
-                    format!("functional_map must be {k} x {k} (options.k); got {} rows", c.len(), k = o.k),
+                    format!(
+                        "functional_map must be {k} x {k} (options.k); got {} rows",
+                        c.len(),
+                        k = o.k
+                    ),
                 ));
             }
             if c.iter().flatten().any(|x| !x.is_finite()) {
-                return Err(bad(Code::InvalidFunctionalMap, "functional_map has a non-finite entry".into()));
+                return Err(bad(
+                    Code::InvalidFunctionalMap,
+                    "functional_map has a non-finite entry".into(),
+                ));
             }
         }
         match &self.ground_truth {
             None | Some(GroundTruthJson::Named(_)) => {
-                if matches!(self.ground_truth, Some(GroundTruthJson::Named(_))) && s.vertices != t.vertices {
+                if matches!(self.ground_truth, Some(GroundTruthJson::Named(_)))
+                    && s.vertices != t.vertices
+                {
                     return Err(bad(
                         Code::InvalidGroundTruth,
-                        format!("ground_truth \"identity\" needs equal vertex counts (source {}, target {})", s.vertices, t.vertices),
+                        format!(
+                            "ground_truth \"identity\" needs equal vertex counts (source {}, target {})",
+                            s.vertices, t.vertices
+                        ),
                     ));
                 }
             }
@@ -177,24 +212,55 @@ impl JobRequest {
                 if m.vertex.len() != s.vertices {
                     return Err(bad(
                         Code::InvalidGroundTruth,
-                        format!("ground_truth.vertex has {} entries but the source has {} vertices", m.vertex.len(), s.vertices),
+                        format!(
+                            "ground_truth.vertex has {} entries but the source has {} vertices",
+                            m.vertex.len(),
+                            s.vertices
+                        ),
                     ));
                 }
-                check_ids(&m.vertex, t.vertices, "ground_truth.vertex", "target vertices: target", Code::InvalidGroundTruth)?;
+                check_ids(
+                    &m.vertex,
+                    t.vertices,
+                    "ground_truth.vertex",
+                    "target vertices: target",
+                    Code::InvalidGroundTruth,
+                )?;
             }
             Some(GroundTruthJson::Pairs(p)) => {
                 if p.source.len() != p.target.len()
-                    || p.target_sym.as_ref().is_some_and(|s| s.len() != p.target.len())
+                    || p.target_sym
+                        .as_ref()
+                        .is_some_and(|s| s.len() != p.target.len())
                 {
                     return Err(bad(
                         Code::InvalidGroundTruth,
-                        "ground_truth.source, target (and target_sym) must have equal lengths".into(),
+                        "ground_truth.source, target (and target_sym) must have equal lengths"
+                            .into(),
                     ));
                 }
-                check_ids(&p.source, s.vertices, "ground_truth.source", "source vertices: source", Code::InvalidGroundTruth)?;
-                check_ids(&p.target, t.vertices, "ground_truth.target", "target vertices: target", Code::InvalidGroundTruth)?;
+                check_ids(
+                    &p.source,
+                    s.vertices,
+                    "ground_truth.source",
+                    "source vertices: source",
+                    Code::InvalidGroundTruth,
+                )?;
+                check_ids(
+                    &p.target,
+                    t.vertices,
+                    "ground_truth.target",
+                    "target vertices: target",
+                    Code::InvalidGroundTruth,
+                )?;
                 if let Some(ts) = &p.target_sym {
-                    check_ids(ts, t.vertices, "ground_truth.target_sym", "target vertices: target", Code::InvalidGroundTruth)?;
+                    check_ids(
+                        ts,
+                        t.vertices,
+                        "ground_truth.target_sym",
+                        "target vertices: target",
+                        Code::InvalidGroundTruth,
+                    )?;
                 }
             }
         }
@@ -241,7 +307,10 @@ impl JobRequest {
 mod tests {
     use super::*;
 
-    const S: Counts = Counts { vertices: 5, faces: 6 };
+    const S: Counts = Counts {
+        vertices: 5,
+        faces: 6,
+    };
 
     fn req(extra: serde_json::Value) -> Result<JobRequest, serde_json::Error> {
         let mut v = serde_json::json!({"source": "a", "target": "b", "options": {"k": 3}});
@@ -262,14 +331,25 @@ mod tests {
         let oob = req(serde_json::json!({"initial_map": {"vertex": [0, 1, 2, 3, 9]}})).unwrap();
         let e = oob.validate(S, S).unwrap_err();
         assert!(e.detail.contains("[4] = 9"), "{}", e.detail);
-        let pts = req(serde_json::json!({"initial_map": {"face": [0; 5], "bary": [[0.5, 0.5, 0.5]; 5]}})).unwrap();
-        assert_eq!(pts.validate(S, S).unwrap_err().code, Code::InvalidInitialMap);
+        let pts =
+            req(serde_json::json!({"initial_map": {"face": vec![0; 5], "bary": vec![[0.5, 0.5, 0.5]; 5]}}))
+                .unwrap();
+        assert_eq!(
+            pts.validate(S, S).unwrap_err().code,
+            Code::InvalidInitialMap
+        );
         let c = req(serde_json::json!({"functional_map": [[1.0, 0.0], [0.0, 1.0]]})).unwrap();
-        assert_eq!(c.validate(S, S).unwrap_err().code, Code::InvalidFunctionalMap);
+        assert_eq!(
+            c.validate(S, S).unwrap_err().code,
+            Code::InvalidFunctionalMap
+        );
         let big_k = req(serde_json::json!({"options": {"k": 6}})).unwrap();
         assert_eq!(big_k.validate(S, S).unwrap_err().code, Code::InvalidOptions);
         let gt = req(serde_json::json!({"ground_truth": {"source": [0], "target": [5]}})).unwrap();
-        assert_eq!(gt.validate(S, S).unwrap_err().code, Code::InvalidGroundTruth);
+        assert_eq!(
+            gt.validate(S, S).unwrap_err().code,
+            Code::InvalidGroundTruth
+        );
         let id = req(serde_json::json!({"ground_truth": "identity"})).unwrap();
         id.validate(S, S).unwrap();
     }

@@ -7,8 +7,9 @@ use super::files::hash_bytes;
 use super::metrics::{Snapshot, render};
 use super::request::{Counts, JobRequest};
 use super::store::{Inserted, JobRow, MeshRow};
-use crate::mesh::io::{MeshFormat, read_mesh_bytes};
+use crate::mesh::io::{MeshFormat, read_mesh_bytes, sniff_format};
 use crate::mesh::validate::{ValidationOptions, validate_and_clean};
+use axum::Json;
 use axum::body::Body;
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{FromRequest, FromRequestParts, Path, Query, Request, State};
@@ -16,7 +17,6 @@ use axum::http::request::Parts;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{MethodRouter, delete, get, post};
-use axum::Json;
 use http_body_util::BodyExt;
 use serde::Deserialize;
 use serde::de::DeserializeOwned;
@@ -124,10 +124,16 @@ impl Page {
         let limit = self.limit.unwrap_or(20);
         let offset = self.offset.unwrap_or(0);
         if !(1..=1000).contains(&limit) {
-            return Err(ApiError::new(Code::InvalidQuery, format!("limit = {limit} must be in [1, 1000]")));
+            return Err(ApiError::new(
+                Code::InvalidQuery,
+                format!("limit = {limit} must be in [1, 1000]"),
+            ));
         }
         if offset < 0 {
-            return Err(ApiError::new(Code::InvalidQuery, format!("offset = {offset} must be >= 0")));
+            return Err(ApiError::new(
+                Code::InvalidQuery,
+                format!("offset = {offset} must be >= 0"),
+            ));
         }
         Ok((limit, offset))
     }
@@ -152,7 +158,10 @@ async fn healthz() -> Response {
 
 async fn readyz(State(app): State<AppState>) -> Result<Response, ApiError> {
     if let Err(e) = app.store.ping().await {
-        return Err(ApiError::new(Code::NotReady, format!("database unavailable: {e}")));
+        return Err(ApiError::new(
+            Code::NotReady,
+            format!("database unavailable: {e}"),
+        ));
     }
     if app.shutting_down.load(Ordering::SeqCst) {
         return Err(ApiError::new(Code::NotReady, "shutting down"));
@@ -173,7 +182,10 @@ async fn metrics(State(app): State<AppState>) -> Result<Response, ApiError> {
     };
     let text = render(&app.metrics, &snap);
     Ok((
-        [(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")],
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
         text,
     )
         .into_response())
@@ -208,7 +220,9 @@ fn content_type_format(headers: &HeaderMap) -> Result<Option<MeshFormat>, ApiErr
     match mime.as_str() {
         "" | "application/octet-stream" | "text/plain" => Ok(None),
         "model/obj" | "application/x-obj" | "text/x-obj" => Ok(Some(MeshFormat::Obj)),
-        "model/off" | "model/x-off" | "application/x-off" | "text/x-off" => Ok(Some(MeshFormat::Off)),
+        "model/off" | "model/x-off" | "application/x-off" | "text/x-off" => {
+            Ok(Some(MeshFormat::Off))
+        }
         "model/ply" | "model/x-ply" | "application/ply" | "application/x-ply" | "text/x-ply" => {
             Ok(Some(MeshFormat::Ply))
         }
@@ -220,23 +234,6 @@ fn content_type_format(headers: &HeaderMap) -> Result<Option<MeshFormat>, ApiErr
             ),
         )),
     }
-}
-
-/// Guess the format from the first bytes: OFF and PLY have magic words, OBJ has `v`/`f` lines.
-pub fn sniff_format(bytes: &[u8]) -> Option<MeshFormat> {
-    let head = &bytes[..bytes.len().min(4096)];
-    let text = String::from_utf8_lossy(head);
-    let first = text.trim_start().split_whitespace().next().unwrap_or("");
-    match first {
-        "ply" => return Some(MeshFormat::Ply),
-        "OFF" | "COFF" | "NOFF" | "CNOFF" | "4OFF" => return Some(MeshFormat::Off),
-        _ => {}
-    }
-    let obj = text.lines().any(|l| {
-        let l = l.trim_start();
-        l.starts_with("v ") || l.starts_with("f ") || l.starts_with("vn ") || l.starts_with("vt ")
-    });
-    obj.then_some(MeshFormat::Obj)
 }
 
 fn format_name(f: MeshFormat) -> &'static str {
@@ -276,7 +273,10 @@ async fn upload_mesh(
 ) -> Result<Response, ApiError> {
     let declared = match &q.format {
         Some(f) => Some(MeshFormat::from_name(f).ok_or_else(|| {
-            ApiError::new(Code::InvalidQuery, format!("format = {f:?}: expected obj, off or ply"))
+            ApiError::new(
+                Code::InvalidQuery,
+                format!("format = {f:?}: expected obj, off or ply"),
+            )
         })?),
         None => None,
     };
@@ -316,7 +316,10 @@ async fn upload_mesh(
             }
             Ok(None) => break,
             Ok(Some(Err(e))) => {
-                return Err(ApiError::new(Code::InvalidRequest, format!("cannot read the body: {e}")));
+                return Err(ApiError::new(
+                    Code::InvalidRequest,
+                    format!("cannot read the body: {e}"),
+                ));
             }
             Ok(Some(Ok(frame))) => frame,
         };
@@ -380,7 +383,10 @@ async fn upload_mesh(
     app.metrics.uploads.fetch_add(1, Ordering::Relaxed);
     app.metrics.upload_bytes.fetch_add(size, Ordering::Relaxed);
     let loc = format!("/v1/meshes/{}", row.id);
-    Ok(with_location(json_response(StatusCode::CREATED, &mesh_view(&row)), &loc))
+    Ok(with_location(
+        json_response(StatusCode::CREATED, &mesh_view(&row)),
+        &loc,
+    ))
 }
 
 /// Removes a temporary upload file unless it was committed.
@@ -419,7 +425,10 @@ async fn get_mesh(State(app): State<AppState>, ApiPath(id): ApiPath) -> Result<R
     Ok(json_response(StatusCode::OK, &mesh_view(&row)))
 }
 
-async fn mesh_file(State(app): State<AppState>, ApiPath(id): ApiPath) -> Result<Response, ApiError> {
+async fn mesh_file(
+    State(app): State<AppState>,
+    ApiPath(id): ApiPath,
+) -> Result<Response, ApiError> {
     let row = find_mesh(&app, &id).await?;
     let bytes = tokio::fs::read(app.files.mesh_path(&row.file_hash))
         .await
@@ -444,13 +453,19 @@ async fn mesh_file(State(app): State<AppState>, ApiPath(id): ApiPath) -> Result<
         .into_response())
 }
 
-async fn delete_mesh(State(app): State<AppState>, ApiPath(id): ApiPath) -> Result<Response, ApiError> {
+async fn delete_mesh(
+    State(app): State<AppState>,
+    ApiPath(id): ApiPath,
+) -> Result<Response, ApiError> {
     match app.store.delete_mesh(&id).await? {
         Err(()) => Err(ApiError::new(
             Code::MeshInUse,
             format!("mesh {id} is used by an enqueued or processing job"),
         )),
-        Ok(None) => Err(ApiError::new(Code::MeshNotFound, format!("no mesh with id {id:?}"))),
+        Ok(None) => Err(ApiError::new(
+            Code::MeshNotFound,
+            format!("no mesh with id {id:?}"),
+        )),
         Ok(Some(unreferenced)) => {
             if let Some(hash) = unreferenced {
                 let _ = tokio::fs::remove_file(app.files.mesh_path(&hash)).await;
@@ -538,22 +553,31 @@ async fn create_job(
     let mesh = |id: String| {
         let app = app.clone();
         async move {
-            app.store.get_mesh(&id).await?.ok_or_else(|| {
-                ApiError::new(Code::UnknownMesh, format!("no mesh with id {id:?}"))
-            })
+            app.store
+                .get_mesh(&id)
+                .await?
+                .ok_or_else(|| ApiError::new(Code::UnknownMesh, format!("no mesh with id {id:?}")))
         }
     };
     let s = mesh(req.source.clone()).await?;
     let t = mesh(req.target.clone()).await?;
     req.validate(counts(&s), counts(&t))?;
+    // A replay of a known key is answered even when the queue is full.
+    let known = match &key {
+        Some(k) => app.store.job_by_key(k).await?.is_some(),
+        None => false,
+    };
     let enqueued = app.store.count_status("enqueued").await?;
-    if enqueued >= app.config.queue_bound as i64 {
+    if !known && enqueued >= app.config.queue_bound as i64 {
         app.metrics
             .jobs_rejected_queue_full
             .fetch_add(1, Ordering::Relaxed);
         let mut e = ApiError::new(
             Code::QueueFull,
-            format!("{enqueued} jobs are waiting (bound {}); retry later", app.config.queue_bound),
+            format!(
+                "{enqueued} jobs are waiting (bound {}); retry later",
+                app.config.queue_bound
+            ),
         );
         e.retry_after = Some(5);
         return Err(e);
@@ -569,7 +593,10 @@ async fn create_job(
         Inserted::Existing(r) => {
             return Err(ApiError::new(
                 Code::IdempotencyKeyReused,
-                format!("Idempotency-Key already used for job {} with a different body", r.id),
+                format!(
+                    "Idempotency-Key already used for job {} with a different body",
+                    r.id
+                ),
             ));
         }
     };
@@ -614,7 +641,10 @@ async fn list_jobs(
             format!("status = {s:?}: expected one of {STATUSES:?}"),
         ));
     }
-    let (rows, total) = app.store.list_jobs(q.status.as_deref(), limit, offset).await?;
+    let (rows, total) = app
+        .store
+        .list_jobs(q.status.as_deref(), limit, offset)
+        .await?;
     let mut items = Vec::with_capacity(rows.len());
     for r in &rows {
         items.push(job_view(&app, r, true).await?);
@@ -634,10 +664,16 @@ async fn find_job(app: &App, id: &str) -> Result<JobRow, ApiError> {
 
 async fn get_job(State(app): State<AppState>, ApiPath(id): ApiPath) -> Result<Response, ApiError> {
     let row = find_job(&app, &id).await?;
-    Ok(json_response(StatusCode::OK, &job_view(&app, &row, true).await?))
+    Ok(json_response(
+        StatusCode::OK,
+        &job_view(&app, &row, true).await?,
+    ))
 }
 
-async fn cancel_job(State(app): State<AppState>, ApiPath(id): ApiPath) -> Result<Response, ApiError> {
+async fn cancel_job(
+    State(app): State<AppState>,
+    ApiPath(id): ApiPath,
+) -> Result<Response, ApiError> {
     let row = find_job(&app, &id).await?;
     match row.status.as_str() {
         "enqueued" if app.store.cancel_enqueued(&id).await? => {}
@@ -653,7 +689,10 @@ async fn cancel_job(State(app): State<AppState>, ApiPath(id): ApiPath) -> Result
         }
     }
     let row = find_job(&app, &id).await?;
-    Ok(json_response(StatusCode::ACCEPTED, &job_view(&app, &row, true).await?))
+    Ok(json_response(
+        StatusCode::ACCEPTED,
+        &job_view(&app, &row, true).await?,
+    ))
 }
 
 fn accepts_gzip(headers: &HeaderMap) -> bool {
@@ -667,7 +706,8 @@ fn accepts_gzip(headers: &HeaderMap) -> bool {
             let name = parts.next().unwrap_or("").trim();
             let q_zero = parts.any(|p| {
                 let p = p.trim();
-                p.strip_prefix("q=").is_some_and(|q| q.trim().parse::<f64>().ok() == Some(0.0))
+                p.strip_prefix("q=")
+                    .is_some_and(|q| q.trim().parse::<f64>().ok() == Some(0.0))
             });
             (name.eq_ignore_ascii_case("gzip") || name == "*") && !q_zero
         })
@@ -692,7 +732,10 @@ async fn job_result(
     let (Some(hash), "succeeded") = (&row.result_hash, row.status.as_str()) else {
         return Err(ApiError::new(
             Code::ResultNotReady,
-            format!("job {id} is {}; a result exists only once it has succeeded", row.status),
+            format!(
+                "job {id} is {}; a result exists only once it has succeeded",
+                row.status
+            ),
         ));
     };
     let gzip = accepts_gzip(&headers);
@@ -736,8 +779,10 @@ async fn job_result(
     } else {
         bytes.into_response()
     };
-    r.headers_mut()
-        .insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
+    r.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/json"),
+    );
     common(&mut r);
     Ok(r)
 }
@@ -745,14 +790,40 @@ async fn job_result(
 // ---------- fallbacks ----------
 
 pub async fn route_not_found(req: Request) -> ApiError {
-    ApiError::new(Code::RouteNotFound, format!("no route {} {}", req.method(), req.uri().path()))
+    ApiError::new(
+        Code::RouteNotFound,
+        format!("no route {} {}", req.method(), req.uri().path()),
+    )
 }
 
-pub async fn method_not_allowed(req: Request) -> ApiError {
-    ApiError::new(
+/// Does `path` match the route pattern (`{x}` matches one segment)?
+pub fn path_matches(pattern: &str, path: &str) -> bool {
+    let (p, q): (Vec<_>, Vec<_>) = (pattern.split('/').collect(), path.split('/').collect());
+    p.len() == q.len()
+        && p.iter()
+            .zip(&q)
+            .all(|(a, b)| (a.starts_with('{') && !b.is_empty()) || a == b)
+}
+
+pub async fn method_not_allowed(req: Request) -> Response {
+    let path = req.uri().path().to_string();
+    let mut allowed: Vec<&str> = route_list()
+        .into_iter()
+        .filter(|(_, p)| path_matches(p, &path))
+        .map(|(m, _)| m)
+        .collect();
+    if allowed.contains(&"GET") {
+        allowed.push("HEAD");
+    }
+    let mut r = ApiError::new(
         Code::MethodNotAllowed,
-        format!("method {} is not allowed on {}", req.method(), req.uri().path()),
+        format!("method {} is not allowed on {path}", req.method()),
     )
+    .into_response();
+    if let Ok(v) = HeaderValue::from_str(&allowed.join(", ")) {
+        r.headers_mut().insert(header::ALLOW, v);
+    }
+    r
 }
 
 #[cfg(test)]
@@ -760,21 +831,22 @@ mod tests {
     use super::*;
 
     #[test]
-    fn sniffing_recognises_the_three_formats() {
-        assert_eq!(sniff_format(b"OFF\n3 1 0\n"), Some(MeshFormat::Off));
-        assert_eq!(sniff_format(b"  ply\nformat ascii 1.0\n"), Some(MeshFormat::Ply));
-        assert_eq!(sniff_format(b"# c\nv 0 0 0\nf 1 2 3\n"), Some(MeshFormat::Obj));
-        assert_eq!(sniff_format(b"\x89PNG\r\n"), None);
-    }
-
-    #[test]
     fn gzip_negotiation_and_etag_matching() {
         let mut h = HeaderMap::new();
-        h.insert(header::ACCEPT_ENCODING, HeaderValue::from_static("br, gzip;q=0.5"));
+        h.insert(
+            header::ACCEPT_ENCODING,
+            HeaderValue::from_static("br, gzip;q=0.5"),
+        );
         assert!(accepts_gzip(&h));
-        h.insert(header::ACCEPT_ENCODING, HeaderValue::from_static("gzip;q=0, br"));
+        h.insert(
+            header::ACCEPT_ENCODING,
+            HeaderValue::from_static("gzip;q=0, br"),
+        );
         assert!(!accepts_gzip(&h));
-        h.insert(header::IF_NONE_MATCH, HeaderValue::from_static("\"a\", W/\"b\""));
+        h.insert(
+            header::IF_NONE_MATCH,
+            HeaderValue::from_static("\"a\", W/\"b\""),
+        );
         assert!(etag_matches(&h, "\"b\""));
         assert!(!etag_matches(&h, "\"c\""));
     }

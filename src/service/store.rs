@@ -157,17 +157,19 @@ impl Store {
         if in_use > 0 {
             return Ok(Err(()));
         }
-        let hash = sqlx::query_scalar::<_, String>("DELETE FROM meshes WHERE id = ? RETURNING file_hash")
-            .bind(id)
-            .fetch_optional(&mut *tx)
-            .await?;
+        let hash =
+            sqlx::query_scalar::<_, String>("DELETE FROM meshes WHERE id = ? RETURNING file_hash")
+                .bind(id)
+                .fetch_optional(&mut *tx)
+                .await?;
         let Some(hash) = hash else {
             return Ok(Ok(None));
         };
-        let others = sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM meshes WHERE file_hash = ?")
-            .bind(&hash)
-            .fetch_one(&mut *tx)
-            .await?;
+        let others =
+            sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM meshes WHERE file_hash = ?")
+                .bind(&hash)
+                .fetch_one(&mut *tx)
+                .await?;
         tx.commit().await?;
         Ok(Ok(Some(if others == 0 { Some(hash) } else { None })))
     }
@@ -205,20 +207,18 @@ impl Store {
         match res {
             Ok(j) => Ok(Inserted::New(j)),
             // Two requests with the same key raced: the other one won.
-            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => {
-                match idempotency_key {
-                    Some(key) => match self.job_by_key(key).await? {
-                        Some(j) => Ok(Inserted::Existing(j)),
-                        None => Err(sqlx::Error::Database(e)),
-                    },
+            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => match idempotency_key {
+                Some(key) => match self.job_by_key(key).await? {
+                    Some(j) => Ok(Inserted::Existing(j)),
                     None => Err(sqlx::Error::Database(e)),
-                }
-            }
+                },
+                None => Err(sqlx::Error::Database(e)),
+            },
             Err(e) => Err(e),
         }
     }
 
-    async fn job_by_key(&self, key: &str) -> Result<Option<JobRow>, sqlx::Error> {
+    pub async fn job_by_key(&self, key: &str) -> Result<Option<JobRow>, sqlx::Error> {
         sqlx::query_as::<_, JobRow>(sql!(
             "SELECT {JOB_COLS} FROM jobs WHERE idempotency_key = ?"
         ))
@@ -250,11 +250,12 @@ impl Store {
         .bind(offset)
         .fetch_all(&self.pool)
         .await?;
-        let total =
-            sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM jobs WHERE (?1 IS NULL OR status = ?1)")
-                .bind(status)
-                .fetch_one(&self.pool)
-                .await?;
+        let total = sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM jobs WHERE (?1 IS NULL OR status = ?1)",
+        )
+        .bind(status)
+        .fetch_one(&self.pool)
+        .await?;
         Ok((rows, total))
     }
 
@@ -382,14 +383,20 @@ mod tests {
         let store = Store::open(&url).await.unwrap();
         for i in 0..3 {
             let r = store
-                .insert_job(sql!("j{i}"), "s", "t", "{}", "h", None)
+                .insert_job(&format!("j{i}"), "s", "t", "{}", "h", None)
                 .await
                 .unwrap();
             assert!(matches!(r, Inserted::New(_)));
         }
         // Idempotency: the same key returns the same job.
-        let a = store.insert_job("k1", "s", "t", "{}", "h", Some("key")).await.unwrap();
-        let b = store.insert_job("k2", "s", "t", "{}", "h", Some("key")).await.unwrap();
+        let a = store
+            .insert_job("k1", "s", "t", "{}", "h", Some("key"))
+            .await
+            .unwrap();
+        let b = store
+            .insert_job("k2", "s", "t", "{}", "h", Some("key"))
+            .await
+            .unwrap();
         match (a, b) {
             (Inserted::New(a), Inserted::Existing(b)) => assert_eq!(a.id, b.id),
             _ => panic!("idempotency key not honoured"),
@@ -417,7 +424,10 @@ mod tests {
             .finish_error("j0", "failed", "internal", "x", None)
             .await
             .unwrap();
-        assert_eq!(store.get_job("j0").await.unwrap().unwrap().status, "succeeded");
+        assert_eq!(
+            store.get_job("j0").await.unwrap().unwrap().status,
+            "succeeded"
+        );
         assert!(store.cancel_enqueued("j1").await.unwrap());
         assert!(!store.cancel_enqueued("j1").await.unwrap());
         assert_eq!(store.count_status("enqueued").await.unwrap(), 2);

@@ -1,0 +1,981 @@
+//! End-to-end tests of `flowmatch serve`: the real binary as a child process on an ephemeral port
+//! with a temporary data directory, driven over raw HTTP/1.1. Every response is checked against
+//! the schemas of `openapi.yaml` by a small validator of the JSON-Schema subset the spec uses.
+
+use flowmatch::mesh::Mesh;
+use flowmatch::mesh::generate::{bend_along_x, capsule, icosphere};
+use flowmatch::mesh::io::{MeshFormat, write_mesh_bytes};
+use serde_json::{Value, json};
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+// ---------------- server as a child process ----------------
+
+struct Server {
+    child: Child,
+    addr: String,
+}
+
+impl Server {
+    fn start(dir: &Path, extra: &[&str]) -> Server {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_flowmatch"))
+            .args(["serve", "--addr", "127.0.0.1:0", "--data-dir"])
+            .arg(dir)
+            .args(extra)
+            .env("FLOWMATCH_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn flowmatch serve");
+        let stdout = child.stdout.take().unwrap();
+        let mut line = String::new();
+        BufReader::new(stdout).read_line(&mut line).unwrap();
+        let addr = line
+            .trim()
+            .strip_prefix("flowmatch listening on http://")
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .to_string();
+        Server { child, addr }
+    }
+
+    fn req(&self, method: &str, path: &str, headers: &[(&str, &str)], body: &[u8]) -> Resp {
+        request(&self.addr, method, path, headers, body)
+    }
+
+    fn get(&self, path: &str) -> Resp {
+        self.req("GET", path, &[], b"")
+    }
+
+    fn post_json(&self, path: &str, body: &Value) -> Resp {
+        self.req(
+            "POST",
+            path,
+            &[("content-type", "application/json")],
+            body.to_string().as_bytes(),
+        )
+    }
+
+    fn upload(&self, mesh: &Mesh) -> Value {
+        let r = self.req(
+            "POST",
+            "/v1/meshes",
+            &[("content-type", "model/x-off")],
+            &write_mesh_bytes(mesh, MeshFormat::Off),
+        );
+        assert_eq!(r.status, 201, "{}", r.text());
+        r.json()
+    }
+
+    /// Poll a job until it reaches a terminal status.
+    fn wait_job(&self, id: &str, timeout: Duration) -> Value {
+        let t0 = Instant::now();
+        loop {
+            let j = self.get(&format!("/v1/jobs/{id}")).json();
+            let st = j["status"].as_str().unwrap().to_string();
+            if ["succeeded", "failed", "canceled"].contains(&st.as_str()) {
+                return j;
+            }
+            assert!(
+                t0.elapsed() < timeout,
+                "job {id} still {st} after {timeout:?}: {j}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn wait_status(&self, id: &str, status: &str, timeout: Duration) -> Value {
+        let t0 = Instant::now();
+        loop {
+            let j = self.get(&format!("/v1/jobs/{id}")).json();
+            if j["status"] == status {
+                return j;
+            }
+            assert!(t0.elapsed() < timeout, "job {id} never {status}: {j}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+// ---------------- minimal HTTP/1.1 client ----------------
+
+#[derive(Debug)]
+struct Resp {
+    status: u16,
+    headers: Vec<(String, String)>,
+    body: Vec<u8>,
+}
+
+impl Resp {
+    fn header(&self, name: &str) -> Option<&str> {
+        self.headers
+            .iter()
+            .find(|(k, _)| k.eq_ignore_ascii_case(name))
+            .map(|(_, v)| v.as_str())
+    }
+    fn text(&self) -> String {
+        String::from_utf8_lossy(&self.body).into_owned()
+    }
+    fn json(&self) -> Value {
+        serde_json::from_slice(&self.body)
+            .unwrap_or_else(|e| panic!("not JSON ({e}): {}", self.text()))
+    }
+}
+
+fn request(addr: &str, method: &str, path: &str, headers: &[(&str, &str)], body: &[u8]) -> Resp {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(120))).unwrap();
+    let mut head = format!("{method} {path} HTTP/1.1\r\nhost: {addr}\r\nconnection: close\r\n");
+    for (k, v) in headers {
+        head.push_str(&format!("{k}: {v}\r\n"));
+    }
+    if !headers.iter().any(|(k, _)| {
+        k.eq_ignore_ascii_case("content-length") || k.eq_ignore_ascii_case("transfer-encoding")
+    }) {
+        head.push_str(&format!("content-length: {}\r\n", body.len()));
+    }
+    head.push_str("\r\n");
+    s.write_all(head.as_bytes()).unwrap();
+    // The server may answer (413) before reading everything: ignore write errors.
+    let _ = s.write_all(body);
+    let mut raw = Vec::new();
+    let _ = s.read_to_end(&mut raw);
+    parse_response(&raw)
+}
+
+fn parse_response(raw: &[u8]) -> Resp {
+    let end = raw
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .unwrap_or_else(|| panic!("no header end in {:?}", String::from_utf8_lossy(raw)));
+    let head = String::from_utf8_lossy(&raw[..end]).into_owned();
+    let mut lines = head.split("\r\n");
+    let status: u16 = lines
+        .next()
+        .unwrap()
+        .split(' ')
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
+    let headers: Vec<(String, String)> = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
+        .collect();
+    let mut body = raw[end + 4..].to_vec();
+    if headers
+        .iter()
+        .any(|(k, v)| k == "transfer-encoding" && v.contains("chunked"))
+    {
+        let mut out = Vec::new();
+        let mut rest = &body[..];
+        loop {
+            let nl = rest.windows(2).position(|w| w == b"\r\n").unwrap();
+            let size = usize::from_str_radix(
+                String::from_utf8_lossy(&rest[..nl])
+                    .split(';')
+                    .next()
+                    .unwrap()
+                    .trim(),
+                16,
+            )
+            .unwrap();
+            rest = &rest[nl + 2..];
+            if size == 0 {
+                break;
+            }
+            out.extend_from_slice(&rest[..size]);
+            rest = &rest[size + 2..];
+        }
+        body = out;
+    }
+    Resp {
+        status,
+        headers,
+        body,
+    }
+}
+
+// ---------------- OpenAPI checking ----------------
+
+fn spec() -> Value {
+    serde_yaml::from_str(include_str!("../openapi.yaml")).expect("openapi.yaml parses")
+}
+
+fn resolve<'a>(root: &'a Value, v: &'a Value) -> &'a Value {
+    match v.get("$ref").and_then(|r| r.as_str()) {
+        Some(r) => {
+            let mut cur = root;
+            for part in r.trim_start_matches("#/").split('/') {
+                cur = &cur[part];
+            }
+            resolve(root, cur)
+        }
+        None => v,
+    }
+}
+
+/// Validate `v` against `schema` (type, enum, properties, required, additionalProperties,
+/// items, min/maxItems, minimum, maximum, anyOf, oneOf, $ref).
+fn validate(root: &Value, schema: &Value, v: &Value, at: &str) -> Result<(), String> {
+    let schema = resolve(root, schema);
+    let type_ok = |t: &str| match t {
+        "null" => v.is_null(),
+        "boolean" => v.is_boolean(),
+        "integer" => v.is_i64() || v.is_u64(),
+        "number" => v.is_number(),
+        "string" => v.is_string(),
+        "array" => v.is_array(),
+        "object" => v.is_object(),
+        _ => false,
+    };
+    match schema.get("type") {
+        Some(Value::String(t)) if !type_ok(t) => return Err(format!("{at}: {v} is not {t}")),
+        Some(Value::Array(ts)) if !ts.iter().any(|t| type_ok(t.as_str().unwrap_or(""))) => {
+            return Err(format!("{at}: {v} is none of {ts:?}"));
+        }
+        _ => {}
+    }
+    if let Some(Value::Array(e)) = schema.get("enum")
+        && !e.contains(v)
+    {
+        return Err(format!("{at}: {v} not in {e:?}"));
+    }
+    if let (Some(min), Some(x)) = (schema.get("minimum").and_then(|m| m.as_f64()), v.as_f64())
+        && x < min
+    {
+        return Err(format!("{at}: {x} < {min}"));
+    }
+    if let (Some(max), Some(x)) = (schema.get("maximum").and_then(|m| m.as_f64()), v.as_f64())
+        && x > max
+    {
+        return Err(format!("{at}: {x} > {max}"));
+    }
+    if let Some(obj) = v.as_object() {
+        let props = schema.get("properties").and_then(|p| p.as_object());
+        if let Some(Value::Array(req)) = schema.get("required") {
+            for r in req {
+                let r = r.as_str().unwrap();
+                if !obj.contains_key(r) {
+                    return Err(format!("{at}: missing required {r}"));
+                }
+            }
+        }
+        for (k, x) in obj {
+            match props.and_then(|p| p.get(k)) {
+                Some(s) => validate(root, s, x, &format!("{at}.{k}"))?,
+                None if schema.get("additionalProperties") == Some(&Value::Bool(false)) => {
+                    return Err(format!("{at}: unexpected property {k}"));
+                }
+                None => {}
+            }
+        }
+    }
+    if let Some(arr) = v.as_array() {
+        if let Some(n) = schema.get("minItems").and_then(|m| m.as_u64())
+            && (arr.len() as u64) < n
+        {
+            return Err(format!("{at}: fewer than {n} items"));
+        }
+        if let Some(n) = schema.get("maxItems").and_then(|m| m.as_u64())
+            && (arr.len() as u64) > n
+        {
+            return Err(format!("{at}: more than {n} items"));
+        }
+        if let Some(items) = schema.get("items") {
+            for (i, x) in arr.iter().enumerate() {
+                validate(root, items, x, &format!("{at}[{i}]"))?;
+            }
+        }
+    }
+    if let Some(Value::Array(any)) = schema.get("anyOf")
+        && !any.iter().any(|s| validate(root, s, v, at).is_ok())
+    {
+        return Err(format!("{at}: matches no anyOf branch: {v}"));
+    }
+    if let Some(Value::Array(one)) = schema.get("oneOf") {
+        let n = one
+            .iter()
+            .filter(|s| validate(root, s, v, at).is_ok())
+            .count();
+        if n != 1 {
+            return Err(format!("{at}: matches {n} oneOf branches: {v}"));
+        }
+    }
+    Ok(())
+}
+
+/// Check a response of `method pattern` against the spec: the status is documented, the content
+/// type is one of the declared ones and a JSON body validates against its schema. Problems must
+/// carry the HTTP status and the request id of the response.
+fn conforms(spec: &Value, method: &str, pattern: &str, r: &Resp) {
+    let op = &spec["paths"][pattern][method.to_ascii_lowercase()];
+    assert!(op.is_object(), "{method} {pattern} not in the spec");
+    let doc = resolve(spec, &op["responses"][r.status.to_string()]);
+    assert!(
+        doc.is_object(),
+        "{method} {pattern}: status {} not documented ({})",
+        r.status,
+        r.text()
+    );
+    let Some(content) = doc.get("content").and_then(|c| c.as_object()) else {
+        return;
+    };
+    let ct = r.header("content-type").unwrap_or("");
+    let mime = ct.split(';').next().unwrap().trim();
+    let media = content.get(mime).unwrap_or_else(|| {
+        panic!(
+            "{method} {pattern} {}: content type {ct} not declared",
+            r.status
+        )
+    });
+    if mime.ends_with("json") {
+        let body = if r.header("content-encoding") == Some("gzip") {
+            let mut d = flate2::read::GzDecoder::new(&r.body[..]);
+            let mut out = Vec::new();
+            d.read_to_end(&mut out).unwrap();
+            out
+        } else {
+            r.body.clone()
+        };
+        let v: Value = serde_json::from_slice(&body).unwrap();
+        if let Err(e) = validate(spec, &media["schema"], &v, "$") {
+            panic!("{method} {pattern} {}: {e}", r.status);
+        }
+        if mime == "application/problem+json" {
+            assert_eq!(v["status"], r.status);
+            assert_eq!(v["request_id"].as_str(), r.header("x-request-id"));
+        }
+    }
+}
+
+fn problem(spec: &Value, method: &str, pattern: &str, r: &Resp, status: u16, code: &str) -> Value {
+    assert_eq!(r.status, status, "{method} {pattern}: {}", r.text());
+    assert_eq!(r.header("content-type"), Some("application/problem+json"));
+    conforms(spec, method, pattern, r);
+    let v = r.json();
+    assert_eq!(v["code"], code, "{v}");
+    v
+}
+
+fn off_bytes(m: &Mesh) -> Vec<u8> {
+    write_mesh_bytes(m, MeshFormat::Off)
+}
+
+fn identity(n: usize) -> Vec<u32> {
+    (0..n as u32).collect()
+}
+
+// ---------------- tests ----------------
+
+#[test]
+fn router_routes_equal_the_openapi_paths() {
+    let spec = spec();
+    let mut from_spec: Vec<(String, String)> = Vec::new();
+    for (path, item) in spec["paths"].as_object().unwrap() {
+        for m in ["get", "post", "put", "delete", "patch"] {
+            if item.get(m).is_some() {
+                from_spec.push((m.to_ascii_uppercase(), path.clone()));
+            }
+        }
+    }
+    let mut from_router: Vec<(String, String)> = flowmatch::service::routes::route_list()
+        .into_iter()
+        .map(|(m, p)| (m.to_string(), p.to_string()))
+        .collect();
+    from_spec.sort();
+    from_router.sort();
+    assert_eq!(from_router, from_spec);
+    // The spec's error codes are exactly the catalogue's.
+    let mut codes: Vec<String> =
+        spec["components"]["schemas"]["Problem"]["properties"]["code"]["enum"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_str().unwrap().to_string())
+            .collect();
+    let mut catalogue: Vec<String> = flowmatch::service::errors::Code::ALL
+        .iter()
+        .map(|c| c.as_str().to_string())
+        .collect();
+    codes.sort();
+    catalogue.sort();
+    assert_eq!(codes, catalogue);
+    let mut job_codes: Vec<&str> = spec["components"]["schemas"]["Job"]["properties"]["error"]
+        ["oneOf"][1]["properties"]["code"]["enum"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_str().unwrap())
+        .collect();
+    let mut known = flowmatch::service::errors::JOB_ERROR_CODES.to_vec();
+    job_codes.sort();
+    known.sort();
+    assert_eq!(job_codes, known);
+}
+
+/// Every bad input gets its 4xx problem+json; the server stays healthy. Jobs are queued but not
+/// run (`--max-concurrent-jobs 0`), which also makes the queue bound and cancel deterministic.
+#[test]
+fn bad_inputs_get_problem_json_and_the_queue_is_bounded() {
+    let spec = spec();
+    let dir = tempfile::tempdir().unwrap();
+    let s = Server::start(
+        dir.path(),
+        &[
+            "--max-concurrent-jobs",
+            "0",
+            "--queue-bound",
+            "3",
+            "--max-upload-bytes",
+            "200000",
+        ],
+    );
+    let src = icosphere(2); // 162 vertices
+    let up = s.req(
+        "POST",
+        "/v1/meshes",
+        &[("content-type", "model/x-off")],
+        &off_bytes(&src),
+    );
+    assert_eq!(up.status, 201);
+    conforms(&spec, "POST", "/v1/meshes", &up);
+    let a = up.json();
+    assert_eq!(a["vertices"], 162);
+    assert_eq!(a["faces"], 320);
+    assert_eq!(a["genus"], 0);
+    assert_eq!(a["components"], 1);
+    assert_eq!(
+        up.header("location").unwrap(),
+        format!("/v1/meshes/{}", a["id"].as_str().unwrap())
+    );
+    // Sniffed format (no content type) and OBJ through the query parameter.
+    let b = s.req("POST", "/v1/meshes", &[], &off_bytes(&src)).json();
+    assert_eq!(b["format"], "off");
+    assert_eq!(b["content_hash"], a["content_hash"]);
+    let obj = s.req(
+        "POST",
+        "/v1/meshes?format=obj",
+        &[("content-type", "application/octet-stream")],
+        &write_mesh_bytes(&src, MeshFormat::Obj),
+    );
+    assert_eq!(obj.status, 201, "{}", obj.text());
+    assert_eq!(
+        obj.json()["content_hash"],
+        a["content_hash"],
+        "same cleaned mesh"
+    );
+    let (aid, bid) = (a["id"].as_str().unwrap(), b["id"].as_str().unwrap());
+
+    // Uploads.
+    let nonmanifold =
+        b"OFF\n5 3 0\n0 0 0\n1 0 0\n0 1 0\n0 -1 0\n0 0 1\n3 0 1 2\n3 1 0 3\n3 0 1 4\n";
+    let r = s.req(
+        "POST",
+        "/v1/meshes",
+        &[("content-type", "model/x-off")],
+        nonmanifold,
+    );
+    let p = problem(&spec, "POST", "/v1/meshes", &r, 422, "invalid_mesh");
+    assert!(
+        p["detail"].as_str().unwrap().contains("non-manifold"),
+        "{p}"
+    );
+    let r = s.req(
+        "POST",
+        "/v1/meshes",
+        &[("content-type", "image/png")],
+        b"\x89PNG",
+    );
+    problem(
+        &spec,
+        "POST",
+        "/v1/meshes",
+        &r,
+        415,
+        "unsupported_media_type",
+    );
+    let r = s.req("POST", "/v1/meshes", &[], b"\x00\x01 not a mesh");
+    problem(&spec, "POST", "/v1/meshes", &r, 422, "mesh_parse_error");
+    let r = s.req("POST", "/v1/meshes?format=stl", &[], &off_bytes(&src));
+    problem(&spec, "POST", "/v1/meshes", &r, 400, "invalid_query");
+    let big = off_bytes(&icosphere(4)); // ~ 250 kB > 200 000
+    assert!(big.len() > 200_000);
+    let r = s.req(
+        "POST",
+        "/v1/meshes",
+        &[("content-type", "model/x-off")],
+        &big,
+    );
+    problem(&spec, "POST", "/v1/meshes", &r, 413, "payload_too_large");
+    // Over the limit without a Content-Length: caught while streaming.
+    let mut chunked = Vec::new();
+    for c in big.chunks(65536) {
+        chunked.extend_from_slice(format!("{:x}\r\n", c.len()).as_bytes());
+        chunked.extend_from_slice(c);
+        chunked.extend_from_slice(b"\r\n");
+    }
+    chunked.extend_from_slice(b"0\r\n\r\n");
+    let r = s.req(
+        "POST",
+        "/v1/meshes",
+        &[("transfer-encoding", "chunked")],
+        &chunked,
+    );
+    problem(&spec, "POST", "/v1/meshes", &r, 413, "payload_too_large");
+    let r = s.get("/v1/meshes/does-not-exist");
+    problem(&spec, "GET", "/v1/meshes/{id}", &r, 404, "mesh_not_found");
+
+    // Job bodies.
+    let r = s.req(
+        "POST",
+        "/v1/jobs",
+        &[("content-type", "application/json")],
+        b"{\"source\": ",
+    );
+    problem(&spec, "POST", "/v1/jobs", &r, 400, "malformed_json");
+    let r = s.req("POST", "/v1/jobs", &[("content-type", "text/plain")], b"{}");
+    problem(&spec, "POST", "/v1/jobs", &r, 415, "unsupported_media_type");
+    let r = s.post_json(
+        "/v1/jobs",
+        &json!({"source": aid, "target": bid, "colour": "red"}),
+    );
+    let p = problem(&spec, "POST", "/v1/jobs", &r, 422, "unknown_field");
+    assert!(p["detail"].as_str().unwrap().contains("colour"));
+    let r = s.post_json(
+        "/v1/jobs",
+        &json!({"source": aid, "target": bid, "options": {"kk": 3}}),
+    );
+    problem(&spec, "POST", "/v1/jobs", &r, 422, "unknown_field");
+    let r = s.post_json("/v1/jobs", &json!({"source": aid, "target": "nope"}));
+    problem(&spec, "POST", "/v1/jobs", &r, 422, "unknown_mesh");
+    let opts = json!({"k": 20, "fields": 10});
+    let r = s.post_json(
+        "/v1/jobs",
+        &json!({"source": aid, "target": bid, "initial_map": {"vertex": identity(100)}, "options": opts}),
+    );
+    let p = problem(&spec, "POST", "/v1/jobs", &r, 422, "invalid_initial_map");
+    assert!(p["detail"].as_str().unwrap().contains("100 entries"));
+    let mut oob = identity(162);
+    oob[7] = 162;
+    let r = s.post_json(
+        "/v1/jobs",
+        &json!({"source": aid, "target": bid, "initial_map": {"vertex": oob}, "options": opts}),
+    );
+    let p = problem(&spec, "POST", "/v1/jobs", &r, 422, "invalid_initial_map");
+    assert!(p["detail"].as_str().unwrap().contains("[7] = 162"), "{p}");
+    let r = s.post_json(
+        "/v1/jobs",
+        &json!({"source": aid, "target": bid, "functional_map": [[1.0]], "options": opts}),
+    );
+    problem(&spec, "POST", "/v1/jobs", &r, 422, "invalid_functional_map");
+    let r = s.post_json(
+        "/v1/jobs",
+        &json!({"source": aid, "target": bid, "options": {"k": 1000}}),
+    );
+    problem(&spec, "POST", "/v1/jobs", &r, 422, "invalid_options");
+    let r = s.req(
+        "POST",
+        "/v1/jobs",
+        &[
+            ("content-type", "application/json"),
+            ("idempotency-key", ""),
+        ],
+        json!({"source": aid, "target": bid}).to_string().as_bytes(),
+    );
+    problem(
+        &spec,
+        "POST",
+        "/v1/jobs",
+        &r,
+        400,
+        "invalid_idempotency_key",
+    );
+
+    // A valid job, idempotency, the queue bound.
+    let body = json!({"source": aid, "target": bid, "initial_map": {"vertex": identity(162)}, "options": opts});
+    let key = [
+        ("content-type", "application/json"),
+        ("idempotency-key", "walk-1"),
+    ];
+    let r1 = s.req("POST", "/v1/jobs", &key, body.to_string().as_bytes());
+    assert_eq!(r1.status, 202, "{}", r1.text());
+    conforms(&spec, "POST", "/v1/jobs", &r1);
+    let j1 = r1.json();
+    assert_eq!(j1["status"], "enqueued");
+    assert_eq!(j1["queue_position"], 0);
+    assert_eq!(
+        r1.header("location").unwrap(),
+        format!("/v1/jobs/{}", j1["id"].as_str().unwrap())
+    );
+    let r2 = s.req("POST", "/v1/jobs", &key, body.to_string().as_bytes());
+    assert_eq!(r2.status, 202);
+    assert_eq!(r2.json()["id"], j1["id"], "same key + same body = same job");
+    let other = json!({"source": bid, "target": aid});
+    let r = s.req("POST", "/v1/jobs", &key, other.to_string().as_bytes());
+    problem(&spec, "POST", "/v1/jobs", &r, 422, "idempotency_key_reused");
+    let j2 = s.post_json("/v1/jobs", &body).json();
+    assert_eq!(j2["queue_position"], 1);
+    let j3 = s.post_json("/v1/jobs", &body).json();
+    let r = s.post_json("/v1/jobs", &body);
+    problem(&spec, "POST", "/v1/jobs", &r, 503, "queue_full");
+    assert_eq!(r.header("retry-after"), Some("5"));
+    // The idempotent replay is still answered when the queue is full.
+    assert_eq!(
+        s.req("POST", "/v1/jobs", &key, body.to_string().as_bytes())
+            .status,
+        202
+    );
+
+    let id1 = j1["id"].as_str().unwrap();
+    let r = s.get(&format!("/v1/jobs/{id1}"));
+    conforms(&spec, "GET", "/v1/jobs/{id}", &r);
+    let r = s.get(&format!("/v1/jobs/{id1}/result"));
+    problem(
+        &spec,
+        "GET",
+        "/v1/jobs/{id}/result",
+        &r,
+        409,
+        "result_not_ready",
+    );
+    let r = s.req("DELETE", &format!("/v1/meshes/{aid}"), &[], b"");
+    problem(&spec, "DELETE", "/v1/meshes/{id}", &r, 409, "mesh_in_use");
+    let r = s.get("/v1/jobs/nope");
+    problem(&spec, "GET", "/v1/jobs/{id}", &r, 404, "job_not_found");
+    let r = s.get("/v1/jobs?status=sleeping");
+    problem(&spec, "GET", "/v1/jobs", &r, 400, "invalid_query");
+    let r = s.get("/v1/jobs?limit=0");
+    problem(&spec, "GET", "/v1/jobs", &r, 400, "invalid_query");
+    let r = s.get("/v1/meshes?limit=abc");
+    problem(&spec, "GET", "/v1/meshes", &r, 400, "invalid_query");
+
+    // Listing and pagination.
+    let r = s.get("/v1/jobs?status=enqueued&limit=2");
+    conforms(&spec, "GET", "/v1/jobs", &r);
+    let l = r.json();
+    assert_eq!(l["total"], 3);
+    assert_eq!(l["items"].as_array().unwrap().len(), 2);
+    assert_eq!(l["items"][0]["id"], j1["id"]);
+    let l2 = s.get("/v1/jobs?status=enqueued&limit=2&offset=2").json();
+    assert_eq!(l2["items"][0]["id"], j3["id"]);
+    let r = s.get("/v1/meshes?limit=2");
+    conforms(&spec, "GET", "/v1/meshes", &r);
+    assert_eq!(r.json()["total"], 3);
+
+    // Cancel: enqueued jobs are canceled at once; cancelling again is refused.
+    for j in [&j1, &j2, &j3] {
+        let id = j["id"].as_str().unwrap();
+        let r = s.req("POST", &format!("/v1/jobs/{id}/cancel"), &[], b"");
+        assert_eq!(r.status, 202);
+        conforms(&spec, "POST", "/v1/jobs/{id}/cancel", &r);
+        let v = r.json();
+        assert_eq!(v["status"], "canceled");
+        assert_eq!(v["error"]["code"], "canceled");
+        assert_eq!(v["canceled_by"], "api");
+    }
+    let r = s.req("POST", &format!("/v1/jobs/{id1}/cancel"), &[], b"");
+    problem(
+        &spec,
+        "POST",
+        "/v1/jobs/{id}/cancel",
+        &r,
+        409,
+        "job_finished",
+    );
+    // No unfinished job uses the meshes any more: they can be deleted; the file stays while
+    // another mesh row refers to the same bytes.
+    let r = s.req("DELETE", &format!("/v1/meshes/{aid}"), &[], b"");
+    assert_eq!(r.status, 204);
+    conforms(&spec, "DELETE", "/v1/meshes/{id}", &r);
+    let f = s.get(&format!("/v1/meshes/{bid}/file"));
+    assert_eq!(f.status, 200);
+    conforms(&spec, "GET", "/v1/meshes/{id}/file", &f);
+    assert_eq!(f.body, off_bytes(&src));
+    let r = s.req("DELETE", &format!("/v1/meshes/{aid}"), &[], b"");
+    problem(
+        &spec,
+        "DELETE",
+        "/v1/meshes/{id}",
+        &r,
+        404,
+        "mesh_not_found",
+    );
+
+    // Unknown routes and methods.
+    let r = s.get("/v2/whatever");
+    assert_eq!(r.status, 404);
+    assert_eq!(r.json()["code"], "route_not_found");
+    let r = s.req("PUT", "/v1/jobs", &[], b"");
+    assert_eq!(r.status, 405);
+    assert_eq!(r.json()["code"], "method_not_allowed");
+    assert_eq!(r.header("allow"), Some("POST, GET, HEAD"));
+
+    // Still healthy.
+    for (p, pat) in [
+        ("/healthz", "/healthz"),
+        ("/readyz", "/readyz"),
+        ("/metrics", "/metrics"),
+        ("/openapi.yaml", "/openapi.yaml"),
+    ] {
+        let r = s.get(p);
+        assert_eq!(r.status, 200, "{p}");
+        conforms(&spec, "GET", pat, &r);
+    }
+    let m = s.get("/metrics").text();
+    assert!(m.contains("flowmatch_jobs{status=\"canceled\"} 3"), "{m}");
+    assert!(m.contains("flowmatch_queue_depth 0"));
+    assert!(m.contains("flowmatch_jobs_rejected_total 1"));
+    assert_eq!(s.upload(&icosphere(1))["vertices"], 42);
+}
+
+// ---------------- jobs through the real pipeline ----------------
+
+/// Source: a capsule; target: the same capsule bent (same connectivity, near-isometric), so the
+/// identity vertex map is the ground truth and a good initial map.
+fn pair() -> (Mesh, Mesh) {
+    let s = capsule(0.25, 0.75, 12, 6, 3);
+    let t = bend_along_x(&s, 3.0);
+    (s, t)
+}
+
+fn job_body(src: &str, tgt: &str, n: usize) -> Value {
+    json!({
+        "source": src,
+        "target": tgt,
+        "initial_map": {"vertex": identity(n)},
+        "ground_truth": "identity",
+        "options": {"k": 20, "fields": 10, "max_iters": 30}
+    })
+}
+
+/// Mean distance between the mapped point of source vertex i and target vertex i, over
+/// sqrt(target area).
+fn mean_identity_error(result: &Value, target: &Mesh) -> f64 {
+    let face = result["map"]["face"].as_array().unwrap();
+    let bary = result["map"]["bary"].as_array().unwrap();
+    assert_eq!(face.len(), target.n_vertices());
+    assert_eq!(bary.len(), target.n_vertices());
+    let area: f64 = target.face_areas().iter().sum();
+    let mut sum = 0.0;
+    for i in 0..face.len() {
+        let f = face[i].as_u64().unwrap() as usize;
+        assert!(f < target.n_faces());
+        let b: Vec<f64> = bary[i]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert!((b.iter().sum::<f64>() - 1.0).abs() < 1e-9 && b.iter().all(|x| *x >= -1e-9));
+        let p = flowmatch::mesh::SurfacePoint {
+            face: f as u32,
+            bary: [b[0], b[1], b[2]],
+        }
+        .position(target);
+        let q = target.vertices[i];
+        sum += ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+    }
+    sum / face.len() as f64 / area.sqrt()
+}
+
+fn metric(text: &str, name: &str) -> f64 {
+    text.lines()
+        .find_map(|l| l.strip_prefix(name).and_then(|r| r.trim().parse().ok()))
+        .unwrap_or_else(|| panic!("metric {name} missing in\n{text}"))
+}
+
+/// The README walk-through, and two concurrent jobs on the same meshes computing each basis once.
+#[test]
+#[ignore = "needs the assembled pipeline (flow issue); enabled when pipeline::run lands"]
+fn walkthrough_and_concurrent_jobs_share_bases() {
+    let spec = spec();
+    let dir = tempfile::tempdir().unwrap();
+    let s = Server::start(
+        dir.path(),
+        &["--max-concurrent-jobs", "2", "--workers", "2"],
+    );
+    let (src, tgt) = pair();
+    let a = s.upload(&src);
+    let b = s.upload(&tgt);
+    let (aid, bid) = (a["id"].as_str().unwrap(), b["id"].as_str().unwrap());
+    let body = job_body(aid, bid, src.n_vertices());
+    let ids: Vec<String> = std::thread::scope(|sc| {
+        let hs: Vec<_> = (0..2)
+            .map(|_| sc.spawn(|| s.post_json("/v1/jobs", &body)))
+            .collect();
+        hs.into_iter()
+            .map(|h| {
+                let r = h.join().unwrap();
+                assert_eq!(r.status, 202, "{}", r.text());
+                r.json()["id"].as_str().unwrap().to_string()
+            })
+            .collect()
+    });
+    let mut misses = 0;
+    for id in &ids {
+        let j = s.wait_job(id, Duration::from_secs(240));
+        assert_eq!(j["status"], "succeeded", "{j}");
+        assert_eq!(j["progress"], 1.0);
+        assert!(j["duration_s"].as_f64().unwrap() >= 0.0);
+        let r = s.get(&format!("/v1/jobs/{id}"));
+        conforms(&spec, "GET", "/v1/jobs/{id}", &r);
+        let res = s.get(&format!("/v1/jobs/{id}/result"));
+        assert_eq!(res.status, 200);
+        conforms(&spec, "GET", "/v1/jobs/{id}/result", &res);
+        let v = res.json();
+        let t = &v["timings_s"];
+        let (h, m) = (
+            t["basis_cache_hits"].as_u64().unwrap(),
+            t["basis_cache_misses"].as_u64().unwrap(),
+        );
+        assert!(h + m >= 2, "both meshes' bases were asked for: {t}");
+        misses += m;
+        let err = mean_identity_error(&v, &tgt);
+        assert!(err < 0.05, "mean error {err} from an exact initial map");
+        // Strong ETag and 304.
+        let etag = res.header("etag").unwrap().to_string();
+        assert!(etag.starts_with('"') && !etag.starts_with("W/"));
+        let nm = s.req(
+            "GET",
+            &format!("/v1/jobs/{id}/result"),
+            &[("if-none-match", &etag)],
+            b"",
+        );
+        assert_eq!(nm.status, 304);
+        assert!(nm.body.is_empty());
+        // gzip: another representation with its own ETag, the same JSON.
+        let gz = s.req(
+            "GET",
+            &format!("/v1/jobs/{id}/result"),
+            &[("accept-encoding", "gzip")],
+            b"",
+        );
+        assert_eq!(gz.header("content-encoding"), Some("gzip"));
+        assert_ne!(gz.header("etag").unwrap(), etag);
+        conforms(&spec, "GET", "/v1/jobs/{id}/result", &gz);
+        let mut plain = Vec::new();
+        flate2::read::GzDecoder::new(&gz.body[..])
+            .read_to_end(&mut plain)
+            .unwrap();
+        assert_eq!(plain, res.body);
+        assert!(gz.body.len() < res.body.len());
+    }
+    // Two meshes, two jobs: each basis computed once, the other request a hit.
+    assert_eq!(misses, 2);
+    let m = s.get("/metrics").text();
+    assert_eq!(metric(&m, "flowmatch_basis_cache_misses_total"), 2.0);
+    assert_eq!(
+        metric(&m, "flowmatch_basis_cache_hits_total{tier=\"memory\"}"),
+        2.0
+    );
+    assert_eq!(metric(&m, "flowmatch_jobs{status=\"succeeded\"}"), 2.0);
+    assert!(
+        metric(
+            &m,
+            "flowmatch_stage_duration_seconds_count{stage=\"basis\"}"
+        ) >= 2.0
+    );
+}
+
+/// A processing job is canceled through the API (the stage delay keeps it processing).
+#[test]
+#[ignore = "needs the assembled pipeline (flow issue); enabled when pipeline::run lands"]
+fn cancel_a_running_job() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = Server::start(dir.path(), &["--debug-stage-delay-ms", "20000"]);
+    let (src, tgt) = pair();
+    let a = s.upload(&src);
+    let b = s.upload(&tgt);
+    let body = job_body(
+        a["id"].as_str().unwrap(),
+        b["id"].as_str().unwrap(),
+        src.n_vertices(),
+    );
+    let id = s.post_json("/v1/jobs", &body).json()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let j = s.wait_status(&id, "processing", Duration::from_secs(30));
+    assert!(j["started_at"].is_string());
+    let t0 = Instant::now();
+    let r = s.req("POST", &format!("/v1/jobs/{id}/cancel"), &[], b"");
+    assert_eq!(r.status, 202);
+    let j = s.wait_job(&id, Duration::from_secs(30));
+    assert!(
+        t0.elapsed() < Duration::from_secs(15),
+        "cancellation took {:?}",
+        t0.elapsed()
+    );
+    assert_eq!(j["status"], "canceled", "{j}");
+    assert_eq!(j["error"]["code"], "canceled");
+    assert_eq!(j["canceled_by"], "api");
+    let r = s.get(&format!("/v1/jobs/{id}/result"));
+    assert_eq!(r.status, 409);
+}
+
+/// Kill -9 the server while a job runs: after a restart the job is re-enqueued and finishes,
+/// the earlier result is intact, and the persisted bases are not recomputed.
+#[test]
+#[ignore = "needs the assembled pipeline (flow issue); enabled when pipeline::run lands"]
+fn kill_and_restart_finishes_the_running_job() {
+    let dir = tempfile::tempdir().unwrap();
+    let (src, tgt) = pair();
+    let mut s = Server::start(dir.path(), &[]);
+    let a = s.upload(&src);
+    let b = s.upload(&tgt);
+    let body = job_body(
+        a["id"].as_str().unwrap(),
+        b["id"].as_str().unwrap(),
+        src.n_vertices(),
+    );
+    let first = s.post_json("/v1/jobs", &body).json()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    assert_eq!(
+        s.wait_job(&first, Duration::from_secs(240))["status"],
+        "succeeded"
+    );
+    let r1 = s.get(&format!("/v1/jobs/{first}/result"));
+    let etag1 = r1.header("etag").unwrap().to_string();
+    s.kill();
+
+    let mut s = Server::start(dir.path(), &["--debug-stage-delay-ms", "60000"]);
+    let second = s.post_json("/v1/jobs", &body).json()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    s.wait_status(&second, "processing", Duration::from_secs(30));
+    s.kill(); // SIGKILL while processing
+
+    let s = Server::start(dir.path(), &[]);
+    let j = s.wait_job(&second, Duration::from_secs(240));
+    assert_eq!(j["status"], "succeeded", "{j}");
+    assert_eq!(j["attempts"], 2);
+    let res = s.get(&format!("/v1/jobs/{second}/result")).json();
+    assert_eq!(
+        res["timings_s"]["basis_cache_misses"], 0,
+        "bases come from the data directory"
+    );
+    let m = s.get("/metrics").text();
+    assert_eq!(metric(&m, "flowmatch_basis_cache_misses_total"), 0.0);
+    assert!(metric(&m, "flowmatch_basis_cache_hits_total{tier=\"disk\"}") >= 1.0);
+    let r1b = s.get(&format!("/v1/jobs/{first}/result"));
+    assert_eq!(r1b.status, 200);
+    assert_eq!(r1b.header("etag").unwrap(), etag1);
+    assert_eq!(r1b.body, r1.body, "the earlier result is intact");
+}
