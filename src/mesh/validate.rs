@@ -1,19 +1,92 @@
 //! Validation and cleaning of input meshes (DESIGN.md §2.1), returning a [`ValidationReport`].
+//!
+//! Steps, in order (vertex and face ids in errors and warnings are always the *input* ids):
+//! 1. at least one face ([`ValidationError::Empty`]);
+//! 2. finite coordinates ([`ValidationError::NonFinite`], first vertex);
+//! 3. indices in range ([`ValidationError::IndexOutOfRange`], first face);
+//! 4. degenerate faces — a repeated vertex, or `2 * area <= degenerate_area_rel * l_max^2`
+//!    (an altitude below `degenerate_area_rel` times the longest edge: scale-invariant, per face) —
+//!    are **removed with a warning** by default ([`DegeneratePolicy::Remove`]): their cotangent
+//!    weights are infinite, and repeated-vertex "triangles" are not triangles. Removing a
+//!    zero-area face inside a surface opens a hole, which the report's boundary loops then show.
+//!    [`DegeneratePolicy::Refuse`] refuses instead;
+//! 5. duplicate faces (the same vertex set, in either orientation) are removed, keeping the
+//!    first, with a warning;
+//! 6. edge-manifold: an edge in more than two faces is refused ([`ValidationError::NonManifoldEdge`]);
+//! 7. consistent orientation: two faces traversing a shared edge in the same direction are refused
+//!    ([`ValidationError::InconsistentOrientation`]; a non-orientable surface always has one).
+//!    Flowmatch does not re-orient: CCW seen from outside is a convention of the input (DESIGN §1).
+//!    "First" edge in 6 and 7 means smallest `(min id, max id)`;
+//! 8. vertex-manifold: a vertex whose faces form several fans (a "bow-tie", two sheets touching
+//!    at one vertex) is **kept with a warning** by default ([`VertexPolicy::Keep`]): the cotangent
+//!    Laplacian is well defined there, and splitting it would change the vertex ids that ground
+//!    truth and user maps refer to (the SCAPE meshes have one). Topology below is computed on the
+//!    surface with such vertices split (one copy per fan), which is what the genus means.
+//!    [`VertexPolicy::Refuse`] refuses ([`ValidationError::NonManifoldVertex`]);
+//! 9. connected components (faces connected through shared edges): by default the **largest by
+//!    area is kept** and the others dropped, with a warning ([`ComponentPolicy::KeepLargest`]);
+//!    [`ComponentPolicy::KeepAll`] keeps them, [`ComponentPolicy::Refuse`] refuses;
+//! 10. unreferenced vertices (in the input, or only used by removed faces) are removed;
+//!     `old_to_new` / `new_to_old` map between input and cleaned ids.
+//!
+//! Report: counts, edges, boundary edges and loops, Euler characteristic `V - E + F` of the
+//! cleaned mesh, genus `sum_c (2 - chi_c - b_c) / 2` over components `c` of the fan-split
+//! surface, area, bounding box, mean edge length.
 
-use super::{Mesh, Topology};
+use super::{Mesh, norm, sub};
 use serde::Serialize;
+use std::collections::HashSet;
+
+/// What to do with degenerate faces.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize)]
+pub enum DegeneratePolicy {
+    /// Remove them with a warning (default).
+    #[default]
+    Remove,
+    /// Refuse the mesh with [`ValidationError::DegenerateFace`].
+    Refuse,
+}
+
+/// What to do with non-manifold ("bow-tie") vertices.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize)]
+pub enum VertexPolicy {
+    /// Keep them with a warning (default).
+    #[default]
+    Keep,
+    /// Refuse the mesh with [`ValidationError::NonManifoldVertex`].
+    Refuse,
+}
+
+/// What to do with several connected components.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize)]
+pub enum ComponentPolicy {
+    /// Keep the component of largest area, drop the others with a warning (default).
+    #[default]
+    KeepLargest,
+    /// Keep every component (the Laplacian then has one zero eigenvalue per component).
+    KeepAll,
+    /// Refuse the mesh with [`ValidationError::Disconnected`].
+    Refuse,
+}
 
 /// Options of [`validate_and_clean`].
 #[derive(Clone, Debug)]
 pub struct ValidationOptions {
-    /// A face is degenerate when its area is below `degenerate_area_rel * mean_edge_length^2`.
+    /// A face is degenerate when `2 * area <= degenerate_area_rel * longest_edge^2`
+    /// (or when a vertex repeats).
     pub degenerate_area_rel: f64,
+    pub degenerate: DegeneratePolicy,
+    pub nonmanifold_vertices: VertexPolicy,
+    pub components: ComponentPolicy,
 }
 
 impl Default for ValidationOptions {
     fn default() -> Self {
         ValidationOptions {
             degenerate_area_rel: 1e-12,
+            degenerate: DegeneratePolicy::Remove,
+            nonmanifold_vertices: VertexPolicy::Keep,
+            components: ComponentPolicy::KeepLargest,
         }
     }
 }
@@ -21,89 +94,354 @@ impl Default for ValidationOptions {
 /// What validation found. Serialised as the JSON of `flowmatch mesh-info`.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct ValidationReport {
+    /// Vertices of the cleaned mesh.
     pub vertices: usize,
+    /// Faces of the cleaned mesh.
     pub faces: usize,
+    /// Unique edges of the cleaned mesh.
     pub edges: usize,
     pub input_vertices: usize,
     pub input_faces: usize,
+    /// Input vertices referenced by no input face.
     pub removed_unreferenced_vertices: usize,
+    /// All removed vertices (unreferenced, or used only by removed faces).
+    pub removed_vertices: usize,
+    pub removed_degenerate_faces: usize,
     pub removed_duplicate_faces: usize,
+    /// Faces of the dropped components ([`ComponentPolicy::KeepLargest`]).
+    pub removed_component_faces: usize,
+    /// Components before [`ComponentPolicy`] was applied.
+    pub input_components: usize,
+    /// Components of the cleaned mesh.
     pub components: usize,
+    /// Vertices of the cleaned mesh whose faces form several fans (kept, see [`VertexPolicy`]).
+    pub nonmanifold_vertices: usize,
+    pub boundary_edges: usize,
     pub boundary_loops: usize,
+    /// No boundary edge.
+    pub closed: bool,
+    /// `V - E + F` of the cleaned mesh.
     pub euler_characteristic: i64,
-    /// Genus of a closed connected mesh; for several components or boundaries the sum over
-    /// components of `(2 - chi_c - b_c) / 2`.
+    /// `sum over components c of (2 - chi_c - b_c) / 2` on the fan-split surface.
     pub genus: i64,
     pub area: f64,
+    /// `[min, max]` corners of the axis-aligned bounding box.
     pub bounding_box: [[f64; 3]; 2],
+    pub mean_edge_length: f64,
     pub warnings: Vec<String>,
 }
 
-/// A validated mesh with its report and the map from input vertex ids to cleaned ids
-/// (`None` for removed vertices).
+/// A validated mesh with its report and the maps between input and cleaned ids.
 #[derive(Clone, Debug)]
 pub struct CleanMesh {
     pub mesh: Mesh,
     pub report: ValidationReport,
+    /// For each input vertex, its cleaned id (`None` when removed). Length `input_vertices`.
     pub old_to_new: Vec<Option<u32>>,
+    /// For each cleaned vertex, its input id. Length `vertices`.
+    pub new_to_old: Vec<u32>,
+    /// For each cleaned face, its input face id (of the triangle as read). Length `faces`.
+    pub face_new_to_old: Vec<u32>,
 }
 
-/// Why a mesh was refused. Each names the element and the reason.
+/// Why a mesh was refused. Each names the element (input ids) and the reason.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 pub enum ValidationError {
     #[error("mesh has no faces")]
     Empty,
-    #[error("vertex {vertex} has a non-finite coordinate {value}")]
-    NonFinite { vertex: usize, value: f64 },
-    #[error("face {face} refers to vertex {index}, out of range (mesh has {n_vertices} vertices)")]
+    #[error("all {faces} faces are degenerate (zero area or a repeated vertex)")]
+    AllFacesDegenerate { faces: usize },
+    #[error("vertex {vertex} has a non-finite coordinate {axis} = {value}")]
+    NonFinite {
+        vertex: usize,
+        axis: char,
+        value: f64,
+    },
+    #[error(
+        "face {face} corner {corner} refers to vertex {index}, out of range (mesh has {n_vertices} vertices)"
+    )]
     IndexOutOfRange {
         face: usize,
+        corner: usize,
         index: u32,
         n_vertices: usize,
     },
-    #[error("face {face} is degenerate (repeated vertex or area {area:e})")]
-    DegenerateFace { face: usize, area: f64 },
-    #[error("edge ({a}, {b}) is non-manifold: shared by {count} faces (first faces {faces:?})")]
+    #[error("face {face} {vertices:?} is degenerate: {reason}")]
+    DegenerateFace {
+        face: usize,
+        vertices: [u32; 3],
+        reason: String,
+    },
+    #[error("edge ({a}, {b}) is non-manifold: shared by {count} faces {faces:?}")]
     NonManifoldEdge {
         a: u32,
         b: u32,
         count: usize,
         faces: Vec<usize>,
     },
-    #[error("faces {face_a} and {face_b} are inconsistently oriented across edge ({a}, {b})")]
+    #[error(
+        "faces {face_a} and {face_b} are inconsistently oriented: both traverse edge ({a}, {b}) in the same direction"
+    )]
     InconsistentOrientation {
         a: u32,
         b: u32,
         face_a: usize,
         face_b: usize,
     },
+    #[error(
+        "vertex {vertex} is non-manifold: its faces form {fans} separate fans (first faces of each: {faces:?})"
+    )]
+    NonManifoldVertex {
+        vertex: u32,
+        fans: usize,
+        faces: Vec<usize>,
+    },
+    #[error(
+        "mesh has {components} connected components (faces per component, largest first: {faces:?})"
+    )]
+    Disconnected {
+        components: usize,
+        faces: Vec<usize>,
+    },
 }
 
-/// Check and clean `mesh`: finite coordinates, indices in range, no degenerate faces, duplicate
-/// faces removed, unreferenced vertices removed, edge-manifold, consistently oriented.
+impl ValidationError {
+    /// A short stable code for the kind of error (used by the service's JSON errors).
+    pub fn code(&self) -> &'static str {
+        match self {
+            ValidationError::Empty => "empty_mesh",
+            ValidationError::AllFacesDegenerate { .. } => "all_faces_degenerate",
+            ValidationError::NonFinite { .. } => "non_finite",
+            ValidationError::IndexOutOfRange { .. } => "index_out_of_range",
+            ValidationError::DegenerateFace { .. } => "degenerate_face",
+            ValidationError::NonManifoldEdge { .. } => "non_manifold_edge",
+            ValidationError::InconsistentOrientation { .. } => "inconsistent_orientation",
+            ValidationError::NonManifoldVertex { .. } => "non_manifold_vertex",
+            ValidationError::Disconnected { .. } => "disconnected",
+        }
+    }
+}
+
+/// Union-find with path halving.
+struct Dsu(Vec<u32>);
+
+impl Dsu {
+    fn new(n: usize) -> Self {
+        Dsu((0..n as u32).collect())
+    }
+    fn find(&mut self, mut x: u32) -> u32 {
+        while self.0[x as usize] != x {
+            let p = self.0[self.0[x as usize] as usize];
+            self.0[x as usize] = p;
+            x = p;
+        }
+        x
+    }
+    fn union(&mut self, a: u32, b: u32) {
+        let (a, b) = (self.find(a), self.find(b));
+        if a != b {
+            // Smaller root wins: deterministic.
+            let (lo, hi) = (a.min(b), a.max(b));
+            self.0[hi as usize] = lo;
+        }
+    }
+}
+
+/// Connectivity of a triangle list, after the edge checks.
+struct Analysis {
+    edges: usize,
+    boundary_edges: usize,
+    /// Component (0-based, numbered by first face) of each face.
+    face_comp: Vec<u32>,
+    n_comp: usize,
+    /// Per component: fans (split vertices), edges, boundary loops.
+    comp_fans: Vec<i64>,
+    comp_edges: Vec<i64>,
+    comp_loops: Vec<i64>,
+    /// Vertices with more than one fan, with the first face of each fan: `(vertex, faces)`.
+    nonmanifold: Vec<(u32, Vec<usize>)>,
+}
+
+/// Edge checks (manifold, orientation) and connectivity of `faces` over `nv` vertices.
+/// Errors carry the ids of `faces`/vertices as given; `face_id` maps face positions to the ids
+/// to report.
+fn analyze(faces: &[[u32; 3]], nv: usize, face_id: &[u32]) -> Result<Analysis, ValidationError> {
+    let nf = faces.len();
+    // Half-edges (min, max, face, local k): from faces[f][k] to faces[f][(k+1)%3].
+    let mut half: Vec<(u32, u32, u32, u8)> = Vec::with_capacity(3 * nf);
+    for (f, t) in faces.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            half.push((a.min(b), a.max(b), f as u32, k as u8));
+        }
+    }
+    half.sort_unstable();
+    let corner = |f: u32, k: usize| 3 * f + (k % 3) as u32;
+    let mut corners = Dsu::new(3 * nf);
+    let mut comps = Dsu::new(nf);
+    let mut edges = 0usize;
+    let mut boundary: Vec<(u32, u8)> = Vec::new();
+    let mut i = 0;
+    while i < half.len() {
+        let mut j = i;
+        while j < half.len() && half[j].0 == half[i].0 && half[j].1 == half[i].1 {
+            j += 1;
+        }
+        edges += 1;
+        let (a, b) = (half[i].0, half[i].1);
+        match j - i {
+            1 => boundary.push((half[i].2, half[i].3)),
+            2 => {
+                let (f, k) = (half[i].2, half[i].3 as usize);
+                let (g, l) = (half[i + 1].2, half[i + 1].3 as usize);
+                let fwd = |f: u32, k: usize| faces[f as usize][k] == a;
+                if fwd(f, k) == fwd(g, l) {
+                    return Err(ValidationError::InconsistentOrientation {
+                        a,
+                        b,
+                        face_a: face_id[f as usize] as usize,
+                        face_b: face_id[g as usize] as usize,
+                    });
+                }
+                // f runs x -> y at corners (k, k+1); g runs y -> x at corners (l, l+1).
+                corners.union(corner(f, k), corner(g, l + 1));
+                corners.union(corner(f, k + 1), corner(g, l));
+                comps.union(f, g);
+            }
+            n => {
+                let mut fs: Vec<usize> = half[i..j]
+                    .iter()
+                    .map(|h| face_id[h.2 as usize] as usize)
+                    .collect();
+                fs.sort_unstable();
+                return Err(ValidationError::NonManifoldEdge {
+                    a,
+                    b,
+                    count: n,
+                    faces: fs,
+                });
+            }
+        }
+        i = j;
+    }
+    // Components numbered by first face.
+    let mut comp_of_root = vec![u32::MAX; nf];
+    let mut face_comp = vec![0u32; nf];
+    let mut n_comp = 0usize;
+    for (f, fc) in face_comp.iter_mut().enumerate() {
+        let r = comps.find(f as u32) as usize;
+        if comp_of_root[r] == u32::MAX {
+            comp_of_root[r] = n_comp as u32;
+            n_comp += 1;
+        }
+        *fc = comp_of_root[r];
+    }
+    // Fans: distinct corner roots per vertex.
+    let mut comp_fans = vec![0i64; n_comp];
+    let mut first_root = vec![u32::MAX; nv];
+    let mut multi: Vec<u32> = Vec::new();
+    let mut root_seen = vec![false; 3 * nf];
+    for (f, t) in faces.iter().enumerate() {
+        for (k, &v) in t.iter().enumerate() {
+            let r = corners.find(corner(f as u32, k));
+            if !root_seen[r as usize] {
+                root_seen[r as usize] = true;
+                comp_fans[face_comp[f] as usize] += 1;
+                let v = v as usize;
+                if first_root[v] == u32::MAX {
+                    first_root[v] = r;
+                } else if first_root[v] != u32::MAX - 1 {
+                    multi.push(v as u32);
+                    first_root[v] = u32::MAX - 1; // marked non-manifold
+                }
+            }
+        }
+    }
+    let mut nonmanifold: Vec<(u32, Vec<usize>)> = Vec::new();
+    if !multi.is_empty() {
+        multi.sort_unstable();
+        let set: HashSet<u32> = multi.iter().copied().collect();
+        let mut per: std::collections::HashMap<u32, Vec<(u32, usize)>> = Default::default();
+        for (f, t) in faces.iter().enumerate() {
+            for (k, &v) in t.iter().enumerate() {
+                if set.contains(&v) {
+                    let r = corners.find(corner(f as u32, k));
+                    let e = per.entry(v).or_default();
+                    if !e.iter().any(|x| x.0 == r) {
+                        e.push((r, face_id[f] as usize));
+                    }
+                }
+            }
+        }
+        for v in multi {
+            let fs = per.remove(&v).unwrap_or_default();
+            nonmanifold.push((v, fs.into_iter().map(|x| x.1).collect()));
+        }
+    }
+    // Edges per component.
+    let mut comp_edges = vec![0i64; n_comp];
+    let mut i = 0;
+    while i < half.len() {
+        let mut j = i;
+        while j < half.len() && half[j].0 == half[i].0 && half[j].1 == half[i].1 {
+            j += 1;
+        }
+        comp_edges[face_comp[half[i].2 as usize] as usize] += 1;
+        i = j;
+    }
+    // Boundary loops: boundary half-edges join the fans (split vertices) at their two ends.
+    let mut loops = Dsu::new(3 * nf);
+    for &(f, k) in &boundary {
+        let a = corners.find(corner(f, k as usize));
+        let b = corners.find(corner(f, k as usize + 1));
+        loops.union(a, b);
+    }
+    let mut comp_loops = vec![0i64; n_comp];
+    let mut loop_seen = HashSet::new();
+    for &(f, k) in &boundary {
+        let r = loops.find(corners.find(corner(f, k as usize)));
+        if loop_seen.insert(r) {
+            comp_loops[face_comp[f as usize] as usize] += 1;
+        }
+    }
+    Ok(Analysis {
+        edges,
+        boundary_edges: boundary.len(),
+        face_comp,
+        n_comp,
+        comp_fans,
+        comp_edges,
+        comp_loops,
+        nonmanifold,
+    })
+}
+
+/// Check and clean `mesh` (see the module documentation for the steps and policies).
 pub fn validate_and_clean(
     mesh: &Mesh,
     opts: &ValidationOptions,
 ) -> Result<CleanMesh, ValidationError> {
+    let nv = mesh.n_vertices();
     if mesh.faces.is_empty() {
         return Err(ValidationError::Empty);
     }
     for (i, v) in mesh.vertices.iter().enumerate() {
-        for &c in v {
+        for (d, &c) in v.iter().enumerate() {
             if !c.is_finite() {
                 return Err(ValidationError::NonFinite {
                     vertex: i,
+                    axis: ['x', 'y', 'z'][d],
                     value: c,
                 });
             }
         }
     }
-    let nv = mesh.n_vertices();
     for (f, t) in mesh.faces.iter().enumerate() {
-        for &i in t {
+        for (c, &i) in t.iter().enumerate() {
             if i as usize >= nv {
                 return Err(ValidationError::IndexOutOfRange {
                     face: f,
+                    corner: c,
                     index: i,
                     n_vertices: nv,
                 });
@@ -111,193 +449,233 @@ pub fn validate_and_clean(
         }
     }
     let mut warnings = Vec::new();
-    // Duplicate faces (same vertex set).
-    let mut seen = std::collections::HashSet::new();
-    let mut faces = Vec::with_capacity(mesh.n_faces());
+    let mut referenced = vec![false; nv];
     for t in &mesh.faces {
-        let mut k = *t;
-        k.sort_unstable();
-        if seen.insert(k) {
-            faces.push(*t);
+        for &i in t {
+            referenced[i as usize] = true;
         }
     }
-    let removed_dup = mesh.n_faces() - faces.len();
-    if removed_dup > 0 {
-        warnings.push(format!("removed {removed_dup} duplicate faces"));
+    let removed_unreferenced = referenced.iter().filter(|&&r| !r).count();
+
+    // Degenerate faces.
+    let mut kept: Vec<u32> = Vec::with_capacity(mesh.n_faces());
+    let mut n_degenerate = 0usize;
+    let mut first_degenerate: Option<(usize, String)> = None;
+    for (f, t) in mesh.faces.iter().enumerate() {
+        let reason = if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] {
+            Some("a vertex repeats".to_string())
+        } else {
+            let [p0, p1, p2] = mesh.face_points(f);
+            let lmax = norm(sub(p1, p0))
+                .max(norm(sub(p2, p1)))
+                .max(norm(sub(p0, p2)));
+            let twice_area = norm(mesh.face_normal_scaled(f));
+            (twice_area <= opts.degenerate_area_rel * lmax * lmax).then(|| {
+                format!(
+                    "area {:e} is negligible for its longest edge {lmax:e}",
+                    0.5 * twice_area
+                )
+            })
+        };
+        match reason {
+            None => kept.push(f as u32),
+            Some(reason) => {
+                if opts.degenerate == DegeneratePolicy::Refuse {
+                    return Err(ValidationError::DegenerateFace {
+                        face: f,
+                        vertices: *t,
+                        reason,
+                    });
+                }
+                n_degenerate += 1;
+                if first_degenerate.is_none() {
+                    first_degenerate = Some((f, reason));
+                }
+            }
+        }
     }
+    if let Some((f, reason)) = first_degenerate {
+        warnings.push(format!(
+            "removed {n_degenerate} degenerate faces (first: face {f}, {reason})"
+        ));
+    }
+    if kept.is_empty() {
+        return Err(ValidationError::AllFacesDegenerate {
+            faces: mesh.n_faces(),
+        });
+    }
+
+    // Duplicate faces (same vertex set, either orientation): keep the first.
+    let mut seen = HashSet::with_capacity(kept.len());
+    let mut first_dup: Option<(u32, [u32; 3])> = None;
+    let before = kept.len();
+    kept.retain(|&f| {
+        let mut k = mesh.faces[f as usize];
+        k.sort_unstable();
+        let fresh = seen.insert(k);
+        if !fresh && first_dup.is_none() {
+            first_dup = Some((f, k));
+        }
+        fresh
+    });
+    let n_dup = before - kept.len();
+    if let Some((f, k)) = first_dup {
+        warnings.push(format!(
+            "removed {n_dup} duplicate faces (first: face {f} on vertices {k:?})"
+        ));
+    }
+
+    // Edge checks and connectivity, in input vertex ids.
+    let faces_in: Vec<[u32; 3]> = kept.iter().map(|&f| mesh.faces[f as usize]).collect();
+    let an = analyze(&faces_in, nv, &kept)?;
+    if let Some((v, fs)) = an.nonmanifold.first()
+        && opts.nonmanifold_vertices == VertexPolicy::Refuse
+    {
+        return Err(ValidationError::NonManifoldVertex {
+            vertex: *v,
+            fans: fs.len(),
+            faces: fs.clone(),
+        });
+    }
+
+    // Components.
+    let input_components = an.n_comp;
+    let mut removed_component_faces = 0usize;
+    let mut keep_comp = vec![true; an.n_comp];
+    if an.n_comp > 1 {
+        let mut comp_area = vec![0.0f64; an.n_comp];
+        let mut comp_faces = vec![0usize; an.n_comp];
+        for (i, &f) in kept.iter().enumerate() {
+            let c = an.face_comp[i] as usize;
+            comp_area[c] += 0.5 * norm(mesh.face_normal_scaled(f as usize));
+            comp_faces[c] += 1;
+        }
+        // Largest area first; ties to the component of the lowest face id (numbering order).
+        let mut order: Vec<usize> = (0..an.n_comp).collect();
+        order.sort_by(|&a, &b| comp_area[b].total_cmp(&comp_area[a]).then(a.cmp(&b)));
+        match opts.components {
+            ComponentPolicy::Refuse => {
+                return Err(ValidationError::Disconnected {
+                    components: an.n_comp,
+                    faces: order.iter().map(|&c| comp_faces[c]).collect(),
+                });
+            }
+            ComponentPolicy::KeepAll => warnings.push(format!(
+                "mesh has {} connected components (all kept)",
+                an.n_comp
+            )),
+            ComponentPolicy::KeepLargest => {
+                let best = order[0];
+                keep_comp = (0..an.n_comp).map(|c| c == best).collect();
+                removed_component_faces = kept.len() - comp_faces[best];
+                warnings.push(format!(
+                    "mesh has {} connected components: kept the largest ({} faces, area {:.6e}), dropped {} faces of the others",
+                    an.n_comp, comp_faces[best], comp_area[best], removed_component_faces
+                ));
+            }
+        }
+    }
+    let kept: Vec<u32> = kept
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| keep_comp[an.face_comp[*i] as usize])
+        .map(|(_, &f)| f)
+        .collect();
+
     // Unreferenced vertices.
     let mut used = vec![false; nv];
-    for t in &faces {
-        for &i in t {
+    for &f in &kept {
+        for &i in &mesh.faces[f as usize] {
             used[i as usize] = true;
         }
     }
     let mut old_to_new = vec![None; nv];
-    let mut vertices = Vec::new();
-    for i in 0..nv {
-        if used[i] {
-            old_to_new[i] = Some(vertices.len() as u32);
-            vertices.push(mesh.vertices[i]);
+    let mut new_to_old = Vec::new();
+    for (i, &u) in used.iter().enumerate() {
+        if u {
+            old_to_new[i] = Some(new_to_old.len() as u32);
+            new_to_old.push(i as u32);
         }
     }
-    let removed_unref = nv - vertices.len();
-    if removed_unref > 0 {
-        warnings.push(format!("removed {removed_unref} unreferenced vertices"));
+    let removed_vertices = nv - new_to_old.len();
+    if removed_unreferenced > 0 {
+        warnings.push(format!(
+            "removed {removed_unreferenced} unreferenced vertices (first: vertex {})",
+            referenced.iter().position(|&r| !r).unwrap_or(0)
+        ));
     }
-    for t in &mut faces {
-        for i in t.iter_mut() {
-            *i = old_to_new[*i as usize].unwrap_or(0);
-        }
-    }
-    let clean = Mesh::new(vertices, faces);
-    // Degenerate faces.
-    let areas = clean.face_areas();
-    let mut el = 0.0;
-    for f in 0..clean.n_faces() {
-        let [a, b, c] = clean.face_points(f);
-        el += super::norm(super::sub(a, b))
-            + super::norm(super::sub(b, c))
-            + super::norm(super::sub(c, a));
-    }
-    let mean_edge = el / (3 * clean.n_faces()) as f64;
-    let tol = opts.degenerate_area_rel * mean_edge * mean_edge;
-    for (f, t) in clean.faces.iter().enumerate() {
-        if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] || areas[f] <= tol {
-            return Err(ValidationError::DegenerateFace {
-                face: f,
-                area: areas[f],
-            });
-        }
-    }
-    // Manifoldness and orientation.
-    let mut dir: Vec<(u32, u32, usize)> = Vec::with_capacity(3 * clean.n_faces());
-    for (f, t) in clean.faces.iter().enumerate() {
-        for c in 0..3 {
-            dir.push((t[c], t[(c + 1) % 3], f));
-        }
-    }
-    let mut und: Vec<(u32, u32, usize, bool)> = dir
+    let vertices: Vec<[f64; 3]> = new_to_old
         .iter()
-        .map(|&(a, b, f)| (a.min(b), a.max(b), f, a < b))
+        .map(|&i| mesh.vertices[i as usize])
         .collect();
-    und.sort_unstable();
-    let mut k = 0;
-    while k < und.len() {
-        let mut l = k;
-        while l < und.len() && und[l].0 == und[k].0 && und[l].1 == und[k].1 {
-            l += 1;
-        }
-        let count = l - k;
-        if count > 2 {
-            return Err(ValidationError::NonManifoldEdge {
-                a: und[k].0,
-                b: und[k].1,
-                count,
-                faces: und[k..l].iter().map(|x| x.2).collect(),
-            });
-        }
-        if count == 2 && und[k].3 == und[k + 1].3 {
-            return Err(ValidationError::InconsistentOrientation {
-                a: und[k].0,
-                b: und[k].1,
-                face_a: und[k].2,
-                face_b: und[k + 1].2,
-            });
-        }
-        k = l;
+    let faces: Vec<[u32; 3]> = kept
+        .iter()
+        .map(|&f| mesh.faces[f as usize].map(|i| old_to_new[i as usize].unwrap_or(0)))
+        .collect();
+    let clean = Mesh::new(vertices, faces);
+
+    // Topology of the cleaned mesh (cannot fail: a subset of checked faces).
+    let fin = analyze(&clean.faces, clean.n_vertices(), &kept)?;
+    if let Some((v, fs)) = fin.nonmanifold.first() {
+        warnings.push(format!(
+            "{} non-manifold vertices kept (first: input vertex {}, {} fans)",
+            fin.nonmanifold.len(),
+            new_to_old[*v as usize],
+            fs.len()
+        ));
     }
-    let topo = Topology::new(&clean);
-    let (components, boundary_loops, genus) = component_stats(&clean, &topo);
-    let chi = clean.n_vertices() as i64 - topo.n_edges() as i64 + clean.n_faces() as i64;
+    let mut genus = 0i64;
+    for c in 0..fin.n_comp {
+        let faces_c = fin.face_comp.iter().filter(|&&x| x as usize == c).count() as i64;
+        let chi_c = fin.comp_fans[c] - fin.comp_edges[c] + faces_c;
+        genus += (2 - chi_c - fin.comp_loops[c]) / 2;
+    }
+    let chi = clean.n_vertices() as i64 - fin.edges as i64 + clean.n_faces() as i64;
     let (lo, hi) = clean.bounding_box().unwrap_or(([0.0; 3], [0.0; 3]));
-    if components > 1 {
-        warnings.push(format!("mesh has {components} connected components"));
-    }
+    let topo = super::Topology::new(&clean);
+    let mean_edge_length = topo
+        .edges
+        .iter()
+        .map(|e| {
+            norm(sub(
+                clean.vertices[e[0] as usize],
+                clean.vertices[e[1] as usize],
+            ))
+        })
+        .sum::<f64>()
+        / topo.n_edges() as f64;
     let report = ValidationReport {
         vertices: clean.n_vertices(),
         faces: clean.n_faces(),
-        edges: topo.n_edges(),
-        input_vertices: mesh.n_vertices(),
+        edges: fin.edges,
+        input_vertices: nv,
         input_faces: mesh.n_faces(),
-        removed_unreferenced_vertices: removed_unref,
-        removed_duplicate_faces: removed_dup,
-        components,
-        boundary_loops,
+        removed_unreferenced_vertices: removed_unreferenced,
+        removed_vertices,
+        removed_degenerate_faces: n_degenerate,
+        removed_duplicate_faces: n_dup,
+        removed_component_faces,
+        input_components,
+        components: fin.n_comp,
+        nonmanifold_vertices: fin.nonmanifold.len(),
+        boundary_edges: fin.boundary_edges,
+        boundary_loops: fin.comp_loops.iter().sum::<i64>() as usize,
+        closed: fin.boundary_edges == 0,
         euler_characteristic: chi,
         genus,
-        area: areas.iter().sum(),
+        area: clean.area(),
         bounding_box: [lo, hi],
+        mean_edge_length,
         warnings,
     };
     Ok(CleanMesh {
         mesh: clean,
         report,
         old_to_new,
+        new_to_old,
+        face_new_to_old: kept,
     })
 }
 
-/// Connected components (through edges), boundary loops and total genus.
-fn component_stats(mesh: &Mesh, topo: &Topology) -> (usize, usize, i64) {
-    let nv = mesh.n_vertices();
-    let mut parent: Vec<usize> = (0..nv).collect();
-    fn find(p: &mut [usize], mut x: usize) -> usize {
-        while p[x] != x {
-            p[x] = p[p[x]];
-            x = p[x];
-        }
-        x
-    }
-    for e in &topo.edges {
-        let a = find(&mut parent, e[0] as usize);
-        let b = find(&mut parent, e[1] as usize);
-        if a != b {
-            parent[a] = b;
-        }
-    }
-    // Boundary loops: union boundary edges by vertex.
-    let mut bparent: Vec<usize> = (0..nv).collect();
-    let mut on_boundary = vec![false; nv];
-    for (e, ed) in topo.edges.iter().enumerate() {
-        if topo.is_boundary_edge(e) {
-            on_boundary[ed[0] as usize] = true;
-            on_boundary[ed[1] as usize] = true;
-            let a = find(&mut bparent, ed[0] as usize);
-            let b = find(&mut bparent, ed[1] as usize);
-            if a != b {
-                bparent[a] = b;
-            }
-        }
-    }
-    let mut comp_id = std::collections::HashMap::new();
-    let mut chi_c: Vec<i64> = Vec::new();
-    let mut b_c: Vec<i64> = Vec::new();
-    let mut vcomp = vec![0usize; nv];
-    for (v, vc) in vcomp.iter_mut().enumerate() {
-        let r = find(&mut parent, v);
-        let n = comp_id.len();
-        let id = *comp_id.entry(r).or_insert(n);
-        if id == chi_c.len() {
-            chi_c.push(0);
-            b_c.push(0);
-        }
-        *vc = id;
-        chi_c[id] += 1;
-    }
-    for e in &topo.edges {
-        chi_c[vcomp[e[0] as usize]] -= 1;
-    }
-    for t in &mesh.faces {
-        chi_c[vcomp[t[0] as usize]] += 1;
-    }
-    let mut loops = std::collections::HashSet::new();
-    for v in 0..nv {
-        if on_boundary[v] {
-            let r = find(&mut bparent, v);
-            if loops.insert(r) {
-                b_c[vcomp[v]] += 1;
-            }
-        }
-    }
-    let genus: i64 = chi_c.iter().zip(&b_c).map(|(&c, &b)| (2 - c - b) / 2).sum();
-    (comp_id.len(), loops.len(), genus)
-}
+#[cfg(test)]
+mod tests;

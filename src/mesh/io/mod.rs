@@ -129,7 +129,7 @@ pub enum MeshIoError {
         source: std::io::Error,
     },
     #[error(
-        "{path}: unknown mesh format (expected extension .obj, .off or .ply, or an explicit format)"
+        "{path}: unknown mesh format (not recognised from the extension or the content; expected OBJ, OFF or PLY, or give the format explicitly)"
     )]
     UnknownFormat { path: PathBuf },
     #[error("{name}: empty file (no {format} content)")]
@@ -228,17 +228,19 @@ pub struct ReadMesh {
     pub warnings: Vec<String>,
 }
 
-/// Read a mesh from `path`; the format comes from `format` or the extension.
+/// Read a mesh from `path`; the format comes from `format`, else the extension, else
+/// [`sniff_format`] on the content.
 pub fn read_mesh(path: &Path, format: Option<MeshFormat>) -> Result<ReadMesh, MeshIoError> {
-    let format = format
-        .or_else(|| MeshFormat::from_path(path))
-        .ok_or_else(|| MeshIoError::UnknownFormat {
-            path: path.to_path_buf(),
-        })?;
     let bytes = std::fs::read(path).map_err(|source| MeshIoError::Io {
         path: path.to_path_buf(),
         source,
     })?;
+    let format = format
+        .or_else(|| MeshFormat::from_path(path))
+        .or_else(|| sniff_format(&bytes))
+        .ok_or_else(|| MeshIoError::UnknownFormat {
+            path: path.to_path_buf(),
+        })?;
     read_mesh_bytes(&bytes, format, &path.display().to_string())
 }
 

@@ -94,8 +94,17 @@ fn format_from_extension_and_name() {
     );
     assert_eq!(MeshFormat::from_path(Path::new("x.stl")), None);
     assert_eq!(MeshFormat::from_name("PLY"), Some(MeshFormat::Ply));
-    let e = read_mesh(Path::new("/nonexistent/x.stl"), None).unwrap_err();
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("x.stl");
+    std::fs::write(&p, b"solid x\nendsolid x\n").unwrap();
+    let e = read_mesh(&p, None).unwrap_err();
     assert!(matches!(e, MeshIoError::UnknownFormat { .. }), "{e}");
+    // No usable extension: the content decides; an explicit format wins over both.
+    let p = dir.path().join("mesh.dat");
+    std::fs::write(&p, TETRA_OFF).unwrap();
+    assert_eq!(read_mesh(&p, None).unwrap().mesh, tetra());
+    let e = read_mesh(&p, Some(MeshFormat::Ply)).unwrap_err();
+    assert!(matches!(e, MeshIoError::Header { .. }), "{e}");
     let e = read_mesh(Path::new("/nonexistent/x.off"), None).unwrap_err();
     assert!(matches!(e, MeshIoError::Io { .. }), "{e}");
     assert!(e.to_string().contains("/nonexistent/x.off"), "{e}");
