@@ -1,1 +1,405 @@
-//! Point descriptors (paper §7.2): HKS, WKS, curvatures, saliency. (Issue 3.)
+//! Point descriptors (paper §7.2): the functions `F` whose projections `A = Phi^+ F` constrain the
+//! functional map (DESIGN.md §1, `C A_M ≈ A_N`).
+//!
+//! Two tiers: kernels on plain arrays ([`spectral`], [`curvature`], [`saliency`]) and
+//! [`compute_descriptors`] on a (mesh, eigenbasis) pair.
+//!
+//! The paper computes 310 functions "equally distributed" over five families; the defaults of
+//! [`DescriptorOptions`] give 62 per family:
+//! - **HKS**: 62 log-spaced times from the spectrum ([`spectral::hks_times`]);
+//! - **WKS** at three variances (`sigma = {0.035, 0.07, 0.14} x` the log-spectrum range, pyFM's
+//!   single value being 0.07): 21 + 21 + 20 energies;
+//! - **curvature**: Gaussian K (angle defect / area) and mean H (cotan Laplacian of positions,
+//!   signed by the normal), each at 31 heat-diffusion times (`t = 0`, i.e. the projection onto
+//!   the basis, then 30 log-spaced times in the HKS range);
+//! - **log curvature**: `log(|K_t| + eps)` and `log(|H_t| + eps)` of the same diffused curvatures,
+//!   with K and H made scale-free first (`K area / 4 pi`, `H sqrt(area / 4 pi)`, both 1 on a
+//!   sphere), so the log of each diffusion level is new (non-linear) information;
+//! - **saliency** (Lee et al. 2005, Euclidean neighbourhoods, `eps = 0.3%` of [`diameter`]): the
+//!   5 per-scale maps and the combined map, each at 10-11 diffusion times (62 columns).
+//!
+//! The diffused copies of one base function have coefficients `e^{-lambda t} a`: they re-weight
+//! frequencies of the same function rather than adding independent information.
+//!
+//! **Normalisation**: every column has unit A-norm (`f^T A f = 1`; zero columns stay zero), then
+//! each family is scaled by `1 / sqrt(its column count)` so every non-empty family has the same
+//! total weight (squared Frobenius A-norm 1) in the fit, whatever its count.
+
+pub mod curvature;
+pub mod saliency;
+pub mod spectral;
+
+use crate::mesh::Mesh;
+use crate::spectral::Eigenbasis;
+use faer::{Mat, MatRef};
+
+/// A family of descriptors.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Family {
+    Hks,
+    Wks,
+    Curvature,
+    LogCurvature,
+    Saliency,
+}
+
+/// Options of [`compute_descriptors`]; the default reproduces the paper's 310 functions.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct DescriptorOptions {
+    /// Number of HKS columns.
+    pub hks: usize,
+    /// Number of WKS columns, split as evenly as possible over `wks_sigmas`.
+    pub wks: usize,
+    /// WKS standard deviations as fractions of `ln lambda_max - ln lambda_1`.
+    pub wks_sigmas: Vec<f64>,
+    /// Number of curvature columns (K and H, diffused).
+    pub curvature: usize,
+    /// Number of log-curvature columns.
+    pub log_curvature: usize,
+    /// Number of saliency columns.
+    pub saliency: usize,
+    /// `eps` of `log(|K| + eps)`, on the scale-free curvatures.
+    pub log_eps: f64,
+    /// Lee et al.'s `eps` as a fraction of [`diameter`] (their bounding-box diagonal).
+    pub saliency_eps: f64,
+    /// Saliency scales in units of `eps`.
+    pub saliency_scales: Vec<f64>,
+    /// Use only the first `spectral_k` eigenpairs for HKS/WKS and diffusion (all when `None`).
+    pub spectral_k: Option<usize>,
+    /// Apply the per-column and per-family normalisation.
+    pub normalize: bool,
+}
+
+impl Default for DescriptorOptions {
+    fn default() -> Self {
+        DescriptorOptions {
+            hks: 62,
+            wks: 62,
+            wks_sigmas: vec![0.035, 0.07, 0.14],
+            curvature: 62,
+            log_curvature: 62,
+            saliency: 62,
+            log_eps: 1e-2,
+            saliency_eps: 0.003,
+            saliency_scales: vec![2.0, 3.0, 4.0, 5.0, 6.0],
+            spectral_k: None,
+            normalize: true,
+        }
+    }
+}
+
+impl DescriptorOptions {
+    /// Total number of columns.
+    pub fn count(&self) -> usize {
+        self.hks + self.wks + self.curvature + self.log_curvature + self.saliency
+    }
+}
+
+/// Columns `start..start + len` of [`Descriptors::values`] belong to `family`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct FamilyRange {
+    pub family: Family,
+    pub start: usize,
+    pub len: usize,
+}
+
+/// Descriptor values: n x q, families in the order HKS, WKS, curvature, log curvature, saliency.
+#[derive(Clone, Debug)]
+pub struct Descriptors {
+    pub values: Mat<f64>,
+    pub families: Vec<FamilyRange>,
+}
+
+/// Why descriptors could not be computed.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum DescriptorError {
+    #[error("the basis has {basis} vertices but the mesh has {mesh}")]
+    BasisMismatch { mesh: usize, basis: usize },
+    #[error("the spectrum needs at least two non-zero eigenvalues (basis has k = {k})")]
+    SpectrumTooShort { k: usize },
+    #[error("descriptor column {column} ({family:?}) has a non-finite value at vertex {vertex}")]
+    NonFinite {
+        family: Family,
+        column: usize,
+        vertex: usize,
+    },
+}
+
+/// Split `total` into `parts` near-equal counts (the first ones get the remainder).
+fn split(total: usize, parts: usize) -> Vec<usize> {
+    if parts == 0 {
+        return Vec::new();
+    }
+    (0..parts)
+        .map(|i| total / parts + usize::from(i < total % parts))
+        .collect()
+}
+
+/// Diffuse each column of `base` at its share of `count` times (`0`, then log-spaced in `range`).
+fn diffused(
+    evals: &[f64],
+    evecs: MatRef<'_, f64>,
+    mass: &[f64],
+    base: &[Vec<f64>],
+    count: usize,
+    range: (f64, f64),
+    post: impl Fn(f64) -> f64,
+) -> Mat<f64> {
+    let n = evecs.nrows();
+    let shares = split(count, base.len());
+    let mut out = Mat::zeros(n, count);
+    let mut col = 0;
+    for (b, &m) in base.iter().zip(&shares) {
+        if m == 0 {
+            continue;
+        }
+        let mut times = vec![0.0];
+        times.extend(spectral::geomspace(range.0, range.1, m - 1));
+        let f = Mat::from_fn(n, 1, |i, _| b[i]);
+        let d = spectral::heat_diffuse(evals, evecs, mass, f.as_ref(), &times);
+        for c in 0..m {
+            for i in 0..n {
+                out[(i, col)] = post(d[(i, c)]);
+            }
+            col += 1;
+        }
+    }
+    out
+}
+
+/// Rotation-invariant size used in place of Lee et al.'s bounding-box diagonal:
+/// `2 max_i |x_i - centroid|` (the axis-aligned box diagonal changes under rotations).
+pub fn diameter(points: &[[f64; 3]]) -> f64 {
+    if points.is_empty() {
+        return 0.0;
+    }
+    let mut c = [0.0; 3];
+    for p in points {
+        c = crate::mesh::add(c, *p);
+    }
+    let c = crate::mesh::scale(c, 1.0 / points.len() as f64);
+    2.0 * points
+        .iter()
+        .map(|p| crate::mesh::norm(crate::mesh::sub(*p, c)))
+        .fold(0.0, f64::max)
+}
+
+/// All descriptor families of `mesh` with its eigenbasis (n x `opts.count()`).
+pub fn compute_descriptors(
+    mesh: &Mesh,
+    basis: &Eigenbasis,
+    opts: &DescriptorOptions,
+) -> Result<Descriptors, DescriptorError> {
+    let n = mesh.n_vertices();
+    if basis.n() != n || basis.evecs.nrows() != n {
+        return Err(DescriptorError::BasisMismatch {
+            mesh: n,
+            basis: basis.n(),
+        });
+    }
+    let k = opts.spectral_k.unwrap_or(basis.k()).min(basis.k());
+    let evals = &basis.evals[..k];
+    let evecs = basis.evecs.subcols(0, k);
+    let (l1, lmax) =
+        spectral::spectral_range(evals).ok_or(DescriptorError::SpectrumTooShort { k })?;
+    let c = 4.0 * std::f64::consts::LN_10;
+    let trange = (c / lmax, c / l1);
+    let mass = &basis.mass;
+
+    let mut blocks: Vec<(Family, Mat<f64>)> = Vec::new();
+    // HKS
+    let times = spectral::hks_times(evals, opts.hks);
+    blocks.push((Family::Hks, spectral::hks(evals, evecs, &times)));
+    // WKS at several variances
+    let shares = split(opts.wks, opts.wks_sigmas.len());
+    let mut wks = Mat::zeros(n, opts.wks);
+    let mut col = 0;
+    for (&sf, &m) in opts.wks_sigmas.iter().zip(&shares) {
+        let (e, sigma) = spectral::wks_energies(evals, m, sf);
+        let w = spectral::wks(evals, evecs, &e, sigma);
+        for c in 0..w.ncols() {
+            for i in 0..n {
+                wks[(i, col)] = w[(i, c)];
+            }
+            col += 1;
+        }
+    }
+    blocks.push((Family::Wks, wks));
+    // Curvatures
+    let kg = curvature::gaussian_curvature(&mesh.vertices, &mesh.faces);
+    let hm = curvature::mean_curvature(&mesh.vertices, &mesh.faces);
+    let area: f64 = mass.iter().sum();
+    let kn: Vec<f64> = kg
+        .iter()
+        .map(|k| k * area / (4.0 * std::f64::consts::PI))
+        .collect();
+    let hn: Vec<f64> = hm
+        .iter()
+        .map(|h| h * (area / (4.0 * std::f64::consts::PI)).sqrt())
+        .collect();
+    let base = [kn, hn];
+    blocks.push((
+        Family::Curvature,
+        diffused(evals, evecs, mass, &base, opts.curvature, trange, |x| x),
+    ));
+    let eps = opts.log_eps;
+    blocks.push((
+        Family::LogCurvature,
+        diffused(evals, evecs, mass, &base, opts.log_curvature, trange, |x| {
+            (x.abs() + eps).ln()
+        }),
+    ));
+    // Saliency
+    if opts.saliency > 0 {
+        let diag = diameter(&mesh.vertices);
+        let sigmas: Vec<f64> = opts
+            .saliency_scales
+            .iter()
+            .map(|s| s * opts.saliency_eps * diag)
+            .collect();
+        let nb = saliency::vertex_neighbours(n, &mesh.faces);
+        let s = saliency::saliency(&mesh.vertices, &hm, &nb, &sigmas);
+        let mut base = s.levels;
+        base.push(s.combined);
+        blocks.push((
+            Family::Saliency,
+            diffused(evals, evecs, mass, &base, opts.saliency, trange, |x| x),
+        ));
+    } else {
+        blocks.push((Family::Saliency, Mat::zeros(n, 0)));
+    }
+
+    let q: usize = blocks.iter().map(|(_, b)| b.ncols()).sum();
+    let mut values = Mat::zeros(n, q);
+    let mut families = Vec::with_capacity(blocks.len());
+    let mut start = 0;
+    for (family, b) in blocks {
+        let len = b.ncols();
+        for c in 0..len {
+            let mut col: Vec<f64> = (0..n).map(|i| b[(i, c)]).collect();
+            if let Some(vertex) = col.iter().position(|x| !x.is_finite()) {
+                return Err(DescriptorError::NonFinite {
+                    family,
+                    column: start + c,
+                    vertex,
+                });
+            }
+            if opts.normalize {
+                let nrm = col
+                    .iter()
+                    .zip(mass)
+                    .map(|(x, a)| a * x * x)
+                    .sum::<f64>()
+                    .sqrt();
+                let s = if nrm > 0.0 {
+                    1.0 / (nrm * (len as f64).sqrt())
+                } else {
+                    0.0
+                };
+                col.iter_mut().for_each(|x| *x *= s);
+            }
+            for i in 0..n {
+                values[(i, start + c)] = col[i];
+            }
+        }
+        families.push(FamilyRange { family, start, len });
+        start += len;
+    }
+    Ok(Descriptors { values, families })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fmap::tests::{basis, bent_capsule, k_at_gap};
+    use crate::mesh::generate;
+
+    /// Relative A-norm difference of two descriptor columns.
+    fn rel_diff(a: &Mat<f64>, b: &Mat<f64>, mass: &[f64], c: usize) -> f64 {
+        let (mut d, mut s) = (0.0, 0.0);
+        for i in 0..a.nrows() {
+            d += mass[i] * (a[(i, c)] - b[(i, c)]).powi(2);
+            s += mass[i] * a[(i, c)].powi(2);
+        }
+        if s > 0.0 { (d / s).sqrt() } else { d.sqrt() }
+    }
+
+    #[test]
+    fn default_counts_and_family_normalisation() {
+        let m = bent_capsule();
+        let b = basis(&m, 30);
+        let d = compute_descriptors(&m, &b, &DescriptorOptions::default()).unwrap();
+        assert_eq!(d.values.ncols(), 310);
+        assert_eq!(d.families.len(), 5);
+        for f in &d.families {
+            assert_eq!(f.len, 62);
+            let mut fro = 0.0f64;
+            for c in f.start..f.start + f.len {
+                for i in 0..m.n_vertices() {
+                    fro += b.mass[i] * d.values[(i, c)].powi(2);
+                }
+            }
+            assert!((fro - 1.0).abs() < 1e-9, "{:?}: {fro}", f.family);
+        }
+        // Counts are options.
+        let o = DescriptorOptions {
+            hks: 5,
+            wks: 7,
+            curvature: 3,
+            log_curvature: 0,
+            saliency: 4,
+            ..Default::default()
+        };
+        let d = compute_descriptors(&m, &b, &o).unwrap();
+        assert_eq!(d.values.ncols(), 19);
+    }
+
+    #[test]
+    fn descriptors_are_invariant_to_rigid_motions() {
+        let m = bent_capsule();
+        let moved = m.transformed(
+            generate::rotation([1.0, 2.0, -0.5], 1.1),
+            1.0,
+            [3.0, -1.0, 0.5],
+        );
+        let b0 = basis(&m, 41);
+        let k = k_at_gap(&b0.evals, 40);
+        let b0 = b0.truncated(k);
+        let b1 = basis(&moved, k);
+        let o = DescriptorOptions::default();
+        let d0 = compute_descriptors(&m, &b0, &o).unwrap();
+        let d1 = compute_descriptors(&moved, &b1, &o).unwrap();
+        for c in 0..d0.values.ncols() {
+            let r = rel_diff(&d0.values, &d1.values, &b0.mass, c);
+            assert!(r < 1e-6, "column {c}: relative difference {r}");
+        }
+    }
+
+    #[test]
+    fn hks_and_wks_are_nearly_invariant_under_isometric_bending() {
+        let straight = generate::capsule(0.3, 1.0, 16, 16, 5);
+        let bent = bent_capsule();
+        let k = 40;
+        let b0 = basis(&straight, k);
+        let b1 = basis(&bent, k);
+        // Same times / energies on both (from the straight spectrum).
+        let times = spectral::hks_times(&b0.evals, 10);
+        let h0 = spectral::hks(&b0.evals, b0.evecs.as_ref(), &times);
+        let h1 = spectral::hks(&b1.evals, b1.evecs.as_ref(), &times);
+        let (e, s) = spectral::wks_energies(&b0.evals, 10, 0.07);
+        let w0 = spectral::wks(&b0.evals, b0.evecs.as_ref(), &e, s);
+        let w1 = spectral::wks(&b1.evals, b1.evecs.as_ref(), &e, s);
+        // The bending strains the surface by up to r / R = 10%; HKS moves by ~2%, the narrow-band
+        // WKS (sensitive to eigenvalue shifts) by ~10%.
+        let hks_worst = (0..10)
+            .map(|c| rel_diff(&h0, &h1, &b0.mass, c))
+            .fold(0.0, f64::max);
+        let wks_worst = (0..10)
+            .map(|c| rel_diff(&w0, &w1, &b0.mass, c))
+            .fold(0.0, f64::max);
+        assert!(hks_worst < 0.03, "HKS changes under bending by {hks_worst}");
+        assert!(wks_worst < 0.15, "WKS changes under bending by {wks_worst}");
+    }
+}
