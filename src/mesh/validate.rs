@@ -250,6 +250,8 @@ impl Dsu {
 /// Connectivity of a triangle list, after the edge checks.
 struct Analysis {
     edges: usize,
+    /// Sum of the lengths of the unique edges.
+    edge_length_sum: f64,
     boundary_edges: usize,
     /// Component (0-based, numbered by first face) of each face.
     face_comp: Vec<u32>,
@@ -265,8 +267,14 @@ struct Analysis {
 /// Edge checks (manifold, orientation) and connectivity of `faces` over `nv` vertices.
 /// Errors carry the ids of `faces`/vertices as given; `face_id` maps face positions to the ids
 /// to report.
-fn analyze(faces: &[[u32; 3]], nv: usize, face_id: &[u32]) -> Result<Analysis, ValidationError> {
+fn analyze(
+    faces: &[[u32; 3]],
+    vertices: &[[f64; 3]],
+    face_id: &[u32],
+) -> Result<Analysis, ValidationError> {
     let nf = faces.len();
+    let nv = vertices.len();
+    let mut edge_length_sum = 0.0;
     // Half-edges (min, max, face, local k): from faces[f][k] to faces[f][(k+1)%3].
     let mut half: Vec<(u32, u32, u32, u8)> = Vec::with_capacity(3 * nf);
     for (f, t) in faces.iter().enumerate() {
@@ -289,6 +297,7 @@ fn analyze(faces: &[[u32; 3]], nv: usize, face_id: &[u32]) -> Result<Analysis, V
         }
         edges += 1;
         let (a, b) = (half[i].0, half[i].1);
+        edge_length_sum += norm(sub(vertices[a as usize], vertices[b as usize]));
         match j - i {
             1 => boundary.push((half[i].2, half[i].3)),
             2 => {
@@ -406,6 +415,7 @@ fn analyze(faces: &[[u32; 3]], nv: usize, face_id: &[u32]) -> Result<Analysis, V
     }
     Ok(Analysis {
         edges,
+        edge_length_sum,
         boundary_edges: boundary.len(),
         face_comp,
         n_comp,
@@ -527,7 +537,7 @@ pub fn validate_and_clean(
 
     // Edge checks and connectivity, in input vertex ids.
     let faces_in: Vec<[u32; 3]> = kept.iter().map(|&f| mesh.faces[f as usize]).collect();
-    let an = analyze(&faces_in, nv, &kept)?;
+    let an = analyze(&faces_in, &mesh.vertices, &kept)?;
     if let Some((v, fs)) = an.nonmanifold.first()
         && opts.nonmanifold_vertices == VertexPolicy::Refuse
     {
@@ -614,14 +624,24 @@ pub fn validate_and_clean(
         .collect();
     let clean = Mesh::new(vertices, faces);
 
-    // Topology of the cleaned mesh (cannot fail: a subset of checked faces).
-    let fin = analyze(&clean.faces, clean.n_vertices(), &kept)?;
-    if let Some((v, fs)) = fin.nonmanifold.first() {
+    // Topology of the cleaned mesh. Unless components were dropped, the faces are those just
+    // analysed with vertex ids relabelled monotonically, which changes none of the counts.
+    // (Re-analysis cannot fail: a subset of checked faces.)
+    let (fin, nm_first) = if removed_component_faces == 0 {
+        let first = an.nonmanifold.first().map(|(v, fs)| (*v, fs.len()));
+        (an, first)
+    } else {
+        let fin = analyze(&clean.faces, &clean.vertices, &kept)?;
+        let first = fin
+            .nonmanifold
+            .first()
+            .map(|(v, fs)| (new_to_old[*v as usize], fs.len()));
+        (fin, first)
+    };
+    if let Some((v, fans)) = nm_first {
         warnings.push(format!(
-            "{} non-manifold vertices kept (first: input vertex {}, {} fans)",
+            "{} non-manifold vertices kept (first: input vertex {v}, {fans} fans)",
             fin.nonmanifold.len(),
-            new_to_old[*v as usize],
-            fs.len()
         ));
     }
     let mut genus = 0i64;
@@ -632,18 +652,7 @@ pub fn validate_and_clean(
     }
     let chi = clean.n_vertices() as i64 - fin.edges as i64 + clean.n_faces() as i64;
     let (lo, hi) = clean.bounding_box().unwrap_or(([0.0; 3], [0.0; 3]));
-    let topo = super::Topology::new(&clean);
-    let mean_edge_length = topo
-        .edges
-        .iter()
-        .map(|e| {
-            norm(sub(
-                clean.vertices[e[0] as usize],
-                clean.vertices[e[1] as usize],
-            ))
-        })
-        .sum::<f64>()
-        / topo.n_edges() as f64;
+    let mean_edge_length = fin.edge_length_sum / fin.edges as f64;
     let report = ValidationReport {
         vertices: clean.n_vertices(),
         faces: clean.n_faces(),

@@ -161,6 +161,26 @@ fn components_policies() {
         assert_eq!(c.old_to_new[i], expect, "vertex {i}");
     }
     assert_eq!(c.new_to_old[0] as usize, ns);
+    // The topology of what is kept is that of the big sphere alone.
+    let alone = ok(&big).report;
+    let r = &c.report;
+    assert_eq!(
+        (
+            r.edges,
+            r.euler_characteristic,
+            r.genus,
+            r.boundary_loops,
+            r.area
+        ),
+        (
+            alone.edges,
+            alone.euler_characteristic,
+            alone.genus,
+            alone.boundary_loops,
+            alone.area
+        )
+    );
+    assert_eq!(r.mean_edge_length, alone.mean_edge_length);
     assert!(c.report.warnings[0].contains("2 connected components"));
     let o = with(|o| o.components = ComponentPolicy::Refuse);
     let e = validate_and_clean(&m, &o).unwrap_err();
