@@ -122,11 +122,12 @@ impl fmt::Display for Location {
 /// Why a mesh file could not be read. Messages name the input, the place and the reason.
 #[derive(Debug, thiserror::Error)]
 pub enum MeshIoError {
-    #[error("{path}: cannot read file: {source}")]
+    // The Display carries the whole message; no `#[source]`, so that printing the error chain
+    // (as `main` does) does not repeat the reason.
+    #[error("{path}: cannot read file: {error}")]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error(
         "{path}: unknown mesh format (not recognised from the extension or the content; expected OBJ, OFF or PLY, or give the format explicitly)"
@@ -231,9 +232,9 @@ pub struct ReadMesh {
 /// Read a mesh from `path`; the format comes from `format`, else the extension, else
 /// [`sniff_format`] on the content.
 pub fn read_mesh(path: &Path, format: Option<MeshFormat>) -> Result<ReadMesh, MeshIoError> {
-    let bytes = std::fs::read(path).map_err(|source| MeshIoError::Io {
+    let bytes = std::fs::read(path).map_err(|error| MeshIoError::Io {
         path: path.to_path_buf(),
-        source,
+        error,
     })?;
     let format = format
         .or_else(|| MeshFormat::from_path(path))
@@ -282,9 +283,9 @@ pub fn write_mesh(path: &Path, mesh: &Mesh, format: Option<MeshFormat>) -> Resul
         .ok_or_else(|| MeshIoError::UnknownFormat {
             path: path.to_path_buf(),
         })?;
-    std::fs::write(path, write_mesh_bytes(mesh, format)).map_err(|source| MeshIoError::Io {
+    std::fs::write(path, write_mesh_bytes(mesh, format)).map_err(|error| MeshIoError::Io {
         path: path.to_path_buf(),
-        source,
+        error,
     })
 }
 
@@ -293,11 +294,11 @@ pub fn write_mesh(path: &Path, mesh: &Mesh, format: Option<MeshFormat>) -> Resul
 pub enum LoadError {
     #[error(transparent)]
     Io(#[from] MeshIoError),
-    #[error("{name}: {source}")]
+    /// (No `#[source]`: the Display already carries the reason, see [`MeshIoError::Io`].)
+    #[error("{name}: {error}")]
     Invalid {
         name: String,
-        #[source]
-        source: ValidationError,
+        error: ValidationError,
     },
 }
 
@@ -333,9 +334,9 @@ fn clean_read(
     name: &str,
     opts: &ValidationOptions,
 ) -> Result<CleanMesh, LoadError> {
-    let mut clean = validate_and_clean(&read.mesh, opts).map_err(|source| LoadError::Invalid {
+    let mut clean = validate_and_clean(&read.mesh, opts).map_err(|error| LoadError::Invalid {
         name: name.to_string(),
-        source,
+        error,
     })?;
     let mut w = read.warnings;
     w.append(&mut clean.report.warnings);

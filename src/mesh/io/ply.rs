@@ -105,6 +105,8 @@ enum SrcErr {
 trait Src {
     fn scalar(&mut self, ty: Ty) -> Result<Num, SrcErr>;
     fn loc(&self) -> Location;
+    /// Where the input ran out (binary: the byte offset of the value that could not be read).
+    fn eof_loc(&self) -> Location;
     /// `None` when only whitespace remains; otherwise where the trailing data starts and what.
     fn trailing(&mut self) -> Option<(Location, String)>;
 }
@@ -154,6 +156,9 @@ impl Src for Ascii<'_> {
     fn loc(&self) -> Location {
         Location::Line(self.tok_line)
     }
+    fn eof_loc(&self) -> Location {
+        Location::End
+    }
     fn trailing(&mut self) -> Option<(Location, String)> {
         let t = self.next_tok()?;
         Some((
@@ -194,6 +199,9 @@ impl Src for Binary<'_> {
         })
     }
     fn loc(&self) -> Location {
+        Location::Byte(self.val_start)
+    }
+    fn eof_loc(&self) -> Location {
         Location::Byte(self.val_start)
     }
     fn trailing(&mut self) -> Option<(Location, String)> {
@@ -454,7 +462,7 @@ fn read_body(
             let conv = |e: SrcErr, src: &dyn Src| match e {
                 SrcErr::Eof => MeshIoError::Truncated {
                     name: nm(),
-                    location: Location::End,
+                    location: src.eof_loc(),
                     element: el.name.clone(),
                     index: i,
                     announced: el.count,

@@ -847,7 +847,8 @@ fn ply_empty_and_truncated() {
     );
     let e = ply(&b[..b.len() - 1]).unwrap_err();
     assert!(
-        matches!(e, MeshIoError::Truncated { ref element, index: 3, .. } if element == "face"),
+        matches!(e, MeshIoError::Truncated { ref element, index: 3, location: Location::Byte(o), .. }
+            if element == "face" && o == b.len() - 4),
         "{e}"
     );
     assert!(e.to_string().contains("face 3"), "{e}");

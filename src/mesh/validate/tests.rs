@@ -488,12 +488,16 @@ fn load_combines_reader_and_validation() {
     let s = "OFF\n5 3 0\n0 0 0\n1 0 0\n0 1 0\n0 -1 0\n0 0 1\n3 0 1 2\n3 1 0 3\n3 0 1 4\n";
     let e =
         load_mesh_bytes(s.as_bytes(), MeshFormat::Off, "q.off", &Default::default()).unwrap_err();
-    let LoadError::Invalid { name, source } = &e else {
+    let LoadError::Invalid { name, error } = &e else {
         panic!("{e}")
     };
     assert_eq!(name, "q.off");
+    assert!(
+        std::error::Error::source(&e).is_none(),
+        "reason not repeated by chains"
+    );
     assert!(matches!(
-        source,
+        error,
         ValidationError::NonManifoldEdge {
             a: 0,
             b: 1,
