@@ -8,6 +8,7 @@ pub mod eval;
 pub mod fmap;
 pub mod matching;
 pub mod mesh_info;
+pub mod plot;
 pub mod serve;
 
 use clap::{Parser, Subcommand};

@@ -53,7 +53,9 @@ pub enum MetricsError {
 #[derive(Clone, Debug, PartialEq)]
 pub struct MetricsOptions {
     /// At most this many ground-truth pairs are evaluated (a seeded subset without replacement,
-    /// sorted); 0 means all of them.
+    /// sorted); 0 means all of them. Each costs about one heat solve (~1.7 ms at 12.5k
+    /// vertices), so the default keeps the metrics of a match cheap; the sampling error of the
+    /// mean is ~std(e)/sqrt(500). `flowmatch eval` uses 2000 by default.
     pub max_error_points: usize,
     /// Number of sampled source vertices x of the distortion curve.
     pub distortion_sources: usize,
@@ -68,7 +70,7 @@ pub struct MetricsOptions {
 impl Default for MetricsOptions {
     fn default() -> Self {
         MetricsOptions {
-            max_error_points: 2000,
+            max_error_points: 500,
             distortion_sources: 32,
             distortion_t_max: 1.0,
             distortion_bins: 100,
