@@ -20,9 +20,7 @@ use crate::io::vts::read_indices;
 use crate::mesh::io::load_mesh;
 use crate::mesh::validate::CleanMesh;
 use crate::mesh::{Mesh, SurfacePoint};
-use crate::metrics::{
-    GeodesicCache, MapMetrics, MetricsOptions, maps_metrics, vertex_map_points,
-};
+use crate::metrics::{GeodesicCache, MapMetrics, MetricsOptions, maps_metrics, vertex_map_points};
 use crate::pipeline::GroundTruth;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -97,7 +95,12 @@ impl Layout {
         }
     }
     /// The ground truth of a pair, 0-based, in input vertex ids.
-    pub fn ground_truth(&self, dir: &Path, source: &str, target: &str) -> Result<GroundTruth, String> {
+    pub fn ground_truth(
+        &self,
+        dir: &Path,
+        source: &str,
+        target: &str,
+    ) -> Result<GroundTruth, String> {
         match self {
             Layout::Scape => Ok(GroundTruth::Identity),
             Layout::Vts => {
@@ -117,7 +120,12 @@ impl Layout {
 /// Rewrite a ground truth in input vertex ids into cleaned ids; pairs touching a removed
 /// vertex are dropped (an identity becomes explicit pairs when anything was removed).
 pub fn remap_ground_truth(gt: GroundTruth, source: &CleanMesh, target: &CleanMesh) -> GroundTruth {
-    let unchanged = |c: &CleanMesh| c.old_to_new.iter().enumerate().all(|(i, v)| *v == Some(i as u32));
+    let unchanged = |c: &CleanMesh| {
+        c.old_to_new
+            .iter()
+            .enumerate()
+            .all(|(i, v)| *v == Some(i as u32))
+    };
     if unchanged(source) && unchanged(target) {
         return gt;
     }
@@ -135,10 +143,12 @@ pub fn remap_ground_truth(gt: GroundTruth, source: &CleanMesh, target: &CleanMes
     };
     let look = |c: &CleanMesh, v: u32| c.old_to_new.get(v as usize).copied().flatten();
     let (mut ns, mut nt, mut nsym) = (Vec::new(), Vec::new(), Vec::new());
-    for j in 0..s.len().min(t.len()) {
-        let a = look(source, s[j]);
-        let b = t.get(j).and_then(|&v| look(target, v));
-        let c = sym.as_ref().map(|x| x.get(j).and_then(|&v| look(target, v)));
+    for (j, (&sj, &tj)) in s.iter().zip(&t).enumerate() {
+        let a = look(source, sj);
+        let b = look(target, tj);
+        let c = sym
+            .as_ref()
+            .map(|x| x.get(j).and_then(|&v| look(target, v)));
         if let (Some(a), Some(b)) = (a, b) {
             match c {
                 Some(None) => continue,
@@ -157,7 +167,10 @@ pub fn remap_ground_truth(gt: GroundTruth, source: &CleanMesh, target: &CleanMes
 }
 
 /// Parse an external prediction file into named maps on the target (0-based input ids).
-pub fn read_predictions(path: &Path, target: &Mesh) -> Result<Vec<(String, Vec<SurfacePoint>)>, String> {
+pub fn read_predictions(
+    path: &Path,
+    target: &Mesh,
+) -> Result<Vec<(String, Vec<SurfacePoint>)>, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let v: serde_json::Value =
         serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -170,12 +183,16 @@ pub fn read_predictions(path: &Path, target: &Mesh) -> Result<Vec<(String, Vec<S
             let vm = vm.ok_or_else(|| format!("{name}: not an array of vertex indices"))?;
             return vertex_map_points(target, &vm).map_err(|e| format!("{name}: {e}"));
         }
-        let face: Vec<u32> = serde_json::from_value(x["face"].clone())
-            .map_err(|e| format!("{name}: face: {e}"))?;
-        let bary: Vec<[f64; 3]> = serde_json::from_value(x["bary"].clone())
-            .map_err(|e| format!("{name}: bary: {e}"))?;
+        let face: Vec<u32> =
+            serde_json::from_value(x["face"].clone()).map_err(|e| format!("{name}: face: {e}"))?;
+        let bary: Vec<[f64; 3]> =
+            serde_json::from_value(x["bary"].clone()).map_err(|e| format!("{name}: bary: {e}"))?;
         if face.len() != bary.len() {
-            return Err(format!("{name}: {} faces, {} barycentrics", face.len(), bary.len()));
+            return Err(format!(
+                "{name}: {} faces, {} barycentrics",
+                face.len(),
+                bary.len()
+            ));
         }
         Ok(face
             .into_iter()
@@ -190,8 +207,15 @@ pub fn read_predictions(path: &Path, target: &Mesh) -> Result<Vec<(String, Vec<S
         } else {
             for (k, x) in obj {
                 if k.starts_with("map") && (x.is_array() || x.get("face").is_some()) {
-                    let name = format!("ext_{}", k.trim_start_matches("map").trim_start_matches('_'));
-                    let name = if name == "ext_" { "ext".to_string() } else { name };
+                    let name = format!(
+                        "ext_{}",
+                        k.trim_start_matches("map").trim_start_matches('_')
+                    );
+                    let name = if name == "ext_" {
+                        "ext".to_string()
+                    } else {
+                        name
+                    };
                     out.push((name.clone(), one(x, &name)?));
                 }
             }
@@ -268,7 +292,7 @@ fn add_curve(acc: &mut Vec<[f64; 2]>, c: &[[f64; 2]]) {
 
 fn progress(done: usize, total: usize, what: &str) {
     let w = 30;
-    let f = if total == 0 { w } else { done * w / total };
+    let f = (done * w).checked_div(total).unwrap_or(w);
     eprint!(
         "\r[{}{}] {done}/{total} {what:<40}",
         "#".repeat(f),
@@ -287,7 +311,14 @@ pub fn run(args: Args) -> CliResult {
         match f.as_slice() {
             [] => continue,
             [s, t, ..] => pairs.push((s.to_string(), t.to_string())),
-            _ => return Err(format!("{}: line {}: expected 'SOURCE TARGET'", args.pairs.display(), i + 1).into()),
+            _ => {
+                return Err(format!(
+                    "{}: line {}: expected 'SOURCE TARGET'",
+                    args.pairs.display(),
+                    i + 1
+                )
+                .into());
+            }
         }
     }
     if let Some(l) = args.limit {
@@ -323,21 +354,27 @@ pub fn run(args: Args) -> CliResult {
         let load = |n: &str| load_mesh(&layout.mesh_path(&args.dataset, n), None);
         let src = load(sname)?;
         let tgt = load(tname)?;
-        let gt = remap_ground_truth(layout.ground_truth(&args.dataset, sname, tname)?, &src, &tgt);
+        let gt = remap_ground_truth(
+            layout.ground_truth(&args.dataset, sname, tname)?,
+            &src,
+            &tgt,
+        );
         let mut maps: Vec<(String, Vec<SurfacePoint>, f64)> = Vec::new();
         if let Some(dir) = &args.pred_dir {
             let cands = [
                 dir.join(format!("{sname}_{tname}.json")),
                 dir.join(format!("{sname}-{tname}.json")),
             ];
-            let p = cands
-                .iter()
-                .find(|p| p.is_file())
-                .ok_or_else(|| format!("no prediction {} in {}", cands[0].display(), dir.display()))?;
+            let p = cands.iter().find(|p| p.is_file()).ok_or_else(|| {
+                format!("no prediction {} in {}", cands[0].display(), dir.display())
+            })?;
             let untouched = src.report.removed_unreferenced_vertices == 0
                 && tgt.report.removed_unreferenced_vertices == 0;
             if !untouched {
-                return Err(format!("{sname}/{tname}: cleaning removed vertices; external maps would not line up").into());
+                return Err(format!(
+                    "{sname}/{tname}: cleaning removed vertices; external maps would not line up"
+                )
+                .into());
             }
             for (name, m) in read_predictions(p, &tgt.mesh)? {
                 maps.push((name, m, f64::NAN));
@@ -348,7 +385,9 @@ pub fn run(args: Args) -> CliResult {
                 maps.iter()
                     .find(|(n, _, _)| n == i)
                     .map(|(_, m, _)| m.as_slice())
-                    .ok_or_else(|| format!("--init {i}: no such external map for {sname}_{tname}"))?,
+                    .ok_or_else(|| {
+                        format!("--init {i}: no such external map for {sname}_{tname}")
+                    })?,
             ),
             None => None,
         };
@@ -356,8 +395,16 @@ pub fn run(args: Args) -> CliResult {
         maps.extend(lib);
         let t0 = Instant::now();
         let refs: Vec<&[SurfacePoint]> = maps.iter().map(|(_, m, _)| m.as_slice()).collect();
-        let metrics = maps_metrics(&src.mesh, &tgt.mesh, &refs, Some(&gt), &opts, &cache, &cancel)
-            .map_err(|e| format!("{sname} -> {tname}: {e}"))?;
+        let metrics = maps_metrics(
+            &src.mesh,
+            &tgt.mesh,
+            &refs,
+            Some(&gt),
+            &opts,
+            &cache,
+            &cancel,
+        )
+        .map_err(|e| format!("{sname} -> {tname}: {e}"))?;
         let metrics_seconds = t0.elapsed().as_secs_f64();
         let report = PairReport {
             source: sname,
@@ -368,7 +415,11 @@ pub fn run(args: Args) -> CliResult {
                 Layout::Scape => "identity",
                 Layout::Vts => "vts",
             },
-            methods: maps.iter().zip(&metrics).map(|((n, _, _), m)| (n.clone(), m)).collect(),
+            methods: maps
+                .iter()
+                .zip(&metrics)
+                .map(|((n, _, _), m)| (n.clone(), m))
+                .collect(),
             method_seconds: maps
                 .iter()
                 .filter(|(_, _, s)| s.is_finite())
@@ -377,7 +428,9 @@ pub fn run(args: Args) -> CliResult {
             metrics_seconds,
         };
         std::fs::write(
-            args.out_dir.join("pairs").join(format!("{sname}_{tname}.json")),
+            args.out_dir
+                .join("pairs")
+                .join(format!("{sname}_{tname}.json")),
             serde_json::to_string_pretty(&report)?,
         )?;
         if args.per_point {
@@ -407,7 +460,8 @@ pub fn run(args: Args) -> CliResult {
                 *a.mean_error.get_or_insert(0.0) += e.direct.mean;
                 *a.median_error.get_or_insert(0.0) += e.direct.median;
                 add_curve(&mut a.curve, &e.direct.curve);
-                a.per_pair_mean_error.push((format!("{sname}_{tname}"), e.direct.mean));
+                a.per_pair_mean_error
+                    .push((format!("{sname}_{tname}"), e.direct.mean));
                 if let Some(f) = &e.allowing_flips {
                     any_sym = true;
                     *a.mean_error_allowing_flips.get_or_insert(0.0) += f.mean;
@@ -443,13 +497,21 @@ pub fn run(args: Args) -> CliResult {
     eprintln!();
     for a in agg.values_mut() {
         let n = a.n_pairs.max(1) as f64;
-        for v in [&mut a.mean_error, &mut a.median_error, &mut a.mean_error_allowing_flips]
-            .into_iter()
-            .flatten()
+        for v in [
+            &mut a.mean_error,
+            &mut a.median_error,
+            &mut a.mean_error_allowing_flips,
+        ]
+        .into_iter()
+        .flatten()
         {
             *v /= n;
         }
-        for c in [&mut a.curve, &mut a.curve_allowing_flips, &mut a.area_ratio_log10_cdf] {
+        for c in [
+            &mut a.curve,
+            &mut a.curve_allowing_flips,
+            &mut a.area_ratio_log10_cdf,
+        ] {
             for p in c.iter_mut() {
                 p[1] /= n;
             }
@@ -585,7 +647,11 @@ mod tests {
         let m = crate::mesh::generate::icosphere(1);
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("a_b.json");
-        std::fs::write(&p, r#"{"map_nn": [0, 1, 2], "map_zoomout": [2, 1, 0], "k": 150}"#).unwrap();
+        std::fs::write(
+            &p,
+            r#"{"map_nn": [0, 1, 2], "map_zoomout": [2, 1, 0], "k": 150}"#,
+        )
+        .unwrap();
         let v = read_predictions(&p, &m).unwrap();
         let names: Vec<&str> = v.iter().map(|(n, _)| n.as_str()).collect();
         assert_eq!(names, ["ext_nn", "ext_zoomout"]);

@@ -122,7 +122,10 @@ mod tests {
 
     #[test]
     fn vts_is_one_based_and_errors_name_the_line() {
-        assert_eq!(parse_indices("1\n5\n\n3 0 0\n", true, "a.vts").unwrap(), vec![0, 4, 2]);
+        assert_eq!(
+            parse_indices("1\n5\n\n3 0 0\n", true, "a.vts").unwrap(),
+            vec![0, 4, 2]
+        );
         assert_eq!(parse_indices("0\n5\n", false, "a.txt").unwrap(), vec![0, 5]);
         match parse_indices("2\n0\n", true, "a.vts") {
             Err(VtsError::Parse { line: 2, .. }) => {}
@@ -143,7 +146,10 @@ mod tests {
         std::fs::write(&a, "1\n2\n").unwrap();
         std::fs::write(&b, "3\n1\n").unwrap();
         std::fs::write(&m, "[2, 0, 1]").unwrap();
-        assert_eq!(read_ground_truth("identity").unwrap(), GroundTruth::Identity);
+        assert_eq!(
+            read_ground_truth("identity").unwrap(),
+            GroundTruth::Identity
+        );
         assert_eq!(
             read_ground_truth(m.to_str().unwrap()).unwrap(),
             GroundTruth::VertexMap(vec![2, 0, 1])

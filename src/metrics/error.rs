@@ -139,13 +139,19 @@ impl EvalPairs {
         };
         for (j, &s) in source.iter().enumerate() {
             if s as usize >= n_source {
-                return Err(bad(j, format!("source vertex {s} out of range ({n_source})")));
+                return Err(bad(
+                    j,
+                    format!("source vertex {s} out of range ({n_source})"),
+                ));
             }
         }
         for list in std::iter::once(&target).chain(target_sym.iter()) {
             for (j, &t) in list.iter().enumerate() {
                 if t as usize >= n_target {
-                    return Err(bad(j, format!("target vertex {t} out of range ({n_target})")));
+                    return Err(bad(
+                        j,
+                        format!("target vertex {t} out of range ({n_target})"),
+                    ));
                 }
             }
         }
@@ -268,8 +274,8 @@ mod tests {
         let map = vertex_map_points(&m, &id).unwrap();
         let cancel = AtomicBool::new(false);
         for gt in [GroundTruth::Identity, GroundTruth::VertexMap(id.clone())] {
-            let pairs = EvalPairs::from_ground_truth(&gt, m.n_vertices(), m.n_vertices(), 0, 1)
-                .unwrap();
+            let pairs =
+                EvalPairs::from_ground_truth(&gt, m.n_vertices(), m.n_vertices(), 0, 1).unwrap();
             let e = geodesic_errors(&m, &g, &pairs, &[&map], &cancel).unwrap();
             let e = &e[0];
             assert_eq!(e.n_points, m.n_vertices());

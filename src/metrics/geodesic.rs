@@ -104,7 +104,10 @@ impl CholeskyFactor {
     /// Solve `K X = B` in place for a block of right-hand sides (n x b).
     pub fn solve_in_place(&self, rhs: MatMut<'_, f64>) {
         let par = Par::Seq;
-        let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(rhs.ncols(), par));
+        let mut mem = MemBuffer::new(
+            self.symbolic
+                .solve_in_place_scratch::<f64>(rhs.ncols(), par),
+        );
         LltRef::new(&self.symbolic, &self.values).solve_in_place_with_conj(
             Conj::No,
             rhs,
@@ -229,18 +232,21 @@ impl HeatGeodesics {
                 .filter(|x| x.row >= x.col)
                 .map(|x| Triplet::new(x.row, x.col, b * x.val))
                 .collect();
-            trip.extend(mass.iter().enumerate().map(|(i, &m)| Triplet::new(i, i, a * m)));
+            trip.extend(
+                mass.iter()
+                    .enumerate()
+                    .map(|(i, &m)| Triplet::new(i, i, a * m)),
+            );
             SparseColMat::try_new_from_triplets(n, n, &trip)
                 .map_err(|e| MetricsError::InvalidMesh(format!("sparse assembly: {e:?}")))
         };
         let heat_m = build(1.0, t)?;
         let poisson_m = build(eps, 1.0)?;
-        let heat = CholeskyFactor::new(&heat_m, None).map_err(|reason| {
-            MetricsError::Factorisation {
+        let heat =
+            CholeskyFactor::new(&heat_m, None).map_err(|reason| MetricsError::Factorisation {
                 matrix: "A + t L",
                 reason,
-            }
-        })?;
+            })?;
         let poisson = CholeskyFactor::new(&poisson_m, Some(heat.symbolic())).map_err(|reason| {
             MetricsError::Factorisation {
                 matrix: "L + eps A",
@@ -474,7 +480,11 @@ mod tests {
     #[test]
     fn other_components_are_unreachable() {
         let a = generate::icosphere(2);
-        let b = a.transformed(generate::rotation([0.0, 0.0, 1.0], 0.0), 1.0, [5.0, 0.0, 0.0]);
+        let b = a.transformed(
+            generate::rotation([0.0, 0.0, 1.0], 0.0),
+            1.0,
+            [5.0, 0.0, 0.0],
+        );
         let off = a.n_vertices() as u32;
         let mut m = a.clone();
         m.vertices.extend(b.vertices);

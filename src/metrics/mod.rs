@@ -138,7 +138,11 @@ impl GeodesicCache {
 
 /// Check a map against the meshes: one point per source vertex, faces in range, finite
 /// barycentric weights.
-pub fn validate_map(source: &Mesh, target: &Mesh, map: &[SurfacePoint]) -> Result<(), MetricsError> {
+pub fn validate_map(
+    source: &Mesh,
+    target: &Mesh,
+    map: &[SurfacePoint],
+) -> Result<(), MetricsError> {
     if map.len() != source.n_vertices() {
         return Err(MetricsError::InvalidMap {
             index: map.len().min(source.n_vertices()),
@@ -334,9 +338,6 @@ pub(crate) fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[lo] * (1.0 - w) + sorted[hi] * w
 }
 
-
-
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -364,10 +365,14 @@ mod tests {
     #[test]
     fn bad_maps_are_refused_with_the_index() {
         let m = generate::icosphere(1);
-        let mut map = vertex_map_points(&m, &(0..m.n_vertices() as u32).collect::<Vec<_>>()).unwrap();
+        let mut map =
+            vertex_map_points(&m, &(0..m.n_vertices() as u32).collect::<Vec<_>>()).unwrap();
         map[5].face = 10_000;
         let e = validate_map(&m, &m, &map).unwrap_err();
-        assert!(matches!(e, MetricsError::InvalidMap { index: 5, .. }), "{e}");
+        assert!(
+            matches!(e, MetricsError::InvalidMap { index: 5, .. }),
+            "{e}"
+        );
         assert!(matches!(
             vertex_map_points(&m, &[0, 1, 99_999]),
             Err(MetricsError::InvalidMap { index: 2, .. })

@@ -52,7 +52,11 @@ pub struct EdgeStretch {
 }
 
 /// Per-face area ratios and flip flags.
-pub fn face_area_ratios(source: &Mesh, target: &Mesh, map: &[SurfacePoint]) -> (Vec<f64>, Vec<bool>) {
+pub fn face_area_ratios(
+    source: &Mesh,
+    target: &Mesh,
+    map: &[SurfacePoint],
+) -> (Vec<f64>, Vec<bool>) {
     let an = source.area();
     let am = target.area();
     let tn = target.face_normals();
@@ -89,7 +93,10 @@ pub fn edge_stretches(source: &Mesh, target: &Mesh, map: &[SurfacePoint]) -> Vec
     edges
         .into_iter()
         .filter_map(|[a, b]| {
-            let ls = norm(sub(source.vertices[a as usize], source.vertices[b as usize])) / sn;
+            let ls = norm(sub(
+                source.vertices[a as usize],
+                source.vertices[b as usize],
+            )) / sn;
             (ls > 0.0).then(|| {
                 let lm = norm(sub(pos[a as usize], pos[b as usize])) / sm;
                 ([a, b], lm / ls)
@@ -99,7 +106,11 @@ pub fn edge_stretches(source: &Mesh, target: &Mesh, map: &[SurfacePoint]) -> Vec
 }
 
 /// Area-ratio and edge-stretch summaries of a (validated) map.
-pub fn area_and_stretch(source: &Mesh, target: &Mesh, map: &[SurfacePoint]) -> (AreaRatio, EdgeStretch) {
+pub fn area_and_stretch(
+    source: &Mesh,
+    target: &Mesh,
+    map: &[SurfacePoint],
+) -> (AreaRatio, EdgeStretch) {
     let (rho, flip) = face_area_ratios(source, target, map);
     let nf = rho.len().max(1) as f64;
     let mut sorted: Vec<f64> = rho.iter().copied().filter(|r| !r.is_nan()).collect();
@@ -107,7 +118,11 @@ pub fn area_and_stretch(source: &Mesh, target: &Mesh, map: &[SurfacePoint]) -> (
     let edges: Vec<f64> = (0..=40).map(|k| -2.0 + 0.1 * k as f64).collect();
     let mut counts = vec![0.0; 40];
     for &r in &sorted {
-        let l = if r > 0.0 { r.log10() } else { f64::NEG_INFINITY };
+        let l = if r > 0.0 {
+            r.log10()
+        } else {
+            f64::NEG_INFINITY
+        };
         let b = ((l + 2.0) / 0.1).floor().clamp(0.0, 39.0) as usize;
         counts[b] += 1.0;
     }
@@ -150,14 +165,21 @@ mod tests {
         let m = generate::torus(2.0, 0.6, 24, 12);
         let id: Vec<u32> = (0..m.n_vertices() as u32).collect();
         // The same connectivity scaled and rotated: normalised areas and lengths are unchanged.
-        let t = m.transformed(generate::rotation([1.0, 2.0, 0.5], 0.7), 3.5, [1.0, -2.0, 0.0]);
+        let t = m.transformed(
+            generate::rotation([1.0, 2.0, 0.5], 0.7),
+            3.5,
+            [1.0, -2.0, 0.0],
+        );
         let map = vertex_map_points(&t, &id).unwrap();
         let (rho, flip) = face_area_ratios(&m, &t, &map);
         assert!(rho.iter().all(|r| (r - 1.0).abs() < 1e-10));
         assert!(flip.iter().all(|f| !f));
         let (a, e) = area_and_stretch(&m, &t, &map);
         assert!(a.quantiles.iter().all(|[_, v]| (v - 1.0).abs() < 1e-10));
-        assert_eq!((a.frac_above_10, a.frac_below_0_1, a.frac_flipped), (0.0, 0.0, 0.0));
+        assert_eq!(
+            (a.frac_above_10, a.frac_below_0_1, a.frac_flipped),
+            (0.0, 0.0, 0.0)
+        );
         assert!((a.histogram.fraction.iter().sum::<f64>() - 1.0).abs() < 1e-12);
         assert!((e.p99 - 1.0).abs() < 1e-10 && (e.median - 1.0).abs() < 1e-10);
         assert_eq!(e.frac_above_5, 0.0);
@@ -201,7 +223,9 @@ mod tests {
                 let p = m.vertices[i];
                 let q = [0, 1, 2].map(|r| dot(rot[r], p));
                 (0..n)
-                    .min_by(|&a, &b| norm(sub(m.vertices[a], q)).total_cmp(&norm(sub(m.vertices[b], q))))
+                    .min_by(|&a, &b| {
+                        norm(sub(m.vertices[a], q)).total_cmp(&norm(sub(m.vertices[b], q)))
+                    })
                     .unwrap() as u32
             })
             .collect();
@@ -226,7 +250,11 @@ mod tests {
             }
         }
         assert!(a.frac_above_10 >= n_straddle as f64 / m.n_faces() as f64 - 1e-12);
-        assert!(e.frac_above_5 > 0.01, "stretch>5 fraction {}", e.frac_above_5);
+        assert!(
+            e.frac_above_5 > 0.01,
+            "stretch>5 fraction {}",
+            e.frac_above_5
+        );
         for ([i, j], s) in edge_stretches(&m, &m, &map) {
             if in_cap(i as usize) != in_cap(j as usize) {
                 assert!(s > 5.0, "torn edge {i}-{j} stretch {s}");

@@ -49,8 +49,7 @@ pub fn run(args: Args) -> CliResult {
     let gt = read_ground_truth(&args.ground_truth)?;
     let opts = MetricsOptions::default();
     let cancel = AtomicBool::new(false);
-    let (maps, match_seconds): (Vec<(String, Vec<SurfacePoint>)>, Option<f64>) = match &args.pred
-    {
+    let (maps, match_seconds): (Vec<(String, Vec<SurfacePoint>)>, Option<f64>) = match &args.pred {
         Some(p) => {
             let mut total = args.match_seconds;
             if let Ok(text) = std::fs::read_to_string(p)
@@ -132,17 +131,37 @@ pub fn run(args: Args) -> CliResult {
         let t_area = t.elapsed().as_secs_f64();
         let t = Instant::now();
         let cache = GeodesicCache::default();
-        maps_metrics(&src.mesh, &tgt.mesh, &refs, Some(&gt), &opts, &cache, &cancel)?;
+        maps_metrics(
+            &src.mesh,
+            &tgt.mesh,
+            &refs,
+            Some(&gt),
+            &opts,
+            &cache,
+            &cancel,
+        )?;
         let t_all = t.elapsed().as_secs_f64();
         for (b, v) in best.iter_mut().zip([t_fact, t_err, t_dist, t_area, t_all]) {
             *b = b.min(v);
         }
     }
     println!("  factorisations (2 meshes x 2): {:>8.3} s", best[0]);
-    println!("  geodesic errors ({} maps):      {:>8.3} s", refs.len(), best[1]);
-    println!("  distortion ({} maps):           {:>8.3} s", refs.len(), best[2]);
+    println!(
+        "  geodesic errors ({} maps):      {:>8.3} s",
+        refs.len(),
+        best[1]
+    );
+    println!(
+        "  distortion ({} maps):           {:>8.3} s",
+        refs.len(),
+        best[2]
+    );
     println!("  area ratios + edge stretch:     {:>8.3} s", best[3]);
-    println!("  all metrics (maps_metrics):     {:>8.3} s  (min of {})", best[4], args.repeat.max(1));
+    println!(
+        "  all metrics (maps_metrics):     {:>8.3} s  (min of {})",
+        best[4],
+        args.repeat.max(1)
+    );
     match match_seconds {
         Some(m) => println!(
             "  whole match: {m:.3} s; metrics / match = {:.3} (target < 0.1)",
