@@ -8,8 +8,13 @@
 
 pub mod basis;
 pub mod eigen;
+pub mod factor;
 pub mod operators;
 
 pub use basis::{Eigenbasis, EigenbasisKey};
-pub use eigen::{EigenOptions, SpectralError, compute_eigenbasis};
+pub use eigen::{
+    EigenMethod, EigenOptions, EigenStats, OPERATOR_ID, SpectralError, compute_eigenbasis,
+    compute_eigenbasis_dense, compute_eigenbasis_stats, compute_eigenbasis_with,
+};
+pub use factor::{FactorError, SparseLlt};
 pub use operators::{cotangent_stiffness, lumped_mass};

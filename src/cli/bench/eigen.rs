@@ -1,10 +1,221 @@
-//! `flowmatch bench eigen`.
+//! `flowmatch bench eigen MESH [--k 150] [--subdivide N] [--repeats R]`: times the eigenbasis
+//! (assemble + factor + solve) and, in the same run, `scipy.sparse.linalg.eigsh` in
+//! shift-invert mode on the **same** matrices (`benches/eigsh_peer.py`; L written as
+//! MatrixMarket with 17 significant digits, the mass as `.npy`, the same shift sigma).
+//! Prints one JSON object: both wall times (min and max over the repeats), their ratio, the
+//! largest relative eigenvalue difference, residuals and peak memory (VmHWM) of both processes.
 
 use crate::cli::CliResult;
+use crate::io::npy::write_npy;
+use crate::mesh::generate::subdivide_midpoint;
+use crate::mesh::io::{MeshFormat, load_mesh};
+use crate::spectral::{EigenOptions, compute_eigenbasis_stats, cotangent_stiffness, lumped_mass};
+use faer::sparse::SparseColMat;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// Mesh file (.obj, .off, .ply).
+    pub mesh: PathBuf,
+    /// Number of eigenpairs.
+    #[arg(long, default_value_t = 150)]
+    pub k: usize,
+    /// Apply this many 1-to-4 midpoint subdivisions first.
+    #[arg(long, default_value_t = 0)]
+    pub subdivide: usize,
+    /// Timed runs of each solver (min and max are reported).
+    #[arg(long, default_value_t = 3)]
+    pub repeats: usize,
+    /// Format, overriding the file extension (obj, off, ply).
+    #[arg(long)]
+    pub format: Option<String>,
+    /// Directory for L.mtx and mass.npy (default: a fresh directory under the system temp dir).
+    #[arg(long)]
+    pub work_dir: Option<PathBuf>,
+    /// Python interpreter for the peer.
+    #[arg(long, default_value = "python3")]
+    pub python: String,
+    /// Peer script (default: benches/eigsh_peer.py of this source tree).
+    #[arg(long)]
+    pub peer_script: Option<PathBuf>,
+    /// Skip the scipy peer.
+    #[arg(long)]
+    pub no_peer: bool,
+}
 
-pub fn run(_args: Args) -> CliResult {
-    crate::cli::not_built("bench eigen")
+/// Peak resident set size of this process (VmHWM), bytes.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Write a sparse matrix as MatrixMarket `coordinate real general` (1-based, 17 digits).
+pub fn write_matrix_market(path: &Path, m: &SparseColMat<usize, f64>) -> std::io::Result<()> {
+    let f = std::fs::File::create(path)?;
+    let mut w = std::io::BufWriter::new(f);
+    let nnz = m.compute_nnz();
+    writeln!(w, "%%MatrixMarket matrix coordinate real general")?;
+    writeln!(w, "{} {} {}", m.nrows(), m.ncols(), nnz)?;
+    for j in 0..m.ncols() {
+        for (i, v) in m.row_idx_of_col(j).zip(m.val_of_col(j)) {
+            writeln!(w, "{} {} {:.17e}", i + 1, j + 1, v)?;
+        }
+    }
+    w.flush()
+}
+
+pub fn run(args: Args) -> CliResult {
+    let format = match &args.format {
+        Some(f) => Some(MeshFormat::from_name(f).ok_or(format!("unknown format {f:?}"))?),
+        None => None,
+    };
+    let clean = load_mesh(&args.mesh, format)?;
+    let mut mesh = clean.mesh;
+    for _ in 0..args.subdivide {
+        mesh = subdivide_midpoint(&mesh);
+    }
+    let n = mesh.n_vertices();
+    if args.k > n {
+        return Err(format!("--k {} exceeds the number of vertices ({n})", args.k).into());
+    }
+    let repeats = args.repeats.max(1);
+    let opts = EigenOptions::default();
+
+    // ours
+    let mut ours = Vec::new();
+    let mut last = None;
+    for _ in 0..repeats {
+        let t = Instant::now();
+        let (basis, stats) = compute_eigenbasis_stats(&mesh, args.k, &opts, None)?;
+        ours.push(t.elapsed().as_secs_f64());
+        last = Some((basis, stats));
+    }
+    let (basis, stats) = last.ok_or("no run")?;
+    let ours_rss = peak_rss_bytes();
+
+    // the same matrices for the peer
+    let work = match &args.work_dir {
+        Some(d) => d.clone(),
+        None => std::env::temp_dir().join(format!("flowmatch-bench-eigen-{}", std::process::id())),
+    };
+    std::fs::create_dir_all(&work).map_err(|e| format!("{}: {e}", work.display()))?;
+    let l = cotangent_stiffness(&mesh);
+    let mass = lumped_mass(&mesh);
+    write_matrix_market(&work.join("L.mtx"), &l).map_err(|e| format!("{}: {e}", work.display()))?;
+    write_npy(&work.join("mass.npy"), &[n], &mass)?;
+    write_npy(
+        &work.join("evals_flowmatch.npy"),
+        &[basis.k()],
+        &basis.evals,
+    )?;
+
+    let ours_min = ours.iter().cloned().fold(f64::INFINITY, f64::min);
+    let ours_max = ours.iter().cloned().fold(0.0, f64::max);
+    let mut out = serde_json::json!({
+        "mesh": args.mesh.display().to_string(),
+        "subdivide": args.subdivide,
+        "vertices": n,
+        "faces": mesh.n_faces(),
+        "k": args.k,
+        "sigma": stats.sigma,
+        "repeats": repeats,
+        "work_dir": work.display().to_string(),
+        "flowmatch": {
+            "wall_s": ours,
+            "min_s": ours_min,
+            "max_s": ours_max,
+            "assemble_s": stats.assemble_s,
+            "factor_s": stats.factor_s,
+            "solve_s": stats.solve_s,
+            "postprocess_s": stats.postprocess_s,
+            "max_residual": basis.max_residual,
+            "orthonormality_error": stats.orthonormality_error,
+            "block_size": stats.block_size,
+            "max_subspace": stats.max_subspace,
+            "block_applications": stats.block_applications,
+            "restarts": stats.restarts,
+            "factor_nnz": stats.factor_nnz,
+            "peak_rss_bytes": ours_rss,
+        },
+    });
+    if !args.no_peer {
+        let script = args.peer_script.clone().unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("benches/eigsh_peer.py")
+        });
+        let output = std::process::Command::new(&args.python)
+            .arg(&script)
+            .arg(&work)
+            .arg(args.k.to_string())
+            .arg(format!("{:.17e}", stats.sigma))
+            .arg(repeats.to_string())
+            .output()
+            .map_err(|e| format!("cannot run {} {}: {e}", args.python, script.display()))?;
+        if !output.status.success() {
+            return Err(format!(
+                "peer {} failed: {}",
+                script.display(),
+                String::from_utf8_lossy(&output.stderr)
+            )
+            .into());
+        }
+        let peer: serde_json::Value = serde_json::from_slice(&output.stdout)
+            .map_err(|e| format!("peer output is not JSON: {e}"))?;
+        let pe: Vec<f64> = peer["evals"]
+            .as_array()
+            .ok_or("peer output lacks evals")?
+            .iter()
+            .filter_map(|v| v.as_f64())
+            .collect();
+        if pe.len() != basis.k() {
+            return Err(format!(
+                "peer returned {} eigenvalues, expected {}",
+                pe.len(),
+                basis.k()
+            )
+            .into());
+        }
+        // relative difference on the non-zero eigenvalues; the zero ones relative to the
+        // first non-zero one
+        let c = stats.components.min(basis.k());
+        let scale = basis
+            .evals
+            .get(c)
+            .cloned()
+            .unwrap_or(1.0)
+            .abs()
+            .max(f64::MIN_POSITIVE);
+        let mut rel: f64 = 0.0;
+        let mut zero_diff: f64 = 0.0;
+        for (j, (a, b)) in basis.evals.iter().zip(&pe).enumerate() {
+            if j < c {
+                zero_diff = zero_diff.max((a - b).abs() / scale);
+            } else {
+                rel = rel.max((a - b).abs() / b.abs());
+            }
+        }
+        let peer_min = peer["eigsh_min_s"].as_f64().unwrap_or(f64::NAN);
+        let peer_times = peer["eigsh_s"].clone();
+        let peer_max = peer_times
+            .as_array()
+            .map(|a| a.iter().filter_map(|v| v.as_f64()).fold(0.0, f64::max))
+            .unwrap_or(f64::NAN);
+        out["scipy"] = serde_json::json!({
+            "version": peer["scipy"],
+            "wall_s": peer_times,
+            "min_s": peer_min,
+            "max_s": peer_max,
+            "max_residual": peer["max_residual"],
+            "orthonormality_error": peer["orthonormality_error"],
+            "peak_rss_bytes": peer["peak_rss_bytes"],
+        });
+        out["ratio_min_ours_over_scipy"] = serde_json::json!(ours_min / peer_min);
+        out["max_rel_eigenvalue_diff"] = serde_json::json!(rel);
+        out["zero_eigenvalue_diff_rel_to_first_nonzero"] = serde_json::json!(zero_diff);
+    }
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
 }

@@ -1,0 +1,265 @@
+//! Reusable sparse Cholesky (`LL^T`) factorisation of symmetric positive definite matrices such
+//! as `L - sigma A` (shift-invert eigensolver, `sigma < 0`) or `A + t L` (heat method, implicit
+//! Euler step of the heat equation).
+//!
+//! [`SparseLlt`] holds faer's symbolic analysis (AMD ordering + supernodal/simplicial structure,
+//! shared through an `Arc`) and the numeric factor. Every kernel runs with `Par::Seq` (see
+//! NOTES-numerics: sparse triangular solves are much slower with faer's global rayon setting);
+//! parallelise at the outer level instead. A `SparseLlt` is `Send + Sync`: several threads may
+//! call [`SparseLlt::solve_in_place`] at once.
+//!
+//! ```
+//! use flowmatch::mesh::generate::icosphere;
+//! use flowmatch::spectral::{cotangent_stiffness, lumped_mass, factor::{SparseLlt, combine}};
+//! let m = icosphere(2);
+//! let (l, a) = (cotangent_stiffness(&m), lumped_mass(&m));
+//! // heat method step: (A + t L) u = A delta
+//! let t = 1e-2;
+//! let k = combine(&l, t, &a, 1.0).unwrap();
+//! let llt = SparseLlt::new(&k).unwrap();
+//! let mut rhs = faer::Mat::<f64>::zeros(m.n_vertices(), 1);
+//! rhs[(0, 0)] = a[0];
+//! llt.solve_in_place(rhs.as_mut());
+//! assert!(rhs[(0, 0)] > 0.0);
+//! // same sparsity, new coefficients: the symbolic analysis is reused
+//! let llt2 = llt.refactor(&combine(&l, 2.0 * t, &a, 1.0).unwrap()).unwrap();
+//! assert_eq!(llt2.n(), m.n_vertices());
+//! ```
+
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::linalg::cholesky::{
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering,
+    factorize_symbolic_cholesky,
+};
+use faer::sparse::{SparseColMat, SparseColMatRef};
+use faer::{Conj, MatMut, Par, Side};
+use std::sync::Arc;
+
+/// Why a factorisation failed.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum FactorError {
+    #[error("matrix is not square ({nrows} x {ncols})")]
+    NotSquare { nrows: usize, ncols: usize },
+    #[error("symbolic analysis failed: {0}")]
+    Symbolic(String),
+    #[error(
+        "matrix is not numerically positive definite (non-positive pivot in the factorisation): {0}"
+    )]
+    NotPositiveDefinite(String),
+    #[error("sparsity pattern differs from the one of the symbolic analysis")]
+    PatternMismatch,
+    #[error("matrix entry ({row}, {col}) is not finite ({value})")]
+    NonFinite { row: usize, col: usize, value: f64 },
+    #[error("missing diagonal entry in column {0}")]
+    MissingDiagonal(usize),
+}
+
+/// Sparse Cholesky factor `P K P^T = R R^T` of an SPD matrix `K` (n x n), with fill-reducing
+/// permutation `P` (AMD). Only the lower triangle of `K` is read.
+#[derive(Clone, Debug)]
+pub struct SparseLlt {
+    symbolic: Arc<SymbolicCholesky<usize>>,
+    values: Vec<f64>,
+    /// Column pointers and row indices of the matrix that was analysed (to check `refactor`).
+    pattern: Arc<(Vec<usize>, Vec<usize>)>,
+}
+
+impl SparseLlt {
+    /// Symbolic analysis + numeric factorisation of `k` (square, symmetric positive definite).
+    pub fn new(k: &SparseColMat<usize, f64>) -> Result<SparseLlt, FactorError> {
+        check_matrix(k.as_ref())?;
+        let symbolic = factorize_symbolic_cholesky(
+            k.symbolic(),
+            Side::Lower,
+            SymmetricOrdering::Amd,
+            CholeskySymbolicParams::default(),
+        )
+        .map_err(|e| FactorError::Symbolic(format!("{e:?}")))?;
+        let pattern = Arc::new((
+            k.symbolic().col_ptr().to_vec(),
+            k.symbolic().row_idx().to_vec(),
+        ));
+        Self::numeric(Arc::new(symbolic), pattern, k.as_ref())
+    }
+
+    /// Factorise a new matrix with the same sparsity pattern, reusing the symbolic analysis
+    /// (e.g. a new shift `sigma` or time step `t`).
+    pub fn refactor(&self, k: &SparseColMat<usize, f64>) -> Result<SparseLlt, FactorError> {
+        check_matrix(k.as_ref())?;
+        if k.symbolic().col_ptr() != self.pattern.0.as_slice()
+            || k.symbolic().row_idx() != self.pattern.1.as_slice()
+        {
+            return Err(FactorError::PatternMismatch);
+        }
+        Self::numeric(self.symbolic.clone(), self.pattern.clone(), k.as_ref())
+    }
+
+    fn numeric(
+        symbolic: Arc<SymbolicCholesky<usize>>,
+        pattern: Arc<(Vec<usize>, Vec<usize>)>,
+        k: SparseColMatRef<'_, usize, f64>,
+    ) -> Result<SparseLlt, FactorError> {
+        let mut values = vec![0.0; symbolic.len_val()];
+        let par = Par::Seq;
+        let mut mem = MemBuffer::try_new(
+            symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
+        )
+        .map_err(|_| FactorError::Symbolic("out of memory for factorisation scratch".into()))?;
+        symbolic
+            .factorize_numeric_llt(
+                &mut values,
+                k,
+                Side::Lower,
+                Default::default(),
+                par,
+                MemStack::new(&mut mem),
+                Default::default(),
+            )
+            .map_err(|e| FactorError::NotPositiveDefinite(format!("{e:?}")))?;
+        Ok(SparseLlt {
+            symbolic,
+            values,
+            pattern,
+        })
+    }
+
+    /// Dimension n.
+    pub fn n(&self) -> usize {
+        self.symbolic.nrows()
+    }
+
+    /// Number of stored values of the factor (memory: 8 bytes each).
+    pub fn factor_nnz(&self) -> usize {
+        self.values.len()
+    }
+
+    /// Solve `K X = B` in place for a block of right-hand sides `rhs` (n x q), `Par::Seq`.
+    ///
+    /// # Panics
+    /// If `rhs.nrows() != self.n()` (a programming error, not an input error).
+    pub fn solve_in_place(&self, rhs: MatMut<'_, f64>) {
+        assert_eq!(
+            rhs.nrows(),
+            self.n(),
+            "SparseLlt::solve_in_place: wrong row count"
+        );
+        let q = rhs.ncols();
+        if q == 0 {
+            return;
+        }
+        let par = Par::Seq;
+        let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(q, par));
+        LltRef::new(&self.symbolic, &self.values).solve_in_place_with_conj(
+            Conj::No,
+            rhs,
+            par,
+            MemStack::new(&mut mem),
+        );
+    }
+}
+
+fn check_matrix(k: SparseColMatRef<'_, usize, f64>) -> Result<(), FactorError> {
+    if k.nrows() != k.ncols() {
+        return Err(FactorError::NotSquare {
+            nrows: k.nrows(),
+            ncols: k.ncols(),
+        });
+    }
+    for j in 0..k.ncols() {
+        for (i, &v) in k.row_idx_of_col(j).zip(k.val_of_col(j)) {
+            if !v.is_finite() {
+                return Err(FactorError::NonFinite {
+                    row: i,
+                    col: j,
+                    value: v,
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `l_scale * L + a_scale * diag(mass)` with the sparsity pattern of `L` (which must store every
+/// diagonal entry, as [`super::cotangent_stiffness`] does). Examples: `L - sigma A` is
+/// `combine(l, 1.0, mass, -sigma)`; `A + t L` is `combine(l, t, mass, 1.0)`.
+pub fn combine(
+    l: &SparseColMat<usize, f64>,
+    l_scale: f64,
+    mass: &[f64],
+    a_scale: f64,
+) -> Result<SparseColMat<usize, f64>, FactorError> {
+    let n = l.ncols();
+    if l.nrows() != n || mass.len() != n {
+        return Err(FactorError::NotSquare {
+            nrows: l.nrows(),
+            ncols: n,
+        });
+    }
+    let mut out = l.clone();
+    let sym = l.symbolic();
+    let col_ptr = sym.col_ptr().to_vec();
+    let row_idx = sym.row_idx().to_vec();
+    let vals = out.val_mut();
+    for j in 0..n {
+        let mut found = false;
+        for p in col_ptr[j]..col_ptr[j + 1] {
+            vals[p] *= l_scale;
+            if row_idx[p] == j {
+                vals[p] += a_scale * mass[j];
+                found = true;
+            }
+        }
+        if !found {
+            return Err(FactorError::MissingDiagonal(j));
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::generate;
+    use crate::spectral::{cotangent_stiffness, lumped_mass};
+    use faer::Mat;
+
+    #[test]
+    fn solves_shifted_laplacian_and_refactors() {
+        let m = generate::torus(2.0, 0.7, 24, 12);
+        let (l, a) = (cotangent_stiffness(&m), lumped_mass(&m));
+        let n = m.n_vertices();
+        for t in [0.1, 3.0] {
+            let k = combine(&l, 1.0, &a, t).unwrap();
+            let llt = SparseLlt::new(&k).unwrap();
+            let x = Mat::from_fn(n, 3, |i, j| ((i * 7 + j * 13) % 11) as f64 - 5.0);
+            let mut b = Mat::<f64>::zeros(n, 3);
+            faer::sparse::linalg::matmul::sparse_dense_matmul(
+                b.as_mut(),
+                faer::Accum::Replace,
+                k.as_ref(),
+                x.as_ref(),
+                1.0,
+                Par::Seq,
+            );
+            let llt2 = llt.refactor(&k).unwrap();
+            for f in [&llt, &llt2] {
+                let mut y = b.clone();
+                f.solve_in_place(y.as_mut());
+                let err = (&y - &x).norm_max();
+                assert!(err < 1e-9, "t = {t}: solve error {err}");
+            }
+        }
+        // a singular matrix (L alone has the constants in its kernel) is refused or flagged,
+        // and a non-finite entry is an error naming it
+        let bad = combine(&l, 1.0, &a, f64::NAN).unwrap();
+        assert!(matches!(
+            SparseLlt::new(&bad),
+            Err(FactorError::NonFinite { .. })
+        ));
+        let neg = combine(&l, -1.0, &a, 0.0).unwrap();
+        assert!(matches!(
+            SparseLlt::new(&neg),
+            Err(FactorError::NotPositiveDefinite(_))
+        ));
+    }
+}
