@@ -258,7 +258,7 @@ fn zoomout_recovers_a_permutation_from_a_noisy_small_block() {
         s = s
             .wrapping_mul(6364136223846793005)
             .wrapping_add(1442695040888963407);
-        c[(i, j)] + 0.15 * ((s >> 11) as f64 / (1u64 << 53) as f64 - 0.5)
+        c[(i, j)] + 0.2 * ((s >> 11) as f64 / (1u64 << 53) as f64 - 0.5)
     });
     let before = count(&nn_vertex_map(c0.as_ref(), &bn, &bm).unwrap());
     let opts = ZoomOutOptions {

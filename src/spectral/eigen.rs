@@ -249,13 +249,13 @@ pub fn components(mesh: &Mesh) -> (Vec<usize>, usize) {
     let mut id = vec![usize::MAX; n];
     let mut comp = vec![0; n];
     let mut count = 0;
-    for v in 0..n {
+    for (v, cv) in comp.iter_mut().enumerate() {
         let r = find(&mut parent, v);
         if id[r] == usize::MAX {
             id[r] = count;
             count += 1;
         }
-        comp[v] = id[r];
+        *cv = id[r];
     }
     (comp, count)
 }
@@ -733,19 +733,19 @@ fn orthonormalize_block(
         if let Some(r1) = cholqr_pass(w) {
             let d = (0..b).map(|j| r1[(j, j)]).fold(f64::INFINITY, f64::min);
             let dmax = (0..b).map(|j| r1[(j, j)]).fold(0.0, f64::max);
-            if d > 1e-7 * dmax {
-                if let Some(r2) = cholqr_pass(w) {
-                    let mut r = Mat::<f64>::zeros(b, b);
-                    matmul(
-                        r.as_mut(),
-                        Accum::Replace,
-                        r2.as_ref(),
-                        r1.as_ref(),
-                        1.0,
-                        Par::Seq,
-                    );
-                    return r;
-                }
+            if d > 1e-7 * dmax
+                && let Some(r2) = cholqr_pass(w)
+            {
+                let mut r = Mat::<f64>::zeros(b, b);
+                matmul(
+                    r.as_mut(),
+                    Accum::Replace,
+                    r2.as_ref(),
+                    r1.as_ref(),
+                    1.0,
+                    Par::Seq,
+                );
+                return r;
             }
         }
         *w = saved;
@@ -824,10 +824,8 @@ fn block_lanczos(
     let rr_interval = (nw / (4 * b)).max(1);
 
     loop {
-        if let Some(f) = cancel {
-            if f.load(Ordering::Relaxed) {
-                return Err(SpectralError::Canceled);
-            }
+        if cancel.is_some_and(|f| f.load(Ordering::Relaxed)) {
+            return Err(SpectralError::Canceled);
         }
         // W = A^{1/2} K^{-1} A^{1/2} X for the last block X.
         let x = v.subcols(c + nexp, b);
@@ -1235,11 +1233,8 @@ mod tests {
         let (bt, _) = sparse(&t, k);
         let mut union: Vec<f64> = ba.evals.iter().chain(&bt.evals).copied().collect();
         union.sort_by(|x, y| x.total_cmp(y));
-        for j in 0..k {
-            assert!(
-                (b.evals[j] - union[j]).abs() < 1e-9 * union[j].max(1.0),
-                "pair {j}"
-            );
+        for (j, u) in union.iter().take(k).enumerate() {
+            assert!((b.evals[j] - u).abs() < 1e-9 * u.max(1.0), "pair {j}");
         }
     }
 
