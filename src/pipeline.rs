@@ -218,15 +218,617 @@ pub struct MatchResult {
     pub warnings: Vec<String>,
 }
 
-/// Run one matching job.
+/// Run one matching job (DESIGN.md §2; Algorithm 1 of the paper).
+///
+/// Stages: `basis` (both eigenbases through `bases`), `functional_map` (C given; estimation from
+/// descriptors is not wired yet), `initial_map` (T0 given; BIM is not wired yet), `vector_field_basis`
+/// (fields + operators D_i on the target), `optimisation` (Eq. 8 by L-BFGS from a = 0),
+/// `flow` (trace `sum a_i V_i` for time 1 from every T0(p)), then the NN baseline of the same C.
+/// `progress(stage, fraction)` is called at the start and end of every stage and during the long
+/// ones; `cancel` is polled inside the optimiser (every iteration) and the tracer (every chunk).
 pub fn run(
     input: &PipelineInput,
     bases: &dyn BasisProvider,
     progress: &(dyn Fn(Stage, f64) + Sync),
     cancel: &AtomicBool,
 ) -> Result<MatchResult, PipelineError> {
-    let _ = (input, bases, progress, cancel);
-    Err(PipelineError::InvalidInput(
-        "the matching pipeline is not assembled yet".into(),
-    ))
+    use crate::flow::lbfgs::{LbfgsOptions, StopReason, minimize};
+    use crate::flow::objective::Objective;
+    use crate::flow::tracer::{TraceOptions, Tracer};
+    use std::sync::atomic::Ordering;
+    use std::time::Instant;
+
+    let t_start = Instant::now();
+    let mut timings = serde_json::Map::new();
+    let mut warnings = Vec::new();
+    let opts = &input.options;
+    let (src, tgt) = (&*input.source, &*input.target);
+    let check_cancel = || {
+        if cancel.load(Ordering::Relaxed) {
+            Err(PipelineError::Canceled)
+        } else {
+            Ok(())
+        }
+    };
+    validate_input(input)?;
+    let mut time_stage = |name: &str, t: Instant| {
+        timings.insert(
+            name.to_string(),
+            serde_json::json!(t.elapsed().as_secs_f64()),
+        );
+    };
+
+    // 1. bases
+    check_cancel()?;
+    progress(Stage::Basis, 0.0);
+    let t = Instant::now();
+    let (basis_n, hit_n) = bases.basis(src, opts.k)?;
+    progress(Stage::Basis, 0.5);
+    check_cancel()?;
+    let (basis_m, hit_m) = bases.basis(tgt, opts.k)?;
+    if basis_n.k() != opts.k || basis_m.k() != opts.k {
+        return Err(PipelineError::Numerical {
+            stage: "basis",
+            message: format!(
+                "basis provider returned k = {} / {} instead of {}",
+                basis_n.k(),
+                basis_m.k(),
+                opts.k
+            ),
+        });
+    }
+    let _ = (hit_n, hit_m);
+    time_stage("basis", t);
+    progress(Stage::Basis, 1.0);
+
+    // 2. functional map
+    check_cancel()?;
+    progress(Stage::FunctionalMap, 0.0);
+    let Some(c) = input.functional_map.clone() else {
+        return Err(PipelineError::InvalidInput(
+            "functional_map: a functional map C (k x k) is required (descriptor-based estimation is not available yet)".into(),
+        ));
+    };
+    progress(Stage::FunctionalMap, 1.0);
+
+    // 3. initial map
+    check_cancel()?;
+    progress(Stage::InitialMap, 0.0);
+    let Some(init) = input.initial_map.as_ref() else {
+        return Err(PipelineError::InitialMapRequired(
+            "initial_map: no initial map given and Blended Intrinsic Maps is not available yet"
+                .into(),
+        ));
+    };
+    let tgt_topo = crate::mesh::Topology::new(tgt);
+    let t0_points = initial_points(tgt, &tgt_topo, init)?;
+    progress(Stage::InitialMap, 1.0);
+
+    // 4. vector-field basis and operators
+    check_cancel()?;
+    progress(Stage::VectorFieldBasis, 0.0);
+    let t = Instant::now();
+    let fields = match opts.field_basis {
+        FieldBasisKind::LaplaceBeltrami => {
+            crate::vectorfield::lb_field_basis(tgt, &basis_m, opts.fields)
+        }
+        FieldBasisKind::Hodge => {
+            crate::vectorfield::hodge::hodge_field_basis(tgt, &basis_m, opts.fields).map_err(
+                |e| PipelineError::Numerical {
+                    stage: "vector_field_basis",
+                    message: e.to_string(),
+                },
+            )?
+        }
+    };
+    if fields.len() < opts.fields {
+        warnings.push(format!(
+            "only {} vector fields available (requested {}): the basis is too small",
+            fields.len(),
+            opts.fields
+        ));
+    }
+    progress(Stage::VectorFieldBasis, 0.5);
+    check_cancel()?;
+    let ops = crate::vectorfield::operators(tgt, &basis_m, &fields);
+    time_stage("vector_field_basis", t);
+    progress(Stage::VectorFieldBasis, 1.0);
+
+    // 5. optimisation of Eq. (8)
+    check_cancel()?;
+    progress(Stage::Optimisation, 0.0);
+    let t = Instant::now();
+    let c_t0 = crate::flow::functional_map_of_points(tgt, &basis_n, &basis_m, &t0_points);
+    let obj = Objective::new(c_t0, &c, input.y_basis.clone(), ops, opts.eps);
+    let lopts = LbfgsOptions {
+        max_iters: opts.max_iters,
+        ..Default::default()
+    };
+    let iters_seen = std::sync::atomic::AtomicUsize::new(0);
+    let max_it = opts.max_iters.max(1) as f64;
+    let res = minimize(
+        |a| obj.value_grad(a),
+        &vec![0.0; obj.n_fields()],
+        &lopts,
+        &|| {
+            let i = iters_seen.fetch_add(1, Ordering::Relaxed);
+            progress(Stage::Optimisation, (i as f64 / max_it).min(0.99));
+            cancel.load(Ordering::Relaxed)
+        },
+    )
+    .map_err(|e| PipelineError::Numerical {
+        stage: "optimisation",
+        message: e.to_string(),
+    })?;
+    match res.stop {
+        StopReason::Canceled => return Err(PipelineError::Canceled),
+        StopReason::MaxIterations => warnings.push(format!(
+            "optimisation stopped at the iteration cap ({})",
+            opts.max_iters
+        )),
+        StopReason::LineSearchFailed => warnings
+            .push("optimisation stopped: the line search found no further decrease".to_string()),
+        _ => {}
+    }
+    time_stage("optimisation", t);
+    progress(Stage::Optimisation, 1.0);
+
+    // 6. flow
+    check_cancel()?;
+    progress(Stage::Flow, 0.0);
+    let t = Instant::now();
+    let field = fields.combine(&res.x);
+    let tracer = Tracer::new(tgt);
+    let (points, stats) = tracer
+        .trace(&field, &t0_points, &TraceOptions::default(), cancel)
+        .ok_or(PipelineError::Canceled)?;
+    if stats.step_capped > 0 {
+        warnings.push(format!(
+            "{} flow lines reached the step cap",
+            stats.step_capped
+        ));
+    }
+    if stats.stopped_at_boundary > 0 {
+        warnings.push(format!(
+            "{} flow lines stopped at a boundary edge",
+            stats.stopped_at_boundary
+        ));
+    }
+    time_stage("flow", t);
+    progress(Stage::Flow, 1.0);
+
+    // 7. baseline: nearest-neighbour conversion of the same C
+    check_cancel()?;
+    let t = Instant::now();
+    let nn = nn_vertex_map(&basis_n.evecs, &basis_m.evecs, &c);
+    time_stage("baseline_nn", t);
+
+    progress(Stage::Metrics, 1.0);
+    timings.insert(
+        "total".into(),
+        serde_json::json!(t_start.elapsed().as_secs_f64()),
+    );
+    let summary = |m: &Mesh| MeshSummary {
+        vertices: m.n_vertices(),
+        faces: m.n_faces(),
+        area: m.area(),
+    };
+    Ok(MatchResult {
+        source: summary(src),
+        target: summary(tgt),
+        options: opts.clone(),
+        map: MapOutput::from_points(tgt, &points),
+        baseline: serde_json::json!({ "nn": { "vertex": nn } }),
+        vector_field: serde_json::json!({
+            "basis": opts.field_basis,
+            "coefficients": res.x,
+            "eigenvalues": fields.eigenvalues,
+        }),
+        objective: serde_json::json!({
+            "initial": res.initial_f,
+            "final": res.f,
+            "iterations": res.iterations,
+            "evaluations": res.evaluations,
+            "stop": res.stop,
+            "trace": res.trace,
+        }),
+        metrics: serde_json::json!({}),
+        timings_s: timings,
+        warnings,
+    })
+}
+
+/// Checks of the typed input that do not need any computation; errors name the offending item.
+fn validate_input(input: &PipelineInput) -> Result<(), PipelineError> {
+    let o = &input.options;
+    let bad = |s: String| Err(PipelineError::InvalidInput(s));
+    if o.k < 2 {
+        return bad(format!("options.k = {} must be at least 2", o.k));
+    }
+    if o.fields == 0 {
+        return bad("options.fields must be at least 1".into());
+    }
+    if !(o.eps.is_finite() && o.eps > 0.0) {
+        return bad(format!("options.eps = {} must be a positive number", o.eps));
+    }
+    let (ns, nt) = (input.source.n_vertices(), input.target.n_vertices());
+    if o.k > ns.min(nt) {
+        return bad(format!(
+            "options.k = {} exceeds the vertex count (source {ns}, target {nt})",
+            o.k
+        ));
+    }
+    if let Some(c) = &input.functional_map {
+        if c.nrows() != o.k || c.ncols() != o.k {
+            return bad(format!(
+                "functional_map has shape {} x {} but k = {} needs {} x {}",
+                c.nrows(),
+                c.ncols(),
+                o.k,
+                o.k,
+                o.k
+            ));
+        }
+        if let Some((i, j)) = first_non_finite(c) {
+            return bad(format!("functional_map[{i}][{j}] is not finite"));
+        }
+    }
+    if let Some(y) = &input.y_basis {
+        if y.nrows() != o.k || y.ncols() == 0 {
+            return bad(format!(
+                "y_basis has shape {} x {} but must be k x p with k = {} and p >= 1",
+                y.nrows(),
+                y.ncols(),
+                o.k
+            ));
+        }
+        if let Some((i, j)) = first_non_finite(y) {
+            return bad(format!("y_basis[{i}][{j}] is not finite"));
+        }
+    }
+    match &input.initial_map {
+        None => {}
+        Some(InitialMap::Vertex { vertex }) => {
+            if vertex.len() != ns {
+                return bad(format!(
+                    "initial_map.vertex has {} entries but the source has {ns} vertices",
+                    vertex.len()
+                ));
+            }
+            if let Some((i, v)) = vertex.iter().enumerate().find(|(_, v)| **v as usize >= nt) {
+                return bad(format!(
+                    "initial_map.vertex[{i}] = {v} is out of range (target has {nt} vertices)"
+                ));
+            }
+        }
+        Some(InitialMap::Points { face, bary }) => {
+            if face.len() != ns || bary.len() != ns {
+                return bad(format!(
+                    "initial_map has {} faces and {} barycentric triples but the source has {ns} vertices",
+                    face.len(),
+                    bary.len()
+                ));
+            }
+            let nf = input.target.n_faces();
+            if let Some((i, f)) = face.iter().enumerate().find(|(_, f)| **f as usize >= nf) {
+                return bad(format!(
+                    "initial_map.face[{i}] = {f} is out of range (target has {nf} faces)"
+                ));
+            }
+            for (i, b) in bary.iter().enumerate() {
+                let s: f64 = b.iter().sum();
+                if !b.iter().all(|x| x.is_finite() && *x >= -1e-9) || (s - 1.0).abs() > 1e-6 {
+                    return bad(format!(
+                        "initial_map.bary[{i}] = {b:?} is not a barycentric triple (non-negative, sum 1)"
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn first_non_finite(m: &faer::Mat<f64>) -> Option<(usize, usize)> {
+    for i in 0..m.nrows() {
+        for j in 0..m.ncols() {
+            if !m[(i, j)].is_finite() {
+                return Some((i, j));
+            }
+        }
+    }
+    None
+}
+
+/// T0 as surface points on the target (validated by [`validate_input`]).
+fn initial_points(
+    target: &Mesh,
+    topo: &crate::mesh::Topology,
+    init: &InitialMap,
+) -> Result<Vec<SurfacePoint>, PipelineError> {
+    match init {
+        InitialMap::Vertex { vertex } => vertex
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| {
+                SurfacePoint::at_vertex(target, &topo.vertex_faces, v).ok_or_else(|| {
+                    PipelineError::InvalidInput(format!(
+                        "initial_map.vertex[{i}] = {v} is a target vertex without faces"
+                    ))
+                })
+            })
+            .collect(),
+        InitialMap::Points { face, bary } => Ok(face
+            .iter()
+            .zip(bary)
+            .map(|(&f, b)| {
+                let c = [b[0].max(0.0), b[1].max(0.0), b[2].max(0.0)];
+                let s = c[0] + c[1] + c[2];
+                SurfacePoint {
+                    face: f,
+                    bary: [c[0] / s, c[1] / s, c[2] / s],
+                }
+            })
+            .collect()),
+    }
+}
+
+/// Nearest-neighbour conversion of C (Ovsjanikov et al. 2012): for every source vertex p,
+/// `argmin_q || Phi_N(p) - Phi_M(q) C^T ||` over target vertices q. Brute force through GEMM in
+/// tiles (`||b||^2 - 2 a.b`). (Temporary local copy until `crate::fmap` exposes its own.)
+fn nn_vertex_map(phi_n: &faer::Mat<f64>, phi_m: &faer::Mat<f64>, c: &faer::Mat<f64>) -> Vec<u32> {
+    use rayon::prelude::*;
+    let db = crate::flow::expm::mm(phi_m.as_ref(), c.transpose()); // n_M x k_N
+    let nm = db.nrows();
+    let norms: Vec<f64> = (0..nm)
+        .map(|q| (0..db.ncols()).map(|j| db[(q, j)] * db[(q, j)]).sum())
+        .collect();
+    let ns = phi_n.nrows();
+    let tile = 256;
+    let starts: Vec<usize> = (0..ns).step_by(tile).collect();
+    let parts: Vec<Vec<u32>> = starts
+        .par_iter()
+        .map(|&s| {
+            let e = (s + tile).min(ns);
+            let a = phi_n.subrows(s, e - s);
+            let g = crate::flow::expm::mm(a, db.transpose()); // tile x n_M
+            (0..e - s)
+                .map(|r| {
+                    let mut best = (f64::INFINITY, 0u32);
+                    for q in 0..nm {
+                        let d = norms[q] - 2.0 * g[(r, q)];
+                        if d < best.0 {
+                            best = (d, q as u32);
+                        }
+                    }
+                    best.1
+                })
+                .collect()
+        })
+        .collect();
+    parts.into_iter().flatten().collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::flow::tracer::{TraceOptions, Tracer};
+    use crate::mesh::{cross, dot, generate, norm, scale, sub};
+    use faer::Mat;
+
+    fn ellipsoid(sub_: usize) -> Mesh {
+        let m = generate::icosphere(sub_);
+        let v = m
+            .vertices
+            .iter()
+            .map(|p| [1.2 * p[0], 0.8 * p[1], 0.6 * p[2]])
+            .collect();
+        Mesh::new(v, m.faces)
+    }
+
+    /// A smooth non-isometric field: a rotation about a tilted axis plus a constant push along y,
+    /// projected on each face.
+    fn distortion_field(m: &Mesh, amp: f64) -> Vec<[f64; 3]> {
+        let axis = [0.2, 0.5, 1.0];
+        let axis = scale(axis, 1.0 / norm(axis));
+        (0..m.n_faces())
+            .map(|f| {
+                let p = m.face_points(f);
+                let c = scale(
+                    [
+                        p[0][0] + p[1][0] + p[2][0],
+                        p[0][1] + p[1][1] + p[2][1],
+                        p[0][2] + p[1][2] + p[2][2],
+                    ],
+                    1.0 / 3.0,
+                );
+                let mut v = scale(cross(axis, c), 0.35 * amp);
+                v[1] += 0.25 * amp * (1.0 - c[1] * c[1]);
+                let n = m.face_normal_scaled(f);
+                let n = scale(n, 1.0 / norm(n));
+                sub(v, scale(n, dot(v, n)))
+            })
+            .collect()
+    }
+
+    fn flowed_identity(m: &Mesh, field: &[[f64; 3]]) -> Vec<SurfacePoint> {
+        let tr = Tracer::new(m);
+        let starts: Vec<SurfacePoint> = (0..m.n_vertices() as u32)
+            .map(|v| SurfacePoint::at_vertex(m, &tr.topology().vertex_faces, v).unwrap())
+            .collect();
+        tr.trace(
+            field,
+            &starts,
+            &TraceOptions::default(),
+            &AtomicBool::new(false),
+        )
+        .unwrap()
+        .0
+    }
+
+    fn mean_err(m: &Mesh, pts: &[SurfacePoint], truth: &[u32]) -> f64 {
+        pts.iter()
+            .zip(truth)
+            .map(|(p, &t)| norm(sub(p.position(m), m.vertices[t as usize])))
+            .sum::<f64>()
+            / pts.len() as f64
+    }
+
+    fn out_points(r: &MatchResult) -> Vec<SurfacePoint> {
+        r.map
+            .face
+            .iter()
+            .zip(&r.map.bary)
+            .map(|(&face, &bary)| SurfacePoint { face, bary })
+            .collect()
+    }
+
+    fn input(
+        m: &Arc<Mesh>,
+        t0: &[SurfacePoint],
+        c: Mat<f64>,
+        kind: FieldBasisKind,
+        k: usize,
+        n: usize,
+    ) -> PipelineInput {
+        PipelineInput {
+            source: m.clone(),
+            target: m.clone(),
+            initial_map: Some(InitialMap::Points {
+                face: t0.iter().map(|p| p.face).collect(),
+                bary: t0.iter().map(|p| p.bary).collect(),
+            }),
+            functional_map: Some(c),
+            y_basis: None,
+            ground_truth: None,
+            options: PipelineOptions {
+                k,
+                fields: n,
+                max_iters: 100,
+                field_basis: kind,
+                ..Default::default()
+            },
+        }
+    }
+
+    #[test]
+    fn recovers_the_ground_truth_from_a_flowed_initial_map() {
+        let m = Arc::new(ellipsoid(3));
+        let t0 = flowed_identity(&m, &distortion_field(&m, 1.0));
+        let id: Vec<u32> = (0..m.n_vertices() as u32).collect();
+        let e0 = mean_err(&m, &t0, &id);
+        assert!(e0 > 0.15, "T0 is not distorted enough: {e0}");
+        for kind in [FieldBasisKind::LaplaceBeltrami, FieldBasisKind::Hodge] {
+            let k = 30;
+            let inp = input(&m, &t0, Mat::identity(k, k), kind, k, 20);
+            let r = run(&inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).unwrap();
+            let e = mean_err(&m, &out_points(&r), &id);
+            let (fi, ff) = (
+                r.objective["initial"].as_f64().unwrap(),
+                r.objective["final"].as_f64().unwrap(),
+            );
+            eprintln!("{kind:?}: T0 mean err {e0:.4}, output {e:.4}, objective {fi:.4} -> {ff:.4}");
+            assert!(ff < 0.5 * fi);
+            assert!(e < 0.2 * e0, "{kind:?}: output mean error {e} vs T0 {e0}");
+        }
+    }
+
+    #[test]
+    fn symmetric_blend_keeps_the_orientation_of_t0() {
+        let m = Arc::new(ellipsoid(3));
+        let n = m.n_vertices();
+        // mirror x -> -x as a vertex permutation
+        let sym: Vec<u32> = m
+            .vertices
+            .iter()
+            .map(|p| {
+                let q = [-p[0], p[1], p[2]];
+                (0..n)
+                    .min_by(|&a, &b| {
+                        norm(sub(m.vertices[a], q)).total_cmp(&norm(sub(m.vertices[b], q)))
+                    })
+                    .unwrap() as u32
+            })
+            .collect();
+        let k = 30;
+        let b = DirectBasis.basis(&m, k).unwrap().0;
+        let topo = crate::mesh::Topology::new(&m);
+        let sym_pts: Vec<SurfacePoint> = sym
+            .iter()
+            .map(|&v| SurfacePoint::at_vertex(&m, &topo.vertex_faces, v).unwrap())
+            .collect();
+        let c_s = crate::flow::functional_map_of_points(&m, &b, &b, &sym_pts);
+        let c = (Mat::<f64>::identity(k, k) + &c_s) * faer::Scale(0.5);
+        let t0 = flowed_identity(&m, &distortion_field(&m, 0.6));
+        let id: Vec<u32> = (0..n as u32).collect();
+        let e0 = mean_err(&m, &t0, &id);
+        for kind in [FieldBasisKind::LaplaceBeltrami, FieldBasisKind::Hodge] {
+            let r = run(
+                &input(&m, &t0, c.clone(), kind, k, 20),
+                &DirectBasis,
+                &|_, _| {},
+                &AtomicBool::new(false),
+            )
+            .unwrap();
+            let out = out_points(&r);
+            let e_id = mean_err(&m, &out, &id);
+            let e_sym = mean_err(&m, &out, &sym);
+            eprintln!(
+                "{kind:?}: T0 err {e0:.4}; output err vs identity {e_id:.4}, vs mirror {e_sym:.4}"
+            );
+            assert!(e_id < 0.25 * e_sym, "{kind:?}: drifted towards the mirror");
+            assert!(e_id < e0, "{kind:?}: output {e_id} worse than T0 {e0}");
+        }
+    }
+
+    #[test]
+    fn invalid_inputs_are_named() {
+        let m = Arc::new(generate::icosphere(1));
+        let k = 10;
+        let t0: Vec<SurfacePoint> = vec![
+            SurfacePoint {
+                face: 0,
+                bary: [1.0, 0.0, 0.0]
+            };
+            m.n_vertices()
+        ];
+        let base = input(
+            &m,
+            &t0,
+            Mat::identity(k, k),
+            FieldBasisKind::LaplaceBeltrami,
+            k,
+            4,
+        );
+        let err = |inp: &PipelineInput| {
+            run(inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false))
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default()
+        };
+        let mut a = base.clone();
+        a.initial_map = Some(InitialMap::Vertex { vertex: vec![0; 5] });
+        assert!(err(&a).contains("initial_map.vertex has 5 entries"));
+        let mut a = base.clone();
+        let mut v = vec![0u32; m.n_vertices()];
+        v[3] = 999;
+        a.initial_map = Some(InitialMap::Vertex { vertex: v });
+        assert!(err(&a).contains("initial_map.vertex[3] = 999"));
+        let mut a = base.clone();
+        a.functional_map = Some(Mat::identity(k + 1, k));
+        assert!(err(&a).contains("functional_map has shape 11 x 10"));
+        let mut a = base.clone();
+        a.initial_map = None;
+        assert_eq!(
+            run(&a, &DirectBasis, &|_, _| {}, &AtomicBool::new(false))
+                .err()
+                .unwrap()
+                .code(),
+            "initial_map_required"
+        );
+        let cancel = AtomicBool::new(true);
+        assert!(matches!(
+            run(&base, &DirectBasis, &|_, _| {}, &cancel),
+            Err(PipelineError::Canceled)
+        ));
+    }
 }

@@ -1,0 +1,478 @@
+//! Hodge (Laplace-de Rham) eigen-1-forms on M (Fisher et al. 2007; NOTES-algorithms.md §2),
+//! with the **Whitney (Galerkin) mass matrix** `M1` in place of the diagonal `*1`, so the mass is
+//! SPD even on non-Delaunay meshes (NOTES §2.3, option 2).
+//!
+//! Discretisation: `d0` (|E| x |V|), `d1` (|F| x |E|) as in NOTES §2.1 with the edge orientation of
+//! [`Topology`]; `*0 = A` (lumped vertex areas), `*2 = diag(1 / A_t)`. The 1-form eigenproblem is
+//! `K_w w = lambda M1 w`, `K_w = M1 d0 *0^{-1} d0^T M1 + d1^T *2 d1`. Because `d0^T M1 d0 = L`
+//! (the cotangent stiffness, tested), it splits into two scalar problems (NOTES §2.2):
+//! - **exact** forms `d0 phi_i / sqrt(lambda_i)` for the Laplace-Beltrami pairs `L phi = lambda A phi`;
+//!   their Whitney face vectors are exactly the P1 gradients `grad phi_i / sqrt(lambda_i)`;
+//! - **co-exact** forms `w = M1^{-1} d1^T u / sqrt(mu)` for the dual (|F|) problem
+//!   `S u = mu A_F u`, `S = d1 M1^{-1} d1^T`, `A_F = diag(A_t)` (u = `*2 psi` per face).
+//!   Solved by shift-invert subspace iteration: `(S + sigma A_F) x = b` is the sparse SPD |E| x |E|
+//!   system `(M1 + d1^T (sigma A_F)^{-1} d1) y = d1^T (sigma A_F)^{-1} b`, `x = (sigma A_F)^{-1}(b - d1 y)`.
+//!
+//! The two families are merged by eigenvalue (the whole spectrum of `K_w` is their union, tested
+//! against a dense solve). Face vectors are the Whitney interpolants at the barycentre.
+//!
+//! **Skewness pitfall** (NOTES §2.5): the co-exact forms are divergence-free in the Whitney/DEC
+//! sense, not in the P1 sense that `D_V` uses, so their operators are only approximately skew
+//! (measured in the tests and in the issue note). We keep the exact operator of the traced field
+//! (`D_V` of the face vectors, not a skew-symmetrised one) so that the optimised functional map is
+//! the one of the flow that is actually traced.
+
+use super::{FaceField, FaceFrames, FieldBasis, face_gradient};
+use crate::mesh::{Mesh, Topology};
+use crate::spectral::Eigenbasis;
+use faer::linalg::solvers::Solve;
+use faer::sparse::{SparseColMat, Triplet};
+use faer::{Mat, Side};
+
+/// Failures of the Hodge basis.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum HodgeError {
+    #[error("sparse Cholesky of the {which} matrix failed: {message}")]
+    Factorization {
+        which: &'static str,
+        message: String,
+    },
+    #[error(
+        "the dual eigenproblem did not converge in {iterations} iterations (residual {residual:.2e})"
+    )]
+    NoConvergence { iterations: usize, residual: f64 },
+    #[error("dense eigen decomposition failed: {0}")]
+    Dense(String),
+}
+
+/// Whitney mass matrix `M1` (|E| x |E|, SPD) as triplets: per face,
+/// `∫ W_pq . W_rs = G_qs m_pr - G_qr m_ps - G_ps m_qr + G_pr m_qs` with `G_ab = grad l_a . grad l_b`,
+/// `m_ab = A (1 + delta_ab) / 12`, signed by the edge orientation.
+pub fn whitney_mass_triplets(
+    mesh: &Mesh,
+    topo: &Topology,
+    frames: &FaceFrames,
+) -> Vec<Triplet<usize, usize, f64>> {
+    let mut t = Vec::with_capacity(9 * mesh.n_faces());
+    for f in 0..mesh.n_faces() {
+        let a = frames.areas[f];
+        let g = &frames.hat_grads[f];
+        let gg = |x: usize, y: usize| crate::mesh::dot(g[x], g[y]);
+        let m = |x: usize, y: usize| a * if x == y { 2.0 } else { 1.0 } / 12.0;
+        for c in 0..3 {
+            let (p, q) = ((c + 1) % 3, (c + 2) % 3);
+            for c2 in 0..3 {
+                let (r, s) = ((c2 + 1) % 3, (c2 + 2) % 3);
+                let val = gg(q, s) * m(p, r) - gg(q, r) * m(p, s) - gg(p, s) * m(q, r)
+                    + gg(p, r) * m(q, s);
+                let sign = (topo.face_edge_signs[f][c] * topo.face_edge_signs[f][c2]) as f64;
+                t.push(Triplet::new(
+                    topo.face_edges[f][c] as usize,
+                    topo.face_edges[f][c2] as usize,
+                    sign * val,
+                ));
+            }
+        }
+    }
+    t
+}
+
+/// `d1^T x` for per-face columns x (|F| x q) -> per-edge (|E| x q).
+fn d1t(topo: &Topology, x: &Mat<f64>) -> Mat<f64> {
+    let mut out = Mat::<f64>::zeros(topo.n_edges(), x.ncols());
+    for f in 0..topo.face_edges.len() {
+        for c in 0..3 {
+            let e = topo.face_edges[f][c] as usize;
+            let s = topo.face_edge_signs[f][c] as f64;
+            for j in 0..x.ncols() {
+                out[(e, j)] += s * x[(f, j)];
+            }
+        }
+    }
+    out
+}
+
+/// `d1 y` for per-edge columns y (|E| x q) -> per-face (|F| x q).
+fn d1(topo: &Topology, y: &Mat<f64>) -> Mat<f64> {
+    let nf = topo.face_edges.len();
+    Mat::from_fn(nf, y.ncols(), |f, j| {
+        (0..3)
+            .map(|c| topo.face_edge_signs[f][c] as f64 * y[(topo.face_edges[f][c] as usize, j)])
+            .sum()
+    })
+}
+
+/// Whitney face vector (at the barycentre) of a primal 1-form `w` (one value per edge):
+/// `u_t = sum_c C_c (grad l_{c+2} - grad l_{c+1}) / 3`, `C_c` the value on local edge c (CCW).
+pub fn whitney_face_vectors(topo: &Topology, frames: &FaceFrames, w: &[f64]) -> FaceField {
+    (0..topo.face_edges.len())
+        .map(|f| {
+            let g = &frames.hat_grads[f];
+            let mut u = [0.0; 3];
+            for c in 0..3 {
+                let cc = topo.face_edge_signs[f][c] as f64 * w[topo.face_edges[f][c] as usize];
+                for d in 0..3 {
+                    u[d] += cc * (g[(c + 2) % 3][d] - g[(c + 1) % 3][d]) / 3.0;
+                }
+            }
+            u
+        })
+        .collect()
+}
+
+/// Co-exact spectrum: the `q` smallest non-zero pairs of `S u = mu A_F u`, returned as
+/// `(mu, w)` with `w = M1^{-1} d1^T u / sqrt(mu)` (M1-normalised 1-forms, |E| each).
+pub fn coexact_eigenforms(
+    mesh: &Mesh,
+    topo: &Topology,
+    frames: &FaceFrames,
+    q: usize,
+) -> Result<Vec<(f64, Vec<f64>)>, HodgeError> {
+    let nf = mesh.n_faces();
+    let ne = topo.n_edges();
+    let area: f64 = frames.areas.iter().sum();
+    let closed = topo
+        .edge_faces
+        .iter()
+        .all(|e| e[1] != crate::mesh::topology::NO_FACE);
+    let q = q.min(nf.saturating_sub(if closed { 2 } else { 1 }));
+    if q == 0 {
+        return Ok(Vec::new());
+    }
+    let sigma = 1.0 / area;
+    let m1_trip = whitney_mass_triplets(mesh, topo, frames);
+    let mut k_trip = m1_trip.clone();
+    for f in 0..nf {
+        let w = 1.0 / (sigma * frames.areas[f]);
+        for c in 0..3 {
+            for c2 in 0..3 {
+                let s = (topo.face_edge_signs[f][c] * topo.face_edge_signs[f][c2]) as f64;
+                k_trip.push(Triplet::new(
+                    topo.face_edges[f][c] as usize,
+                    topo.face_edges[f][c2] as usize,
+                    s * w,
+                ));
+            }
+        }
+    }
+    let fact = |trip: &[Triplet<usize, usize, f64>], which: &'static str| {
+        SparseColMat::<usize, f64>::try_new_from_triplets(ne, ne, trip)
+            .map_err(|e| HodgeError::Factorization {
+                which,
+                message: format!("{e:?}"),
+            })?
+            .sp_cholesky(Side::Lower)
+            .map_err(|e| HodgeError::Factorization {
+                which,
+                message: format!("{e:?}"),
+            })
+    };
+    let kf = fact(&k_trip, "shifted dual")?;
+    let m1f = fact(&m1_trip, "Whitney mass")?;
+    let af = &frames.areas;
+    // T x = (S + sigma A_F)^{-1} A_F x
+    let apply_t = |x: &Mat<f64>| -> Mat<f64> {
+        let b = Mat::from_fn(nf, x.ncols(), |f, j| af[f] * x[(f, j)]);
+        let sb = Mat::from_fn(nf, x.ncols(), |f, j| b[(f, j)] / (sigma * af[f]));
+        let mut y = d1t(topo, &sb);
+        kf.solve_in_place(y.as_mut());
+        let dy = d1(topo, &y);
+        Mat::from_fn(nf, x.ncols(), |f, j| {
+            (b[(f, j)] - dy[(f, j)]) / (sigma * af[f])
+        })
+    };
+    let deflate = |x: &mut Mat<f64>| {
+        if closed {
+            // remove the constant (kernel of S): A_F-orthogonal projection
+            for j in 0..x.ncols() {
+                let s: f64 = (0..nf).map(|f| af[f] * x[(f, j)]).sum::<f64>() / area;
+                for f in 0..nf {
+                    x[(f, j)] -= s;
+                }
+            }
+        }
+    };
+    // A_F-orthonormalise columns (Cholesky QR twice).
+    let orth = |x: &Mat<f64>| -> Result<Mat<f64>, HodgeError> {
+        let mut x = x.clone();
+        for _ in 0..2 {
+            let ax = Mat::from_fn(nf, x.ncols(), |f, j| af[f] * x[(f, j)]);
+            let g = x.transpose() * &ax;
+            let evd = g
+                .self_adjoint_eigen(Side::Lower)
+                .map_err(|e| HodgeError::Dense(format!("{e:?}")))?;
+            let s = evd.S().column_vector();
+            let u = evd.U();
+            let smax = (0..s.nrows()).map(|i| s[i]).fold(0.0f64, f64::max);
+            let inv = Mat::from_fn(u.nrows(), u.ncols(), |i, j| {
+                u[(i, j)] / s[j].max(1e-14 * smax).sqrt()
+            });
+            x = &x * inv;
+        }
+        Ok(x)
+    };
+    let p = (2 * q).max(q + 10).min(nf.saturating_sub(1)).max(q);
+    // deterministic start: smooth-ish pseudo-random block
+    let mut seed = 0x9E3779B97F4A7C15u64;
+    let mut x = Mat::from_fn(nf, p, |_, _| {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+    });
+    deflate(&mut x);
+    x = orth(&x)?;
+    let tol = 1e-9;
+    let max_iter = 500;
+    let mut last_res = f64::INFINITY;
+    for it in 0..max_iter {
+        let mut z = apply_t(&x);
+        deflate(&mut z);
+        // Rayleigh-Ritz on span(x): H = X^T A_F T X (T is A_F-self-adjoint)
+        let az = Mat::from_fn(nf, p, |f, j| af[f] * z[(f, j)]);
+        let h = x.transpose() * &az;
+        let h = Mat::from_fn(p, p, |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
+        let evd = h
+            .self_adjoint_eigen(Side::Lower)
+            .map_err(|e| HodgeError::Dense(format!("{e:?}")))?;
+        // descending theta = ascending mu
+        let order: Vec<usize> = (0..p).rev().collect();
+        let qm = Mat::from_fn(p, p, |i, j| evd.U()[(i, order[j])]);
+        let theta: Vec<f64> = order.iter().map(|&j| evd.S()[j]).collect();
+        let xr = &x * &qm;
+        let zr = &z * &qm;
+        // residual of the q wanted pairs: ||T x - theta x||_A / theta
+        let mut res = 0.0f64;
+        for j in 0..q {
+            let r: f64 = (0..nf)
+                .map(|f| af[f] * (zr[(f, j)] - theta[j] * xr[(f, j)]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            res = res.max(r / theta[j].abs().max(1e-300));
+        }
+        last_res = res;
+        if res < tol || it + 1 == max_iter {
+            if res >= tol {
+                break;
+            }
+            let mut out = Vec::with_capacity(q);
+            let u = xr.subcols(0, q).to_owned();
+            let mut w = d1t(topo, &u);
+            m1f.solve_in_place(w.as_mut());
+            for j in 0..q {
+                let mu = 1.0 / theta[j] - sigma;
+                let s = 1.0 / mu.max(1e-300).sqrt();
+                out.push((mu, (0..ne).map(|e| s * w[(e, j)]).collect()));
+            }
+            return Ok(out);
+        }
+        x = orth(&zr)?;
+    }
+    Err(HodgeError::NoConvergence {
+        iterations: max_iter,
+        residual: last_res,
+    })
+}
+
+/// The first `n` Hodge eigen-fields (exact and co-exact merged by eigenvalue), one vector per face.
+/// The exact part comes from the target's Laplace-Beltrami basis (its eigenvalues label them).
+pub fn hodge_field_basis(
+    mesh: &Mesh,
+    basis: &Eigenbasis,
+    n: usize,
+) -> Result<FieldBasis, HodgeError> {
+    let topo = Topology::new(mesh);
+    let frames = FaceFrames::new(mesh);
+    let q = n.div_ceil(2) + 10;
+    let co = coexact_eigenforms(mesh, &topo, &frames, q)?;
+    let lmax = basis.evals.last().copied().unwrap_or(0.0).abs().max(1e-300);
+    let exact: Vec<usize> = (0..basis.k())
+        .filter(|&i| basis.evals[i] > 1e-9 * lmax)
+        .collect();
+    let (mut ie, mut ic) = (0, 0);
+    let mut out = FieldBasis {
+        fields: Vec::with_capacity(n),
+        eigenvalues: Vec::with_capacity(n),
+        coexact: Vec::with_capacity(n),
+    };
+    while out.fields.len() < n && (ie < exact.len() || ic < co.len()) {
+        let take_exact = match (exact.get(ie), co.get(ic)) {
+            (Some(&i), Some((mu, _))) => basis.evals[i] <= *mu,
+            (Some(_), None) => true,
+            _ => false,
+        };
+        if take_exact {
+            let i = exact[ie];
+            let lam = basis.evals[i];
+            let phi: Vec<f64> = (0..basis.n()).map(|v| basis.evecs[(v, i)]).collect();
+            let g = face_gradient(mesh, &frames, &phi)
+                .into_iter()
+                .map(|x| crate::mesh::scale(x, 1.0 / lam.sqrt()))
+                .collect();
+            out.fields.push(g);
+            out.eigenvalues.push(lam);
+            out.coexact.push(false);
+            ie += 1;
+        } else {
+            let (mu, w) = &co[ic];
+            out.fields.push(whitney_face_vectors(&topo, &frames, w));
+            out.eigenvalues.push(*mu);
+            out.coexact.push(true);
+            ic += 1;
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::generate;
+    use crate::spectral::{EigenOptions, compute_eigenbasis, cotangent_stiffness, lumped_mass};
+    use crate::vectorfield::{operators, skew_defect};
+
+    fn ellipsoid(sub: usize) -> Mesh {
+        let m = generate::icosphere(sub);
+        let v = m
+            .vertices
+            .iter()
+            .map(|p| [p[0], 0.8 * p[1], 0.6 * p[2]])
+            .collect();
+        Mesh::new(v, m.faces)
+    }
+
+    fn dense_m1(m: &Mesh, topo: &Topology, fr: &FaceFrames) -> Mat<f64> {
+        let ne = topo.n_edges();
+        let mut d = Mat::<f64>::zeros(ne, ne);
+        for t in whitney_mass_triplets(m, topo, fr) {
+            d[(t.row, t.col)] += t.val;
+        }
+        d
+    }
+
+    fn dense_d0(m: &Mesh, topo: &Topology) -> Mat<f64> {
+        let mut d = Mat::<f64>::zeros(topo.n_edges(), m.n_vertices());
+        for (e, [i, j]) in topo.edges.iter().enumerate() {
+            d[(e, *i as usize)] = -1.0;
+            d[(e, *j as usize)] = 1.0;
+        }
+        d
+    }
+
+    #[test]
+    fn whitney_mass_reproduces_cotan_laplacian_and_d1_d0_vanishes() {
+        let m = ellipsoid(1);
+        let topo = Topology::new(&m);
+        let fr = FaceFrames::new(&m);
+        let m1 = dense_m1(&m, &topo, &fr);
+        let d0 = dense_d0(&m, &topo);
+        let l = cotangent_stiffness(&m).to_dense();
+        let err = (d0.transpose() * &m1 * &d0 - &l).norm_l2() / l.norm_l2();
+        assert!(err < 1e-13, "d0^T M1 d0 - L: {err}");
+        // d1 d0 = 0
+        let dd = d1(&topo, &d0);
+        assert!(dd.norm_l2() < 1e-14);
+        // M1 is SPD even though the ellipsoid has non-Delaunay edges
+        let evd = m1.self_adjoint_eigen(Side::Lower).unwrap();
+        assert!(evd.S()[0] > 0.0);
+    }
+
+    #[test]
+    fn full_hodge_spectrum_is_union_of_exact_and_coexact_and_exact_forms_are_gradients() {
+        let m = ellipsoid(1);
+        let topo = Topology::new(&m);
+        let fr = FaceFrames::new(&m);
+        let (nv, ne, nf) = (m.n_vertices(), topo.n_edges(), m.n_faces());
+        let m1 = dense_m1(&m, &topo, &fr);
+        let d0 = dense_d0(&m, &topo);
+        let a0 = lumped_mass(&m);
+        let mut d1m = Mat::<f64>::zeros(nf, ne);
+        for f in 0..nf {
+            for c in 0..3 {
+                d1m[(f, topo.face_edges[f][c] as usize)] = topo.face_edge_signs[f][c] as f64;
+            }
+        }
+        let ainv = Mat::from_fn(nv, nv, |i, j| if i == j { 1.0 / a0[i] } else { 0.0 });
+        let s2 = Mat::from_fn(nf, nf, |i, j| if i == j { 1.0 / fr.areas[i] } else { 0.0 });
+        let kw = &m1 * &d0 * &ainv * d0.transpose() * &m1 + d1m.transpose() * &s2 * &d1m;
+        // generalized eigenvalues via M1^{-1/2} K M1^{-1/2}
+        let evd = m1.self_adjoint_eigen(Side::Lower).unwrap();
+        let ih = Mat::from_fn(ne, ne, |i, j| evd.U()[(i, j)] / evd.S()[j].sqrt());
+        let red = ih.transpose() * &kw * &ih;
+        let full = red.self_adjoint_eigen(Side::Lower).unwrap();
+        let full: Vec<f64> = (0..ne).map(|i| full.S()[i]).collect();
+        let b = compute_eigenbasis(&m, nv, &EigenOptions::default()).unwrap();
+        let co = coexact_eigenforms(&m, &topo, &fr, 20).unwrap();
+        let mut union: Vec<f64> = b.evals[1..].to_vec();
+        union.extend(co.iter().map(|x| x.0));
+        union.sort_by(f64::total_cmp);
+        for i in 0..30 {
+            assert!(
+                (union[i] - full[i]).abs() < 1e-8 * full[i].max(1.0),
+                "eigenvalue {i}: union {} vs full {}",
+                union[i],
+                full[i]
+            );
+        }
+        // exact forms d0 phi are eigenforms with the LB eigenvalue: K d0 phi = lambda M1 d0 phi
+        for i in 1..6 {
+            let phi = b.evecs.subcols(i, 1).to_owned();
+            let w = &d0 * &phi;
+            let r = &kw * &w - (&m1 * &w) * faer::Scale(b.evals[i]);
+            assert!(r.norm_l2() < 1e-10 * (&kw * &w).norm_l2());
+        }
+        // co-exact forms are eigenforms too, and M1-normalised
+        for (mu, w) in co.iter().take(5) {
+            let wv = Mat::from_fn(ne, 1, |e, _| w[e]);
+            let r = &kw * &wv - (&m1 * &wv) * faer::Scale(*mu);
+            assert!(r.norm_l2() < 1e-7 * (&kw * &wv).norm_l2());
+            let nrm = (wv.transpose() * &m1 * &wv)[(0, 0)];
+            assert!((nrm - 1.0).abs() < 1e-8);
+        }
+    }
+
+    #[test]
+    fn unit_sphere_spectrum_is_l_l_plus_one_with_multiplicity_2_2l_plus_1() {
+        let m = generate::icosphere(3);
+        let b = compute_eigenbasis(&m, 20, &EigenOptions::default()).unwrap();
+        let fb = hodge_field_basis(&m, &b, 16).unwrap();
+        for i in 0..6 {
+            assert!(
+                (fb.eigenvalues[i] - 2.0).abs() < 0.05,
+                "{:?}",
+                fb.eigenvalues
+            );
+        }
+        for i in 6..16 {
+            assert!(
+                (fb.eigenvalues[i] - 6.0).abs() < 0.2,
+                "{:?}",
+                fb.eigenvalues
+            );
+        }
+        assert_eq!(fb.coexact.iter().filter(|&&c| c).count(), 8);
+    }
+
+    #[test]
+    fn coexact_operators_are_only_approximately_skew() {
+        // NOTES §2.5: divergence-free in the DEC sense, not in the P1 sense used by D_V.
+        let m = ellipsoid(2);
+        let b = compute_eigenbasis(&m, 30, &EigenOptions::default()).unwrap();
+        let fb = hodge_field_basis(&m, &b, 12).unwrap();
+        let ops = operators(&m, &b, &fb);
+        let mut worst: f64 = 0.0;
+        for (i, d) in ops.iter().enumerate() {
+            let s = skew_defect(d);
+            if fb.coexact[i] {
+                assert!(s < 0.5, "co-exact field {i}: skew defect {s}");
+                worst = worst.max(s);
+            } else {
+                assert!(s > 0.1);
+            }
+        }
+        assert!(
+            worst > 1e-6,
+            "co-exact Whitney fields unexpectedly exactly skew"
+        );
+    }
+}
