@@ -220,8 +220,8 @@ pub struct MatchResult {
 
 /// Run one matching job (DESIGN.md §2; Algorithm 1 of the paper).
 ///
-/// Stages: `basis` (both eigenbases through `bases`), `functional_map` (C given; estimation from
-/// descriptors is not wired yet), `initial_map` (T0 given; BIM is not wired yet), `vector_field_basis`
+/// Stages: `basis` (both eigenbases through `bases`), `functional_map` (C given, or estimated from
+/// descriptors by `crate::fmap`), `initial_map` (T0 given; BIM is not wired yet), `vector_field_basis`
 /// (fields + operators D_i on the target), `optimisation` (Eq. 8 by L-BFGS from a = 0),
 /// `flow` (trace `sum a_i V_i` for time 1 from every T0(p)), then the NN baseline of the same C.
 /// `progress(stage, fraction)` is called at the start and end of every stage and during the long
@@ -284,10 +284,24 @@ pub fn run(
     // 2. functional map
     check_cancel()?;
     progress(Stage::FunctionalMap, 0.0);
-    let Some(c) = input.functional_map.clone() else {
-        return Err(PipelineError::InvalidInput(
-            "functional_map: a functional map C (k x k) is required (descriptor-based estimation is not available yet)".into(),
-        ));
+    let c = match input.functional_map.clone() {
+        Some(c) => c,
+        None => {
+            let t = Instant::now();
+            let (c, _info) = crate::fmap::descriptor_functional_map(
+                src,
+                &basis_n,
+                tgt,
+                &basis_m,
+                &crate::fmap::FmapOptions::default(),
+            )
+            .map_err(|e| PipelineError::Numerical {
+                stage: "functional_map",
+                message: e.to_string(),
+            })?;
+            time_stage("functional_map", t);
+            c
+        }
     };
     progress(Stage::FunctionalMap, 1.0);
 
@@ -338,7 +352,9 @@ pub fn run(
     check_cancel()?;
     progress(Stage::Optimisation, 0.0);
     let t = Instant::now();
-    let c_t0 = crate::flow::functional_map_of_points(tgt, &basis_n, &basis_m, &t0_points);
+    let c_t0 =
+        crate::fmap::surface_map_to_fmap(&t0_points, tgt, &basis_n, &basis_m, opts.k, opts.k)
+            .map_err(|e| PipelineError::InvalidInput(format!("initial_map: {e}")))?;
     let obj = Objective::new(c_t0, &c, input.y_basis.clone(), ops, opts.eps);
     let lopts = LbfgsOptions {
         max_iters: opts.max_iters,
@@ -400,7 +416,12 @@ pub fn run(
     // 7. baseline: nearest-neighbour conversion of the same C
     check_cancel()?;
     let t = Instant::now();
-    let nn = nn_vertex_map(&basis_n.evecs, &basis_m.evecs, &c);
+    let nn = crate::fmap::nn_vertex_map(c.as_ref(), &basis_n, &basis_m).map_err(|e| {
+        PipelineError::Numerical {
+            stage: "baseline",
+            message: e.to_string(),
+        }
+    })?;
     time_stage("baseline_nn", t);
 
     progress(Stage::Metrics, 1.0);
@@ -572,42 +593,6 @@ fn initial_points(
     }
 }
 
-/// Nearest-neighbour conversion of C (Ovsjanikov et al. 2012): for every source vertex p,
-/// `argmin_q || Phi_N(p) - Phi_M(q) C^T ||` over target vertices q. Brute force through GEMM in
-/// tiles (`||b||^2 - 2 a.b`). (Temporary local copy until `crate::fmap` exposes its own.)
-fn nn_vertex_map(phi_n: &faer::Mat<f64>, phi_m: &faer::Mat<f64>, c: &faer::Mat<f64>) -> Vec<u32> {
-    use rayon::prelude::*;
-    let db = crate::flow::expm::mm(phi_m.as_ref(), c.transpose()); // n_M x k_N
-    let nm = db.nrows();
-    let norms: Vec<f64> = (0..nm)
-        .map(|q| (0..db.ncols()).map(|j| db[(q, j)] * db[(q, j)]).sum())
-        .collect();
-    let ns = phi_n.nrows();
-    let tile = 256;
-    let starts: Vec<usize> = (0..ns).step_by(tile).collect();
-    let parts: Vec<Vec<u32>> = starts
-        .par_iter()
-        .map(|&s| {
-            let e = (s + tile).min(ns);
-            let a = phi_n.subrows(s, e - s);
-            let g = crate::flow::expm::mm(a, db.transpose()); // tile x n_M
-            (0..e - s)
-                .map(|r| {
-                    let mut best = (f64::INFINITY, 0u32);
-                    for q in 0..nm {
-                        let d = norms[q] - 2.0 * g[(r, q)];
-                        if d < best.0 {
-                            best = (d, q as u32);
-                        }
-                    }
-                    best.1
-                })
-                .collect()
-        })
-        .collect();
-    parts.into_iter().flatten().collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -756,7 +741,7 @@ mod tests {
             .iter()
             .map(|&v| SurfacePoint::at_vertex(&m, &topo.vertex_faces, v).unwrap())
             .collect();
-        let c_s = crate::flow::functional_map_of_points(&m, &b, &b, &sym_pts);
+        let c_s = crate::fmap::surface_map_to_fmap(&sym_pts, &m, &b, &b, k, k).unwrap();
         let c = (Mat::<f64>::identity(k, k) + &c_s) * faer::Scale(0.5);
         let t0 = flowed_identity(&m, &distortion_field(&m, 0.6));
         let id: Vec<u32> = (0..n as u32).collect();
