@@ -1073,3 +1073,58 @@ fn ply_bad_headers_and_binary_garbage() {
         "{e}"
     );
 }
+
+/// Mutated valid files (byte flips, insertions, truncations) in every format: a reader either
+/// refuses or returns a mesh whose indices are in range and coordinates finite; it never panics.
+#[test]
+fn mutated_files_are_refused_or_valid() {
+    let m = generate::icosphere(1);
+    let inputs = [
+        (MeshFormat::Off, write_mesh_bytes(&m, MeshFormat::Off)),
+        (MeshFormat::Obj, write_mesh_bytes(&m, MeshFormat::Obj)),
+        (MeshFormat::Ply, write_mesh_bytes(&m, MeshFormat::Ply)),
+        (
+            MeshFormat::Ply,
+            ply::write_ply(&m, PlyEncoding::BinaryLittleEndian),
+        ),
+    ];
+    let mut refused = 0usize;
+    for (fmt, base) in &inputs {
+        for seed in 0..150u64 {
+            let r = garbage(8, seed * 7 + 1);
+            let mut b = base.clone();
+            let pos = |k: usize| (r[k] as usize * 257 + r[k + 1] as usize * 13) % b.len();
+            match seed % 4 {
+                0 => {
+                    let p = pos(0);
+                    b[p] ^= 1 << (r[2] % 8);
+                }
+                1 => {
+                    let p = pos(0);
+                    b[p] = [b'-', b'9', b' ', b'\n', 0xff, b'e', b'.', b'#'][r[2] as usize % 8];
+                }
+                2 => {
+                    let p = pos(0);
+                    b.truncate(p);
+                }
+                _ => {
+                    let p = pos(0);
+                    b.insert(p, [b'-', b'1', b' ', b'\n', 0x00, b'n'][r[2] as usize % 6]);
+                }
+            }
+            match read_mesh_bytes(&b, *fmt, "fuzz") {
+                Ok(rm) => {
+                    let n = rm.mesh.n_vertices() as u32;
+                    assert!(rm.mesh.faces.iter().flatten().all(|&i| i < n));
+                    assert!(rm.mesh.vertices.iter().flatten().all(|c| c.is_finite()));
+                }
+                Err(e) => {
+                    refused += 1;
+                    assert!(e.to_string().starts_with("fuzz: "), "{e}");
+                }
+            }
+        }
+    }
+    // Most mutations of a consistent file are detected.
+    assert!(refused > 300, "{refused} of 600 refused");
+}

@@ -507,3 +507,110 @@ fn load_combines_reader_and_validation() {
     ));
     assert!(e.to_string().starts_with("q.off: edge (0, 1)"), "{e}");
 }
+
+/// Random triangle soups over few vertices (so edges collide): whatever validation accepts is an
+/// oriented edge-manifold with consistent maps, non-negative genus and `chi = 2c - 2g - b` up to
+/// the extra fans of kept bow-tie vertices.
+#[test]
+fn random_soups_accepted_only_when_consistent() {
+    let mut x = 12345u64;
+    let mut rnd = |n: u64| {
+        x = x
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (x >> 33) % n
+    };
+    let mut accepted = 0;
+    for trial in 0..400 {
+        let nv = 4 + rnd(6) as usize;
+        let nf = 1 + rnd(8) as usize;
+        let vertices: Vec<[f64; 3]> = (0..nv)
+            .map(|_| [rnd(1000) as f64, rnd(1000) as f64, rnd(1000) as f64])
+            .collect();
+        let faces: Vec<[u32; 3]> = (0..nf)
+            .map(|_| {
+                [
+                    rnd(nv as u64) as u32,
+                    rnd(nv as u64) as u32,
+                    rnd(nv as u64) as u32,
+                ]
+            })
+            .collect();
+        let m = Mesh::new(vertices, faces);
+        let o = with(|o| o.components = ComponentPolicy::KeepAll);
+        let Ok(c) = validate_and_clean(&m, &o) else {
+            continue;
+        };
+        accepted += 1;
+        let r = &c.report;
+        let mut dirs = std::collections::HashMap::new();
+        for t in &c.mesh.faces {
+            for k in 0..3 {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                assert!(
+                    dirs.insert((a, b), ()).is_none(),
+                    "trial {trial}: repeated half-edge"
+                );
+            }
+        }
+        let edges: HashSet<(u32, u32)> = dirs.keys().map(|&(a, b)| (a.min(b), a.max(b))).collect();
+        assert_eq!(edges.len(), r.edges);
+        let boundary = dirs
+            .keys()
+            .filter(|&&(a, b)| !dirs.contains_key(&(b, a)))
+            .count();
+        assert_eq!(boundary, r.boundary_edges);
+        for (n, &o) in c.new_to_old.iter().enumerate() {
+            assert_eq!(c.old_to_new[o as usize], Some(n as u32));
+            assert_eq!(c.mesh.vertices[n], m.vertices[o as usize]);
+        }
+        for (f, &o) in c.face_new_to_old.iter().enumerate() {
+            let t = m.faces[o as usize].map(|i| c.old_to_new[i as usize].unwrap());
+            assert_eq!(t, c.mesh.faces[f]);
+        }
+        assert!(r.genus >= 0);
+        assert_eq!(
+            r.euler_characteristic,
+            2 * r.components as i64
+                - 2 * r.genus
+                - r.boundary_loops as i64
+                - extra_fans(&c.mesh) as i64,
+            "trial {trial}"
+        );
+    }
+    assert!(accepted > 50, "{accepted}");
+}
+
+/// Number of fans beyond the first over all vertices (brute force through shared edges).
+fn extra_fans(m: &Mesh) -> usize {
+    let mut total = 0;
+    for v in 0..m.n_vertices() as u32 {
+        let star: Vec<usize> = (0..m.n_faces())
+            .filter(|&f| m.faces[f].contains(&v))
+            .collect();
+        let mut fan = vec![usize::MAX; star.len()];
+        let mut n = 0;
+        for s in 0..star.len() {
+            if fan[s] != usize::MAX {
+                continue;
+            }
+            fan[s] = n;
+            let mut stack = vec![s];
+            while let Some(a) = stack.pop() {
+                for b in 0..star.len() {
+                    let shared = m.faces[star[a]]
+                        .iter()
+                        .filter(|&&x| x != v && m.faces[star[b]].contains(&x))
+                        .count();
+                    if fan[b] == usize::MAX && shared > 0 {
+                        fan[b] = n;
+                        stack.push(b);
+                    }
+                }
+            }
+            n += 1;
+        }
+        total += n.saturating_sub(1);
+    }
+    total
+}
