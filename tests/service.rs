@@ -800,7 +800,6 @@ fn metric(text: &str, name: &str) -> f64 {
 
 /// The README walk-through, and two concurrent jobs on the same meshes computing each basis once.
 #[test]
-#[ignore = "needs the assembled pipeline (flow issue); enabled when pipeline::run lands"]
 fn walkthrough_and_concurrent_jobs_share_bases() {
     let spec = spec();
     let dir = tempfile::tempdir().unwrap();
@@ -893,7 +892,6 @@ fn walkthrough_and_concurrent_jobs_share_bases() {
 
 /// A processing job is canceled through the API (the stage delay keeps it processing).
 #[test]
-#[ignore = "needs the assembled pipeline (flow issue); enabled when pipeline::run lands"]
 fn cancel_a_running_job() {
     let dir = tempfile::tempdir().unwrap();
     let s = Server::start(dir.path(), &["--debug-stage-delay-ms", "20000"]);
@@ -930,7 +928,6 @@ fn cancel_a_running_job() {
 /// Kill -9 the server while a job runs: after a restart the job is re-enqueued and finishes,
 /// the earlier result is intact, and the persisted bases are not recomputed.
 #[test]
-#[ignore = "needs the assembled pipeline (flow issue); enabled when pipeline::run lands"]
 fn kill_and_restart_finishes_the_running_job() {
     let dir = tempfile::tempdir().unwrap();
     let (src, tgt) = pair();
