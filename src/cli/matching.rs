@@ -115,7 +115,7 @@ fn remap(
                         tgt_old_to_new.len()
                     ))?
                     .ok_or(format!(
-                        "initial map entry {i}: target vertex {v} was removed by validation (unreferenced)"
+                        "initial map entry {i}: target vertex {v} was removed by validation"
                     ))?;
                 out.push(nv);
             }
@@ -168,14 +168,16 @@ pub fn run(args: Args) -> CliResult {
     let text =
         std::fs::read_to_string(&args.init).map_err(|e| format!("{}: {e}", args.init.display()))?;
     let init = parse_initial_map(&text, &args.init.display().to_string())?;
-    let src_changed = src.report.removed_unreferenced_vertices > 0;
-    let tgt_changed =
-        tgt.report.removed_unreferenced_vertices > 0 || tgt.report.removed_duplicate_faces > 0;
+    let faces_changed = |r: &crate::mesh::validate::ValidationReport| {
+        r.removed_duplicate_faces + r.removed_degenerate_faces + r.removed_component_faces > 0
+    };
+    let src_changed = src.report.removed_vertices > 0;
+    let tgt_changed = tgt.report.removed_vertices > 0 || faces_changed(&tgt.report);
     let init = remap(
         init,
         &src.old_to_new,
         &tgt.old_to_new,
-        tgt.report.removed_duplicate_faces > 0,
+        faces_changed(&tgt.report),
     )?;
     let functional_map = args.fmap.as_deref().map(read_mat).transpose()?;
     let y_basis = args.y_basis.as_deref().map(read_mat).transpose()?;
@@ -255,7 +257,7 @@ mod tests {
         let tgt = [Some(0), None, Some(1)];
         assert_eq!(
             remap(m.clone(), &src, &tgt, false).unwrap_err(),
-            "initial map entry 2: target vertex 1 was removed by validation (unreferenced)"
+            "initial map entry 2: target vertex 1 was removed by validation"
         );
         let m = InitialMap::Vertex {
             vertex: vec![2, 1, 0],

@@ -23,11 +23,63 @@
 //! the one of the flow that is actually traced.
 
 use super::{FaceField, FaceFrames, FieldBasis, face_gradient};
+use crate::flow::expm::mm;
 use crate::mesh::{Mesh, Topology};
 use crate::spectral::Eigenbasis;
-use faer::linalg::solvers::Solve;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::linalg::cholesky::{
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering,
+    factorize_symbolic_cholesky,
+};
 use faer::sparse::{SparseColMat, Triplet};
-use faer::{Mat, Side};
+use faer::{Conj, Mat, MatMut, Par, Side};
+
+/// Sparse Cholesky with every kernel on `Par::Seq` (faer's high-level solver follows the global
+/// parallelism, 4-10x slower here: NOTES-numerics). Only the lower triangle is read.
+struct SeqLlt {
+    symbolic: SymbolicCholesky<usize>,
+    values: Vec<f64>,
+}
+
+impl SeqLlt {
+    fn new(k: &SparseColMat<usize, f64>) -> Result<SeqLlt, String> {
+        let symbolic = factorize_symbolic_cholesky(
+            k.symbolic(),
+            Side::Lower,
+            SymmetricOrdering::Amd,
+            CholeskySymbolicParams::default(),
+        )
+        .map_err(|e| format!("{e:?}"))?;
+        let mut values = vec![0.0; symbolic.len_val()];
+        let mut mem = MemBuffer::try_new(
+            symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default()),
+        )
+        .map_err(|_| "out of memory".to_string())?;
+        symbolic
+            .factorize_numeric_llt(
+                &mut values,
+                k.as_ref(),
+                Side::Lower,
+                Default::default(),
+                Par::Seq,
+                MemStack::new(&mut mem),
+                Default::default(),
+            )
+            .map_err(|e| format!("{e:?}"))?;
+        Ok(SeqLlt { symbolic, values })
+    }
+
+    fn solve_in_place(&self, rhs: MatMut<'_, f64>) {
+        let q = rhs.ncols();
+        let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(q, Par::Seq));
+        LltRef::new(&self.symbolic, &self.values).solve_in_place_with_conj(
+            Conj::No,
+            rhs,
+            Par::Seq,
+            MemStack::new(&mut mem),
+        );
+    }
+}
 
 /// Failures of the Hodge basis.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
@@ -156,16 +208,13 @@ pub fn coexact_eigenforms(
         }
     }
     let fact = |trip: &[Triplet<usize, usize, f64>], which: &'static str| {
-        SparseColMat::<usize, f64>::try_new_from_triplets(ne, ne, trip)
-            .map_err(|e| HodgeError::Factorization {
+        let k = SparseColMat::<usize, f64>::try_new_from_triplets(ne, ne, trip).map_err(|e| {
+            HodgeError::Factorization {
                 which,
                 message: format!("{e:?}"),
-            })?
-            .sp_cholesky(Side::Lower)
-            .map_err(|e| HodgeError::Factorization {
-                which,
-                message: format!("{e:?}"),
-            })
+            }
+        })?;
+        SeqLlt::new(&k).map_err(|message| HodgeError::Factorization { which, message })
     };
     let kf = fact(&k_trip, "shifted dual")?;
     let m1f = fact(&m1_trip, "Whitney mass")?;
@@ -197,7 +246,7 @@ pub fn coexact_eigenforms(
         let mut x = x.clone();
         for _ in 0..2 {
             let ax = Mat::from_fn(nf, x.ncols(), |f, j| af[f] * x[(f, j)]);
-            let g = x.transpose() * &ax;
+            let g = mm(x.transpose(), ax.as_ref());
             let evd = g
                 .self_adjoint_eigen(Side::Lower)
                 .map_err(|e| HodgeError::Dense(format!("{e:?}")))?;
@@ -207,7 +256,7 @@ pub fn coexact_eigenforms(
             let inv = Mat::from_fn(u.nrows(), u.ncols(), |i, j| {
                 u[(i, j)] / s[j].max(1e-14 * smax).sqrt()
             });
-            x = &x * inv;
+            x = mm(x.as_ref(), inv.as_ref());
         }
         Ok(x)
     };
@@ -230,7 +279,7 @@ pub fn coexact_eigenforms(
         deflate(&mut z);
         // Rayleigh-Ritz on span(x): H = X^T A_F T X (T is A_F-self-adjoint)
         let az = Mat::from_fn(nf, p, |f, j| af[f] * z[(f, j)]);
-        let h = x.transpose() * &az;
+        let h = mm(x.transpose(), az.as_ref());
         let h = Mat::from_fn(p, p, |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
         let evd = h
             .self_adjoint_eigen(Side::Lower)
@@ -239,8 +288,8 @@ pub fn coexact_eigenforms(
         let order: Vec<usize> = (0..p).rev().collect();
         let qm = Mat::from_fn(p, p, |i, j| evd.U()[(i, order[j])]);
         let theta: Vec<f64> = order.iter().map(|&j| evd.S()[j]).collect();
-        let xr = &x * &qm;
-        let zr = &z * &qm;
+        let xr = mm(x.as_ref(), qm.as_ref());
+        let zr = mm(z.as_ref(), qm.as_ref());
         // residual of the q wanted pairs: ||T x - theta x||_A / theta
         let mut res = 0.0f64;
         for j in 0..q {
