@@ -308,14 +308,32 @@ pub fn run(
     // 3. initial map
     check_cancel()?;
     progress(Stage::InitialMap, 0.0);
-    let Some(init) = input.initial_map.as_ref() else {
-        return Err(PipelineError::InitialMapRequired(
-            "initial_map: no initial map given and Blended Intrinsic Maps is not available yet"
-                .into(),
-        ));
-    };
     let tgt_topo = crate::mesh::Topology::new(tgt);
-    let t0_points = initial_points(tgt, &tgt_topo, init)?;
+    let t0_points = match input.initial_map.as_ref() {
+        Some(init) => initial_points(tgt, &tgt_topo, init)?,
+        // No T0 given: Blended Intrinsic Maps (closed genus-0 meshes only).
+        None => {
+            let t = Instant::now();
+            let r = crate::bim::blended_intrinsic_map(
+                src,
+                tgt,
+                &crate::bim::BimOptions::default(),
+                cancel,
+            )
+            .map_err(|e| match e {
+                crate::bim::BimError::Canceled => PipelineError::Canceled,
+                crate::bim::BimError::Numerical(m) => PipelineError::Numerical {
+                    stage: "initial_map",
+                    message: format!("Blended Intrinsic Maps: {m}"),
+                },
+                other => PipelineError::InitialMapRequired(format!(
+                    "no initial map given and Blended Intrinsic Maps cannot run: {other}"
+                )),
+            })?;
+            time_stage("initial_map", t);
+            r.map
+        }
+    };
     progress(Stage::InitialMap, 1.0);
 
     // 4. vector-field basis and operators
@@ -803,6 +821,7 @@ mod tests {
         assert!(err(&a).contains("functional_map has shape 11 x 10"));
         let mut a = base.clone();
         a.initial_map = None;
+        a.source = Arc::new(generate::torus(2.0, 0.5, 12, 6));
         assert_eq!(
             run(&a, &DirectBasis, &|_, _| {}, &AtomicBool::new(false))
                 .err()

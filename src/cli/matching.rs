@@ -1,6 +1,6 @@
-//! `flowmatch match SOURCE TARGET --init MAP [--fmap C.npy] ...`: one matching job, result JSON.
+//! `flowmatch match SOURCE TARGET [--init MAP] [--fmap C.npy] ...`: one matching job, result JSON.
 //!
-//! `MAP` is the initial map T0 (source -> target): a text file with one 0-based target vertex id
+//! `MAP` is the initial map T0 (source -> target; Blended Intrinsic Maps when absent): a text file with one 0-based target vertex id
 //! per source vertex, or JSON `{"vertex": [...]}` or `{"face": [...], "bary": [[a, b, c], ...]}`.
 //! `--fmap` is a k x k matrix (.npy) in the bases `flowmatch basis` writes for the same meshes and k.
 //! Vertex ids refer to the files as read; when validation removes unreferenced vertices they are
@@ -21,9 +21,10 @@ pub struct Args {
     pub source: PathBuf,
     /// Target mesh M.
     pub target: PathBuf,
-    /// Initial map T0: text (one 0-based target vertex per line) or JSON.
+    /// Initial map T0: text (one 0-based target vertex per line) or JSON. When absent, T0 is
+    /// computed by Blended Intrinsic Maps (closed genus-0 meshes only).
     #[arg(long)]
-    pub init: PathBuf,
+    pub init: Option<PathBuf>,
     /// Functional map C (k x k, .npy); estimated from descriptors when absent.
     #[arg(long)]
     pub fmap: Option<PathBuf>,
@@ -165,26 +166,31 @@ pub fn run(args: Args) -> CliResult {
     };
     let src = load_mesh(&args.source, None)?;
     let tgt = load_mesh(&args.target, None)?;
-    let text =
-        std::fs::read_to_string(&args.init).map_err(|e| format!("{}: {e}", args.init.display()))?;
-    let init = parse_initial_map(&text, &args.init.display().to_string())?;
     let faces_changed = |r: &crate::mesh::validate::ValidationReport| {
         r.removed_duplicate_faces + r.removed_degenerate_faces + r.removed_component_faces > 0
     };
     let src_changed = src.report.removed_vertices > 0;
     let tgt_changed = tgt.report.removed_vertices > 0 || faces_changed(&tgt.report);
-    let init = remap(
-        init,
-        &src.old_to_new,
-        &tgt.old_to_new,
-        faces_changed(&tgt.report),
-    )?;
+    let init = match &args.init {
+        Some(path) => {
+            let text =
+                std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+            let init = parse_initial_map(&text, &path.display().to_string())?;
+            Some(remap(
+                init,
+                &src.old_to_new,
+                &tgt.old_to_new,
+                faces_changed(&tgt.report),
+            )?)
+        }
+        None => None,
+    };
     let functional_map = args.fmap.as_deref().map(read_mat).transpose()?;
     let y_basis = args.y_basis.as_deref().map(read_mat).transpose()?;
     let input = PipelineInput {
         source: Arc::new(src.mesh),
         target: Arc::new(tgt.mesh),
-        initial_map: Some(init),
+        initial_map: init,
         functional_map,
         y_basis,
         ground_truth: None,
