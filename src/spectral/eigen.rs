@@ -71,7 +71,7 @@ pub struct EigenOptions {
     /// Shift `sigma` (< 0) of `K = L - sigma A`; `None`: `-0.1 * 4 pi / area` (a tenth of the
     /// first eigenvalue of a round sphere of the same area, so it scales as `1 / length^2`).
     pub shift: Option<f64>,
-    /// Lanczos block size; 0 = automatic (8, 12 or 16 by k).
+    /// Lanczos block size; 0 = automatic (8 below k = 40, else 12).
     pub block_size: usize,
     /// Largest Krylov basis (columns) before a restart; 0 = automatic (about `2 k`).
     pub max_subspace: usize,
@@ -131,6 +131,10 @@ pub struct EigenStats {
     pub block_applications: usize,
     pub restarts: usize,
     pub rayleigh_ritz: usize,
+    /// Full Gram-Schmidt passes (GEMM pairs against the whole basis) over all blocks.
+    pub full_passes: usize,
+    /// Blocks that needed the robust (Gram-Schmidt with replacement) orthonormalisation.
+    pub robust_blocks: usize,
     /// Stored values of the Cholesky factor.
     pub factor_nnz: usize,
     /// `max |Phi^T A Phi - I|`.
@@ -141,6 +145,11 @@ pub struct EigenStats {
     pub cut_in_cluster: bool,
     pub assemble_s: f64,
     pub factor_s: f64,
+    /// Inside `solve_s`: applying `K^{-1}` (triangular solves), orthogonalisation,
+    /// Rayleigh-Ritz + restarts.
+    pub op_s: f64,
+    pub orth_s: f64,
+    pub rr_s: f64,
     pub solve_s: f64,
     pub postprocess_s: f64,
 }
@@ -321,10 +330,8 @@ pub fn solve_generalized(
             opts.block_size
         } else if nw < 40 {
             8
-        } else if nw < 100 {
-            12
         } else {
-            16
+            12
         };
         let mut m_max = if opts.max_subspace > 0 {
             opts.max_subspace
@@ -643,6 +650,61 @@ fn orth_against(basis: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mut coef: Option
     }
 }
 
+/// Orthogonalise `w` against `basis` (all columns), adding the coefficients to `coef`: one
+/// classical Gram-Schmidt pass against the columns `local..` (in exact Lanczos arithmetic `w`
+/// only has components there), then full passes against every column until no column lost
+/// more than half its norm in the last pass (the "twice is enough" criterion of DGKS), at most
+/// three. Returns the number of full passes.
+fn orth_local_then_full(
+    basis: MatRef<'_, f64>,
+    local: usize,
+    mut w: MatMut<'_, f64>,
+    mut coef: MatMut<'_, f64>,
+) -> usize {
+    let m = basis.ncols();
+    let b = w.ncols();
+    if m == 0 {
+        return 0;
+    }
+    fn pass(
+        basis: MatRef<'_, f64>,
+        cols: usize,
+        w: &mut MatMut<'_, f64>,
+        coef: &mut MatMut<'_, f64>,
+    ) {
+        let (m, b) = (basis.ncols(), w.ncols());
+        let sub = basis.subcols(cols, m - cols);
+        let mut cf = Mat::<f64>::zeros(m - cols, b);
+        matmul(
+            cf.as_mut(),
+            Accum::Replace,
+            sub.transpose(),
+            w.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        matmul(w.as_mut(), Accum::Add, sub, cf.as_ref(), -1.0, Par::Seq);
+        for j in 0..b {
+            for i in 0..m - cols {
+                coef[(cols + i, j)] += cf[(i, j)];
+            }
+        }
+    }
+    if local > 0 && local < m {
+        pass(basis, local, &mut w, &mut coef);
+    }
+    let mut passes = 0;
+    loop {
+        let before: Vec<f64> = (0..b).map(|j| w.as_ref().col(j).norm_l2()).collect();
+        pass(basis, 0, &mut w, &mut coef);
+        passes += 1;
+        let ok = (0..b).all(|j| w.as_ref().col(j).norm_l2() >= 0.5 * before[j]);
+        if ok || passes >= 3 {
+            return passes;
+        }
+    }
+}
+
 /// Dense Cholesky `g = R^T R` of a small SPD matrix; `None` if not numerically SPD.
 fn small_cholesky_upper(g: &Mat<f64>) -> Option<Mat<f64>> {
     let d = g.nrows();
@@ -712,28 +774,50 @@ fn cholqr_pass(w: &mut Mat<f64>) -> Option<Mat<f64>> {
     Some(r)
 }
 
+#[inline]
+fn dot(x: &[f64], y: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let (xc, yc) = (x.chunks_exact(4), y.chunks_exact(4));
+    let (xr, yr) = (xc.remainder(), yc.remainder());
+    for (a, b) in xc.zip(yc) {
+        for q in 0..4 {
+            acc[q] += a[q] * b[q];
+        }
+    }
+    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for (a, b) in xr.iter().zip(yr) {
+        s += a * b;
+    }
+    s
+}
+
 /// Orthonormalise the block `w` (already orthogonal to `prev`): `w_in = w_out R`. Columns whose
-/// norm fell below `1e-9` of `ref_norms` are replaced by random vectors orthogonal to `prev` and
-/// to the block (their row of R is zero): that only happens at a Krylov breakdown.
+/// norm fell below `1e-9` of `ref_norms` (their norm before the orthogonalisation against
+/// `prev`) are replaced by random vectors orthogonal to `prev` and to the block (their column
+/// of R is zero): that only happens at a Krylov breakdown. Returns R and whether the robust
+/// (Gram-Schmidt) path was needed.
 fn orthonormalize_block(
     w: &mut Mat<f64>,
     prev: MatRef<'_, f64>,
     ref_norms: &[f64],
     seed: u64,
     counter: &mut u64,
-) -> Mat<f64> {
+) -> (Mat<f64>, bool) {
     let b = w.ncols();
     let n = w.nrows();
-    let healthy = (0..b).all(|j| {
-        let nrm = w.col(j).norm_l2();
-        nrm > 1e-6 * ref_norms[j]
-    });
+    let norms: Vec<f64> = (0..b).map(|j| w.col(j).norm_l2()).collect();
+    let healthy = (0..b).all(|j| norms[j].is_finite() && norms[j] > 1e-8 * ref_norms[j]);
     if healthy {
+        // Cholesky-QR twice on the block with unit columns: R = R2 R1 diag(norms).
         let saved = w.clone();
+        for (j, &nj) in norms.iter().enumerate() {
+            for x in w.col_as_slice_mut(j) {
+                *x /= nj;
+            }
+        }
         if let Some(r1) = cholqr_pass(w) {
             let d = (0..b).map(|j| r1[(j, j)]).fold(f64::INFINITY, f64::min);
-            let dmax = (0..b).map(|j| r1[(j, j)]).fold(0.0, f64::max);
-            if d > 1e-7 * dmax
+            if d > 1e-5
                 && let Some(r2) = cholqr_pass(w)
             {
                 let mut r = Mat::<f64>::zeros(b, b);
@@ -745,7 +829,12 @@ fn orthonormalize_block(
                     1.0,
                     Par::Seq,
                 );
-                return r;
+                for (j, &nj) in norms.iter().enumerate() {
+                    for i in 0..b {
+                        r[(i, j)] *= nj;
+                    }
+                }
+                return (r, false);
             }
         }
         *w = saved;
@@ -753,17 +842,18 @@ fn orthonormalize_block(
     // Robust path: modified Gram-Schmidt (twice) with replacement of deficient columns.
     let mut r = Mat::<f64>::zeros(b, b);
     for j in 0..b {
+        let mut x: Vec<f64> = w.col_as_slice(j).to_vec();
         for _ in 0..2 {
             for i in 0..j {
-                let dot: f64 = (0..n).map(|p| w[(p, i)] * w[(p, j)]).sum();
-                for p in 0..n {
-                    let wi = w[(p, i)];
-                    w[(p, j)] -= dot * wi;
+                let wi = w.col_as_slice(i);
+                let d = dot(wi, &x);
+                for (xp, wp) in x.iter_mut().zip(wi) {
+                    *xp -= d * wp;
                 }
-                r[(i, j)] += dot;
+                r[(i, j)] += d;
             }
         }
-        let mut nrm = w.col(j).norm_l2();
+        let mut nrm = dot(&x, &x).sqrt();
         if nrm > 1e-9 * ref_norms[j] && nrm.is_finite() {
             r[(j, j)] = nrm;
         } else {
@@ -771,32 +861,32 @@ fn orthonormalize_block(
                 r[(i, j)] = 0.0;
             }
             loop {
-                let mut x =
+                let mut y =
                     Mat::from_fn(n, 1, |p, _| hash_uniform(seed ^ 0x77, p, *counter as usize));
                 *counter += 1;
-                orth_against(prev, x.as_mut(), None);
+                let y0 = y.col(0).norm_l2();
+                orth_against(prev, y.as_mut(), None);
+                x = y.col_as_slice(0).to_vec();
                 for _ in 0..2 {
                     for i in 0..j {
-                        let dot: f64 = (0..n).map(|p| w[(p, i)] * x[(p, 0)]).sum();
-                        for p in 0..n {
-                            x[(p, 0)] -= dot * w[(p, i)];
+                        let wi = w.col_as_slice(i);
+                        let d = dot(wi, &x);
+                        for (xp, wp) in x.iter_mut().zip(wi) {
+                            *xp -= d * wp;
                         }
                     }
                 }
-                nrm = x.col(0).norm_l2();
-                if nrm > 1e-3 * (n as f64).sqrt() * 0.5 {
-                    for p in 0..n {
-                        w[(p, j)] = x[(p, 0)];
-                    }
+                nrm = dot(&x, &x).sqrt();
+                if nrm > 1e-3 * y0 {
                     break;
                 }
             }
         }
-        for p in 0..n {
-            w[(p, j)] /= nrm;
+        for (wp, xp) in w.col_as_slice_mut(j).iter_mut().zip(&x) {
+            *wp = xp / nrm;
         }
     }
-    r
+    (r, true)
 }
 
 /// Returns `(theta descending, u = Ritz vectors (n x nw), cut_in_cluster)`.
@@ -817,11 +907,13 @@ fn block_lanczos(
     let mut w = Mat::from_fn(n, b, |i, j| hash_uniform(s.seed, i, j));
     let ref_norms: Vec<f64> = (0..b).map(|j| w.col(j).norm_l2()).collect();
     orth_against(s.z, w.as_mut(), None);
-    orthonormalize_block(&mut w, s.z, &ref_norms, s.seed, &mut counter);
+    let _ = orthonormalize_block(&mut w, s.z, &ref_norms, s.seed, &mut counter);
     v.subcols_mut(c, b).copy_from(&w);
     let (mut nexp, mut nv) = (0usize, b); // Krylov columns expanded / stored
-    let mut since_rr = 0usize;
-    let rr_interval = (nw / (4 * b)).max(1);
+    // Rayleigh-Ritz schedule (block counts): the first once the basis holds 1.5 nw vectors,
+    // then predicted from the convergence rate seen so far (RR costs O(m^3)).
+    let mut next_rr = (3 * nw).div_ceil(2 * b).max(1);
+    let mut last_rr = (0usize, 0usize); // (block applications, converged count)
 
     loop {
         if cancel.is_some_and(|f| f.load(Ordering::Relaxed)) {
@@ -829,6 +921,7 @@ fn block_lanczos(
         }
         // W = A^{1/2} K^{-1} A^{1/2} X for the last block X.
         let x = v.subcols(c + nexp, b);
+        let t = Instant::now();
         let mut w = Mat::from_fn(n, b, |i, j| s.sqrt_a[i] * x[(i, j)]);
         s.llt.solve_in_place(w.as_mut());
         for j in 0..b {
@@ -837,30 +930,35 @@ fn block_lanczos(
             }
         }
         stats.block_applications += 1;
+        stats.op_s += t.elapsed().as_secs_f64();
+        let t = Instant::now();
         let ref_norms: Vec<f64> = (0..b).map(|j| w.col(j).norm_l2()).collect();
         let mut coef = Mat::<f64>::zeros(c + nv, b);
-        orth_against(v.subcols(0, c + nv), w.as_mut(), Some(coef.as_mut()));
+        let local = (c + nexp).saturating_sub(b).max(c);
+        stats.full_passes +=
+            orth_local_then_full(v.subcols(0, c + nv), local, w.as_mut(), coef.as_mut());
         h.submatrix_mut(0, nexp, nv, b)
             .copy_from(coef.submatrix(c, 0, nv, b));
-        let r = orthonormalize_block(
+        let (r, robust) = orthonormalize_block(
             &mut w,
             v.subcols(0, c + nv),
             &ref_norms,
             s.seed,
             &mut counter,
         );
+        stats.robust_blocks += robust as usize;
         h.submatrix_mut(nv, nexp, b, b).copy_from(&r);
         v.subcols_mut(c + nv, b).copy_from(&w);
         nexp = nv;
         nv += b;
-        since_rr += 1;
+        stats.orth_s += t.elapsed().as_secs_f64();
 
         let full = nexp + b > m_max;
-        if !(full || (nexp >= nw + b && since_rr >= rr_interval)) {
+        if !(full || (nexp >= nw + b && stats.block_applications >= next_rr)) {
             continue;
         }
-        since_rr = 0;
         stats.rayleigh_ritz += 1;
+        let t = Instant::now();
         // Rayleigh-Ritz on the symmetric part of H[0..nexp, 0..nexp].
         let hs = Mat::from_fn(nexp, nexp, |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
         let (theta_asc, sv) = small_evd(&hs)?;
@@ -876,12 +974,25 @@ fn block_lanczos(
         );
         let est = |col: usize| bs.col(col).norm_l2();
         // wanted: the nw largest theta, i.e. columns nexp-1 down to nexp-nw
-        let converged = (0..nw).all(|q| {
-            let col = nexp - 1 - q;
-            let th = theta_asc[col];
-            th > 0.0 && est(col) <= s.tol * th
-        });
-        if converged {
+        let nconv = (0..nw)
+            .filter(|&q| {
+                let col = nexp - 1 - q;
+                let th = theta_asc[col];
+                th > 0.0 && est(col) <= s.tol * th
+            })
+            .count();
+        {
+            let blocks = stats.block_applications;
+            let (gained, spent) = (nconv.saturating_sub(last_rr.1), blocks - last_rr.0);
+            let interval = if gained > 0 {
+                ((nw - nconv) * spent).div_ceil(gained) * 3 / 4
+            } else {
+                nw / (4 * b)
+            };
+            next_rr = blocks + interval.clamp(1, 8);
+            last_rr = (blocks, nconv);
+        }
+        if nconv == nw {
             let cols: Vec<usize> = (0..nw).map(|q| nexp - 1 - q).collect();
             let theta: Vec<f64> = cols.iter().map(|&cl| theta_asc[cl]).collect();
             let sel = Mat::from_fn(nexp, nw, |i, j| sv[(i, cols[j])]);
@@ -901,18 +1012,14 @@ fn block_lanczos(
                 est(nexp - nw - 1) <= 1e3 * s.tol * tn
                     && (ln - lk).abs() <= s.cluster_tol * lk.abs().max(ln.abs())
             };
+            stats.rr_s += t.elapsed().as_secs_f64();
             return Ok((theta, u, cut));
         }
         if !full {
+            stats.rr_s += t.elapsed().as_secs_f64();
             continue;
         }
         if stats.restarts >= s.max_restarts {
-            let nconv = (0..nw)
-                .filter(|&q| {
-                    let col = nexp - 1 - q;
-                    est(col) <= s.tol * theta_asc[col]
-                })
-                .count();
             return Err(SpectralError::NoConvergence(format!(
                 "{nconv} of {nw} eigenpairs converged after {} restarts (basis {m_max}, block {b})",
                 stats.restarts
@@ -951,6 +1058,7 @@ fn block_lanczos(
         h.submatrix_mut(p, 0, b, p).copy_from(&bnew);
         nexp = p;
         nv = p + b;
+        stats.rr_s += t.elapsed().as_secs_f64();
     }
 }
 

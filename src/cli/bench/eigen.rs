@@ -2,6 +2,8 @@
 //! (assemble + factor + solve) and, in the same run, `scipy.sparse.linalg.eigsh` in
 //! shift-invert mode on the **same** matrices (`benches/eigsh_peer.py`; L written as
 //! MatrixMarket with 17 significant digits, the mass as `.npy`, the same shift sigma).
+//! The peer runs with one BLAS thread (`OPENBLAS_NUM_THREADS=1` etc., unless already set), as our
+//! solver runs its kernels with `Par::Seq`.
 //! Prints one JSON object: both wall times (min and max over the repeats), their ratio, the
 //! largest relative eigenvalue difference, residuals and peak memory (VmHWM) of both processes.
 
@@ -43,6 +45,15 @@ pub struct Args {
     /// Skip the scipy peer.
     #[arg(long)]
     pub no_peer: bool,
+    /// Solver tuning: Lanczos block size (0 = automatic).
+    #[arg(long, default_value_t = 0)]
+    pub block: usize,
+    /// Solver tuning: largest Krylov basis before a restart (0 = automatic).
+    #[arg(long, default_value_t = 0)]
+    pub max_subspace: usize,
+    /// Solver tuning: convergence tolerance (default of EigenOptions when absent).
+    #[arg(long)]
+    pub tol: Option<f64>,
 }
 
 /// Peak resident set size of this process (VmHWM), bytes.
@@ -83,7 +94,14 @@ pub fn run(args: Args) -> CliResult {
         return Err(format!("--k {} exceeds the number of vertices ({n})", args.k).into());
     }
     let repeats = args.repeats.max(1);
-    let opts = EigenOptions::default();
+    let mut opts = EigenOptions {
+        block_size: args.block,
+        max_subspace: args.max_subspace,
+        ..EigenOptions::default()
+    };
+    if let Some(t) = args.tol {
+        opts.tol = t;
+    }
 
     // ours
     let mut ours = Vec::new();
@@ -131,6 +149,9 @@ pub fn run(args: Args) -> CliResult {
             "assemble_s": stats.assemble_s,
             "factor_s": stats.factor_s,
             "solve_s": stats.solve_s,
+            "solve_op_s": stats.op_s,
+            "solve_orth_s": stats.orth_s,
+            "solve_rr_s": stats.rr_s,
             "postprocess_s": stats.postprocess_s,
             "max_residual": basis.max_residual,
             "orthonormality_error": stats.orthonormality_error,
@@ -138,6 +159,9 @@ pub fn run(args: Args) -> CliResult {
             "max_subspace": stats.max_subspace,
             "block_applications": stats.block_applications,
             "restarts": stats.restarts,
+            "rayleigh_ritz": stats.rayleigh_ritz,
+            "robust_blocks": stats.robust_blocks,
+            "full_passes": stats.full_passes,
             "factor_nnz": stats.factor_nnz,
             "peak_rss_bytes": ours_rss,
         },
@@ -146,7 +170,14 @@ pub fn run(args: Args) -> CliResult {
         let script = args.peer_script.clone().unwrap_or_else(|| {
             PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("benches/eigsh_peer.py")
         });
-        let output = std::process::Command::new(&args.python)
+        let mut cmd = std::process::Command::new(&args.python);
+        // one BLAS thread, like our solver (Par::Seq), unless the caller chose otherwise
+        for var in ["OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"] {
+            if std::env::var_os(var).is_none() {
+                cmd.env(var, "1");
+            }
+        }
+        let output = cmd
             .arg(&script)
             .arg(&work)
             .arg(args.k.to_string())
