@@ -1,10 +1,246 @@
-//! `flowmatch fmap`.
+//! `flowmatch fmap SOURCE TARGET [--k 150] [--out-dir DIR] [--zoomout]
+//! [--source-basis DIR --target-basis DIR]`: descriptor-based functional map (Eq. 1) and its
+//! point maps.
+//!
+//! Writes into DIR: `C.npy` (k_N x k_M, f64, C order; maps target coefficients to source
+//! coefficients, DESIGN.md §1), `map_nn.txt` (one 0-based target vertex per source vertex, one
+//! per line), and with `--zoomout` also `C_zoomout.npy` and `map_zoomout.txt`. Prints a JSON
+//! summary with per-stage timings. Vertex ids are those of the validated meshes (identical to
+//! the file's when validation removed nothing; a warning says otherwise).
+//!
+//! Basis directories are those written by `flowmatch basis` (`evals.npy`, `evecs.npy`,
+//! `mass.npy`); without them the bases are computed.
 
 use super::CliResult;
+use crate::fmap::{FmapOptions, ZoomOutOptions, descriptor_functional_map, nn_vertex_map, zoomout};
+use crate::io::npy::{read_npy, read_npy_mat, write_npy_mat};
+use crate::mesh::Mesh;
+use crate::mesh::io::{MeshFormat, load_mesh};
+use crate::spectral::{EigenOptions, Eigenbasis, EigenbasisKey, compute_eigenbasis};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// Source mesh N (the map goes source -> target).
+    pub source: PathBuf,
+    /// Target mesh M.
+    pub target: PathBuf,
+    /// Basis size on both meshes (C is k x k).
+    #[arg(long, default_value_t = 150)]
+    pub k: usize,
+    /// Output directory (created if missing).
+    #[arg(long, default_value = ".")]
+    pub out_dir: PathBuf,
+    /// Also refine with ZoomOut (k0 -> k).
+    #[arg(long)]
+    pub zoomout: bool,
+    /// ZoomOut initial size k0.
+    #[arg(long, default_value_t = ZoomOutOptions::default().k0)]
+    pub zo_k0: usize,
+    /// ZoomOut step.
+    #[arg(long, default_value_t = ZoomOutOptions::default().step)]
+    pub zo_step: usize,
+    /// Commutativity weight alpha of Eq. (1) (eigenvalues divided by the largest one).
+    #[arg(long, default_value_t = crate::fmap::EstimateOptions::default().alpha)]
+    pub alpha: f64,
+    /// Basis directory of the source (from `flowmatch basis`).
+    #[arg(long, requires = "target_basis")]
+    pub source_basis: Option<PathBuf>,
+    /// Basis directory of the target.
+    #[arg(long, requires = "source_basis")]
+    pub target_basis: Option<PathBuf>,
+    /// Mesh format, overriding the file extensions (obj, off, ply).
+    #[arg(long)]
+    pub format: Option<String>,
+}
 
-pub fn run(_args: Args) -> CliResult {
-    super::not_built("fmap")
+/// Read a basis written by `flowmatch basis`, truncated to `k`, checked against `mesh`.
+pub fn read_basis_dir(dir: &Path, mesh: &Mesh, k: usize) -> Result<Eigenbasis, String> {
+    let (es, evals) = read_npy(&dir.join("evals.npy")).map_err(|e| e.to_string())?;
+    let evecs = read_npy_mat(&dir.join("evecs.npy")).map_err(|e| e.to_string())?;
+    let (ms, mass) = read_npy(&dir.join("mass.npy")).map_err(|e| e.to_string())?;
+    let n = mesh.n_vertices();
+    if es.len() != 1 || ms.len() != 1 {
+        return Err(format!(
+            "{}: evals.npy and mass.npy must be 1-D (found shapes {es:?}, {ms:?})",
+            dir.display()
+        ));
+    }
+    if evecs.nrows() != n || mass.len() != n {
+        return Err(format!(
+            "{}: basis has {} rows and {} masses but the mesh has {n} vertices",
+            dir.display(),
+            evecs.nrows(),
+            mass.len()
+        ));
+    }
+    if evecs.ncols() != evals.len() {
+        return Err(format!(
+            "{}: evecs.npy has {} columns but evals.npy {} values",
+            dir.display(),
+            evecs.ncols(),
+            evals.len()
+        ));
+    }
+    if evals.len() < k {
+        return Err(format!(
+            "{}: basis has k = {} < --k {k}",
+            dir.display(),
+            evals.len()
+        ));
+    }
+    if let Some(i) = mass.iter().position(|a| !(a.is_finite() && *a > 0.0)) {
+        return Err(format!(
+            "{}: mass of vertex {i} is not positive",
+            dir.display()
+        ));
+    }
+    Ok(Eigenbasis {
+        evals: evals[..k].to_vec(),
+        evecs: evecs.subcols(0, k).to_owned(),
+        mass,
+        max_residual: f64::NAN,
+        key: EigenbasisKey {
+            mesh_hash: mesh.content_hash(),
+            k,
+            operator: format!("file:{}", dir.display()),
+        },
+    })
+}
+
+fn write_map(path: &Path, map: &[u32]) -> Result<(), String> {
+    let mut s = String::with_capacity(8 * map.len());
+    for v in map {
+        s.push_str(&v.to_string());
+        s.push('\n');
+    }
+    std::fs::File::create(path)
+        .and_then(|mut f| f.write_all(s.as_bytes()))
+        .map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// Load a mesh; warns when validation changed the vertex ids.
+pub(crate) fn load(
+    path: &Path,
+    format: Option<MeshFormat>,
+    warnings: &mut Vec<String>,
+) -> Result<Mesh, String> {
+    let clean = load_mesh(path, format).map_err(|e| e.to_string())?;
+    if clean.report.vertices != clean.report.input_vertices {
+        warnings.push(format!(
+            "{}: validation removed {} vertices; map ids refer to the cleaned mesh",
+            path.display(),
+            clean.report.input_vertices - clean.report.vertices
+        ));
+    }
+    warnings.extend(
+        clean
+            .report
+            .warnings
+            .iter()
+            .map(|w| format!("{}: {w}", path.display())),
+    );
+    Ok(clean.mesh)
+}
+
+fn secs(t: Instant) -> serde_json::Value {
+    serde_json::json!(t.elapsed().as_secs_f64())
+}
+
+pub fn run(args: Args) -> CliResult {
+    let t_all = Instant::now();
+    let format = match &args.format {
+        Some(f) => Some(MeshFormat::from_name(f).ok_or(format!("unknown format {f:?}"))?),
+        None => None,
+    };
+    let mut warnings = Vec::new();
+    let mut timings = serde_json::Map::new();
+    let t = Instant::now();
+    let source = load(&args.source, format, &mut warnings)?;
+    let target = load(&args.target, format, &mut warnings)?;
+    timings.insert("load".into(), secs(t));
+    for (name, m) in [(&args.source, &source), (&args.target, &target)] {
+        if args.k > m.n_vertices() || args.k < 3 {
+            return Err(format!(
+                "{}: --k {} must be in 3..={} (vertex count)",
+                name.display(),
+                args.k,
+                m.n_vertices()
+            )
+            .into());
+        }
+    }
+    let t = Instant::now();
+    let (bn, bm) = match (&args.source_basis, &args.target_basis) {
+        (Some(ds), Some(dt)) => (
+            read_basis_dir(ds, &source, args.k)?,
+            read_basis_dir(dt, &target, args.k)?,
+        ),
+        _ => {
+            let eo = EigenOptions::default();
+            let bn = compute_eigenbasis(&source, args.k, &eo)
+                .map_err(|e| format!("{}: {e}", args.source.display()))?;
+            let bm = compute_eigenbasis(&target, args.k, &eo)
+                .map_err(|e| format!("{}: {e}", args.target.display()))?;
+            (bn, bm)
+        }
+    };
+    timings.insert("basis".into(), secs(t));
+
+    let mut opts = FmapOptions::default();
+    opts.estimate.alpha = args.alpha;
+    let (c, info) = descriptor_functional_map(&source, &bn, &target, &bm, &opts)?;
+    timings.insert("descriptors".into(), serde_json::json!(info.descriptors_s));
+    timings.insert("fit".into(), serde_json::json!(info.fit_s));
+    let t = Instant::now();
+    let map_nn = nn_vertex_map(c.as_ref(), &bn, &bm)?;
+    timings.insert("nn_conversion".into(), secs(t));
+
+    std::fs::create_dir_all(&args.out_dir)
+        .map_err(|e| format!("cannot create {}: {e}", args.out_dir.display()))?;
+    let t = Instant::now();
+    write_npy_mat(&args.out_dir.join("C.npy"), c.as_ref())?;
+    write_map(&args.out_dir.join("map_nn.txt"), &map_nn)?;
+    let mut zo_json = serde_json::Value::Null;
+    let mut write_s = t.elapsed().as_secs_f64();
+    if args.zoomout {
+        let zo = ZoomOutOptions {
+            k0: args.zo_k0,
+            k_final: None,
+            step: args.zo_step,
+        };
+        let t = Instant::now();
+        let z = zoomout(c.as_ref(), &bn, &bm, &zo)?;
+        timings.insert("zoomout".into(), secs(t));
+        let t = Instant::now();
+        write_npy_mat(&args.out_dir.join("C_zoomout.npy"), z.c.as_ref())?;
+        write_map(&args.out_dir.join("map_zoomout.txt"), &z.map)?;
+        write_s += t.elapsed().as_secs_f64();
+        zo_json = serde_json::json!({
+            "options": zo, "iterations": z.iterations, "k_final": [z.c.nrows(), z.c.ncols()],
+        });
+    }
+    timings.insert("write".into(), serde_json::json!(write_s));
+    timings.insert(
+        "total".into(),
+        serde_json::json!(t_all.elapsed().as_secs_f64()),
+    );
+    let out = serde_json::json!({
+        "source": args.source.display().to_string(),
+        "target": args.target.display().to_string(),
+        "n_source": source.n_vertices(),
+        "n_target": target.n_vertices(),
+        "k": args.k,
+        "basis": if args.source_basis.is_some() { "files" } else { "computed" },
+        "fit": info.estimate,
+        "options": opts,
+        "zoomout": zo_json,
+        "out_dir": args.out_dir.display().to_string(),
+        "timings_s": timings,
+        "warnings": warnings,
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
 }
