@@ -424,6 +424,17 @@ pub fn run(
     })?;
     time_stage("baseline_nn", t);
 
+    // 8. metrics (issue 5) of T_C, T0 and the NN baseline, sharing geodesic solvers.
+    let metrics = if opts.metrics {
+        check_cancel()?;
+        progress(Stage::Metrics, 0.0);
+        let t = Instant::now();
+        let metrics = compute_metrics(input, &points, &t0_points, &nn, cancel)?;
+        time_stage("metrics", t);
+        metrics
+    } else {
+        serde_json::json!({})
+    };
     progress(Stage::Metrics, 1.0);
     timings.insert(
         "total".into(),
@@ -453,10 +464,42 @@ pub fn run(
             "stop": res.stop,
             "trace": res.trace,
         }),
-        metrics: serde_json::json!({}),
+        metrics,
         timings_s: timings,
         warnings,
     })
+}
+
+/// `{"flow": M, "initial": M, "nn": M}` of [`crate::metrics::maps_metrics`].
+fn compute_metrics(
+    input: &PipelineInput,
+    flow: &[SurfacePoint],
+    initial: &[SurfacePoint],
+    nn: &[u32],
+    cancel: &AtomicBool,
+) -> Result<serde_json::Value, PipelineError> {
+    use crate::metrics::{GeodesicCache, MetricsError, MetricsOptions, maps_metrics};
+    let (src, tgt) = (&*input.source, &*input.target);
+    let err = |e: MetricsError| match e {
+        MetricsError::Canceled => PipelineError::Canceled,
+        MetricsError::InvalidGroundTruth { .. } => PipelineError::InvalidInput(e.to_string()),
+        e => PipelineError::Numerical {
+            stage: "metrics",
+            message: e.to_string(),
+        },
+    };
+    let nn_points = crate::metrics::vertex_map_points(tgt, nn).map_err(err)?;
+    let m = maps_metrics(
+        src,
+        tgt,
+        &[flow, initial, &nn_points],
+        input.ground_truth.as_ref(),
+        &MetricsOptions::default(),
+        &GeodesicCache::default(),
+        cancel,
+    )
+    .map_err(err)?;
+    Ok(serde_json::json!({"flow": m[0], "initial": m[1], "nn": m[2]}))
 }
 
 /// Checks of the typed input that do not need any computation; errors name the offending item.
@@ -715,6 +758,47 @@ mod tests {
             assert!(ff < 0.5 * fi);
             assert!(e < 0.2 * e0, "{kind:?}: output mean error {e} vs T0 {e0}");
         }
+    }
+
+    #[test]
+    fn result_metrics_show_what_the_flow_changed() {
+        // Issue 5 layout: {"flow": M, "initial": M, "nn": M}; with the identity ground truth the
+        // flow's geodesic error is below T0's.
+        let m = Arc::new(ellipsoid(3));
+        let t0 = flowed_identity(&m, &distortion_field(&m, 1.0));
+        let k = 30;
+        let mut inp = input(
+            &m,
+            &t0,
+            Mat::identity(k, k),
+            FieldBasisKind::LaplaceBeltrami,
+            k,
+            20,
+        );
+        inp.ground_truth = Some(GroundTruth::Identity);
+        let r = run(&inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).unwrap();
+        let err = |w: &str| r.metrics[w]["geodesic_error"]["mean"].as_f64().unwrap();
+        assert!(
+            err("flow") < 0.5 * err("initial"),
+            "{} vs {}",
+            err("flow"),
+            err("initial")
+        );
+        assert!(err("nn").is_finite());
+        for w in ["flow", "initial", "nn"] {
+            assert!(r.metrics[w]["edge_stretch"]["p99"].as_f64().unwrap() > 0.0);
+            assert_eq!(
+                r.metrics[w]["geodesic_error"]["curve"]
+                    .as_array()
+                    .unwrap()
+                    .len(),
+                101
+            );
+        }
+        inp.ground_truth = None;
+        let r = run(&inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).unwrap();
+        assert!(r.metrics["flow"].get("geodesic_error").is_none());
+        assert!(r.metrics["flow"]["distortion"]["r"].is_array());
     }
 
     #[test]

@@ -229,21 +229,66 @@ pub fn read_predictions(
     Ok(out)
 }
 
-/// The maps of the library methods (`nn`, `zoomout`, `flow`) for one pair, with seconds.
+/// The maps of the library methods for one pair, with seconds: `flow` (and `nn`, the NN
+/// conversion of the same C) come from one `pipeline::run` (C estimated from descriptors, T0 =
+/// `init` or the pipeline's own); `initial` (T0) is added with `flow`. `zoomout` is not wired
+/// into `eval` yet.
 fn library_maps(
     methods: &[String],
-    _source: &Mesh,
-    _target: &Mesh,
-    _init: Option<&[SurfacePoint]>,
-    _k: usize,
+    source: &Mesh,
+    target: &Mesh,
+    init: Option<&[SurfacePoint]>,
+    k: usize,
 ) -> Result<Vec<(String, Vec<SurfacePoint>, f64)>, String> {
-    match methods.first() {
-        None => Ok(Vec::new()),
-        Some(m) => Err(format!(
-            "method '{m}' needs the functional-map and flow pipeline, which is not assembled on \
-             this build; use --methods '' with --pred-dir to evaluate external maps"
-        )),
+    use crate::pipeline::{DirectBasis, InitialMap, PipelineInput, PipelineOptions};
+    use std::sync::Arc;
+    if methods.is_empty() {
+        return Ok(Vec::new());
     }
+    if methods.iter().any(|m| m == "zoomout") {
+        return Err("method 'zoomout' is not wired into eval yet; evaluate pyFM's ZoomOut maps with --pred-dir".into());
+    }
+    let input = PipelineInput {
+        source: Arc::new(source.clone()),
+        target: Arc::new(target.clone()),
+        initial_map: init.map(|p| InitialMap::Points {
+            face: p.iter().map(|x| x.face).collect(),
+            bary: p.iter().map(|x| x.bary).collect(),
+        }),
+        functional_map: None,
+        y_basis: None,
+        ground_truth: None,
+        options: PipelineOptions {
+            k,
+            metrics: false,
+            ..Default::default()
+        },
+    };
+    let t = Instant::now();
+    let r = crate::pipeline::run(&input, &DirectBasis, &|_, _| {}, &AtomicBool::new(false))
+        .map_err(|e| format!("pipeline: {e}"))?;
+    let secs = t.elapsed().as_secs_f64();
+    let mut out = Vec::new();
+    if methods.iter().any(|m| m == "flow") {
+        let flow: Vec<SurfacePoint> = r
+            .map
+            .face
+            .iter()
+            .zip(&r.map.bary)
+            .map(|(&face, &bary)| SurfacePoint { face, bary })
+            .collect();
+        out.push(("flow".to_string(), flow, secs));
+        if let Some(i) = init {
+            out.push(("initial".to_string(), i.to_vec(), f64::NAN));
+        }
+    }
+    if methods.iter().any(|m| m == "nn") {
+        let nn: Vec<u32> = serde_json::from_value(r.baseline["nn"]["vertex"].clone())
+            .map_err(|e| format!("pipeline baseline: {e}"))?;
+        let nn = vertex_map_points(target, &nn).map_err(|e| e.to_string())?;
+        out.push(("nn".to_string(), nn, f64::NAN));
+    }
+    Ok(out)
 }
 
 #[derive(Serialize)]

@@ -45,6 +45,10 @@ pub struct Args {
     /// Basis Y_p of Eq. (8) (k x p, .npy).
     #[arg(long)]
     pub y_basis: Option<PathBuf>,
+    /// Ground truth for the error metrics: `identity`, FILE (a vertex map; .vts/.map 1-based,
+    /// .json/.txt 0-based) or SRC.vts:TGT.vts[:TGT.sym.vts] (1-based).
+    #[arg(long)]
+    pub ground_truth: Option<String>,
     /// Output file (stdout when absent).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -177,6 +181,14 @@ pub fn run(args: Args) -> CliResult {
         &tgt.old_to_new,
         tgt.report.removed_duplicate_faces > 0,
     )?;
+    let ground_truth = match &args.ground_truth {
+        Some(spec) => Some(crate::cli::eval::remap_ground_truth(
+            crate::io::vts::read_ground_truth(spec)?,
+            &src,
+            &tgt,
+        )),
+        None => None,
+    };
     let functional_map = args.fmap.as_deref().map(read_mat).transpose()?;
     let y_basis = args.y_basis.as_deref().map(read_mat).transpose()?;
     let input = PipelineInput {
@@ -185,7 +197,7 @@ pub fn run(args: Args) -> CliResult {
         initial_map: Some(init),
         functional_map,
         y_basis,
-        ground_truth: None,
+        ground_truth,
         options: PipelineOptions {
             k: args.k,
             fields: args.fields,
