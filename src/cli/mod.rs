@@ -59,8 +59,3 @@ pub fn run(cli: Cli) -> CliResult {
         Command::Bench(a) => bench::run(a),
     }
 }
-
-/// Placeholder error for commands whose issue has not landed yet.
-pub(crate) fn not_built(what: &str) -> CliResult {
-    Err(format!("`flowmatch {what}` is not built yet").into())
-}
