@@ -584,26 +584,8 @@ fn dense_complement(
     // (numerically) zero eigenvalues.
     let m = Mat::from_fn(n, n, |i, j| ld[(i, j)] / (sqrt_a[i] * sqrt_a[j]));
     drop(ld);
-    let par = Par::Seq;
-    let mut s = faer::diag::Diag::<f64>::zeros(n);
-    let mut u = Mat::<f64>::zeros(n, n);
-    let mut mem =
-        faer::dyn_stack::MemBuffer::new(faer::linalg::evd::self_adjoint_evd_scratch::<f64>(
-            n,
-            faer::linalg::evd::ComputeEigenvectors::Yes,
-            par,
-            Default::default(),
-        ));
-    faer::linalg::evd::self_adjoint_evd(
-        m.as_ref(),
-        s.as_mut(),
-        Some(u.as_mut()),
-        par,
-        faer::dyn_stack::MemStack::new(&mut mem),
-        Default::default(),
-    )
-    .map_err(|e| SpectralError::NoConvergence(format!("dense eigensolver: {e:?}")))?;
-    let evals: Vec<f64> = (c..c + nw).map(|i| s[i]).collect();
+    let (all_evals, u) = symmetric_evd(&m, "dense eigensolver")?;
+    let evals: Vec<f64> = all_evals[c..c + nw].to_vec();
     Ok((evals, u.subcols(c, nw).to_owned()))
 }
 
@@ -961,7 +943,7 @@ fn block_lanczos(
         let t = Instant::now();
         // Rayleigh-Ritz on the symmetric part of H[0..nexp, 0..nexp].
         let hs = Mat::from_fn(nexp, nexp, |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
-        let (theta_asc, sv) = small_evd(&hs)?;
+        let (theta_asc, sv) = symmetric_evd(&hs, "Rayleigh-Ritz eigensolver")?;
         // residual estimates ||H[nexp..nv, 0..nexp] s_i||
         let mut bs = Mat::<f64>::zeros(b, nexp);
         matmul(
@@ -1062,8 +1044,9 @@ fn block_lanczos(
     }
 }
 
-/// Eigen-decomposition of a small symmetric matrix, ascending, `Par::Seq`.
-fn small_evd(m: &Mat<f64>) -> Result<(Vec<f64>, Mat<f64>), SpectralError> {
+/// Eigen-decomposition of a symmetric matrix, ascending, `Par::Seq`; `what` names the caller in
+/// the error.
+fn symmetric_evd(m: &Mat<f64>, what: &str) -> Result<(Vec<f64>, Mat<f64>), SpectralError> {
     let d = m.nrows();
     let par = Par::Seq;
     let mut s = faer::diag::Diag::<f64>::zeros(d);
@@ -1083,7 +1066,7 @@ fn small_evd(m: &Mat<f64>) -> Result<(Vec<f64>, Mat<f64>), SpectralError> {
         faer::dyn_stack::MemStack::new(&mut mem),
         Default::default(),
     )
-    .map_err(|e| SpectralError::NoConvergence(format!("Rayleigh-Ritz eigensolver: {e:?}")))?;
+    .map_err(|e| SpectralError::NoConvergence(format!("{what}: {e:?}")))?;
     Ok(((0..d).map(|i| s[i]).collect(), u))
 }
 
