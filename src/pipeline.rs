@@ -678,15 +678,7 @@ mod tests {
         let axis = scale(axis, 1.0 / norm(axis));
         (0..m.n_faces())
             .map(|f| {
-                let p = m.face_points(f);
-                let c = scale(
-                    [
-                        p[0][0] + p[1][0] + p[2][0],
-                        p[0][1] + p[1][1] + p[2][1],
-                        p[0][2] + p[1][2] + p[2][2],
-                    ],
-                    1.0 / 3.0,
-                );
+                let c = m.face_centroid(f);
                 let mut v = scale(cross(axis, c), 0.35 * amp);
                 v[1] += 0.25 * amp * (1.0 - c[1] * c[1]);
                 let n = m.face_normal_scaled(f);

@@ -404,15 +404,7 @@ mod tests {
         let fr = FaceFrames::new(m);
         (0..m.n_faces())
             .map(|f| {
-                let p = m.face_points(f);
-                let c = scale(
-                    [
-                        p[0][0] + p[1][0] + p[2][0],
-                        p[0][1] + p[1][1] + p[2][1],
-                        p[0][2] + p[1][2] + p[2][2],
-                    ],
-                    1.0 / 3.0,
-                );
+                let c = m.face_centroid(f);
                 let v = cross(axis, c);
                 let n = fr.normals[f];
                 sub(v, scale(n, dot(v, n)))

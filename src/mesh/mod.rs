@@ -119,6 +119,13 @@ impl Mesh {
         ]
     }
 
+    /// Centroid (barycentre) of face `f`.
+    #[inline]
+    pub fn face_centroid(&self, f: usize) -> [f64; 3] {
+        let [a, b, c] = self.face_points(f);
+        scale(add(add(a, b), c), 1.0 / 3.0)
+    }
+
     /// Un-normalised face normal `(p1 - p0) x (p2 - p0)`; its length is twice the area.
     #[inline]
     pub fn face_normal_scaled(&self, f: usize) -> [f64; 3] {

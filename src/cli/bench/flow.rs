@@ -57,15 +57,7 @@ pub fn distortion_field(m: &Mesh, amp: f64) -> Vec<[f64; 3]> {
     let axis = scale(axis, 1.0 / norm(axis));
     (0..m.n_faces())
         .map(|f| {
-            let p = m.face_points(f);
-            let c = scale(
-                [
-                    p[0][0] + p[1][0] + p[2][0],
-                    p[0][1] + p[1][1] + p[2][1],
-                    p[0][2] + p[1][2] + p[2][2],
-                ],
-                1.0 / 3.0,
-            );
+            let c = m.face_centroid(f);
             let r = sub(c, ctr);
             let mut v = scale(cross(axis, r), 0.2 * amp);
             let y = 2.0 * r[1] / size;
