@@ -209,24 +209,18 @@ pub fn compute_descriptors(
     let mass = &basis.mass;
 
     let mut blocks: Vec<(Family, Mat<f64>)> = Vec::new();
-    // HKS
+    // HKS and WKS (at every variance) in one GEMM `(Phi ∘ Phi) W^T`.
     let times = spectral::hks_times(evals, opts.hks);
-    blocks.push((Family::Hks, spectral::hks(evals, evecs, &times)));
-    // WKS at several variances
+    let mut weights = spectral::hks_weights(evals, &times);
+    let n_hks = weights.len();
     let shares = split(opts.wks, opts.wks_sigmas.len());
-    let mut wks = Mat::zeros(n, opts.wks);
-    let mut col = 0;
     for (&sf, &m) in opts.wks_sigmas.iter().zip(&shares) {
         let (e, sigma) = spectral::wks_energies(evals, m, sf);
-        let w = spectral::wks(evals, evecs, &e, sigma);
-        for c in 0..w.ncols() {
-            for i in 0..n {
-                wks[(i, col)] = w[(i, c)];
-            }
-            col += 1;
-        }
+        weights.extend(spectral::wks_weights(evals, &e, sigma));
     }
-    blocks.push((Family::Wks, wks));
+    let hw = spectral::squared_evecs_times(evecs, &weights);
+    blocks.push((Family::Hks, hw.subcols(0, n_hks).to_owned()));
+    blocks.push((Family::Wks, hw.subcols(n_hks, weights.len() - n_hks).to_owned()));
     // Curvatures
     let kg = curvature::gaussian_curvature(&mesh.vertices, &mesh.faces);
     let hm = curvature::mean_curvature(&mesh.vertices, &mesh.faces);
@@ -240,17 +234,17 @@ pub fn compute_descriptors(
         .map(|h| h * (area / (4.0 * std::f64::consts::PI)).sqrt())
         .collect();
     let base = [kn, hn];
-    blocks.push((
-        Family::Curvature,
-        diffused(evals, evecs, mass, &base, opts.curvature, trange, |x| x),
-    ));
+    let curv = diffused(evals, evecs, mass, &base, opts.curvature, trange, |x| x);
     let eps = opts.log_eps;
-    blocks.push((
-        Family::LogCurvature,
-        diffused(evals, evecs, mass, &base, opts.log_curvature, trange, |x| {
-            (x.abs() + eps).ln()
-        }),
-    ));
+    let log_of = |x: f64| (x.abs() + eps).ln();
+    // Same counts: the same diffused curvatures (one diffusion for both families).
+    let log_curv = if opts.log_curvature == opts.curvature {
+        Mat::from_fn(n, curv.ncols(), |i, j| log_of(curv[(i, j)]))
+    } else {
+        diffused(evals, evecs, mass, &base, opts.log_curvature, trange, log_of)
+    };
+    blocks.push((Family::Curvature, curv));
+    blocks.push((Family::LogCurvature, log_curv));
     // Saliency
     if opts.saliency > 0 {
         let diag = diameter(&mesh.vertices);
@@ -278,7 +272,8 @@ pub fn compute_descriptors(
     for (family, b) in blocks {
         let len = b.ncols();
         for c in 0..len {
-            let mut col: Vec<f64> = (0..n).map(|i| b[(i, c)]).collect();
+            let col = values.col_as_slice_mut(start + c);
+            col.copy_from_slice(b.col_as_slice(c));
             if let Some(vertex) = col.iter().position(|x| !x.is_finite()) {
                 return Err(DescriptorError::NonFinite {
                     family,
@@ -299,9 +294,6 @@ pub fn compute_descriptors(
                     0.0
                 };
                 col.iter_mut().for_each(|x| *x *= s);
-            }
-            for i in 0..n {
-                values[(i, start + c)] = col[i];
             }
         }
         families.push(FamilyRange { family, start, len });

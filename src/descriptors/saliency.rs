@@ -9,6 +9,12 @@
 //! Each `S_i` is rescaled to [0, 1], then multiplied by `(M_i - m_i)^2` where `M_i` (= 1) is its
 //! maximum and `m_i` the mean of its local maxima (over 1-ring neighbours) other than the global
 //! maximum; the final saliency is the sum of the weighted levels.
+//!
+//! Implementation: the distinct Gaussians (`{2,3,4,5,6} u {4,6,8,10,12} eps` gives 8, not 10)
+//! are evaluated once each; the neighbours of a vertex within the largest cut-off are sorted
+//! into rings by the cut-offs, so the Gaussian of scale s runs over a prefix of the rings, with a
+//! branch-free exponential ([`exp_neg2`], |error| < 4e-15 relative on its domain) that the
+//! compiler vectorises. Results agree with the direct formula to ~1e-14 relative.
 
 use rayon::prelude::*;
 
@@ -21,6 +27,58 @@ pub struct Saliency {
     pub combined: Vec<f64>,
 }
 
+/// `e^x` for `x` in `[-2, 0]` (the domain of the truncated Gaussians, `|x - v| < 2 sigma`):
+/// degree-12 Taylor polynomial of `e^{x/8}` (remainder < 3e-18) squared three times. Branch-free
+/// so that loops over it vectorise; relative error < 4e-15 on the domain (tested).
+#[inline(always)]
+pub fn exp_neg2(x: f64) -> f64 {
+    const C: [f64; 13] = [
+        1.0,
+        1.0,
+        1.0 / 2.0,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5040.0,
+        1.0 / 40320.0,
+        1.0 / 362880.0,
+        1.0 / 3628800.0,
+        1.0 / 39916800.0,
+        1.0 / 479001600.0,
+    ];
+    let y = x * 0.125;
+    let mut p = C[12];
+    for c in C[..12].iter().rev() {
+        p = p * y + *c; // not mul_add: without target-feature fma that is a libm call
+    }
+    let p = p * p;
+    let p = p * p;
+    p * p
+}
+
+/// `(sum_i w_i v_i, sum_i w_i)` with `w_i = exp_neg2(-d2_i * c)`, 8 lanes of partial sums.
+fn gaussian_sums(d2: &[f64], val: &[f64], c: f64) -> (f64, f64) {
+    const L: usize = 8;
+    let (mut num, mut den) = ([0.0f64; L], [0.0f64; L]);
+    let mut dc = d2.chunks_exact(L);
+    let mut vc = val.chunks_exact(L);
+    for (d, v) in (&mut dc).zip(&mut vc) {
+        for j in 0..L {
+            let w = exp_neg2(-d[j] * c);
+            num[j] += w * v[j];
+            den[j] += w;
+        }
+    }
+    let (mut n, mut s) = (num.iter().sum::<f64>(), den.iter().sum::<f64>());
+    for (d, v) in dc.remainder().iter().zip(vc.remainder()) {
+        let w = exp_neg2(-d * c);
+        n += w * v;
+        s += w;
+    }
+    (n, s)
+}
+
 /// Saliency of `values` (length n) on the points `positions` at the scales `sigmas` (absolute
 /// lengths). `neighbours[v]` lists the 1-ring of v (for the local maxima).
 pub fn saliency(
@@ -30,58 +88,80 @@ pub fn saliency(
     sigmas: &[f64],
 ) -> Saliency {
     let n = positions.len();
-    // Gaussians at sigma_i and 2 sigma_i; cut-off radius 2 * (2 sigma_i).
-    let gs: Vec<f64> = sigmas
-        .iter()
-        .chain(sigmas.iter())
-        .enumerate()
-        .map(|(i, &s)| if i < sigmas.len() { s } else { 2.0 * s })
-        .collect();
-    let r_max = gs.iter().fold(0.0f64, |m, &s| m.max(2.0 * s));
-    if n == 0 || sigmas.is_empty() || r_max.is_nan() || r_max <= 0.0 {
+    let ns = sigmas.len();
+    // Distinct Gaussians (ascending) among sigma_i and 2 sigma_i; `slot[i]` / `slot[ns + i]` is
+    // the index of sigma_i / 2 sigma_i among them.
+    let mut gs: Vec<f64> = sigmas.iter().chain(sigmas).copied().collect();
+    for g in gs[ns..].iter_mut() {
+        *g *= 2.0;
+    }
+    let bad = gs.iter().any(|g| !(g.is_finite() && *g > 0.0));
+    if n == 0 || ns == 0 || bad {
         return Saliency {
-            levels: vec![vec![0.0; n]; sigmas.len()],
+            levels: vec![vec![0.0; n]; ns],
             combined: vec![0.0; n],
         };
     }
-    let grid = Grid::new(positions, r_max);
-    let inv2s2: Vec<f64> = gs.iter().map(|s| 1.0 / (2.0 * s * s)).collect();
-    let cut2: Vec<f64> = gs.iter().map(|s| 4.0 * s * s).collect();
-    let m = gs.len();
-    let averages: Vec<Vec<f64>> = (0..n)
-        .into_par_iter()
-        .map(|v| {
-            let p = positions[v];
-            let mut num = vec![0.0; m];
-            let mut den = vec![0.0; m];
-            grid.for_each_near(p, |u| {
-                let q = positions[u];
-                let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
-                for s in 0..m {
-                    if d2 < cut2[s] {
-                        let w = (-d2 * inv2s2[s]).exp();
-                        num[s] += w * values[u];
-                        den[s] += w;
-                    }
-                }
-            });
-            (0..m)
-                .map(|s| {
-                    if den[s] > 0.0 {
-                        num[s] / den[s]
-                    } else {
-                        values[v]
-                    }
-                })
-                .collect()
+    let mut uniq = gs.clone();
+    uniq.sort_by(f64::total_cmp);
+    uniq.dedup_by(|a, b| (*a - *b).abs() <= 1e-12 * b.abs());
+    let slot: Vec<usize> = gs
+        .iter()
+        .map(|g| {
+            uniq.iter()
+                .position(|u| (u - g).abs() <= 1e-12 * u.abs())
+                .unwrap_or(0)
         })
         .collect();
-    let ns = sigmas.len();
+    let m = uniq.len();
+    // Cut-off radius 2 g (Lee et al.), ascending with g.
+    let cut2: Vec<f64> = uniq.iter().map(|s| 4.0 * s * s).collect();
+    let inv2s2: Vec<f64> = uniq.iter().map(|s| 1.0 / (2.0 * s * s)).collect();
+    let r_max = 2.0 * uniq[m - 1];
+    let grid = Grid::new(positions, r_max);
+    let averages: Vec<Vec<f64>> = (0..n)
+        .into_par_iter()
+        .map_init(
+            || (vec![Vec::new(); m], vec![Vec::new(); m], Vec::new(), Vec::new()),
+            |(rd2, rval, sd2, sval): &mut (Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<f64>, Vec<f64>), v| {
+                let p = positions[v];
+                rd2.iter_mut().for_each(Vec::clear);
+                rval.iter_mut().for_each(Vec::clear);
+                // Rings by cut-off: ring r holds cut2[r-1] <= d2 < cut2[r].
+                grid.for_each_near(p, |u| {
+                    let q = positions[u];
+                    let d2 =
+                        (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+                    if d2 < cut2[m - 1] {
+                        let r = cut2[..m - 1].iter().map(|&c| usize::from(d2 >= c)).sum::<usize>();
+                        rd2[r].push(d2);
+                        rval[r].push(values[u]);
+                    }
+                });
+                sd2.clear();
+                sval.clear();
+                let mut start = vec![0usize; m + 1];
+                for r in 0..m {
+                    sd2.extend_from_slice(&rd2[r]);
+                    sval.extend_from_slice(&rval[r]);
+                    start[r + 1] = sd2.len();
+                }
+                (0..m)
+                    .map(|s| {
+                        let end = start[s + 1];
+                        let (num, den) = gaussian_sums(&sd2[..end], &sval[..end], inv2s2[s]);
+                        if den > 0.0 { num / den } else { values[v] }
+                    })
+                    .collect()
+            },
+        )
+        .collect();
     let mut levels = Vec::with_capacity(ns);
     let mut combined = vec![0.0; n];
     for i in 0..ns {
+        let (fine, coarse) = (slot[i], slot[ns + i]);
         let mut s: Vec<f64> = (0..n)
-            .map(|v| (averages[v][i] - averages[v][i + ns]).abs())
+            .map(|v| (averages[v][fine] - averages[v][coarse]).abs())
             .collect();
         let (lo, hi) = s
             .iter()
@@ -129,10 +209,12 @@ pub fn vertex_neighbours(n: usize, faces: &[[u32; 3]]) -> Vec<Vec<u32>> {
     nb
 }
 
-/// Uniform grid with cell size >= r: all points within r of p are in the 27 cells around p's.
+/// Uniform grid of cell size ~r/2: [`Grid::for_each_near`] visits the cells that intersect the
+/// ball of radius r around p (a superset of the points within r, in cell order).
 struct Grid {
     lo: [f64; 3],
     h: f64,
+    r: f64,
     dims: [usize; 3],
     start: Vec<usize>,
     items: Vec<usize>,
@@ -149,7 +231,7 @@ impl Grid {
             }
         }
         // Cap the number of cells at ~8 per point.
-        let mut h = r;
+        let mut h = 0.5 * r;
         let dims = loop {
             let dims = [0, 1, 2].map(|d| (((hi[d] - lo[d]) / h).floor() as usize + 1).max(1));
             if dims.iter().product::<usize>() <= 8 * points.len() + 27 {
@@ -157,13 +239,15 @@ impl Grid {
             }
             h *= 1.5;
         };
-        let cell_of = |p: &[f64; 3]| -> usize {
-            let c = [0, 1, 2].map(|d| (((p[d] - lo[d]) / h) as usize).min(dims[d] - 1));
-            (c[2] * dims[1] + c[1]) * dims[0] + c[0]
-        };
         let nc = dims.iter().product::<usize>();
         let mut count = vec![0usize; nc + 1];
-        let cells: Vec<usize> = points.iter().map(cell_of).collect();
+        let cells: Vec<usize> = points
+            .iter()
+            .map(|p| {
+                let c = [0, 1, 2].map(|d| Self::coord(p[d], lo[d], h, dims[d]));
+                (c[2] * dims[1] + c[1]) * dims[0] + c[0]
+            })
+            .collect();
         for &c in &cells {
             count[c + 1] += 1;
         }
@@ -179,21 +263,46 @@ impl Grid {
         Grid {
             lo,
             h,
+            r,
             dims,
             start: count,
             items,
         }
     }
 
+    /// Cell index of coordinate x along one axis (clamped to the grid).
+    fn coord(x: f64, lo: f64, h: f64, dim: usize) -> usize {
+        (((x - lo) / h).max(0.0) as usize).min(dim - 1)
+    }
+
+    /// Distance from x to the cell interval `[lo + c h, lo + (c + 1) h]` along one axis.
+    fn gap(&self, x: f64, d: usize, c: usize) -> f64 {
+        let a = self.lo[d] + c as f64 * self.h;
+        (a - x).max(x - (a + self.h)).max(0.0)
+    }
+
     fn for_each_near(&self, p: [f64; 3], mut f: impl FnMut(usize)) {
-        let c = [0, 1, 2]
-            .map(|d| (((p[d] - self.lo[d]) / self.h).max(0.0) as usize).min(self.dims[d] - 1));
-        for z in c[2].saturating_sub(1)..(c[2] + 2).min(self.dims[2]) {
-            for y in c[1].saturating_sub(1)..(c[1] + 2).min(self.dims[1]) {
+        let r2 = self.r * self.r;
+        let reach = (self.r / self.h).ceil() as usize + 1;
+        let c = [0, 1, 2].map(|d| Self::coord(p[d], self.lo[d], self.h, self.dims[d]));
+        let range = |d: usize| c[d].saturating_sub(reach)..(c[d] + reach + 1).min(self.dims[d]);
+        for z in range(2) {
+            let gz = self.gap(p[2], 2, z);
+            if gz * gz >= r2 {
+                continue;
+            }
+            for y in range(1) {
+                let gy = self.gap(p[1], 1, y);
+                let rest = r2 - gz * gz - gy * gy;
+                if rest <= 0.0 {
+                    continue;
+                }
+                // Cells along x that meet the disc of radius sqrt(rest) around p[0].
+                let w = rest.sqrt();
+                let x0 = Self::coord(p[0] - w, self.lo[0], self.h, self.dims[0]);
+                let x1 = Self::coord(p[0] + w, self.lo[0], self.h, self.dims[0]);
                 let row = (z * self.dims[1] + y) * self.dims[0];
-                let x0 = c[0].saturating_sub(1);
-                let x1 = (c[0] + 2).min(self.dims[0]);
-                for &i in &self.items[self.start[row + x0]..self.start[row + x1]] {
+                for &i in &self.items[self.start[row + x0]..self.start[row + x1 + 1]] {
                     f(i);
                 }
             }
@@ -234,6 +343,74 @@ mod tests {
                 .collect();
             assert_eq!(near, brute, "point {i}");
         }
+    }
+
+    #[test]
+    fn exp_neg2_matches_libm_on_its_domain() {
+        let mut worst = 0.0f64;
+        for i in 0..=20000 {
+            let x = -2.0 * i as f64 / 20000.0;
+            let r = (exp_neg2(x) - x.exp()).abs() / x.exp();
+            worst = worst.max(r);
+        }
+        assert!(worst < 4e-15, "worst relative error {worst}");
+    }
+
+    /// Lee et al.'s formula evaluated directly: all pairs, libm exp, one Gaussian per
+    /// (level, fine/coarse), in vertex order.
+    fn reference_averages(pos: &[[f64; 3]], val: &[f64], g: f64) -> Vec<f64> {
+        (0..pos.len())
+            .map(|v| {
+                let (mut num, mut den) = (0.0, 0.0);
+                for u in 0..pos.len() {
+                    let d2: f64 = (0..3).map(|d| (pos[u][d] - pos[v][d]).powi(2)).sum();
+                    if d2 < 4.0 * g * g {
+                        let w = (-d2 / (2.0 * g * g)).exp();
+                        num += w * val[u];
+                        den += w;
+                    }
+                }
+                num / den
+            })
+            .collect()
+    }
+
+    #[test]
+    fn saliency_levels_match_the_direct_formula() {
+        // Jittered capsule (no symmetry, so no ties among local maxima) with a bumpy "curvature".
+        let mut m = crate::mesh::generate::capsule(0.3, 1.0, 16, 16, 5);
+        for (i, p) in m.vertices.iter_mut().enumerate() {
+            let t = i as f64;
+            p[0] += 0.004 * (1.7 * t).sin();
+            p[1] += 0.004 * (2.3 * t).cos();
+            p[2] += 0.004 * (0.9 * t).sin();
+        }
+        let val: Vec<f64> = m
+            .vertices
+            .iter()
+            .map(|p| (3.0 * p[0]).sin() + p[1] * p[2] + 0.3 * (7.0 * p[2]).cos())
+            .collect();
+        let nb = vertex_neighbours(m.n_vertices(), &m.faces);
+        // Scales where sigma_i and 2 sigma_j coincide (0.1 = 2 x 0.05), as in the default.
+        let sigmas = [0.05, 0.075, 0.1];
+        let s = saliency(&m.vertices, &val, &nb, &sigmas);
+        for (i, &sg) in sigmas.iter().enumerate() {
+            let fine = reference_averages(&m.vertices, &val, sg);
+            let coarse = reference_averages(&m.vertices, &val, 2.0 * sg);
+            let raw: Vec<f64> = fine.iter().zip(&coarse).map(|(a, b)| (a - b).abs()).collect();
+            let lo = raw.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = raw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            for v in 0..raw.len() {
+                let want = (raw[v] - lo) / (hi - lo);
+                assert!(
+                    (s.levels[i][v] - want).abs() < 1e-12,
+                    "level {i} vertex {v}: {} vs {want}",
+                    s.levels[i][v]
+                );
+            }
+        }
+        assert!(s.combined.iter().all(|x| x.is_finite()));
+        assert!(s.combined.iter().any(|&x| x > 0.0));
     }
 
     #[test]

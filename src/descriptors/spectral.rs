@@ -55,15 +55,19 @@ pub fn geomspace(a: f64, b: f64, count: usize) -> Vec<f64> {
 /// Heat Kernel Signature, scaled: `HKS(x, t) = sum_j e^{-lambda_j t} phi_j(x)^2 / sum_j e^{-lambda_j t}`.
 /// Returns n x len(times). (The scaling by the heat trace makes the columns comparable across t.)
 pub fn hks(evals: &[f64], evecs: MatRef<'_, f64>, times: &[f64]) -> Mat<f64> {
-    let weights: Vec<Vec<f64>> = times
+    squared_evecs_times(evecs, &hks_weights(evals, times))
+}
+
+/// HKS weights: row c is `e^{-lambda_j t_c} / sum_j e^{-lambda_j t_c}` (see [`hks`]).
+pub fn hks_weights(evals: &[f64], times: &[f64]) -> Vec<Vec<f64>> {
+    times
         .iter()
         .map(|&t| {
             let w: Vec<f64> = evals.iter().map(|&l| (-l.abs() * t).exp()).collect();
             let s: f64 = w.iter().sum();
             w.into_iter().map(|x| x / s).collect()
         })
-        .collect();
-    squared_evecs_times(evecs, &weights)
+        .collect()
 }
 
 /// WKS energies for one variance: `count` log-energies evenly spaced in
@@ -96,8 +100,13 @@ pub fn wks_energies(evals: &[f64], count: usize, sigma_factor: f64) -> (Vec<f64>
 /// `w_j(e) = exp(-(e - ln lambda_j)^2 / (2 sigma^2))`, over the non-zero eigenvalues.
 /// Returns n x len(energies).
 pub fn wks(evals: &[f64], evecs: MatRef<'_, f64>, energies: &[f64], sigma: f64) -> Mat<f64> {
+    squared_evecs_times(evecs, &wks_weights(evals, energies, sigma))
+}
+
+/// WKS weights: row c is `w_j(e_c) / sum_j w_j(e_c)` (see [`wks`]).
+pub fn wks_weights(evals: &[f64], energies: &[f64], sigma: f64) -> Vec<Vec<f64>> {
     let max = evals.iter().fold(0.0f64, |m, &l| m.max(l.abs()));
-    let weights: Vec<Vec<f64>> = energies
+    energies
         .iter()
         .map(|&e| {
             let w: Vec<f64> = evals
@@ -118,12 +127,11 @@ pub fn wks(evals: &[f64], evecs: MatRef<'_, f64>, energies: &[f64], sigma: f64) 
                 w
             }
         })
-        .collect();
-    squared_evecs_times(evecs, &weights)
+        .collect()
 }
 
-/// `(Phi ∘ Phi) W^T`: n x len(weights), column c = `sum_j weights[c][j] phi_j^2`.
-fn squared_evecs_times(evecs: MatRef<'_, f64>, weights: &[Vec<f64>]) -> Mat<f64> {
+/// `(Phi ∘ Phi) W^T`: n x len(weights), column c = `sum_j weights[c][j] phi_j^2` (one GEMM).
+pub fn squared_evecs_times(evecs: MatRef<'_, f64>, weights: &[Vec<f64>]) -> Mat<f64> {
     let (n, k) = (evecs.nrows(), evecs.ncols());
     let sq = Mat::from_fn(n, k, |i, j| evecs[(i, j)] * evecs[(i, j)]);
     let w = Mat::from_fn(k, weights.len(), |j, c| {

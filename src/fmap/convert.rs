@@ -176,11 +176,107 @@ fn check_k(
     Ok(())
 }
 
+/// Query rows per parallel task and data rows per GEMM tile of [`nearest_rows`].
+const TQ: usize = 256;
+const TD: usize = 1024;
+
 /// Index of the nearest row of `data` (n_d x d) for every row of `query` (n_q x d), exact
-/// (Euclidean), ties to the lowest index. Tiled `||b||^2 - 2 a.b` through GEMM.
+/// (Euclidean), ties to the lowest index.
+///
+/// Screening in f32, certified in f64: tiles of `||b||^2 - 2 a.b` by f32 GEMM (`Par::Seq`, rayon
+/// over query tiles) keep the best and second-best value per query row. With `u = 2^-24` the
+/// f32 value of every data row is within `tol = (2d + 16) u (|a| B + B^2)` of the exact one
+/// (`B` the largest data-row norm; the dot-product bound holds for any summation order), so
+/// when `second - best > 2.5 tol` the f32 winner is the exact nearest row. The other rows (near
+/// ties, non-finite values) are recomputed by [`nearest_rows_f64`]. The result is the one of
+/// [`nearest_rows_f64`].
 pub fn nearest_rows(query: MatRef<'_, f64>, data: MatRef<'_, f64>) -> Vec<u32> {
-    const TQ: usize = 256;
-    const TD: usize = 2048;
+    let (nq, nd, d) = (query.nrows(), data.nrows(), query.ncols());
+    if nd == 0 {
+        return vec![0; nq];
+    }
+    debug_assert_eq!(data.ncols(), d);
+    let dt = Mat::<f32>::from_fn(d, nd, |i, j| data[(j, i)] as f32);
+    let norms64: Vec<f64> = (0..nd)
+        .map(|j| (0..d).map(|i| data[(j, i)] * data[(j, i)]).sum())
+        .collect();
+    let norms: Vec<f32> = norms64.iter().map(|&x| x as f32).collect();
+    let b_max = norms64.iter().fold(0.0f64, |m, &x| m.max(x)).sqrt();
+    let u = f64::from(f32::EPSILON) * 0.5;
+    let starts: Vec<usize> = (0..nq).step_by(TQ).collect();
+    let parts: Vec<Vec<Option<u32>>> = starts
+        .into_par_iter()
+        .map(|s| {
+            let len = TQ.min(nq - s);
+            let q = Mat::<f32>::from_fn(len, d, |r, c| query[(s + r, c)] as f32);
+            let mut g = Mat::<f32>::zeros(len, TD);
+            let mut b1 = vec![f32::INFINITY; len];
+            let mut b2 = vec![f32::INFINITY; len];
+            let mut i1 = vec![0u32; len];
+            let mut ds = 0;
+            while ds < nd {
+                let dl = TD.min(nd - ds);
+                faer::linalg::matmul::matmul(
+                    g.as_mut().subcols_mut(0, dl),
+                    Accum::Replace,
+                    q.as_ref(),
+                    dt.as_ref().subcols(ds, dl),
+                    -2.0f32,
+                    Par::Seq,
+                );
+                for c in 0..dl {
+                    let (nb, idx) = (norms[ds + c], (ds + c) as u32);
+                    let col = &g.col_as_slice(c)[..len];
+                    for (((&x, v1), v2), ix) in col
+                        .iter()
+                        .zip(b1.iter_mut())
+                        .zip(b2.iter_mut())
+                        .zip(i1.iter_mut())
+                    {
+                        let v = nb + x;
+                        let lt1 = v < *v1;
+                        let lt2 = v < *v2;
+                        *v2 = if lt1 {
+                            *v1
+                        } else if lt2 {
+                            v
+                        } else {
+                            *v2
+                        };
+                        *v1 = if lt1 { v } else { *v1 };
+                        *ix = if lt1 { idx } else { *ix };
+                    }
+                }
+                ds += dl;
+            }
+            (0..len)
+                .map(|r| {
+                    let a = (0..d)
+                        .map(|c| query[(s + r, c)] * query[(s + r, c)])
+                        .sum::<f64>()
+                        .sqrt();
+                    let tol = (2 * d + 16) as f64 * u * (a * b_max + b_max * b_max);
+                    let gap = f64::from(b2[r]) - f64::from(b1[r]);
+                    (b1[r].is_finite() && gap > 2.5 * tol).then_some(i1[r])
+                })
+                .collect()
+        })
+        .collect();
+    let mut out: Vec<Option<u32>> = parts.concat();
+    let redo: Vec<usize> = (0..nq).filter(|&p| out[p].is_none()).collect();
+    if !redo.is_empty() {
+        let sub = Mat::from_fn(redo.len(), d, |r, c| query[(redo[r], c)]);
+        let fixed = nearest_rows_f64(sub.as_ref(), data);
+        for (&p, f) in redo.iter().zip(fixed) {
+            out[p] = Some(f);
+        }
+    }
+    out.into_iter().map(|x| x.unwrap_or(0)).collect()
+}
+
+/// [`nearest_rows`] entirely in f64 (the reference; also used for the rows that f32 screening
+/// cannot certify). Tiled `||b||^2 - 2 a.b` through f64 GEMM, ties to the lowest index.
+pub fn nearest_rows_f64(query: MatRef<'_, f64>, data: MatRef<'_, f64>) -> Vec<u32> {
     let (nq, nd, d) = (query.nrows(), data.nrows(), query.ncols());
     if nd == 0 {
         return vec![0; nq];
@@ -197,7 +293,8 @@ pub fn nearest_rows(query: MatRef<'_, f64>, data: MatRef<'_, f64>) -> Vec<u32> {
             let len = TQ.min(nq - s);
             let q = query.subrows(s, len).to_owned();
             let mut g = Mat::<f64>::zeros(len, TD);
-            let mut best = vec![(f64::INFINITY, 0u32); len];
+            let mut best = vec![f64::INFINITY; len];
+            let mut arg = vec![0u32; len];
             let mut ds = 0;
             while ds < nd {
                 let dl = TD.min(nd - ds);
@@ -210,18 +307,18 @@ pub fn nearest_rows(query: MatRef<'_, f64>, data: MatRef<'_, f64>) -> Vec<u32> {
                     Par::Seq,
                 );
                 for c in 0..dl {
-                    let nb = norms[ds + c];
-                    let col = g.col_as_slice(c);
-                    for (r, b) in best.iter_mut().enumerate() {
-                        let v = nb + col[r];
-                        if v < b.0 {
-                            *b = (v, (ds + c) as u32);
-                        }
+                    let (nb, idx) = (norms[ds + c], (ds + c) as u32);
+                    let col = &g.col_as_slice(c)[..len];
+                    for ((&x, b), ix) in col.iter().zip(best.iter_mut()).zip(arg.iter_mut()) {
+                        let v = nb + x;
+                        let lt = v < *b;
+                        *b = if lt { v } else { *b };
+                        *ix = if lt { idx } else { *ix };
                     }
                 }
                 ds += dl;
             }
-            best.into_iter().map(|b| b.1).collect()
+            arg
         })
         .collect();
     parts.concat()
@@ -270,6 +367,37 @@ pub fn nn_vertex_map_kernel(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn f32_screening_returns_the_f64_result_including_ties() {
+        let mut s = 7u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let (nq, nd, d) = (700, 2300, 40);
+        let q = Mat::from_fn(nq, d, |_, _| rnd());
+        let mut data = Mat::from_fn(nd, d, |_, _| rnd());
+        // Exact duplicates of data rows (ties: the lowest index must win), and queries a hair
+        // (far below f32 resolution) closer to one of two duplicates.
+        for j in 0..d {
+            data[(2000, j)] = data[(5, j)];
+            data[(2001, j)] = data[(1500, j)];
+        }
+        let mut q = q;
+        for j in 0..d {
+            q[(0, j)] = data[(5, j)];
+            q[(1, j)] = data[(1500, j)] + if j == 0 { 1e-12 } else { 0.0 };
+            q[(2, j)] = 0.5 * (data[(10, j)] + data[(11, j)]);
+        }
+        let fast = nearest_rows(q.as_ref(), data.as_ref());
+        let exact = nearest_rows_f64(q.as_ref(), data.as_ref());
+        assert_eq!(fast, exact);
+        assert_eq!(fast[0], 5);
+        assert_eq!(fast[1], 1500);
+    }
 
     #[test]
     fn nearest_rows_matches_brute_force_across_tiles() {
