@@ -42,6 +42,13 @@ pub struct Args {
     /// ZoomOut step.
     #[arg(long, default_value_t = ZoomOutOptions::default().step)]
     pub zo_step: usize,
+    /// Fit C at k_fit x k_fit (default: --k); NN from that C, ZoomOut from it up to --k.
+    #[arg(long)]
+    pub k_fit: Option<usize>,
+    /// Per-family descriptor weights (hks,wks,curvature,log_curvature,saliency), multiplying
+    /// every column of the family (the diagonal D of Eq. 2); default all 1.
+    #[arg(long, value_delimiter = ',', num_args = 5)]
+    pub family_weights: Option<Vec<f64>>,
     /// Commutativity weight alpha of Eq. (1) (eigenvalues divided by the largest one).
     #[arg(long, default_value_t = crate::fmap::EstimateOptions::default().alpha)]
     pub alpha: f64,
@@ -145,6 +152,23 @@ pub(crate) fn load(
     Ok(clean.mesh)
 }
 
+/// Column weights (length `opts.count()`) from one weight per family, in the column order of
+/// [`crate::descriptors::compute_descriptors`] (HKS, WKS, curvature, log curvature, saliency).
+pub fn family_column_weights(opts: &crate::descriptors::DescriptorOptions, w: &[f64]) -> Vec<f64> {
+    let counts = [
+        opts.hks,
+        opts.wks,
+        opts.curvature,
+        opts.log_curvature,
+        opts.saliency,
+    ];
+    counts
+        .iter()
+        .zip(w)
+        .flat_map(|(&c, &x)| std::iter::repeat_n(x, c))
+        .collect()
+}
+
 fn secs(t: Instant) -> serde_json::Value {
     serde_json::json!(t.elapsed().as_secs_f64())
 }
@@ -191,6 +215,16 @@ pub fn run(args: Args) -> CliResult {
 
     let mut opts = FmapOptions::default();
     opts.estimate.alpha = args.alpha;
+    if let Some(kf) = args.k_fit {
+        if kf == 0 || kf > args.k {
+            return Err(format!("--k-fit {kf} must be in 1..={}", args.k).into());
+        }
+        opts.k_source = Some(kf);
+        opts.k_target = Some(kf);
+    }
+    if let Some(w) = &args.family_weights {
+        opts.estimate.weights = Some(family_column_weights(&opts.descriptors, w));
+    }
     let (c, info) = descriptor_functional_map(&source, &bn, &target, &bm, &opts)?;
     timings.insert("descriptors".into(), serde_json::json!(info.descriptors_s));
     timings.insert("fit".into(), serde_json::json!(info.fit_s));

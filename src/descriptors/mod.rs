@@ -169,6 +169,42 @@ fn diffused(
     out
 }
 
+/// `ln x` for normal positive finite x, branch-free so that loops vectorise: `x = 2^e m` with
+/// `m` in `[sqrt(1/2), sqrt(2))`, `ln m = 2 atanh(s)`, `s = (m - 1) / (m + 1)`, `|s| < 0.172`,
+/// series to `s^23` (remainder < 1e-19). Within 2e-16 absolute + 2e-16 relative of `f64::ln`
+/// (tested).
+#[inline(always)]
+fn ln_normal(x: f64) -> f64 {
+    let bits = x.to_bits();
+    let mant = f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000); // [1, 2)
+    // Biased exponent as f64 through the 2^52 trick (no int -> float conversion).
+    let ebits = (bits >> 52) & 0x7ff;
+    let e = f64::from_bits(0x4330_0000_0000_0000 | ebits) - 4503599627370496.0 - 1023.0;
+    let big = mant > std::f64::consts::SQRT_2;
+    let m = if big { 0.5 * mant } else { mant };
+    let e = if big { e + 1.0 } else { e };
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let mut p = 1.0 / 23.0;
+    for k in (0..11).rev() {
+        p = p * s2 + 1.0 / (2 * k + 1) as f64;
+    }
+    e * std::f64::consts::LN_2 + 2.0 * s * p
+}
+
+/// `x <- ln(|x| + eps)` over a column; the fast branch-free log when every `|x| + eps` is a
+/// normal positive finite number, `f64::ln` otherwise.
+fn log_abs_plus_in_place(col: &mut [f64], eps: f64) {
+    if col
+        .iter()
+        .all(|x| (x.abs() + eps).is_normal() && x.abs() + eps > 0.0)
+    {
+        col.iter_mut().for_each(|x| *x = ln_normal(x.abs() + eps));
+    } else {
+        col.iter_mut().for_each(|x| *x = (x.abs() + eps).ln());
+    }
+}
+
 /// Rotation-invariant size used in place of Lee et al.'s bounding-box diagonal:
 /// `2 max_i |x_i - centroid|` (the axis-aligned box diagonal changes under rotations).
 pub fn diameter(points: &[[f64; 3]]) -> f64 {
@@ -220,7 +256,10 @@ pub fn compute_descriptors(
     }
     let hw = spectral::squared_evecs_times(evecs, &weights);
     blocks.push((Family::Hks, hw.subcols(0, n_hks).to_owned()));
-    blocks.push((Family::Wks, hw.subcols(n_hks, weights.len() - n_hks).to_owned()));
+    blocks.push((
+        Family::Wks,
+        hw.subcols(n_hks, weights.len() - n_hks).to_owned(),
+    ));
     // Curvatures
     let kg = curvature::gaussian_curvature(&mesh.vertices, &mesh.faces);
     let hm = curvature::mean_curvature(&mesh.vertices, &mesh.faces);
@@ -239,9 +278,21 @@ pub fn compute_descriptors(
     let log_of = |x: f64| (x.abs() + eps).ln();
     // Same counts: the same diffused curvatures (one diffusion for both families).
     let log_curv = if opts.log_curvature == opts.curvature {
-        Mat::from_fn(n, curv.ncols(), |i, j| log_of(curv[(i, j)]))
+        let mut l = curv.clone();
+        for j in 0..l.ncols() {
+            log_abs_plus_in_place(l.col_as_slice_mut(j), eps);
+        }
+        l
     } else {
-        diffused(evals, evecs, mass, &base, opts.log_curvature, trange, log_of)
+        diffused(
+            evals,
+            evecs,
+            mass,
+            &base,
+            opts.log_curvature,
+            trange,
+            log_of,
+        )
     };
     blocks.push((Family::Curvature, curv));
     blocks.push((Family::LogCurvature, log_curv));
@@ -316,6 +367,35 @@ mod tests {
             s += mass[i] * a[(i, c)].powi(2);
         }
         if s > 0.0 { (d / s).sqrt() } else { d.sqrt() }
+    }
+
+    #[test]
+    fn fast_log_matches_libm() {
+        let mut worst = 0.0f64;
+        for i in 0..200_000 {
+            // 1e-12 .. 1e12, plus values near 1 and near powers of two.
+            let x = 10f64.powf(-12.0 + 24.0 * i as f64 / 200_000.0);
+            for y in [
+                x,
+                1.0 + (x - 1.0) * 1e-6,
+                2f64.powi((i % 60) as i32 - 30) * (1.0 + 1e-9 * i as f64),
+            ] {
+                let (a, b) = (ln_normal(y), y.ln());
+                worst = worst.max((a - b).abs() / (1.0 + b.abs()));
+            }
+        }
+        assert!(worst < 4e-16, "worst error {worst}");
+        let mut col = vec![-3.0, 0.0, 1e-300, 2.5];
+        log_abs_plus_in_place(&mut col, 1e-2);
+        for (x, want) in col
+            .iter()
+            .zip([3.01f64.ln(), 0.01f64.ln(), 0.01f64.ln(), 2.51f64.ln()])
+        {
+            assert!((x - want).abs() < 1e-15);
+        }
+        let mut zero = vec![0.0];
+        log_abs_plus_in_place(&mut zero, 0.0);
+        assert_eq!(zero[0], f64::NEG_INFINITY);
     }
 
     #[test]

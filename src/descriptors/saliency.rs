@@ -122,7 +122,14 @@ pub fn saliency(
     let averages: Vec<Vec<f64>> = (0..n)
         .into_par_iter()
         .map_init(
-            || (vec![Vec::new(); m], vec![Vec::new(); m], Vec::new(), Vec::new()),
+            || {
+                (
+                    vec![Vec::new(); m],
+                    vec![Vec::new(); m],
+                    Vec::new(),
+                    Vec::new(),
+                )
+            },
             |(rd2, rval, sd2, sval): &mut (Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<f64>, Vec<f64>), v| {
                 let p = positions[v];
                 rd2.iter_mut().for_each(Vec::clear);
@@ -130,10 +137,12 @@ pub fn saliency(
                 // Rings by cut-off: ring r holds cut2[r-1] <= d2 < cut2[r].
                 grid.for_each_near(p, |u| {
                     let q = positions[u];
-                    let d2 =
-                        (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+                    let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
                     if d2 < cut2[m - 1] {
-                        let r = cut2[..m - 1].iter().map(|&c| usize::from(d2 >= c)).sum::<usize>();
+                        let r = cut2[..m - 1]
+                            .iter()
+                            .map(|&c| usize::from(d2 >= c))
+                            .sum::<usize>();
                         rd2[r].push(d2);
                         rval[r].push(values[u]);
                     }
@@ -397,7 +406,11 @@ mod tests {
         for (i, &sg) in sigmas.iter().enumerate() {
             let fine = reference_averages(&m.vertices, &val, sg);
             let coarse = reference_averages(&m.vertices, &val, 2.0 * sg);
-            let raw: Vec<f64> = fine.iter().zip(&coarse).map(|(a, b)| (a - b).abs()).collect();
+            let raw: Vec<f64> = fine
+                .iter()
+                .zip(&coarse)
+                .map(|(a, b)| (a - b).abs())
+                .collect();
             let lo = raw.iter().copied().fold(f64::INFINITY, f64::min);
             let hi = raw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             for v in 0..raw.len() {
