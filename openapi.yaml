@@ -52,10 +52,10 @@ paths:
       summary: This document.
       responses:
         "200":
-          description: The OpenAPI document.
+          description: The OpenAPI document (YAML text; parsed, an object).
           content:
             application/yaml:
-              schema: {type: string}
+              schema: {type: object, required: [openapi, info, paths]}
   /v1/meshes:
     post:
       operationId: uploadMesh
@@ -74,6 +74,7 @@ paths:
         content:
           application/octet-stream:
             schema: {type: string, format: binary}
+            example: "OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n"
           model/obj:
             schema: {type: string, format: binary}
           model/x-off:
@@ -375,9 +376,12 @@ components:
       type: object
       additionalProperties: false
       properties:
-        k: {type: integer, minimum: 0, description: size of the Laplace-Beltrami basis (default 150)}
-        fields: {type: integer, minimum: 0, description: number of vector fields (default 50)}
-        eps: {type: number, description: nuclear-norm regularisation (default 1e-3)}
+        k:
+          type: integer
+          minimum: 2
+          description: size of the Laplace-Beltrami basis (default 150; at most the smaller vertex count)
+        fields: {type: integer, minimum: 1, description: number of vector fields (default 50)}
+        eps: {type: number, exclusiveMinimum: 0, description: nuclear-norm regularisation (default 1e-3)}
         max_iters: {type: integer, minimum: 0}
         field_basis: {type: string, enum: [hodge, laplace_beltrami]}
         zoomout: {type: boolean}
