@@ -300,7 +300,7 @@ components:
                  invalid_idempotency_key, unsupported_media_type, payload_too_large,
                  request_timeout, route_not_found, method_not_allowed, mesh_not_found,
                  job_not_found, unknown_mesh, mesh_parse_error, invalid_mesh, mesh_too_large,
-                 invalid_initial_map, invalid_functional_map, invalid_ground_truth,
+                 invalid_initial_map, invalid_functional_map, invalid_ground_truth, invalid_y_basis,
                  invalid_options, idempotency_key_reused, mesh_in_use, result_not_ready,
                  job_finished, queue_full, not_ready, internal]
         request_id: {type: string}
@@ -402,6 +402,14 @@ components:
           description: C (k x k, list of rows); estimated from descriptors when absent.
           type: array
           items: {type: array, items: {type: number}}
+        y_basis:
+          description: |
+            Y of Eq. (8) (k x p, list of k rows of p numbers; `flowmatch match --y-basis`): the
+            objective is || (C_T0 exp(sum a_i D_i) - C) Y ||, the mismatch measured on the span of
+            Y's columns. Absent: Y = identity.
+          type: array
+          minItems: 2
+          items: {type: array, minItems: 1, items: {type: number}}
         ground_truth:
           anyOf:
             - {type: string, enum: [identity]}

@@ -584,6 +584,12 @@ fn bad_inputs_get_problem_json_and_the_queue_is_bounded() {
     problem(&spec, "POST", "/v1/jobs", &r, 422, "invalid_functional_map");
     let r = s.post_json(
         "/v1/jobs",
+        &json!({"source": aid, "target": bid, "y_basis": [[1.0], [0.0]], "options": opts}),
+    );
+    let p = problem(&spec, "POST", "/v1/jobs", &r, 422, "invalid_y_basis");
+    assert!(p["detail"].as_str().unwrap().contains("got 2 rows"), "{p}");
+    let r = s.post_json(
+        "/v1/jobs",
         &json!({"source": aid, "target": bid, "options": {"k": 1000}}),
     );
     problem(&spec, "POST", "/v1/jobs", &r, 422, "invalid_options");
@@ -887,6 +893,50 @@ fn walkthrough_and_concurrent_jobs_share_bases() {
             &m,
             "flowmatch_stage_duration_seconds_count{stage=\"basis\"}"
         ) >= 2.0
+    );
+
+    // y_basis (Y of Eq. 8) in the body. An orthogonal Y leaves the singular values of
+    // (C_T0 exp(A) - C) Y, hence the whole objective, unchanged; Y = e_1 (k x 1) measures one
+    // column only: f = sqrt(|X e_1|^2 + eps) < sum_j sqrt(s_j^2 + eps) (s_1 >= |X e_1|, k >= 2).
+    let base = s.get(&format!("/v1/jobs/{}/result", ids[0])).json();
+    let k = 20;
+    let (c, sn) = (0.6, 0.8);
+    // A rotation of coordinates 0, 1 and a cyclic permutation of 2..k: orthogonal.
+    let mut rot = vec![vec![0.0; k]; k];
+    (rot[0][0], rot[0][1], rot[1][0], rot[1][1]) = (c, -sn, sn, c);
+    for (i, row) in rot.iter_mut().enumerate().skip(2) {
+        row[2 + (i - 2 + 3) % (k - 2)] = 1.0;
+    }
+    let e1: Vec<Vec<f64>> = (0..k)
+        .map(|i| vec![if i == 0 { 1.0 } else { 0.0 }])
+        .collect();
+    let run_with = |y: &Vec<Vec<f64>>| {
+        let mut b = body.clone();
+        b["y_basis"] = json!(y);
+        let r = s.post_json("/v1/jobs", &b);
+        assert_eq!(r.status, 202, "{}", r.text());
+        let id = r.json()["id"].as_str().unwrap().to_string();
+        let j = s.wait_job(&id, Duration::from_secs(240));
+        assert_eq!(j["status"], "succeeded", "{j}");
+        s.get(&format!("/v1/jobs/{id}/result")).json()
+    };
+    let obj = |v: &Value, which: &str| v["objective"][which].as_f64().unwrap();
+    let rotated = run_with(&rot);
+    let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1e-300);
+    assert!(
+        rel(obj(&rotated, "initial"), obj(&base, "initial")) < 1e-9,
+        "{} vs {}",
+        obj(&rotated, "initial"),
+        obj(&base, "initial")
+    );
+    assert!(rel(obj(&rotated, "final"), obj(&base, "final")) < 1e-6);
+    assert!(mean_identity_error(&rotated, &tgt) < 0.05);
+    let one = run_with(&e1);
+    assert!(
+        obj(&one, "initial") < obj(&base, "initial"),
+        "Y = e_1: {} not below {}",
+        obj(&one, "initial"),
+        obj(&base, "initial")
     );
 }
 

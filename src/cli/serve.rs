@@ -11,14 +11,16 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> CliResult {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("FLOWMATCH_LOG")
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn")),
-        )
-        .with_writer(std::io::stderr)
-        .try_init()
-        .ok();
+    let filter = tracing_subscriber::EnvFilter::try_from_env("FLOWMATCH_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn"));
+    let fmt = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    if args.config.log_format == "json" {
+        fmt.json().with_current_span(true).try_init().ok();
+    } else {
+        fmt.try_init().ok();
+    }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;

@@ -46,6 +46,13 @@ pub struct Config {
     /// On shutdown, seconds to let running jobs finish before they are re-enqueued.
     #[arg(long, env = "FLOWMATCH_SHUTDOWN_GRACE_S", default_value_t = 10)]
     pub shutdown_grace_s: u64,
+    /// Seconds an `Idempotency-Key` is remembered after its job was enqueued (default 24 h;
+    /// 0 = forever). After that the same key makes a new job.
+    #[arg(long, env = "FLOWMATCH_IDEMPOTENCY_TTL_S", default_value_t = 86_400)]
+    pub idempotency_ttl_s: u64,
+    /// Log format: `text` or `json` (one JSON object per line, with the request id).
+    #[arg(long, env = "FLOWMATCH_LOG_FORMAT", default_value = "text", value_parser = ["text", "json"])]
+    pub log_format: String,
     /// Test aid: sleep this many milliseconds at every stage change of a job (0 = off). Used by
     /// the integration tests to keep a job `processing` long enough to cancel or kill it.
     #[arg(
@@ -74,6 +81,8 @@ impl Config {
             read_timeout_s: 30,
             request_timeout_s: 60,
             shutdown_grace_s: 10,
+            idempotency_ttl_s: 86_400,
+            log_format: "text".into(),
             debug_stage_delay_ms: 0,
         }
     }

@@ -35,6 +35,7 @@ pub enum Code {
     InvalidInitialMap,
     InvalidFunctionalMap,
     InvalidGroundTruth,
+    InvalidYBasis,
     InvalidOptions,
     IdempotencyKeyReused,
     MeshInUse,
@@ -67,6 +68,7 @@ impl Code {
         Code::InvalidInitialMap,
         Code::InvalidFunctionalMap,
         Code::InvalidGroundTruth,
+        Code::InvalidYBasis,
         Code::InvalidOptions,
         Code::IdempotencyKeyReused,
         Code::MeshInUse,
@@ -147,6 +149,11 @@ impl Code {
                 S::UNPROCESSABLE_ENTITY,
                 "invalid_ground_truth",
                 "Invalid ground truth",
+            ),
+            Code::InvalidYBasis => (
+                S::UNPROCESSABLE_ENTITY,
+                "invalid_y_basis",
+                "Invalid y_basis",
             ),
             Code::InvalidOptions => (
                 S::UNPROCESSABLE_ENTITY,

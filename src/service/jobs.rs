@@ -48,6 +48,7 @@ pub struct Executor {
     pub wake: tokio::sync::Notify,
     pools: Mutex<Vec<Arc<rayon::ThreadPool>>>,
     shutting_down: AtomicBool,
+    /// Notified by [`Executor::shutdown`] only.
     stopped: tokio::sync::Notify,
 }
 
@@ -194,7 +195,8 @@ impl Executor {
         if let Ok(mut r) = self.running.lock() {
             r.remove(&id);
         }
-        self.stopped.notify_waiters();
+        // No `stopped` notification here: it would end an idle dispatcher. The dispatcher
+        // wakes on the slot semaphore, which the caller releases.
     }
 
     async fn prepare(&self, job: &JobRow) -> Result<(JobRequest, MeshRow, MeshRow), Failure> {

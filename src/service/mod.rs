@@ -29,7 +29,7 @@ use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::compression::CompressionLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
-use tower_http::trace::{DefaultOnResponse, TraceLayer};
+use tower_http::trace::{DefaultOnFailure, DefaultOnResponse, TraceLayer};
 
 pub use config::Config;
 
@@ -83,7 +83,8 @@ impl App {
             .map_err(|source| ServeError::Database {
                 url: url.clone(),
                 source,
-            })?;
+            })?
+            .with_key_ttl(config.idempotency_ttl_s as f64);
         let requeued = store
             .requeue_processing()
             .await
@@ -175,7 +176,9 @@ pub fn router(app: Arc<App>) -> Router {
                     .unwrap_or("-");
                 tracing::info_span!("request", method = %req.method(), path = %req.uri().path(), request_id = %rid)
             })
-            .on_response(DefaultOnResponse::new().level(tracing::Level::INFO)),
+            .on_response(DefaultOnResponse::new().level(tracing::Level::INFO))
+            // 5xx are expected under load (503 queue_full); internal errors log their own ERROR.
+            .on_failure(DefaultOnFailure::new().level(tracing::Level::WARN)),
         )
         .layer(PropagateRequestIdLayer::x_request_id())
         .layer(CompressionLayer::new())

@@ -20,9 +20,19 @@ pub struct JobRequest {
     /// Functional map C (k x k, list of rows) mapping target coefficients to source coefficients.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub functional_map: Option<Vec<Vec<f64>>>,
+    /// Y of Eq. (8) (k x p, list of k rows), as `flowmatch match --y-basis`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub y_basis: Option<Vec<Vec<f64>>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ground_truth: Option<GroundTruthJson>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub options: Option<PipelineOptions>,
+}
+
+/// Only the `options` of a stored job request (the job view must not parse the maps).
+#[derive(Deserialize)]
+pub struct StoredOptions {
+    #[serde(default)]
     pub options: Option<PipelineOptions>,
 }
 
@@ -194,6 +204,36 @@ impl JobRequest {
                 ));
             }
         }
+        if let Some(y) = &self.y_basis {
+            let p = y.first().map_or(0, |r| r.len());
+            if y.len() != o.k || p == 0 {
+                return Err(bad(
+                    Code::InvalidYBasis,
+                    format!(
+                        "y_basis must have k = {} rows (options.k) of p >= 1 entries; got {} rows of {p}",
+                        o.k,
+                        y.len()
+                    ),
+                ));
+            }
+            if let Some((i, r)) = y.iter().enumerate().find(|(_, r)| r.len() != p) {
+                return Err(bad(
+                    Code::InvalidYBasis,
+                    format!(
+                        "y_basis[{i}] has {} entries but y_basis[0] has {p}",
+                        r.len()
+                    ),
+                ));
+            }
+            for (i, r) in y.iter().enumerate() {
+                if let Some(j) = r.iter().position(|x| !x.is_finite()) {
+                    return Err(bad(
+                        Code::InvalidYBasis,
+                        format!("y_basis[{i}][{j}] is not finite"),
+                    ));
+                }
+            }
+        }
         match &self.ground_truth {
             None | Some(GroundTruthJson::Named(_)) => {
                 if matches!(self.ground_truth, Some(GroundTruthJson::Named(_)))
@@ -278,10 +318,12 @@ impl JobRequest {
                 bary: p.bary.clone(),
             },
         });
-        let functional_map = self.functional_map.as_ref().map(|c| {
+        let rows = |c: &Vec<Vec<f64>>| {
             let (r, k) = (c.len(), c.first().map_or(0, |x| x.len()));
             faer::Mat::from_fn(r, k, |i, j| c[i][j])
-        });
+        };
+        let functional_map = self.functional_map.as_ref().map(rows);
+        let y_basis = self.y_basis.as_ref().map(rows);
         let ground_truth = self.ground_truth.as_ref().map(|g| match g {
             GroundTruthJson::Named(GroundTruthName::Identity) => GroundTruth::Identity,
             GroundTruthJson::Vertex(v) => GroundTruth::VertexMap(v.vertex.clone()),
@@ -296,7 +338,7 @@ impl JobRequest {
             target,
             initial_map,
             functional_map,
-            y_basis: None,
+            y_basis,
             ground_truth,
             options: self.options(),
         }
@@ -352,6 +394,37 @@ mod tests {
         );
         let id = req(serde_json::json!({"ground_truth": "identity"})).unwrap();
         id.validate(S, S).unwrap();
+        // y_basis: k = 3 rows of p entries.
+        let y = req(serde_json::json!({"y_basis": [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]})).unwrap();
+        y.validate(S, S).unwrap();
+        for (bad_y, needle) in [
+            (serde_json::json!([[1.0], [0.0]]), "got 2 rows"),
+            (serde_json::json!([[], [], []]), "of 0"),
+            (
+                serde_json::json!([[1.0, 0.0], [0.0], [0.0, 1.0]]),
+                "y_basis[1] has 1",
+            ),
+        ] {
+            let r = req(serde_json::json!({ "y_basis": bad_y })).unwrap();
+            let e = r.validate(S, S).unwrap_err();
+            assert_eq!(e.code, Code::InvalidYBasis);
+            assert!(e.detail.contains(needle), "{}", e.detail);
+        }
+    }
+
+    #[test]
+    fn y_basis_reaches_the_pipeline_input_as_k_by_p() {
+        let r = req(serde_json::json!({"y_basis": [[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]})).unwrap();
+        let m = Arc::new(crate::mesh::generate::icosphere(0));
+        let input = r.to_input(m.clone(), m);
+        let y = input.y_basis.unwrap();
+        assert_eq!((y.nrows(), y.ncols()), (3, 2));
+        assert_eq!(y[(2, 1)], 6.0);
+        assert_eq!(y[(1, 0)], 3.0);
+        // The options-only view of a stored request ignores the maps.
+        let stored = serde_json::to_string(&r).unwrap();
+        let o: StoredOptions = serde_json::from_str(&stored).unwrap();
+        assert_eq!(o.options.unwrap().k, 3);
     }
 
     #[test]

@@ -5,7 +5,7 @@ use super::App;
 use super::errors::{ApiError, Code};
 use super::files::hash_bytes;
 use super::metrics::{Snapshot, render};
-use super::request::{Counts, JobRequest};
+use super::request::{Counts, JobRequest, StoredOptions};
 use super::store::{Inserted, JobRow, MeshRow};
 use crate::mesh::io::{MeshFormat, read_mesh_bytes, sniff_format};
 use crate::mesh::validate::{ValidationOptions, validate_and_clean};
@@ -505,7 +505,7 @@ async fn job_view(app: &App, row: &JobRow, full: bool) -> Result<Value, ApiError
         "queue_position": queue_position,
     });
     if full {
-        let req: Option<JobRequest> = serde_json::from_str(&row.request).ok();
+        let stored: Option<StoredOptions> = serde_json::from_str(&row.request).ok();
         v["started_at"] = json!(row.started_at);
         v["finished_at"] = json!(row.finished_at);
         v["duration_s"] = json!(row.duration_s);
@@ -514,7 +514,7 @@ async fn job_view(app: &App, row: &JobRow, full: bool) -> Result<Value, ApiError
         v["progress"] = json!(progress);
         v["error"] = error;
         v["canceled_by"] = json!(row.canceled_by);
-        v["options"] = json!(req.map(|r| r.options()));
+        v["options"] = json!(stored.map(|r| r.options.unwrap_or_default()));
         v["result"] = if row.status == "succeeded" {
             json!(format!("/v1/jobs/{}/result", row.id))
         } else {

@@ -22,7 +22,12 @@ const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";
 #[derive(Clone, Debug)]
 pub struct Store {
     pub pool: SqlitePool,
+    /// Seconds an Idempotency-Key is remembered after its job was enqueued (0: forever).
+    key_ttl_s: f64,
 }
+
+/// Default Idempotency-Key lifetime: 24 hours.
+pub const DEFAULT_KEY_TTL_S: u64 = 24 * 3600;
 
 #[derive(Clone, Debug, FromRow)]
 pub struct MeshRow {
@@ -85,7 +90,26 @@ impl Store {
             .connect_with(opts)
             .await?;
         sqlx::migrate!("./migrations").run(&pool).await?;
-        Ok(Store { pool })
+        Ok(Store {
+            pool,
+            key_ttl_s: DEFAULT_KEY_TTL_S as f64,
+        })
+    }
+
+    /// Remember Idempotency-Keys for `seconds` after their job was enqueued (0: forever).
+    pub fn with_key_ttl(mut self, seconds: f64) -> Store {
+        self.key_ttl_s = seconds;
+        self
+    }
+
+    /// SQLite date modifier for the key cutoff (`now - ttl`), e.g. `-86400 seconds`.
+    fn key_cutoff(&self) -> String {
+        if self.key_ttl_s > 0.0 {
+            format!("-{} seconds", self.key_ttl_s)
+        } else {
+            // Forever: a cutoff before any timestamp.
+            "-1000000 days".to_string()
+        }
     }
 
     pub async fn ping(&self) -> Result<(), sqlx::Error> {
@@ -186,10 +210,19 @@ impl Store {
         request_hash: &str,
         idempotency_key: Option<&str>,
     ) -> Result<Inserted, sqlx::Error> {
-        if let Some(key) = idempotency_key
-            && let Some(j) = self.job_by_key(key).await?
-        {
-            return Ok(Inserted::Existing(j));
+        if let Some(key) = idempotency_key {
+            // An expired key is forgotten: the request makes a new job.
+            sqlx::query(sql!(
+                "UPDATE jobs SET idempotency_key = NULL WHERE idempotency_key = ? \
+                 AND enqueued_at < strftime('%Y-%m-%dT%H:%M:%fZ', 'now', ?)"
+            ))
+            .bind(key)
+            .bind(self.key_cutoff())
+            .execute(&self.pool)
+            .await?;
+            if let Some(j) = self.job_by_key(key).await? {
+                return Ok(Inserted::Existing(j));
+            }
         }
         let res = sqlx::query_as::<_, JobRow>(sql!(
             "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
@@ -218,11 +251,14 @@ impl Store {
         }
     }
 
+    /// The job of an unexpired Idempotency-Key.
     pub async fn job_by_key(&self, key: &str) -> Result<Option<JobRow>, sqlx::Error> {
         sqlx::query_as::<_, JobRow>(sql!(
-            "SELECT {JOB_COLS} FROM jobs WHERE idempotency_key = ?"
+            "SELECT {JOB_COLS} FROM jobs WHERE idempotency_key = ? \
+             AND enqueued_at >= strftime('%Y-%m-%dT%H:%M:%fZ', 'now', ?)"
         ))
         .bind(key)
+        .bind(self.key_cutoff())
         .fetch_optional(&self.pool)
         .await
     }
@@ -431,5 +467,48 @@ mod tests {
         assert!(store.cancel_enqueued("j1").await.unwrap());
         assert!(!store.cancel_enqueued("j1").await.unwrap());
         assert_eq!(store.count_status("enqueued").await.unwrap(), 2);
+    }
+
+    #[tokio::test]
+    async fn idempotency_keys_expire_after_their_ttl() {
+        let dir = tempfile::tempdir().unwrap();
+        let url = format!("sqlite://{}", dir.path().join("t.db").display());
+        let store = Store::open(&url).await.unwrap().with_key_ttl(0.3);
+        let new_id = |r: Inserted| match r {
+            Inserted::New(j) => Ok(j.id),
+            Inserted::Existing(j) => Err(j.id),
+        };
+        let a = store
+            .insert_job("a", "s", "t", "{}", "h", Some("k"))
+            .await
+            .unwrap();
+        assert_eq!(new_id(a), Ok("a".to_string()));
+        // Within the TTL: the same key finds job a.
+        let b = store
+            .insert_job("b", "s", "t", "{}", "h", Some("k"))
+            .await
+            .unwrap();
+        assert_eq!(new_id(b), Err("a".to_string()));
+        tokio::time::sleep(Duration::from_millis(400)).await;
+        // Expired: not found, and the same key now makes a new job; job a keeps its data.
+        assert!(store.job_by_key("k").await.unwrap().is_none());
+        let c = store
+            .insert_job("c", "s", "t", "{}", "other", Some("k"))
+            .await
+            .unwrap();
+        assert_eq!(new_id(c), Ok("c".to_string()));
+        assert_eq!(store.job_by_key("k").await.unwrap().unwrap().id, "c");
+        assert!(
+            store
+                .get_job("a")
+                .await
+                .unwrap()
+                .unwrap()
+                .idempotency_key
+                .is_none()
+        );
+        // TTL 0: remembered forever.
+        let forever = store.with_key_ttl(0.0);
+        assert_eq!(forever.job_by_key("k").await.unwrap().unwrap().id, "c");
     }
 }
