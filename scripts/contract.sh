@@ -27,10 +27,10 @@ fi
 work=$(mktemp -d)
 pid=
 stop() { [[ -n "$pid" ]] && kill "$pid" 2>/dev/null && wait "$pid" 2>/dev/null; pid=; }
-trap 'stop; rm -rf "$work"' EXIT
+trap 'stop; [[ -s "$work/log" ]] && { echo "--- server log"; tail -n 20 "$work/log"; }; rm -rf "$work"' EXIT
 start() {
     FLOWMATCH_LOG=warn "$FLOWMATCH_BIN" serve --addr 127.0.0.1:0 --data-dir "$work/data" \
-        --queue-bound 100000 "$@" >"$work/out" &
+        --queue-bound 100000 "$@" >"$work/out" 2>>"$work/log" &
     pid=$!
     for _ in $(seq 100); do grep -q listening "$work/out" && break; sleep 0.1; done
     url=$(sed -n 's/^flowmatch listening on //p' "$work/out")
