@@ -6,7 +6,8 @@
 //! - TOSCA-5k / FAUST-5k: `DATASET/vtx_5k/NAME.off`, ground truth `vtx_5k/corres/NAME.vts`
 //!   (**1-based**, line j of A.vts and B.vts are the same point) and `NAME.sym.vts` when present.
 //!
-//! Methods: `nn`, `zoomout` and `flow` run through the library (fmap module and pipeline);
+//! Methods: `nn`, `zoomout` and `flow` run through the library (fmap module and pipeline, one
+//! basis and one descriptor C per pair shared by the three);
 //! `--pred-dir DIR` adds external maps read from `DIR/SRC_TGT.json` (a vertex array, a
 //! `{"face","bary"}` object, a `flowmatch match` result, or several `map_*` keys such as the
 //! output of `peers/pyfm_baseline.py`), named `ext_<key>`.
@@ -21,11 +22,14 @@ use crate::mesh::io::load_mesh;
 use crate::mesh::validate::CleanMesh;
 use crate::mesh::{Mesh, SurfacePoint};
 use crate::metrics::{GeodesicCache, MapMetrics, MetricsOptions, maps_metrics, vertex_map_points};
-use crate::pipeline::GroundTruth;
+use crate::fmap::{FmapOptions, ZoomOutOptions, descriptor_functional_map, zoomout};
+use crate::pipeline::{BasisProvider, DirectBasis, GroundTruth};
+use crate::spectral::{EigenOptions, Eigenbasis, SpectralError, compute_eigenbasis};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
@@ -229,10 +233,26 @@ pub fn read_predictions(
     Ok(out)
 }
 
-/// The maps of the library methods for one pair, with seconds: `flow` (and `nn`, the NN
-/// conversion of the same C) come from one `pipeline::run` (C estimated from descriptors, T0 =
-/// `init` or the pipeline's own); `initial` (T0) is added with `flow`. `zoomout` is not wired
-/// into `eval` yet.
+/// Eigenbases computed once per pair and handed to `pipeline::run` (keyed by mesh content).
+struct PairBases(Vec<(String, Arc<Eigenbasis>)>);
+
+impl BasisProvider for PairBases {
+    fn basis(&self, mesh: &Mesh, k: usize) -> Result<(Arc<Eigenbasis>, bool), SpectralError> {
+        let h = mesh.content_hash();
+        match self.0.iter().find(|(key, b)| *key == h && b.k() == k) {
+            Some((_, b)) => Ok((b.clone(), true)),
+            None => DirectBasis.basis(mesh, k),
+        }
+    }
+}
+
+/// The maps of the library methods for one pair, with seconds. Both bases and the descriptor
+/// functional map C (`fmap::descriptor_functional_map`, default options) are computed once:
+/// - `zoomout`: ZoomOut of C (`fmap::zoomout`, default 30 -> k in steps of 5), its vertex map;
+/// - `flow` (with `initial` = T0) and `nn` (the NN conversion of C): one `pipeline::run` given
+///   that C, those bases and T0 = `init` or Blended Intrinsic Maps computed here.
+///
+/// The seconds of a method include the bases and C.
 fn library_maps(
     methods: &[String],
     source: &Mesh,
@@ -240,22 +260,64 @@ fn library_maps(
     init: Option<&[SurfacePoint]>,
     k: usize,
 ) -> Result<Vec<(String, Vec<SurfacePoint>, f64)>, String> {
-    use crate::pipeline::{DirectBasis, InitialMap, PipelineInput, PipelineOptions};
-    use std::sync::Arc;
+    use crate::pipeline::{InitialMap, PipelineInput, PipelineOptions};
     if methods.is_empty() {
         return Ok(Vec::new());
     }
-    if methods.iter().any(|m| m == "zoomout") {
-        return Err("method 'zoomout' is not wired into eval yet; evaluate pyFM's ZoomOut maps with --pred-dir".into());
+    let has = |m: &str| methods.iter().any(|x| x == m);
+    let t = Instant::now();
+    let eo = EigenOptions::default();
+    let (bn, bm) = rayon::join(
+        || compute_eigenbasis(source, k, &eo),
+        || compute_eigenbasis(target, k, &eo),
+    );
+    let bn = Arc::new(bn.map_err(|e| format!("source basis: {e}"))?);
+    let bm = Arc::new(bm.map_err(|e| format!("target basis: {e}"))?);
+    let (c, _) = descriptor_functional_map(source, &bn, target, &bm, &FmapOptions::default())
+        .map_err(|e| format!("functional map: {e}"))?;
+    let common = t.elapsed().as_secs_f64();
+    let mut out = Vec::new();
+    if has("zoomout") {
+        let t = Instant::now();
+        let z = zoomout(c.as_ref(), &bn, &bm, &ZoomOutOptions::default())
+            .map_err(|e| format!("zoomout: {e}"))?;
+        let map = vertex_map_points(target, &z.map).map_err(|e| e.to_string())?;
+        out.push((
+            "zoomout".to_string(),
+            map,
+            common + t.elapsed().as_secs_f64(),
+        ));
     }
+    if !(has("flow") || has("nn")) {
+        return Ok(out);
+    }
+    // T0: the given map, or Blended Intrinsic Maps computed here (as the pipeline would) so
+    // that it is measured too.
+    let t = Instant::now();
+    let bim;
+    let init: &[SurfacePoint] = match init {
+        Some(i) => i,
+        None => {
+            bim = crate::bim::blended_intrinsic_map(
+                source,
+                target,
+                &crate::bim::BimOptions::default(),
+                &AtomicBool::new(false),
+            )
+            .map_err(|e| format!("Blended Intrinsic Maps (T0): {e}"))?
+            .map;
+            &bim
+        }
+    };
+    let t0_secs = t.elapsed().as_secs_f64();
     let input = PipelineInput {
         source: Arc::new(source.clone()),
         target: Arc::new(target.clone()),
-        initial_map: init.map(|p| InitialMap::Points {
+        initial_map: Some(init).map(|p| InitialMap::Points {
             face: p.iter().map(|x| x.face).collect(),
             bary: p.iter().map(|x| x.bary).collect(),
         }),
-        functional_map: None,
+        functional_map: Some(c),
         y_basis: None,
         ground_truth: None,
         options: PipelineOptions {
@@ -264,12 +326,15 @@ fn library_maps(
             ..Default::default()
         },
     };
+    let bases = PairBases(vec![
+        (source.content_hash(), bn.clone()),
+        (target.content_hash(), bm.clone()),
+    ]);
     let t = Instant::now();
-    let r = crate::pipeline::run(&input, &DirectBasis, &|_, _| {}, &AtomicBool::new(false))
+    let r = crate::pipeline::run(&input, &bases, &|_, _| {}, &AtomicBool::new(false))
         .map_err(|e| format!("pipeline: {e}"))?;
-    let secs = t.elapsed().as_secs_f64();
-    let mut out = Vec::new();
-    if methods.iter().any(|m| m == "flow") {
+    let secs = common + t0_secs + t.elapsed().as_secs_f64();
+    if has("flow") {
         let flow: Vec<SurfacePoint> = r
             .map
             .face
@@ -278,11 +343,9 @@ fn library_maps(
             .map(|(&face, &bary)| SurfacePoint { face, bary })
             .collect();
         out.push(("flow".to_string(), flow, secs));
-        if let Some(i) = init {
-            out.push(("initial".to_string(), i.to_vec(), f64::NAN));
-        }
+        out.push(("initial".to_string(), init.to_vec(), t0_secs));
     }
-    if methods.iter().any(|m| m == "nn") {
+    if has("nn") {
         let nn: Vec<u32> = serde_json::from_value(r.baseline["nn"]["vertex"].clone())
             .map_err(|e| format!("pipeline baseline: {e}"))?;
         let nn = vertex_map_points(target, &nn).map_err(|e| e.to_string())?;

@@ -8,7 +8,10 @@
 //! 2. per face `f`, `X_f = -grad u / |grad u|` (`X_f = 0` where the gradient vanishes);
 //! 3. Poisson: `(L + eps A) phi = b`, `b_i = sum_f area_f <grad psi_i|_f, X_f>` (the weak
 //!    divergence with the sign of the PSD `L`), `eps = 1e-6 / area` only removes the constant
-//!    kernel; `phi` is shifted so that it vanishes at `p`, and clamped at 0 from below.
+//!    kernel; `phi` is shifted so that it vanishes at `p`;
+//! 4. `d_i = max(phi_i, |x_i - p|)`: the chord is a lower bound of the geodesic distance, and this
+//!    corrects the heat method's underestimate near the source (smoothing over ~sqrt(t)), which
+//!    otherwise made mean errors of good maps (~1-2 edges) 4-6% lower than exact MMP.
 //!
 //! Both matrices have the pattern of `L`: one symbolic analysis, two numeric Cholesky
 //! factorisations, done once per mesh ([`HeatGeodesics::new`]). Sources are solved in blocks of
@@ -20,7 +23,7 @@
 //! 2562; it is largest near the source (smoothing over ~sqrt(t)) and at the cut locus.
 
 use super::MetricsError;
-use crate::mesh::{Mesh, SurfacePoint, cross, dot, norm, scale, sub};
+use crate::mesh::{Mesh, SurfacePoint, add, cross, dot, norm, scale, sub};
 use crate::spectral::lumped_mass;
 use crate::spectral::operators::cotangent_stiffness_triplets;
 use faer::dyn_stack::{MemBuffer, MemStack};
@@ -41,6 +44,9 @@ pub struct HeatOptions {
     pub time_factor: f64,
     /// Right-hand sides per block solve.
     pub block: usize,
+    /// Return `max(phi_i, |x_i - p|)` (step 4 of the module doc); `false` gives the plain heat
+    /// method clamped at 0.
+    pub chord_bound: bool,
 }
 
 impl Default for HeatOptions {
@@ -48,6 +54,7 @@ impl Default for HeatOptions {
         HeatOptions {
             time_factor: 1.0,
             block: 32,
+            chord_bound: true,
         }
     }
 }
@@ -155,6 +162,7 @@ pub struct HeatGeodesics {
     heat: CholeskyFactor,
     poisson: CholeskyFactor,
     faces: Vec<[u32; 3]>,
+    vertices: Vec<[f64; 3]>,
     face_area: Vec<f64>,
     /// Gradients of the three hat functions of each face (constant per face).
     grads: Vec<[[f64; 3]; 3]>,
@@ -164,6 +172,7 @@ pub struct HeatGeodesics {
     /// Heat time `t = m h^2`.
     pub t: f64,
     pub block: usize,
+    pub chord_bound: bool,
 }
 
 /// Connected components of the vertex graph of the faces (isolated vertices are their own).
@@ -275,12 +284,14 @@ impl HeatGeodesics {
             heat,
             poisson,
             faces: mesh.faces.clone(),
+            vertices: mesh.vertices.clone(),
             face_area,
             grads,
             component: vertex_components(mesh),
             n,
             t,
             block: opts.block.max(1),
+            chord_bound: opts.chord_bound,
         })
     }
 
@@ -329,12 +340,19 @@ impl HeatGeodesics {
             let mut col = rhs.col_mut(j);
             let comp = self.component[s.vertices[0] as usize];
             let mut shift = 0.0;
+            let mut p = [0.0; 3];
             for c in 0..3 {
                 shift += s.weights[c] * col[s.vertices[c] as usize];
+                p = add(p, scale(self.vertices[s.vertices[c] as usize], s.weights[c]));
             }
             for i in 0..n {
                 col[i] = if self.component[i] == comp {
-                    (col[i] - shift).max(0.0)
+                    let lower = if self.chord_bound {
+                        norm(sub(self.vertices[i], p))
+                    } else {
+                        0.0
+                    };
+                    (col[i] - shift).max(lower)
                 } else {
                     f64::INFINITY
                 };
@@ -416,6 +434,55 @@ mod tests {
         assert!(max4 < max3, "no convergence of the max: {max3} -> {max4}");
     }
 
+    /// Mean relative error `|d - gc| / gc` over the vertices within `rings` mean edge lengths
+    /// of three vertex sources (the source itself excluded).
+    fn near_source_relative_error(sub: usize, rings: f64, chord_bound: bool) -> f64 {
+        let m = generate::icosphere(sub);
+        let opts = HeatOptions {
+            chord_bound,
+            ..Default::default()
+        };
+        let g = HeatGeodesics::new(&m, &opts).unwrap();
+        let h = g.t.sqrt();
+        let srcs: Vec<PointSource> = [0u32, 7, 100]
+            .iter()
+            .map(|&v| PointSource::vertex(v))
+            .collect();
+        let d = g.distances(&srcs);
+        let (mut sum, mut cnt) = (0.0, 0.0);
+        for (j, s) in srcs.iter().enumerate() {
+            let p = m.vertices[s.vertices[0] as usize];
+            for i in 0..m.n_vertices() {
+                let gc = great_circle(p, m.vertices[i]);
+                if gc > 1e-9 && gc <= rings * h {
+                    sum += (d[(i, j)] - gc).abs() / gc;
+                    cnt += 1.0;
+                }
+            }
+        }
+        assert!(cnt > 0.0);
+        sum / cnt
+    }
+
+    #[test]
+    fn chord_bound_fixes_the_short_distance_underestimate() {
+        // The plain heat method smooths over ~sqrt(t) = h and reads short distances low; the
+        // chord is a lower bound of the geodesic, so max(heat, chord) can only move towards it.
+        for sub in [3, 4] {
+            let plain1 = near_source_relative_error(sub, 1.5, false);
+            let fixed1 = near_source_relative_error(sub, 1.5, true);
+            let plain3 = near_source_relative_error(sub, 3.0, false);
+            let fixed3 = near_source_relative_error(sub, 3.0, true);
+            eprintln!(
+                "icosphere({sub}): relative error within 1.5 h: plain {plain1:.4} chord {fixed1:.4}; \
+                 within 3 h: plain {plain3:.4} chord {fixed3:.4}"
+            );
+            assert!(fixed1 < 0.5 * plain1, "{fixed1} vs {plain1}");
+            assert!(fixed1 < 0.02, "1-ring relative error {fixed1}");
+            assert!(fixed3 <= plain3 + 1e-12, "{fixed3} vs {plain3}");
+        }
+    }
+
     #[test]
     fn point_source_between_vertices_and_block_order() {
         // A source at a face centroid: distances are the same whichever block it lands in.
@@ -447,9 +514,17 @@ mod tests {
         for (start, d) in cols {
             for j in 0..d.ncols() {
                 let s = srcs[start + j];
-                // Zero at the source up to the clamping of negative values.
+                // Read back at the source, the linear interpolation of the field is that of the
+                // distances of the face's corners, which the chord bound makes at least the
+                // chords |x_c - p| (and the heat distance is close to them there).
                 let at = s.interpolate(d.col(j).try_as_col_major().unwrap().as_slice());
-                assert!(at < 0.02, "distance {at} at the source");
+                let fp = m.face_points(s_face(&m, &s));
+                let centroid = scale(add(add(fp[0], fp[1]), fp[2]), 1.0 / 3.0);
+                let chords: f64 = fp.iter().map(|&x| norm(sub(x, centroid))).sum::<f64>() / 3.0;
+                assert!(
+                    at >= chords - 1e-12 && at <= 1.1 * chords,
+                    "distance {at} at the source, chords {chords}"
+                );
                 for i in 0..m.n_vertices() {
                     assert!((d[(i, j)] - all[(i, start + j)]).abs() < 1e-12);
                 }

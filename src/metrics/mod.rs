@@ -115,10 +115,11 @@ impl GeodesicCache {
     /// The solver of `mesh`, built on first use.
     pub fn get(&self, mesh: &Mesh, opts: &HeatOptions) -> Result<Arc<HeatGeodesics>, MetricsError> {
         let key = format!(
-            "{}:{}:{}",
+            "{}:{}:{}:{}",
             mesh.content_hash(),
             opts.time_factor,
-            opts.block
+            opts.block,
+            opts.chord_bound
         );
         if let Ok(g) = self.inner.lock()
             && let Some((_, s)) = g.iter().find(|(k, _)| *k == key)
