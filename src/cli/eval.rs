@@ -17,12 +17,14 @@
 
 use super::CliResult;
 use super::plot::{Chart, Series, line_chart_svg};
+use crate::fmap::{
+    FmapOptions, ZoomOutOptions, descriptor_functional_map, pointmap_to_fmap, zoomout,
+};
 use crate::io::vts::read_indices;
 use crate::mesh::io::load_mesh;
 use crate::mesh::validate::CleanMesh;
 use crate::mesh::{Mesh, SurfacePoint};
 use crate::metrics::{GeodesicCache, MapMetrics, MetricsOptions, maps_metrics, vertex_map_points};
-use crate::fmap::{FmapOptions, ZoomOutOptions, descriptor_functional_map, zoomout};
 use crate::pipeline::{BasisProvider, DirectBasis, GroundTruth};
 use crate::spectral::{EigenOptions, Eigenbasis, SpectralError, compute_eigenbasis};
 use serde::Serialize;
@@ -68,6 +70,12 @@ pub struct Args {
     /// Laplace-Beltrami basis size of the library methods.
     #[arg(long, default_value_t = 150)]
     pub k: usize,
+    /// Paper §7.1: instead of the descriptor C, use `C = (1 - ALPHA) C_gt + ALPHA C_{S o gt}`,
+    /// the functional maps (`fmap::pointmap_to_fmap`) of the ground truth and of its symmetric
+    /// version (needs a `.sym.vts`; ground-truth pairs extended to every source vertex by the
+    /// nearest covered source vertex).
+    #[arg(long)]
+    pub fmap_blend: Option<f64>,
 }
 
 /// Where meshes and ground truth live.
@@ -259,6 +267,7 @@ fn library_maps(
     target: &Mesh,
     init: Option<&[SurfacePoint]>,
     k: usize,
+    blend: Option<(f64, &[u32], &[u32])>,
 ) -> Result<Vec<(String, Vec<SurfacePoint>, f64)>, String> {
     use crate::pipeline::{InitialMap, PipelineInput, PipelineOptions};
     if methods.is_empty() {
@@ -273,8 +282,18 @@ fn library_maps(
     );
     let bn = Arc::new(bn.map_err(|e| format!("source basis: {e}"))?);
     let bm = Arc::new(bm.map_err(|e| format!("target basis: {e}"))?);
-    let (c, _) = descriptor_functional_map(source, &bn, target, &bm, &FmapOptions::default())
-        .map_err(|e| format!("functional map: {e}"))?;
+    let c = match blend {
+        None => {
+            descriptor_functional_map(source, &bn, target, &bm, &FmapOptions::default())
+                .map_err(|e| format!("functional map: {e}"))?
+                .0
+        }
+        Some((alpha, gt, sym)) => {
+            let f = |m: &[u32]| pointmap_to_fmap(m, &bn, &bm, k, k).map_err(|e| e.to_string());
+            let (cg, cs) = (f(gt)?, f(sym)?);
+            faer::Mat::from_fn(k, k, |i, j| (1.0 - alpha) * cg[(i, j)] + alpha * cs[(i, j)])
+        }
+    };
     let common = t.elapsed().as_secs_f64();
     let mut out = Vec::new();
     if has("zoomout") {
@@ -354,6 +373,56 @@ fn library_maps(
     Ok(out)
 }
 
+/// Dense vertex maps `(T_gt, S o T_gt)` (one target vertex per source vertex) from a ground
+/// truth with a symmetric part: a source vertex without a pair takes the pair of the nearest
+/// (Euclidean) source vertex that has one (the first pair of a repeated vertex).
+pub fn dense_gt_and_symmetric(
+    gt: &GroundTruth,
+    source: &Mesh,
+) -> Result<(Vec<u32>, Vec<u32>), String> {
+    let GroundTruth::Pairs {
+        source: s,
+        target: t,
+        target_sym: Some(sym),
+    } = gt
+    else {
+        return Err("--fmap-blend needs a ground truth with a symmetric part (.sym.vts)".into());
+    };
+    let n = source.n_vertices();
+    let mut pair = vec![usize::MAX; n];
+    for (j, &v) in s.iter().enumerate() {
+        if let Some(p) = pair.get_mut(v as usize)
+            && *p == usize::MAX
+        {
+            *p = j;
+        }
+    }
+    let covered: Vec<usize> = (0..n).filter(|&i| pair[i] != usize::MAX).collect();
+    if covered.is_empty() {
+        return Err("the ground truth covers no source vertex".into());
+    }
+    let d2 =
+        |a: [f64; 3], b: [f64; 3]| crate::mesh::dot(crate::mesh::sub(a, b), crate::mesh::sub(a, b));
+    let filled: Vec<usize> = (0..n)
+        .map(|i| {
+            if pair[i] != usize::MAX {
+                return pair[i];
+            }
+            let p = source.vertices[i];
+            let best = covered
+                .iter()
+                .copied()
+                .min_by(|&a, &b| d2(source.vertices[a], p).total_cmp(&d2(source.vertices[b], p)))
+                .unwrap_or(covered[0]);
+            pair[best]
+        })
+        .collect();
+    Ok((
+        filled.iter().map(|&j| t[j]).collect(),
+        filled.iter().map(|&j| sym[j]).collect(),
+    ))
+}
+
 #[derive(Serialize)]
 struct PairReport<'a> {
     source: &'a str,
@@ -373,6 +442,8 @@ struct Aggregate {
     mean_error: Option<f64>,
     median_error: Option<f64>,
     mean_error_allowing_flips: Option<f64>,
+    /// Mean error against the symmetric ground truth alone (small for a flipped map).
+    mean_error_symmetric_gt: Option<f64>,
     curve: Vec<[f64; 2]>,
     curve_allowing_flips: Vec<[f64; 2]>,
     distortion_t: Vec<f64>,
@@ -499,7 +570,17 @@ pub fn run(args: Args) -> CliResult {
             ),
             None => None,
         };
-        let lib = library_maps(&methods, &src.mesh, &tgt.mesh, init, args.k)?;
+        let dense = match args.fmap_blend {
+            Some(_) => {
+                Some(dense_gt_and_symmetric(&gt, &src.mesh).map_err(|e| format!("{sname}: {e}"))?)
+            }
+            None => None,
+        };
+        let blend = args
+            .fmap_blend
+            .zip(dense.as_ref())
+            .map(|(a, (g, s))| (a, g.as_slice(), s.as_slice()));
+        let lib = library_maps(&methods, &src.mesh, &tgt.mesh, init, args.k, blend)?;
         maps.extend(lib);
         let t0 = Instant::now();
         let refs: Vec<&[SurfacePoint]> = maps.iter().map(|(_, m, _)| m.as_slice()).collect();
@@ -573,6 +654,9 @@ pub fn run(args: Args) -> CliResult {
                 if let Some(f) = &e.allowing_flips {
                     any_sym = true;
                     *a.mean_error_allowing_flips.get_or_insert(0.0) += f.mean;
+                    if let Some(m) = e.symmetric_only_mean {
+                        *a.mean_error_symmetric_gt.get_or_insert(0.0) += m;
+                    }
                     add_curve(&mut a.curve_allowing_flips, &f.curve);
                 }
             }
@@ -609,6 +693,7 @@ pub fn run(args: Args) -> CliResult {
             &mut a.mean_error,
             &mut a.median_error,
             &mut a.mean_error_allowing_flips,
+            &mut a.mean_error_symmetric_gt,
         ]
         .into_iter()
         .flatten()
@@ -645,14 +730,17 @@ pub fn run(args: Args) -> CliResult {
             "pairs": pairs.len(),
             "max_error_points": args.max_error_points,
             "distortion_sources": args.distortion_sources,
+            "fmap_blend": args.fmap_blend,
             "methods": agg,
         }))?,
     )?;
     write_plots(&args.out_dir, &agg, any_sym)?;
     for (name, a) in &agg {
         println!(
-            "{name:>16}: mean error {}  stretch>5 {:.4}  p99 {:.2}  area>10 {:.4}  flipped {:.4}",
+            "{name:>16}: mean error {}  vs symmetric gt {}  stretch>5 {:.4}  p99 {:.2}  area>10 {:.4}  flipped {:.4}",
             a.mean_error.map_or("-".into(), |e| format!("{e:.4}")),
+            a.mean_error_symmetric_gt
+                .map_or("-".into(), |e| format!("{e:.4}")),
             a.edge_stretch_frac_above_5,
             a.edge_stretch_p99,
             a.area_frac_above_10,
@@ -769,6 +857,80 @@ mod tests {
         assert_eq!(v[0].1[0].face, 3);
         std::fs::write(&p, r#"[0, 99999]"#).unwrap();
         assert!(read_predictions(&p, &m).is_err());
+    }
+
+    fn ellipsoid() -> Mesh {
+        let m = crate::mesh::generate::icosphere(3);
+        let v = m
+            .vertices
+            .iter()
+            .map(|p| [1.2 * p[0], 0.8 * p[1], 0.6 * p[2]])
+            .collect();
+        Mesh::new(v, m.faces)
+    }
+
+    #[test]
+    fn zoomout_method_on_a_self_pair_is_the_identity() {
+        // Same mesh on both sides: the descriptor C is diagonal-dominant and ZoomOut refines it
+        // to the identity map (up to a few vertices near the symmetric ellipsoid's umbilics).
+        let m = ellipsoid();
+        let out = library_maps(&["zoomout".to_string()], &m, &m, None, 20, None).unwrap();
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].0, "zoomout");
+        let right = out[0]
+            .1
+            .iter()
+            .enumerate()
+            .filter(|(i, p)| p.nearest_vertex(&m) as usize == *i)
+            .count();
+        assert!(
+            right as f64 > 0.9 * m.n_vertices() as f64,
+            "{right} of {} vertices mapped to themselves",
+            m.n_vertices()
+        );
+    }
+
+    #[test]
+    fn blended_fmap_ground_truth_is_densified_by_nearest_pairs() {
+        // Pairs on every other vertex of an ellipsoid, symmetric part the mirror x -> -x.
+        let m = ellipsoid();
+        let n = m.n_vertices();
+        let mirror: Vec<u32> = (0..n)
+            .map(|i| {
+                let p = m.vertices[i];
+                let q = [-p[0], p[1], p[2]];
+                (0..n)
+                    .min_by(|&a, &b| {
+                        let d = |v: usize| crate::mesh::norm(crate::mesh::sub(m.vertices[v], q));
+                        d(a).total_cmp(&d(b))
+                    })
+                    .unwrap() as u32
+            })
+            .collect();
+        let src: Vec<u32> = (0..n as u32).step_by(2).collect();
+        let gt = GroundTruth::Pairs {
+            source: src.clone(),
+            target: src.clone(),
+            target_sym: Some(src.iter().map(|&v| mirror[v as usize]).collect()),
+        };
+        let (g, s) = dense_gt_and_symmetric(&gt, &m).unwrap();
+        let h = (0..m.n_faces())
+            .flat_map(|f| {
+                let p = m.face_points(f);
+                (0..3).map(move |c| crate::mesh::norm(crate::mesh::sub(p[c], p[(c + 1) % 3])))
+            })
+            .fold(0.0f64, f64::max);
+        for i in 0..n {
+            let d = crate::mesh::norm(crate::mesh::sub(m.vertices[g[i] as usize], m.vertices[i]));
+            if i % 2 == 0 {
+                assert_eq!(g[i] as usize, i);
+                assert_eq!(s[i], mirror[i]);
+            } else {
+                assert!(d <= h + 1e-12, "vertex {i}: paired {d} away");
+                assert_eq!(s[i], mirror[g[i] as usize]);
+            }
+        }
+        assert!(dense_gt_and_symmetric(&GroundTruth::Identity, &m).is_err());
     }
 
     #[test]

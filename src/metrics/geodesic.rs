@@ -343,7 +343,10 @@ impl HeatGeodesics {
             let mut p = [0.0; 3];
             for c in 0..3 {
                 shift += s.weights[c] * col[s.vertices[c] as usize];
-                p = add(p, scale(self.vertices[s.vertices[c] as usize], s.weights[c]));
+                p = add(
+                    p,
+                    scale(self.vertices[s.vertices[c] as usize], s.weights[c]),
+                );
             }
             for i in 0..n {
                 col[i] = if self.component[i] == comp {
