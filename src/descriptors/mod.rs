@@ -378,7 +378,7 @@ mod tests {
             for y in [
                 x,
                 1.0 + (x - 1.0) * 1e-6,
-                2f64.powi((i % 60) as i32 - 30) * (1.0 + 1e-9 * i as f64),
+                2f64.powi(i % 60 - 30) * (1.0 + 1e-9 * i as f64),
             ] {
                 let (a, b) = (ln_normal(y), y.ln());
                 worst = worst.max((a - b).abs() / (1.0 + b.abs()));

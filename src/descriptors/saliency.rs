@@ -79,6 +79,9 @@ fn gaussian_sums(d2: &[f64], val: &[f64], c: f64) -> (f64, f64) {
     (n, s)
 }
 
+/// Per-thread buffers: ring-bucketed squared distances and values, then their concatenation.
+type Buffers = (Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<f64>, Vec<f64>);
+
 /// Saliency of `values` (length n) on the points `positions` at the scales `sigmas` (absolute
 /// lengths). `neighbours[v]` lists the 1-ring of v (for the local maxima).
 pub fn saliency(
@@ -130,7 +133,8 @@ pub fn saliency(
                     Vec::new(),
                 )
             },
-            |(rd2, rval, sd2, sval): &mut (Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<f64>, Vec<f64>), v| {
+            |bufs: &mut Buffers, v| {
+                let (rd2, rval, sd2, sval) = bufs;
                 let p = positions[v];
                 rd2.iter_mut().for_each(Vec::clear);
                 rval.iter_mut().for_each(Vec::clear);
@@ -413,8 +417,8 @@ mod tests {
                 .collect();
             let lo = raw.iter().copied().fold(f64::INFINITY, f64::min);
             let hi = raw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            for v in 0..raw.len() {
-                let want = (raw[v] - lo) / (hi - lo);
+            for (v, r) in raw.iter().enumerate() {
+                let want = (r - lo) / (hi - lo);
                 assert!(
                     (s.levels[i][v] - want).abs() < 1e-12,
                     "level {i} vertex {v}: {} vs {want}",
