@@ -12,7 +12,9 @@
 //! `mass.npy`); without them the bases are computed.
 
 use super::CliResult;
-use crate::fmap::{FmapOptions, ZoomOutOptions, descriptor_functional_map, nn_vertex_map, zoomout};
+use crate::fmap::{
+    FmapOptions, ZoomOutOptions, both_descriptors, estimate, nn_vertex_map, project, zoomout,
+};
 use crate::io::npy::{read_npy, read_npy_mat, write_npy_mat};
 use crate::mesh::Mesh;
 use crate::mesh::io::{MeshFormat, load_mesh};
@@ -39,6 +41,10 @@ pub struct Args {
     /// ZoomOut initial size k0.
     #[arg(long, default_value_t = ZoomOutOptions::default().k0)]
     pub zo_k0: usize,
+    /// ZoomOut starts from a separate fit at this size (same descriptors, fitted at
+    /// zo_fit_k x zo_fit_k) instead of the leading block of the k x k C; 0 = the leading block.
+    #[arg(long, default_value_t = 0)]
+    pub zo_fit_k: usize,
     /// ZoomOut step.
     #[arg(long, default_value_t = ZoomOutOptions::default().step)]
     pub zo_step: usize,
@@ -225,9 +231,28 @@ pub fn run(args: Args) -> CliResult {
     if let Some(w) = &args.family_weights {
         opts.estimate.weights = Some(family_column_weights(&opts.descriptors, w));
     }
-    let (c, info) = descriptor_functional_map(&source, &bn, &target, &bm, &opts)?;
-    timings.insert("descriptors".into(), serde_json::json!(info.descriptors_s));
-    timings.insert("fit".into(), serde_json::json!(info.fit_s));
+    let kf = args.k_fit.unwrap_or(args.k);
+    if args.zo_fit_k > args.k {
+        return Err(format!("--zo-fit-k {} must be <= --k {}", args.zo_fit_k, args.k).into());
+    }
+    let t = Instant::now();
+    let (dn, dm) = both_descriptors(&source, &bn, &target, &bm, &opts.descriptors)?;
+    timings.insert("descriptors".into(), secs(t));
+    let t = Instant::now();
+    let kp = kf.max(args.zo_fit_k);
+    let an = project(&bn, kp, dn.values.as_ref());
+    let am = project(&bm, kp, dm.values.as_ref());
+    let fit = |k: usize| {
+        estimate(
+            an.subrows(0, k),
+            am.subrows(0, k),
+            &bn.evals[..k],
+            &bm.evals[..k],
+            &opts.estimate,
+        )
+    };
+    let (c, info) = fit(kf)?;
+    timings.insert("fit".into(), secs(t));
     let t = Instant::now();
     let map_nn = nn_vertex_map(c.as_ref(), &bn, &bm)?;
     timings.insert("nn_conversion".into(), secs(t));
@@ -246,14 +271,19 @@ pub fn run(args: Args) -> CliResult {
             step: args.zo_step,
         };
         let t = Instant::now();
-        let z = zoomout(c.as_ref(), &bn, &bm, &zo)?;
+        let c0 = if args.zo_fit_k > 0 {
+            fit(args.zo_fit_k)?.0
+        } else {
+            c.clone()
+        };
+        let z = zoomout(c0.as_ref(), &bn, &bm, &zo)?;
         timings.insert("zoomout".into(), secs(t));
         let t = Instant::now();
         write_npy_mat(&args.out_dir.join("C_zoomout.npy"), z.c.as_ref())?;
         write_map(&args.out_dir.join("map_zoomout.txt"), &z.map)?;
         write_s += t.elapsed().as_secs_f64();
         zo_json = serde_json::json!({
-            "options": zo, "iterations": z.iterations, "k_final": [z.c.nrows(), z.c.ncols()],
+            "options": zo, "init_fit_k": args.zo_fit_k, "iterations": z.iterations, "k_final": [z.c.nrows(), z.c.ncols()],
         });
     }
     timings.insert("write".into(), serde_json::json!(write_s));
@@ -268,7 +298,7 @@ pub fn run(args: Args) -> CliResult {
         "n_target": target.n_vertices(),
         "k": args.k,
         "basis": if args.source_basis.is_some() { "files" } else { "computed" },
-        "fit": info.estimate,
+        "fit": info,
         "options": opts,
         "zoomout": zo_json,
         "out_dir": args.out_dir.display().to_string(),

@@ -16,7 +16,7 @@ pub use convert::{nearest_rows, nn_vertex_map, pointmap_to_fmap, surface_map_to_
 pub use estimate::{EstimateInfo, EstimateOptions, estimate};
 pub use zoomout::{ZoomOutOptions, ZoomOutResult, zoomout};
 
-use crate::descriptors::{DescriptorError, DescriptorOptions, compute_descriptors};
+use crate::descriptors::{DescriptorError, DescriptorOptions, Descriptors, compute_descriptors};
 use crate::mesh::Mesh;
 use crate::spectral::Eigenbasis;
 use faer::Mat;
@@ -123,18 +123,13 @@ pub fn descriptor_functional_map(
         }
     }
     let t0 = Instant::now();
-    let (dn, dm) = rayon::join(
-        || compute_descriptors(source_mesh, source_basis, &opts.descriptors),
-        || compute_descriptors(target_mesh, target_basis, &opts.descriptors),
-    );
-    let dn = dn.map_err(|source| FmapError::Descriptors {
-        which: "source",
-        source,
-    })?;
-    let dm = dm.map_err(|source| FmapError::Descriptors {
-        which: "target",
-        source,
-    })?;
+    let (dn, dm) = both_descriptors(
+        source_mesh,
+        source_basis,
+        target_mesh,
+        target_basis,
+        &opts.descriptors,
+    )?;
     let descriptors_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     let an = project(source_basis, kn, dn.values.as_ref());
@@ -154,6 +149,31 @@ pub fn descriptor_functional_map(
             fit_s: t1.elapsed().as_secs_f64(),
         },
     ))
+}
+
+/// Descriptors of both meshes, computed in `rayon::join`. Their projections with [`project`]
+/// on the first k basis functions contain those on any smaller basis as leading rows, so one
+/// computation serves fits at several sizes.
+pub fn both_descriptors(
+    source_mesh: &Mesh,
+    source_basis: &Eigenbasis,
+    target_mesh: &Mesh,
+    target_basis: &Eigenbasis,
+    opts: &DescriptorOptions,
+) -> Result<(Descriptors, Descriptors), FmapError> {
+    let (dn, dm) = rayon::join(
+        || compute_descriptors(source_mesh, source_basis, opts),
+        || compute_descriptors(target_mesh, target_basis, opts),
+    );
+    let dn = dn.map_err(|source| FmapError::Descriptors {
+        which: "source",
+        source,
+    })?;
+    let dm = dm.map_err(|source| FmapError::Descriptors {
+        which: "target",
+        source,
+    })?;
+    Ok((dn, dm))
 }
 
 /// `Phi[:, :k]^T A F` (k x q), `Par::Seq` GEMM.
