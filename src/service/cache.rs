@@ -3,19 +3,26 @@
 //! a restart does not recompute. Concurrent requests for the same key compute it once: the first
 //! marks the key in flight, the others wait on a condition variable (never inside a shared rayon
 //! pool: each job has its own pool, see `jobs`, so a waiting thread cannot be asked to run the
-//! computation it waits for).
+//! computation it waits for). A job's cancel flag stops its own solve (at the solver's next block)
+//! and its own wait; when the computing job is canceled, a waiting job takes the computation over.
 
 use super::files::Files;
 use crate::mesh::Mesh;
 use crate::pipeline::BasisProvider;
 use crate::spectral::{
-    EigenOptions, Eigenbasis, EigenbasisKey, SpectralError, compute_eigenbasis, eigen::OPERATOR_ID,
+    EigenOptions, Eigenbasis, EigenbasisKey, SpectralError, compute_eigenbasis_with,
+    eigen::OPERATOR_ID,
 };
 use std::collections::{HashMap, HashSet};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
+use std::time::Duration;
 
-type ComputeFn = dyn Fn(&Mesh, usize) -> Result<Eigenbasis, SpectralError> + Send + Sync;
+type ComputeFn =
+    dyn Fn(&Mesh, usize, Option<&AtomicBool>) -> Result<Eigenbasis, SpectralError> + Send + Sync;
+
+/// How often a waiting job looks at its cancel flag.
+const CANCEL_POLL: Duration = Duration::from_millis(50);
 
 /// Where a basis came from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -74,7 +81,9 @@ impl BasisCache {
         BasisCache::with_compute(
             files,
             budget,
-            Box::new(|m, k| compute_eigenbasis(m, k, &EigenOptions::default())),
+            Box::new(|m, k, cancel| {
+                compute_eigenbasis_with(m, k, &EigenOptions::default(), cancel)
+            }),
         )
     }
 
@@ -100,8 +109,15 @@ impl BasisCache {
         self.inner.lock().map(|g| g.entries.len()).unwrap_or(0)
     }
 
-    /// The basis of `mesh` with `k` eigenpairs, and where it came from.
-    pub fn get(&self, mesh: &Mesh, k: usize) -> Result<(Arc<Eigenbasis>, Source), SpectralError> {
+    /// The basis of `mesh` with `k` eigenpairs, and where it came from. `cancel` (the job's
+    /// flag) ends the wait or the computation with [`SpectralError::Canceled`].
+    pub fn get(
+        &self,
+        mesh: &Mesh,
+        k: usize,
+        cancel: Option<&AtomicBool>,
+    ) -> Result<(Arc<Eigenbasis>, Source), SpectralError> {
+        let canceled = || cancel.is_some_and(|c| c.load(Ordering::Relaxed));
         let key = EigenbasisKey {
             mesh_hash: mesh_content_hash(mesh),
             k,
@@ -117,8 +133,15 @@ impl BasisCache {
                     self.memory_hits.fetch_add(1, Ordering::Relaxed);
                     return Ok((e.basis.clone(), Source::Memory));
                 }
+                if canceled() {
+                    return Err(SpectralError::Canceled);
+                }
                 if g.in_flight.contains(&key) {
-                    g = self.ready.wait(g).unwrap_or_else(|p| p.into_inner());
+                    g = self
+                        .ready
+                        .wait_timeout(g, CANCEL_POLL)
+                        .unwrap_or_else(|p| p.into_inner())
+                        .0;
                     continue;
                 }
                 g.in_flight.insert(key.clone());
@@ -130,7 +153,7 @@ impl BasisCache {
             Some(b) => (Ok(b), Source::Disk),
             None => {
                 let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    (self.compute)(mesh, k)
+                    (self.compute)(mesh, k, cancel)
                 }))
                 .unwrap_or_else(|_| {
                     Err(SpectralError::NoConvergence(
@@ -158,10 +181,16 @@ impl BasisCache {
             }
         }
         self.ready.notify_all();
-        match source {
-            Source::Disk => self.disk_hits.fetch_add(1, Ordering::Relaxed),
-            _ => self.misses.fetch_add(1, Ordering::Relaxed),
-        };
+        match (source, &result) {
+            // A canceled solve computed nothing; a waiting job takes the key over.
+            (_, Err(SpectralError::Canceled)) => {}
+            (Source::Disk, _) => {
+                self.disk_hits.fetch_add(1, Ordering::Relaxed);
+            }
+            _ => {
+                self.misses.fetch_add(1, Ordering::Relaxed);
+            }
+        }
         result.map(|b| (b, source))
     }
 
@@ -298,14 +327,17 @@ pub fn decode(bytes: &[u8]) -> Option<Eigenbasis> {
 /// misses (reported in the result's timings).
 pub struct JobBases<'a> {
     pub cache: &'a BasisCache,
+    /// The job's cancel flag (the pipeline's).
+    pub cancel: Option<&'a AtomicBool>,
     pub hits: AtomicU64,
     pub misses: AtomicU64,
 }
 
 impl<'a> JobBases<'a> {
-    pub fn new(cache: &'a BasisCache) -> Self {
+    pub fn new(cache: &'a BasisCache, cancel: Option<&'a AtomicBool>) -> Self {
         JobBases {
             cache,
+            cancel,
             hits: AtomicU64::new(0),
             misses: AtomicU64::new(0),
         }
@@ -314,7 +346,7 @@ impl<'a> JobBases<'a> {
 
 impl BasisProvider for JobBases<'_> {
     fn basis(&self, mesh: &Mesh, k: usize) -> Result<(Arc<Eigenbasis>, bool), SpectralError> {
-        let (b, src) = self.cache.get(mesh, k)?;
+        let (b, src) = self.cache.get(mesh, k, self.cancel)?;
         let hit = src != Source::Computed;
         if hit {
             self.hits.fetch_add(1, Ordering::Relaxed);
@@ -329,6 +361,7 @@ impl BasisProvider for JobBases<'_> {
 mod tests {
     use super::*;
     use crate::mesh::generate::icosphere;
+    use crate::spectral::compute_eigenbasis;
     use std::sync::atomic::AtomicUsize;
 
     fn counting_cache(files: Option<Files>, budget: u64) -> (Arc<BasisCache>, Arc<AtomicUsize>) {
@@ -337,10 +370,17 @@ mod tests {
         let cache = BasisCache::with_compute(
             files,
             budget,
-            Box::new(move |m, k| {
+            Box::new(move |m, k, cancel| {
                 c.fetch_add(1, Ordering::SeqCst);
-                // Slow enough that the other threads arrive while it is in flight.
+                // Slow enough that the other threads arrive while it is in flight; a caller
+                // with a cancel flag blocks until it is raised (a long solve).
                 std::thread::sleep(std::time::Duration::from_millis(100));
+                if let Some(f) = cancel {
+                    while !f.load(Ordering::SeqCst) {
+                        std::thread::sleep(std::time::Duration::from_millis(5));
+                    }
+                    return Err(SpectralError::Canceled);
+                }
                 compute_eigenbasis(m, k, &EigenOptions::default())
             }),
         );
@@ -356,7 +396,7 @@ mod tests {
         let handles: Vec<_> = (0..4)
             .map(|_| {
                 let (c, m) = (cache.clone(), mesh.clone());
-                std::thread::spawn(move || c.get(&m, 10).unwrap())
+                std::thread::spawn(move || c.get(&m, 10, None).unwrap())
             })
             .collect();
         let got: Vec<_> = handles.into_iter().map(|h| h.join().unwrap()).collect();
@@ -370,12 +410,62 @@ mod tests {
         assert!((b.evals[1] - b.evals[3]).abs() < 1e-8 * b.evals[1]);
         // A "restarted" cache finds it on disk and does not compute.
         let (fresh, count2) = counting_cache(Some(files), 1 << 30);
-        let (b2, src) = fresh.get(&mesh, 10).unwrap();
+        let (b2, src) = fresh.get(&mesh, 10, None).unwrap();
         assert_eq!(src, Source::Disk);
         assert_eq!(count2.load(Ordering::SeqCst), 0);
         assert_eq!(b2.evals, b.evals);
         assert_eq!(b2.evecs, b.evecs);
         assert_eq!(b2.mass, b.mass);
+    }
+
+    #[test]
+    fn cancel_ends_a_solve_or_a_wait_and_a_waiter_takes_over() {
+        let mesh = Arc::new(icosphere(1));
+        let (cache, count) = counting_cache(None, 1 << 30);
+        // Job A computes (blocked until canceled); C waits for A's key with its own flag;
+        // B waits without one.
+        let (fa, fc) = (
+            Arc::new(AtomicBool::new(false)),
+            Arc::new(AtomicBool::new(false)),
+        );
+        let spawn = |flag: Option<Arc<AtomicBool>>| {
+            let (c, m) = (cache.clone(), mesh.clone());
+            std::thread::spawn(move || {
+                let t0 = std::time::Instant::now();
+                (c.get(&m, 10, flag.as_deref()), t0.elapsed())
+            })
+        };
+        let a = spawn(Some(fa.clone()));
+        std::thread::sleep(Duration::from_millis(30));
+        let b = spawn(None);
+        let c = spawn(Some(fc.clone()));
+        std::thread::sleep(Duration::from_millis(200));
+        fc.store(true, Ordering::SeqCst);
+        let (rc, tc) = c.join().unwrap();
+        assert_eq!(rc.unwrap_err(), SpectralError::Canceled);
+        assert!(
+            tc < Duration::from_secs(2),
+            "the waiter took {tc:?} to see its flag"
+        );
+        assert_eq!(
+            count.load(Ordering::SeqCst),
+            1,
+            "only A has started a solve"
+        );
+        fa.store(true, Ordering::SeqCst);
+        assert_eq!(a.join().unwrap().0.unwrap_err(), SpectralError::Canceled);
+        // B takes the key over and computes the basis itself.
+        let (rb, _) = b.join().unwrap();
+        let (basis, src) = rb.unwrap();
+        assert_eq!(src, Source::Computed);
+        assert!(basis.evals[0].abs() < 1e-8);
+        assert_eq!(count.load(Ordering::SeqCst), 2);
+        assert_eq!(
+            cache.misses.load(Ordering::SeqCst),
+            1,
+            "a canceled solve is no miss"
+        );
+        assert_eq!(cache.get(&mesh, 10, None).unwrap().1, Source::Memory);
     }
 
     #[test]
@@ -385,16 +475,16 @@ mod tests {
         let one = ((12 * 5 + 12 + 5) * 8) as u64;
         let two = ((42 * 5 + 42 + 5) * 8) as u64;
         let (cache, count) = counting_cache(None, one + two);
-        cache.get(&a, 5).unwrap();
-        cache.get(&b, 5).unwrap();
+        cache.get(&a, 5, None).unwrap();
+        cache.get(&b, 5, None).unwrap();
         assert_eq!(cache.bytes(), one + two);
-        cache.get(&a, 5).unwrap(); // a is now the most recent
-        cache.get(&a, 6).unwrap(); // over budget: b is evicted
+        cache.get(&a, 5, None).unwrap(); // a is now the most recent
+        cache.get(&a, 6, None).unwrap(); // over budget: b is evicted
         assert_eq!(count.load(Ordering::SeqCst), 3);
         assert!(cache.bytes() <= one + two);
-        cache.get(&a, 5).unwrap();
+        cache.get(&a, 5, None).unwrap();
         assert_eq!(count.load(Ordering::SeqCst), 3, "a must still be cached");
-        cache.get(&b, 5).unwrap();
+        cache.get(&b, 5, None).unwrap();
         assert_eq!(count.load(Ordering::SeqCst), 4, "b must have been evicted");
     }
 

@@ -283,7 +283,7 @@ impl Executor {
         let source = Arc::new(self.load_mesh(src)?);
         let target = Arc::new(self.load_mesh(tgt)?);
         let input = req.to_input(source, target);
-        let bases = JobBases::new(&self.cache);
+        let bases = JobBases::new(&self.cache, Some(&*running.cancel));
         let delay = self.config.debug_stage_delay_ms;
         let stage_start: Mutex<Option<(Stage, Instant)>> = Mutex::new(None);
         let progress = |stage: Stage, fraction: f64| {
