@@ -75,7 +75,18 @@ def copy_svgs(src_dir, dst_dir, names):
         s = os.path.join(src_dir, n)
         if os.path.isfile(s):
             shutil.copy(s, os.path.join(dst_dir, n))
-    shutil.copy(os.path.join(src_dir, "aggregate.json"), os.path.join(dst_dir, "aggregate.json"))
+    # The aggregate with 4 significant digits (the data behind the SVGs, kept small).
+    def rnd(x):
+        if isinstance(x, float):
+            return float(f"{x:.4g}")
+        if isinstance(x, list):
+            return [rnd(v) for v in x]
+        if isinstance(x, dict):
+            return {k: rnd(v) for k, v in x.items()}
+        return x
+    agg = json.load(open(os.path.join(src_dir, "aggregate.json")))
+    with open(os.path.join(dst_dir, "aggregate.json"), "w") as f:
+        json.dump(rnd(agg), f, separators=(",", ":"))
 
 
 if args.experiment == "blend":
@@ -90,15 +101,16 @@ if args.experiment == "blend":
     rows = []
     for a in ["0", "0.25", "0.5"]:
         out = os.path.join(args.work, f"blend_{a}")
-        run([args.flowmatch, "eval", data, "--pairs", pf, "--methods", "nn,flow",
-             "--fmap-blend", a, "--out-dir", out])
+        if not os.path.isfile(os.path.join(out, "aggregate.json")):
+            run([args.flowmatch, "eval", data, "--pairs", pf, "--methods", "nn,flow",
+                 "--fmap-blend", a, "--out-dir", out])
         agg = json.load(open(os.path.join(out, "aggregate.json")))["methods"]
         copy_svgs(out, os.path.join(args.out, "sym_blend", f"alpha_{a}"),
                   ["errors.svg", "errors_allowing_flips.svg"])
         per = {}
         for p in pairs:
             r = json.load(open(os.path.join(out, "pairs", f"{p[0]}_{p[1]}.json")))
-            per[f"{p[0]}→{p[1]}"] = {m: (v["geodesic_error"]["direct"]["mean"],
+            per[f"{p[0]}→{p[1]}"] = {m: (v["geodesic_error"]["mean"],
                                          v["geodesic_error"].get("symmetric_only_mean"))
                                      for m, v in r["methods"].items()}
         rows.append((a, agg, per))
@@ -109,7 +121,7 @@ if args.experiment == "blend":
         "`C = (1-α) C_gt + α C_{S∘gt}` with C_gt, C_{S∘gt} = `pointmap_to_fmap` of the dense "
         "ground truth and of its mirror (k = 150); T0 = Blended Intrinsic Maps; `nn` = the "
         "nearest-neighbour conversion of C; `flow` = the pipeline from T0 with that C. "
-        "Errors: mean geodesic error / sqrt(area) over all 5000 ground-truth pairs (heat method "
+        "Errors: mean geodesic error / sqrt(area) over 2000 seeded ground-truth pairs (heat method "
         "with the chord bound); \"vs S∘gt\" = against the mirrored ground truth alone (small "
         "when the map is flipped).", "",
         "| α | T0 (BIM) direct / vs S∘gt | NN of C direct / vs S∘gt | flow direct / vs S∘gt |",
@@ -192,7 +204,7 @@ elif args.experiment == "timings":
         run([args.flowmatch, "match", s, t, "--ground-truth", gt, "--out", out])
         r = json.load(open(out))
         ts = r["timings_s"]
-        err = r["metrics"]["flow"].get("geodesic_error", {}).get("direct", {}).get("mean")
+        err = r["metrics"]["flow"].get("geodesic_error", {}).get("mean")
         lines.append(f"| {name} {os.path.basename(s)}→{os.path.basename(t)} | "
                      f"{r['source']['vertices']} / {r['target']['vertices']} | "
                      + " | ".join(fmt(ts.get(k), 2) for k in stages)
@@ -219,7 +231,7 @@ elif args.experiment == "basis":
         run([args.flowmatch, "match", s, t, "--init", init, "--k", str(k), "--fields", str(n),
              "--ground-truth", "identity", "--out", out])
         r = json.load(open(out))
-        e = lambda w: r["metrics"][w]["geodesic_error"]["direct"]["mean"]
+        e = lambda w: r["metrics"][w]["geodesic_error"]["mean"]
         o = r["objective"]
         lines.append(f"| {k} | {n} | {fmt(e('flow'))} | {fmt(e('initial'))} | {fmt(e('nn'))} | "
                      f"{r['metrics']['flow']['edge_stretch']['frac_above_5']:.4f} | "

@@ -19,8 +19,11 @@
 //! to vertices of another connected component than the source are `f64::INFINITY`.
 //!
 //! Accuracy (tests below, vertex sources): on the unit icosphere the mean / max absolute error
-//! against great-circle distances is 0.70% / 1.6% of pi at 642 vertices and 0.41% / 0.93% at
-//! 2562; it is largest near the source (smoothing over ~sqrt(t)) and at the cut locus.
+//! against great-circle distances is 0.65% / 1.6% of pi at 642 vertices and 0.40% / 0.93% at
+//! 2562. Within 1.5 mean edge lengths of the source the plain heat method is 12.7% low
+//! (relative); with the chord bound 0.13% (642) and 0.03% (2562). On 5 SCAPE pairs x 2 pyFM
+//! maps the mean geodesic errors agree with exact MMP (`peers/eval_map.py`) within 3% (they
+//! were up to 6.3% low without the bound).
 
 use super::MetricsError;
 use crate::mesh::{Mesh, SurfacePoint, add, cross, dot, norm, scale, sub};

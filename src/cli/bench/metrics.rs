@@ -2,10 +2,12 @@
 //! flow, initial, NN, as in every `match` result) and compare with the whole match time.
 //!
 //! The maps come from `--pred FILE` (an `eval`-style prediction file: `map_*` keys or a
-//! `flowmatch match` result) or, without it, from `pipeline::run` in the same invocation, which
-//! also gives the match time. With `--pred`, the match time is `timings_s.total` of a match
-//! result, or `--match-seconds`. Reported: the stages (two factorisations per mesh, geodesic
-//! errors, distortion, area/stretch) and the ratio metrics / match.
+//! `flowmatch match` result) or, without it, from one `pipeline::run` in the same invocation
+//! (default options, metrics on, the given ground truth): its own `metrics` stage over total is
+//! printed, and its flow and NN maps are re-timed below against the match time without the
+//! metrics stage. With `--pred`, the match time is `timings_s.total` of a match result, or
+//! `--match-seconds`. Reported: the stages (two factorisations per mesh, geodesic errors,
+//! distortion, area/stretch) and the ratio metrics / match.
 
 use crate::cli::CliResult;
 use crate::cli::eval::read_predictions;
@@ -75,15 +77,24 @@ pub fn run(args: Args) -> CliResult {
                 initial_map,
                 functional_map: None,
                 y_basis: None,
-                ground_truth: None,
-                options: PipelineOptions {
-                    metrics: false,
-                    ..Default::default()
-                },
+                ground_truth: Some(gt.clone()),
+                options: PipelineOptions::default(),
             };
             let t0 = Instant::now();
             let r = crate::pipeline::run(&input, &DirectBasis, &|_, _| {}, &cancel)?;
             let secs = t0.elapsed().as_secs_f64();
+            let stage = |k: &str| {
+                r.timings_s
+                    .get(k)
+                    .and_then(|v| v.as_f64())
+                    .unwrap_or(f64::NAN)
+            };
+            println!(
+                "  match (pipeline::run, metrics of flow/T0/NN included): total {:.3} s, metrics stage {:.3} s, metrics / total = {:.3}",
+                stage("total"),
+                stage("metrics"),
+                stage("metrics") / stage("total")
+            );
             let flow: Vec<SurfacePoint> = r
                 .map
                 .face
@@ -91,7 +102,20 @@ pub fn run(args: Args) -> CliResult {
                 .zip(&r.map.bary)
                 .map(|(&face, &bary)| SurfacePoint { face, bary })
                 .collect();
-            (vec![("flow".into(), flow)], Some(secs))
+            let nn: Vec<u32> = serde_json::from_value(r.baseline["nn"]["vertex"].clone())?;
+            let nn = crate::metrics::vertex_map_points(&tgt.mesh, &nn)?;
+            // The match time without its own metrics stage, as the denominator below.
+            let metrics_stage = stage("metrics");
+            (
+                vec![("flow".into(), flow), ("nn".into(), nn)],
+                Some(
+                    secs - if metrics_stage.is_finite() {
+                        metrics_stage
+                    } else {
+                        0.0
+                    },
+                ),
+            )
         }
     };
     println!(
