@@ -52,10 +52,10 @@ paths:
       summary: This document.
       responses:
         "200":
-          description: The OpenAPI document.
+          description: The OpenAPI document (YAML text; parsed, an object).
           content:
             application/yaml:
-              schema: {type: string}
+              schema: {type: object, required: [openapi, info, paths]}
   /v1/meshes:
     post:
       operationId: uploadMesh
@@ -74,6 +74,7 @@ paths:
         content:
           application/octet-stream:
             schema: {type: string, format: binary}
+            example: "OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n"
           model/obj:
             schema: {type: string, format: binary}
           model/x-off:
@@ -299,7 +300,7 @@ components:
                  invalid_idempotency_key, unsupported_media_type, payload_too_large,
                  request_timeout, route_not_found, method_not_allowed, mesh_not_found,
                  job_not_found, unknown_mesh, mesh_parse_error, invalid_mesh, mesh_too_large,
-                 invalid_initial_map, invalid_functional_map, invalid_ground_truth,
+                 invalid_initial_map, invalid_functional_map, invalid_ground_truth, invalid_y_basis,
                  invalid_options, idempotency_key_reused, mesh_in_use, result_not_ready,
                  job_finished, queue_full, not_ready, internal]
         request_id: {type: string}
@@ -375,9 +376,12 @@ components:
       type: object
       additionalProperties: false
       properties:
-        k: {type: integer, minimum: 0, description: size of the Laplace-Beltrami basis (default 150)}
-        fields: {type: integer, minimum: 0, description: number of vector fields (default 50)}
-        eps: {type: number, description: nuclear-norm regularisation (default 1e-3)}
+        k:
+          type: integer
+          minimum: 2
+          description: size of the Laplace-Beltrami basis (default 150; at most the smaller vertex count)
+        fields: {type: integer, minimum: 1, description: number of vector fields (default 50)}
+        eps: {type: number, exclusiveMinimum: 0, description: nuclear-norm regularisation (default 1e-3)}
         max_iters: {type: integer, minimum: 0}
         field_basis: {type: string, enum: [hodge, laplace_beltrami]}
         zoomout: {type: boolean}
@@ -398,6 +402,14 @@ components:
           description: C (k x k, list of rows); estimated from descriptors when absent.
           type: array
           items: {type: array, items: {type: number}}
+        y_basis:
+          description: |
+            Y of Eq. (8) (k x p, list of k rows of p numbers; `flowmatch match --y-basis`): the
+            objective is || (C_T0 exp(sum a_i D_i) - C) Y ||, the mismatch measured on the span of
+            Y's columns. Absent: Y = identity.
+          type: array
+          minItems: 2
+          items: {type: array, minItems: 1, items: {type: number}}
         ground_truth:
           anyOf:
             - {type: string, enum: [identity]}
