@@ -55,6 +55,9 @@ pub struct Args {
     /// every column of the family (the diagonal D of Eq. 2); default all 1.
     #[arg(long, value_delimiter = ',', num_args = 5)]
     pub family_weights: Option<Vec<f64>>,
+    /// Saliency by the fast kernel (descriptors::saliency::saliency; ~15x faster descriptors).
+    #[arg(long)]
+    pub fast_saliency: bool,
     /// Commutativity weight alpha of Eq. (1) (eigenvalues divided by the largest one).
     #[arg(long, default_value_t = crate::fmap::EstimateOptions::default().alpha)]
     pub alpha: f64,
@@ -221,6 +224,7 @@ pub fn run(args: Args) -> CliResult {
 
     let mut opts = FmapOptions::default();
     opts.estimate.alpha = args.alpha;
+    opts.descriptors.fast_saliency = args.fast_saliency;
     if let Some(kf) = args.k_fit {
         if kf == 0 || kf > args.k {
             return Err(format!("--k-fit {kf} must be in 1..={}", args.k).into());

@@ -70,6 +70,9 @@ pub struct DescriptorOptions {
     pub spectral_k: Option<usize>,
     /// Apply the per-column and per-family normalisation.
     pub normalize: bool,
+    /// Saliency by the fast kernel [`saliency::saliency`] instead of
+    /// [`saliency::saliency_reference`] (same values up to rounding on real meshes; see both).
+    pub fast_saliency: bool,
 }
 
 impl Default for DescriptorOptions {
@@ -86,6 +89,7 @@ impl Default for DescriptorOptions {
             saliency_scales: vec![2.0, 3.0, 4.0, 5.0, 6.0],
             spectral_k: None,
             normalize: true,
+            fast_saliency: false,
         }
     }
 }
@@ -305,7 +309,11 @@ pub fn compute_descriptors(
             .map(|s| s * opts.saliency_eps * diag)
             .collect();
         let nb = saliency::vertex_neighbours(n, &mesh.faces);
-        let s = saliency::saliency(&mesh.vertices, &hm, &nb, &sigmas);
+        let s = if opts.fast_saliency {
+            saliency::saliency(&mesh.vertices, &hm, &nb, &sigmas)
+        } else {
+            saliency::saliency_reference(&mesh.vertices, &hm, &nb, &sigmas)
+        };
         let mut base = s.levels;
         base.push(s.combined);
         blocks.push((

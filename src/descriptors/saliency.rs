@@ -18,6 +18,9 @@
 
 use rayon::prelude::*;
 
+/// A level whose range is below this fraction of `max |values|` counts as identically zero.
+pub const NOISE_REL: f64 = 1e-10;
+
 /// Per-level and combined saliency.
 #[derive(Clone, Debug)]
 pub struct Saliency {
@@ -169,6 +172,7 @@ pub fn saliency(
             },
         )
         .collect();
+    let value_scale = values.iter().fold(0.0f64, |m, x| m.max(x.abs()));
     let mut levels = Vec::with_capacity(ns);
     let mut combined = vec![0.0; n];
     for i in 0..ns {
@@ -181,9 +185,16 @@ pub fn saliency(
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
                 (a.min(x), b.max(x))
             });
+        // A level whose spread is at rounding level (e.g. constant curvature across both
+        // neighbourhoods, where S_i = 0 exactly) is zero, not rounding noise stretched to [0, 1].
         let range = hi - lo;
+        let flat = range <= NOISE_REL * value_scale;
         for x in &mut s {
-            *x = if range > 0.0 { (*x - lo) / range } else { 0.0 };
+            *x = if range > 0.0 && !flat {
+                (*x - lo) / range
+            } else {
+                0.0
+            };
         }
         let gmax = (0..n).fold(0, |b, v| if s[v] > s[b] { v } else { b });
         let (mut sum, mut cnt) = (0.0, 0usize);
@@ -323,6 +334,173 @@ impl Grid {
     }
 }
 
+/// The session-1 kernel (the default of [`crate::descriptors::DescriptorOptions`]): one libm
+/// exponential per (neighbour, Gaussian) for all 10 Gaussians, in the order of a 27-cell grid
+/// (cell size = the largest cut-off). Same definition as [`saliency`]; the two agree to
+/// ~1e-13 except on levels that are identically zero in exact arithmetic (e.g. constant
+/// curvature over both neighbourhoods), which this kernel returns as rounding noise stretched to
+/// [0, 1] and [`saliency`] returns as zero.
+pub fn saliency_reference(
+    positions: &[[f64; 3]],
+    values: &[f64],
+    neighbours: &[Vec<u32>],
+    sigmas: &[f64],
+) -> Saliency {
+    let n = positions.len();
+    // Gaussians at sigma_i and 2 sigma_i; cut-off radius 2 * (2 sigma_i).
+    let gs: Vec<f64> = sigmas
+        .iter()
+        .chain(sigmas.iter())
+        .enumerate()
+        .map(|(i, &s)| if i < sigmas.len() { s } else { 2.0 * s })
+        .collect();
+    let r_max = gs.iter().fold(0.0f64, |m, &s| m.max(2.0 * s));
+    if n == 0 || sigmas.is_empty() || r_max.is_nan() || r_max <= 0.0 {
+        return Saliency {
+            levels: vec![vec![0.0; n]; sigmas.len()],
+            combined: vec![0.0; n],
+        };
+    }
+    let grid = RefGrid::new(positions, r_max);
+    let inv2s2: Vec<f64> = gs.iter().map(|s| 1.0 / (2.0 * s * s)).collect();
+    let cut2: Vec<f64> = gs.iter().map(|s| 4.0 * s * s).collect();
+    let m = gs.len();
+    let averages: Vec<Vec<f64>> = (0..n)
+        .into_par_iter()
+        .map(|v| {
+            let p = positions[v];
+            let mut num = vec![0.0; m];
+            let mut den = vec![0.0; m];
+            grid.for_each_near(p, |u| {
+                let q = positions[u];
+                let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+                for s in 0..m {
+                    if d2 < cut2[s] {
+                        let w = (-d2 * inv2s2[s]).exp();
+                        num[s] += w * values[u];
+                        den[s] += w;
+                    }
+                }
+            });
+            (0..m)
+                .map(|s| {
+                    if den[s] > 0.0 {
+                        num[s] / den[s]
+                    } else {
+                        values[v]
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    let ns = sigmas.len();
+    let mut levels = Vec::with_capacity(ns);
+    let mut combined = vec![0.0; n];
+    for i in 0..ns {
+        let mut s: Vec<f64> = (0..n)
+            .map(|v| (averages[v][i] - averages[v][i + ns]).abs())
+            .collect();
+        let (lo, hi) = s
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        let range = hi - lo;
+        for x in &mut s {
+            *x = if range > 0.0 { (*x - lo) / range } else { 0.0 };
+        }
+        let gmax = (0..n).fold(0, |b, v| if s[v] > s[b] { v } else { b });
+        let (mut sum, mut cnt) = (0.0, 0usize);
+        for v in 0..n {
+            if v != gmax
+                && neighbours[v].iter().all(|&u| s[u as usize] <= s[v])
+                && !neighbours[v].is_empty()
+            {
+                sum += s[v];
+                cnt += 1;
+            }
+        }
+        let mean_max = if cnt > 0 { sum / cnt as f64 } else { 0.0 };
+        let w = (s[gmax] - mean_max).powi(2);
+        for v in 0..n {
+            combined[v] += w * s[v];
+        }
+        levels.push(s);
+    }
+    Saliency { levels, combined }
+}
+
+struct RefGrid {
+    lo: [f64; 3],
+    h: f64,
+    dims: [usize; 3],
+    start: Vec<usize>,
+    items: Vec<usize>,
+}
+
+impl RefGrid {
+    fn new(points: &[[f64; 3]], r: f64) -> RefGrid {
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in points {
+            for d in 0..3 {
+                lo[d] = lo[d].min(p[d]);
+                hi[d] = hi[d].max(p[d]);
+            }
+        }
+        // Cap the number of cells at ~8 per point.
+        let mut h = r;
+        let dims = loop {
+            let dims = [0, 1, 2].map(|d| (((hi[d] - lo[d]) / h).floor() as usize + 1).max(1));
+            if dims.iter().product::<usize>() <= 8 * points.len() + 27 {
+                break dims;
+            }
+            h *= 1.5;
+        };
+        let cell_of = |p: &[f64; 3]| -> usize {
+            let c = [0, 1, 2].map(|d| (((p[d] - lo[d]) / h) as usize).min(dims[d] - 1));
+            (c[2] * dims[1] + c[1]) * dims[0] + c[0]
+        };
+        let nc = dims.iter().product::<usize>();
+        let mut count = vec![0usize; nc + 1];
+        let cells: Vec<usize> = points.iter().map(cell_of).collect();
+        for &c in &cells {
+            count[c + 1] += 1;
+        }
+        for c in 0..nc {
+            count[c + 1] += count[c];
+        }
+        let mut fill = count.clone();
+        let mut items = vec![0; points.len()];
+        for (i, &c) in cells.iter().enumerate() {
+            items[fill[c]] = i;
+            fill[c] += 1;
+        }
+        RefGrid {
+            lo,
+            h,
+            dims,
+            start: count,
+            items,
+        }
+    }
+
+    fn for_each_near(&self, p: [f64; 3], mut f: impl FnMut(usize)) {
+        let c = [0, 1, 2]
+            .map(|d| (((p[d] - self.lo[d]) / self.h).max(0.0) as usize).min(self.dims[d] - 1));
+        for z in c[2].saturating_sub(1)..(c[2] + 2).min(self.dims[2]) {
+            for y in c[1].saturating_sub(1)..(c[1] + 2).min(self.dims[1]) {
+                let row = (z * self.dims[1] + y) * self.dims[0];
+                let x0 = c[0].saturating_sub(1);
+                let x1 = (c[0] + 2).min(self.dims[0]);
+                for &i in &self.items[self.start[row + x0]..self.start[row + x1]] {
+                    f(i);
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -428,6 +606,14 @@ mod tests {
         }
         assert!(s.combined.iter().all(|x| x.is_finite()));
         assert!(s.combined.iter().any(|&x| x > 0.0));
+        // The reference kernel gives the same saliency (no degenerate level here).
+        let r = saliency_reference(&m.vertices, &val, &nb, &sigmas);
+        for (a, b) in s.levels.iter().flatten().zip(r.levels.iter().flatten()) {
+            assert!((a - b).abs() < 1e-12);
+        }
+        for (a, b) in s.combined.iter().zip(&r.combined) {
+            assert!((a - b).abs() < 1e-9 * (1.0 + b.abs()));
+        }
     }
 
     #[test]

@@ -35,6 +35,9 @@ pub struct Args {
     /// Also time scipy's cKDTree at 30 and k dimensions in the peer (k-d tree reference).
     #[arg(long)]
     pub kdtree: bool,
+    /// Saliency by the fast kernel (see `flowmatch fmap --fast-saliency`).
+    #[arg(long)]
+    pub fast_saliency: bool,
 }
 
 pub fn run(args: Args) -> CliResult {
@@ -53,7 +56,8 @@ pub fn run(args: Args) -> CliResult {
         ),
     };
     let basis_s = t.elapsed().as_secs_f64();
-    let opts = FmapOptions::default();
+    let mut opts = FmapOptions::default();
+    opts.descriptors.fast_saliency = args.fast_saliency;
     let (mut d, mut f, mut nn) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
     for _ in 0..args.repeats.max(1) {
         let (c, info) = descriptor_functional_map(&source, &bn, &target, &bm, &opts)?;
@@ -76,7 +80,7 @@ pub fn run(args: Args) -> CliResult {
         "basis_s": basis_s,
         "ours": {
             "descriptors_s": d, "fit_s": f, "nn_conversion_s": nn, "total_s": ours,
-            "descriptor_columns": opts.descriptors.count(), "fit_size": [args.k, args.k],
+            "descriptor_columns": opts.descriptors.count(), "fast_saliency": args.fast_saliency, "fit_size": [args.k, args.k],
         },
         "warnings": warnings,
     });
