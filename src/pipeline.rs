@@ -221,7 +221,7 @@ pub struct MatchResult {
 /// Run one matching job (DESIGN.md §2; Algorithm 1 of the paper).
 ///
 /// Stages: `basis` (both eigenbases through `bases`), `functional_map` (C given, or estimated from
-/// descriptors by `crate::fmap`), `initial_map` (T0 given; BIM is not wired yet), `vector_field_basis`
+/// descriptors by `crate::fmap`), `initial_map` (T0 given, else Blended Intrinsic Maps), `vector_field_basis`
 /// (fields + operators D_i on the target), `optimisation` (Eq. 8 by L-BFGS from a = 0),
 /// `flow` (trace `sum a_i V_i` for time 1 from every T0(p)), then the NN baseline of the same C.
 /// `progress(stage, fraction)` is called at the start and end of every stage and during the long
