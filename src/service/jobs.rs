@@ -48,6 +48,7 @@ pub struct Executor {
     pub wake: tokio::sync::Notify,
     pools: Mutex<Vec<Arc<rayon::ThreadPool>>>,
     shutting_down: AtomicBool,
+    /// Notified by [`Executor::shutdown`] only.
     stopped: tokio::sync::Notify,
 }
 
@@ -194,7 +195,8 @@ impl Executor {
         if let Ok(mut r) = self.running.lock() {
             r.remove(&id);
         }
-        self.stopped.notify_waiters();
+        // No `stopped` notification here: it would end an idle dispatcher. The dispatcher
+        // wakes on the slot semaphore, which the caller releases.
     }
 
     async fn prepare(&self, job: &JobRow) -> Result<(JobRequest, MeshRow, MeshRow), Failure> {
@@ -281,7 +283,7 @@ impl Executor {
         let source = Arc::new(self.load_mesh(src)?);
         let target = Arc::new(self.load_mesh(tgt)?);
         let input = req.to_input(source, target);
-        let bases = JobBases::new(&self.cache);
+        let bases = JobBases::new(&self.cache, Some(&*running.cancel));
         let delay = self.config.debug_stage_delay_ms;
         let stage_start: Mutex<Option<(Stage, Instant)>> = Mutex::new(None);
         let progress = |stage: Stage, fraction: f64| {
