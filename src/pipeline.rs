@@ -15,10 +15,11 @@ use std::sync::atomic::AtomicBool;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum InitialMap {
+    /// One surface point on the target per source vertex. Listed first so that JSON carrying
+    /// both forms (what `flowmatch bim` and `match` write) keeps its surface points.
+    Points { face: Vec<u32>, bary: Vec<[f64; 3]> },
     /// One 0-based target vertex per source vertex.
     Vertex { vertex: Vec<u32> },
-    /// One surface point on the target per source vertex.
-    Points { face: Vec<u32>, bary: Vec<[f64; 3]> },
 }
 
 /// Ground truth for the error metrics (all indices 0-based).
@@ -662,13 +663,7 @@ mod tests {
     use faer::Mat;
 
     fn ellipsoid(sub_: usize) -> Mesh {
-        let m = generate::icosphere(sub_);
-        let v = m
-            .vertices
-            .iter()
-            .map(|p| [1.2 * p[0], 0.8 * p[1], 0.6 * p[2]])
-            .collect();
-        Mesh::new(v, m.faces)
+        generate::ellipsoid(sub_, [1.2, 0.8, 0.6])
     }
 
     /// A smooth non-isometric field: a rotation about a tilted axis plus a constant push along y,

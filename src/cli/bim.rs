@@ -23,11 +23,13 @@ pub struct Args {
     pub options: Option<String>,
 }
 
+/// `--options` as [`BimOptions`] (defaults when absent; unknown fields are refused).
+pub fn parse_options(options: Option<&str>) -> Result<BimOptions, serde_json::Error> {
+    options.map_or_else(|| Ok(BimOptions::default()), serde_json::from_str)
+}
+
 pub fn run(args: Args) -> CliResult {
-    let opts: BimOptions = match &args.options {
-        Some(s) => serde_json::from_str(s)?,
-        None => BimOptions::default(),
-    };
+    let opts = parse_options(args.options.as_deref())?;
     let src = load_mesh(&args.source, None)?;
     let tgt = load_mesh(&args.target, None)?;
     let res = blended_intrinsic_map(&src.mesh, &tgt.mesh, &opts, &AtomicBool::new(false))?;

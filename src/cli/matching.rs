@@ -261,6 +261,18 @@ mod tests {
                 bary: vec![[0.2, 0.3, 0.5]]
             }
         );
+        // the form `flowmatch bim` writes carries both: the surface points win
+        assert_eq!(
+            parse_initial_map(
+                "{\"face\": [4], \"bary\": [[0.2, 0.3, 0.5]], \"vertex\": [9]}",
+                "m"
+            )
+            .unwrap(),
+            InitialMap::Points {
+                face: vec![4],
+                bary: vec![[0.2, 0.3, 0.5]]
+            }
+        );
         let e = parse_initial_map("1\nx7\n", "m.txt").unwrap_err();
         assert!(e.contains("m.txt:2"), "{e}");
         assert!(parse_initial_map("{\"vertex\": [-1]}", "m").is_err());

@@ -5,6 +5,23 @@
 use super::{Mesh, norm, scale};
 use std::collections::HashMap;
 
+/// The unit icosphere of `subdivisions` with its axes scaled by `semi_axes` (an ellipsoid).
+pub fn ellipsoid(subdivisions: usize, semi_axes: [f64; 3]) -> Mesh {
+    let m = icosphere(subdivisions);
+    let v = m
+        .vertices
+        .iter()
+        .map(|p| {
+            [
+                semi_axes[0] * p[0],
+                semi_axes[1] * p[1],
+                semi_axes[2] * p[2],
+            ]
+        })
+        .collect();
+    Mesh::new(v, m.faces)
+}
+
 /// Unit icosphere: an icosahedron subdivided `subdivisions` times (1-to-4), vertices projected to
 /// the unit sphere. Vertex count `10 * 4^s + 2`.
 pub fn icosphere(subdivisions: usize) -> Mesh {

@@ -381,13 +381,7 @@ mod tests {
     use crate::vectorfield::{operators, skew_defect};
 
     fn ellipsoid(sub: usize) -> Mesh {
-        let m = generate::icosphere(sub);
-        let v = m
-            .vertices
-            .iter()
-            .map(|p| [p[0], 0.8 * p[1], 0.6 * p[2]])
-            .collect();
-        Mesh::new(v, m.faces)
+        generate::ellipsoid(sub, [1.0, 0.8, 0.6])
     }
 
     fn dense_m1(m: &Mesh, topo: &Topology, fr: &FaceFrames) -> Mat<f64> {

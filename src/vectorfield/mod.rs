@@ -236,13 +236,7 @@ mod tests {
     use crate::spectral::{EigenOptions, compute_eigenbasis};
 
     fn ellipsoid(sub: usize) -> Mesh {
-        let m = generate::icosphere(sub);
-        let v = m
-            .vertices
-            .iter()
-            .map(|p| [p[0], 0.8 * p[1], 0.6 * p[2]])
-            .collect();
-        Mesh::new(v, m.faces)
+        generate::ellipsoid(sub, [1.0, 0.8, 0.6])
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! factorisation of the source (the flattening's solve) is timed in the same invocation as a
 //! machine-load reference.
 
-use crate::bim::{BimOptions, blended_intrinsic_map};
+use crate::bim::blended_intrinsic_map;
 use crate::cli::CliResult;
 use crate::mesh::io::load_mesh;
 use std::path::PathBuf;
@@ -22,10 +22,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> CliResult {
-    let opts: BimOptions = match &args.options {
-        Some(s) => serde_json::from_str(s)?,
-        None => BimOptions::default(),
-    };
+    let opts = crate::cli::bim::parse_options(args.options.as_deref())?;
     let src = load_mesh(&args.source, None)?;
     let tgt = load_mesh(&args.target, None)?;
     for r in 0..args.repeat.max(1) {

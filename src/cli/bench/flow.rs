@@ -76,15 +76,7 @@ pub fn distortion_field(m: &Mesh, amp: f64) -> Vec<[f64; 3]> {
 pub fn run(args: Args) -> CliResult {
     let mesh = match &args.mesh {
         Some(p) => crate::mesh::io::load_mesh(p, None)?.mesh,
-        None => {
-            let m = generate::icosphere(4);
-            let v = m
-                .vertices
-                .iter()
-                .map(|p| [1.2 * p[0], 0.8 * p[1], 0.6 * p[2]])
-                .collect();
-            Mesh::new(v, m.faces)
-        }
+        None => generate::ellipsoid(4, [1.2, 0.8, 0.6]),
     };
     let kind = match args.field_basis.as_str() {
         "hodge" => crate::pipeline::FieldBasisKind::Hodge,
