@@ -346,12 +346,14 @@ pub fn run(
             crate::vectorfield::lb_field_basis(tgt, &basis_m, opts.fields)
         }
         FieldBasisKind::Hodge => {
-            crate::vectorfield::hodge::hodge_field_basis(tgt, &basis_m, opts.fields).map_err(
-                |e| PipelineError::Numerical {
-                    stage: "vector_field_basis",
-                    message: e.to_string(),
-                },
-            )?
+            crate::vectorfield::hodge::hodge_field_basis_with(tgt, &basis_m, opts.fields, cancel)
+                .map_err(|e| match e {
+                    crate::vectorfield::hodge::HodgeError::Canceled => PipelineError::Canceled,
+                    e => PipelineError::Numerical {
+                        stage: "vector_field_basis",
+                        message: e.to_string(),
+                    },
+                })?
         }
     };
     if fields.len() < opts.fields {
@@ -363,7 +365,8 @@ pub fn run(
     }
     progress(Stage::VectorFieldBasis, 0.5);
     check_cancel()?;
-    let ops = crate::vectorfield::operators(tgt, &basis_m, &fields);
+    let ops = crate::vectorfield::operators_with(tgt, &basis_m, &fields, cancel)
+        .ok_or(PipelineError::Canceled)?;
     time_stage("vector_field_basis", t);
     progress(Stage::VectorFieldBasis, 1.0);
 
@@ -905,5 +908,43 @@ mod tests {
             run(&base, &DirectBasis, &|_, _| {}, &cancel),
             Err(PipelineError::Canceled)
         ));
+    }
+
+    #[test]
+    fn a_cancel_during_the_hodge_basis_stops_inside_the_stage() {
+        // The flag is raised by the stage's first progress call, after its entry check: only
+        // the checks inside the Hodge solver and the operator loop can see it.
+        let m = Arc::new(ellipsoid(2));
+        let t0: Vec<SurfacePoint> = (0..m.n_vertices())
+            .map(|v| {
+                let f = m
+                    .faces
+                    .iter()
+                    .position(|f| f.contains(&(v as u32)))
+                    .unwrap();
+                let c = m.faces[f].iter().position(|&u| u == v as u32).unwrap();
+                let mut bary = [0.0; 3];
+                bary[c] = 1.0;
+                SurfacePoint {
+                    face: f as u32,
+                    bary,
+                }
+            })
+            .collect();
+        let inp = input(&m, &t0, Mat::identity(20, 20), FieldBasisKind::Hodge, 20, 8);
+        let cancel = AtomicBool::new(false);
+        let stages = std::sync::Mutex::new(Vec::new());
+        let progress = |s: Stage, f: f64| {
+            stages.lock().unwrap().push((s, f));
+            if s == Stage::VectorFieldBasis {
+                cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        };
+        let r = run(&inp, &DirectBasis, &progress, &cancel);
+        assert!(matches!(r, Err(PipelineError::Canceled)), "{:?}", r.err());
+        let seen = stages.lock().unwrap();
+        assert_eq!(seen.last(), Some(&(Stage::VectorFieldBasis, 0.0)));
+        // without the flag the same input runs to the end
+        assert!(run(&inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).is_ok());
     }
 }

@@ -33,6 +33,7 @@ use faer::sparse::linalg::cholesky::{
 };
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Conj, Mat, MatMut, Par, Side};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Sparse Cholesky with every kernel on `Par::Seq` (faer's high-level solver follows the global
 /// parallelism, 4-10x slower here: NOTES-numerics). Only the lower triangle is read.
@@ -95,6 +96,8 @@ pub enum HodgeError {
     NoConvergence { iterations: usize, residual: f64 },
     #[error("dense eigen decomposition failed: {0}")]
     Dense(String),
+    #[error("canceled")]
+    Canceled,
 }
 
 /// Whitney mass matrix `M1` (|E| x |E|, SPD) as triplets: per face,
@@ -174,11 +177,13 @@ pub fn whitney_face_vectors(topo: &Topology, frames: &FaceFrames, w: &[f64]) -> 
 
 /// Co-exact spectrum: the `q` smallest non-zero pairs of `S u = mu A_F u`, returned as
 /// `(mu, w)` with `w = M1^{-1} d1^T u / sqrt(mu)` (M1-normalised 1-forms, |E| each).
+/// `cancel` is polled once per subspace iteration ([`HodgeError::Canceled`]).
 pub fn coexact_eigenforms(
     mesh: &Mesh,
     topo: &Topology,
     frames: &FaceFrames,
     q: usize,
+    cancel: &AtomicBool,
 ) -> Result<Vec<(f64, Vec<f64>)>, HodgeError> {
     let nf = mesh.n_faces();
     let ne = topo.n_edges();
@@ -275,6 +280,9 @@ pub fn coexact_eigenforms(
     let max_iter = 500;
     let mut last_res = f64::INFINITY;
     for it in 0..max_iter {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(HodgeError::Canceled);
+        }
         let mut z = apply_t(&x);
         deflate(&mut z);
         // Rayleigh-Ritz on span(x): H = X^T A_F T X (T is A_F-self-adjoint)
@@ -330,10 +338,20 @@ pub fn hodge_field_basis(
     basis: &Eigenbasis,
     n: usize,
 ) -> Result<FieldBasis, HodgeError> {
+    hodge_field_basis_with(mesh, basis, n, &AtomicBool::new(false))
+}
+
+/// [`hodge_field_basis`] with a cancel flag, polled inside the dual eigensolver.
+pub fn hodge_field_basis_with(
+    mesh: &Mesh,
+    basis: &Eigenbasis,
+    n: usize,
+    cancel: &AtomicBool,
+) -> Result<FieldBasis, HodgeError> {
     let topo = Topology::new(mesh);
     let frames = FaceFrames::new(mesh);
     let q = n.div_ceil(2) + 10;
-    let co = coexact_eigenforms(mesh, &topo, &frames, q)?;
+    let co = coexact_eigenforms(mesh, &topo, &frames, q, cancel)?;
     let lmax = basis.evals.last().copied().unwrap_or(0.0).abs().max(1e-300);
     let exact: Vec<usize> = (0..basis.k())
         .filter(|&i| basis.evals[i] > 1e-9 * lmax)
@@ -445,7 +463,7 @@ mod tests {
         let full = red.self_adjoint_eigen(Side::Lower).unwrap();
         let full: Vec<f64> = (0..ne).map(|i| full.S()[i]).collect();
         let b = compute_eigenbasis(&m, nv, &EigenOptions::default()).unwrap();
-        let co = coexact_eigenforms(&m, &topo, &fr, 20).unwrap();
+        let co = coexact_eigenforms(&m, &topo, &fr, 20, &AtomicBool::new(false)).unwrap();
         let mut union: Vec<f64> = b.evals[1..].to_vec();
         union.extend(co.iter().map(|x| x.0));
         union.sort_by(f64::total_cmp);

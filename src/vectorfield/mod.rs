@@ -215,11 +215,25 @@ pub fn operator(mesh: &Mesh, frames: &FaceFrames, basis: &Eigenbasis, v: &[[f64;
 
 /// The operators of every field of a basis (k x k each), computed in parallel over fields.
 pub fn operators(mesh: &Mesh, basis: &Eigenbasis, fields: &FieldBasis) -> Vec<Mat<f64>> {
+    let never = std::sync::atomic::AtomicBool::new(false);
+    operators_with(mesh, basis, fields, &never).unwrap_or_default()
+}
+
+/// [`operators`], polling `cancel` before each field; `None` when canceled.
+pub fn operators_with(
+    mesh: &Mesh,
+    basis: &Eigenbasis,
+    fields: &FieldBasis,
+    cancel: &std::sync::atomic::AtomicBool,
+) -> Option<Vec<Mat<f64>>> {
     let frames = FaceFrames::new(mesh);
     fields
         .fields
         .par_iter()
-        .map(|v| operator(mesh, &frames, basis, v))
+        .map(|v| {
+            (!cancel.load(std::sync::atomic::Ordering::Relaxed))
+                .then(|| operator(mesh, &frames, basis, v))
+        })
         .collect()
 }
 
