@@ -42,8 +42,10 @@ pub struct Args {
     #[arg(long, default_value_t = ZoomOutOptions::default().k0)]
     pub zo_k0: usize,
     /// ZoomOut starts from a separate fit at this size (same descriptors, fitted at
-    /// zo_fit_k x zo_fit_k) instead of the leading block of the k x k C; 0 = the leading block.
-    #[arg(long, default_value_t = 0)]
+    /// zo_fit_k x zo_fit_k, capped at k) instead of the leading block of the k x k C; 0 = the
+    /// leading block. Default 30: on the first 10 SCAPE pairs the ZoomOut mean error was 0.0605
+    /// from a 30 x 30 fit vs 0.0747 from the 30 x 30 block of the 150 x 150 fit.
+    #[arg(long, default_value_t = 30)]
     pub zo_fit_k: usize,
     /// ZoomOut step.
     #[arg(long, default_value_t = ZoomOutOptions::default().step)]
@@ -236,14 +238,12 @@ pub fn run(args: Args) -> CliResult {
         opts.estimate.weights = Some(family_column_weights(&opts.descriptors, w));
     }
     let kf = args.k_fit.unwrap_or(args.k);
-    if args.zo_fit_k > args.k {
-        return Err(format!("--zo-fit-k {} must be <= --k {}", args.zo_fit_k, args.k).into());
-    }
+    let zo_fit_k = args.zo_fit_k.min(args.k);
     let t = Instant::now();
     let (dn, dm) = both_descriptors(&source, &bn, &target, &bm, &opts.descriptors)?;
     timings.insert("descriptors".into(), secs(t));
     let t = Instant::now();
-    let kp = kf.max(args.zo_fit_k);
+    let kp = kf.max(zo_fit_k);
     let an = project(&bn, kp, dn.values.as_ref());
     let am = project(&bm, kp, dm.values.as_ref());
     let fit = |k: usize| {
@@ -275,8 +275,8 @@ pub fn run(args: Args) -> CliResult {
             step: args.zo_step,
         };
         let t = Instant::now();
-        let c0 = if args.zo_fit_k > 0 {
-            fit(args.zo_fit_k)?.0
+        let c0 = if zo_fit_k > 0 {
+            fit(zo_fit_k)?.0
         } else {
             c.clone()
         };
@@ -287,7 +287,7 @@ pub fn run(args: Args) -> CliResult {
         write_map(&args.out_dir.join("map_zoomout.txt"), &z.map)?;
         write_s += t.elapsed().as_secs_f64();
         zo_json = serde_json::json!({
-            "options": zo, "init_fit_k": args.zo_fit_k, "iterations": z.iterations, "k_final": [z.c.nrows(), z.c.ncols()],
+            "options": zo, "init_fit_k": zo_fit_k, "iterations": z.iterations, "k_final": [z.c.nrows(), z.c.ncols()],
         });
     }
     timings.insert("write".into(), serde_json::json!(write_s));
