@@ -196,25 +196,32 @@ pub fn saliency(
                 0.0
             };
         }
-        let gmax = (0..n).fold(0, |b, v| if s[v] > s[b] { v } else { b });
-        let (mut sum, mut cnt) = (0.0, 0usize);
-        for v in 0..n {
-            if v != gmax
-                && neighbours[v].iter().all(|&u| s[u as usize] <= s[v])
-                && !neighbours[v].is_empty()
-            {
-                sum += s[v];
-                cnt += 1;
-            }
-        }
-        let mean_max = if cnt > 0 { sum / cnt as f64 } else { 0.0 };
-        let w = (s[gmax] - mean_max).powi(2);
-        for v in 0..n {
-            combined[v] += w * s[v];
-        }
+        add_level(&s, neighbours, &mut combined);
         levels.push(s);
     }
     Saliency { levels, combined }
+}
+
+/// Lee et al.'s non-linear suppression: add the normalised level `s` to `combined`, weighted by
+/// `(global max - mean of the other local maxima)^2` (local maxima over the 1-ring `neighbours`).
+fn add_level(s: &[f64], neighbours: &[Vec<u32>], combined: &mut [f64]) {
+    let n = s.len();
+    let gmax = (0..n).fold(0, |b, v| if s[v] > s[b] { v } else { b });
+    let (mut sum, mut cnt) = (0.0, 0usize);
+    for v in 0..n {
+        if v != gmax
+            && neighbours[v].iter().all(|&u| s[u as usize] <= s[v])
+            && !neighbours[v].is_empty()
+        {
+            sum += s[v];
+            cnt += 1;
+        }
+    }
+    let mean_max = if cnt > 0 { sum / cnt as f64 } else { 0.0 };
+    let w = (s[gmax] - mean_max).powi(2);
+    for (c, x) in combined.iter_mut().zip(s) {
+        *c += w * x;
+    }
 }
 
 /// 1-ring vertex neighbours from faces (sorted, without duplicates).
@@ -409,22 +416,7 @@ pub fn saliency_reference(
         for x in &mut s {
             *x = if range > 0.0 { (*x - lo) / range } else { 0.0 };
         }
-        let gmax = (0..n).fold(0, |b, v| if s[v] > s[b] { v } else { b });
-        let (mut sum, mut cnt) = (0.0, 0usize);
-        for v in 0..n {
-            if v != gmax
-                && neighbours[v].iter().all(|&u| s[u as usize] <= s[v])
-                && !neighbours[v].is_empty()
-            {
-                sum += s[v];
-                cnt += 1;
-            }
-        }
-        let mean_max = if cnt > 0 { sum / cnt as f64 } else { 0.0 };
-        let w = (s[gmax] - mean_max).powi(2);
-        for v in 0..n {
-            combined[v] += w * s[v];
-        }
+        add_level(&s, neighbours, &mut combined);
         levels.push(s);
     }
     Saliency { levels, combined }
