@@ -202,6 +202,15 @@ impl MapOutput {
             vertex: points.iter().map(|p| p.nearest_vertex(target)).collect(),
         }
     }
+
+    /// The surface points (`face`, `bary`), the inverse of [`MapOutput::from_points`].
+    pub fn points(&self) -> Vec<SurfacePoint> {
+        self.face
+            .iter()
+            .zip(&self.bary)
+            .map(|(&face, &bary)| SurfacePoint { face, bary })
+            .collect()
+    }
 }
 
 /// The result of a job: the JSON of `flowmatch match` and of `GET /v1/jobs/{id}/result`.
@@ -710,12 +719,7 @@ mod tests {
     }
 
     fn out_points(r: &MatchResult) -> Vec<SurfacePoint> {
-        r.map
-            .face
-            .iter()
-            .zip(&r.map.bary)
-            .map(|(&face, &bary)| SurfacePoint { face, bary })
-            .collect()
+        r.map.points()
     }
 
     fn input(

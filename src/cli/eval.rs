@@ -354,13 +354,7 @@ fn library_maps(
         .map_err(|e| format!("pipeline: {e}"))?;
     let secs = common + t0_secs + t.elapsed().as_secs_f64();
     if has("flow") {
-        let flow: Vec<SurfacePoint> = r
-            .map
-            .face
-            .iter()
-            .zip(&r.map.bary)
-            .map(|(&face, &bary)| SurfacePoint { face, bary })
-            .collect();
+        let flow: Vec<SurfacePoint> = r.map.points();
         out.push(("flow".to_string(), flow, secs));
         out.push(("initial".to_string(), init.to_vec(), t0_secs));
     }

@@ -202,6 +202,25 @@ pub fn saliency(
     Saliency { levels, combined }
 }
 
+/// Counting sort of point indices by grid cell: `start` (nc + 1 offsets) and `items` such that
+/// the points of cell c are `items[start[c]..start[c + 1]]`, in index order.
+fn bucket_by_cell(cells: &[usize], nc: usize) -> (Vec<usize>, Vec<usize>) {
+    let mut start = vec![0usize; nc + 1];
+    for &c in cells {
+        start[c + 1] += 1;
+    }
+    for c in 0..nc {
+        start[c + 1] += start[c];
+    }
+    let mut fill = start.clone();
+    let mut items = vec![0; cells.len()];
+    for (i, &c) in cells.iter().enumerate() {
+        items[fill[c]] = i;
+        fill[c] += 1;
+    }
+    (start, items)
+}
+
 /// Lee et al.'s non-linear suppression: add the normalised level `s` to `combined`, weighted by
 /// `(global max - mean of the other local maxima)^2` (local maxima over the 1-ring `neighbours`).
 fn add_level(s: &[f64], neighbours: &[Vec<u32>], combined: &mut [f64]) {
@@ -271,7 +290,6 @@ impl Grid {
             h *= 1.5;
         };
         let nc = dims.iter().product::<usize>();
-        let mut count = vec![0usize; nc + 1];
         let cells: Vec<usize> = points
             .iter()
             .map(|p| {
@@ -279,18 +297,7 @@ impl Grid {
                 (c[2] * dims[1] + c[1]) * dims[0] + c[0]
             })
             .collect();
-        for &c in &cells {
-            count[c + 1] += 1;
-        }
-        for c in 0..nc {
-            count[c + 1] += count[c];
-        }
-        let mut fill = count.clone();
-        let mut items = vec![0; points.len()];
-        for (i, &c) in cells.iter().enumerate() {
-            items[fill[c]] = i;
-            fill[c] += 1;
-        }
+        let (count, items) = bucket_by_cell(&cells, nc);
         Grid {
             lo,
             h,
@@ -454,20 +461,8 @@ impl RefGrid {
             (c[2] * dims[1] + c[1]) * dims[0] + c[0]
         };
         let nc = dims.iter().product::<usize>();
-        let mut count = vec![0usize; nc + 1];
         let cells: Vec<usize> = points.iter().map(cell_of).collect();
-        for &c in &cells {
-            count[c + 1] += 1;
-        }
-        for c in 0..nc {
-            count[c + 1] += count[c];
-        }
-        let mut fill = count.clone();
-        let mut items = vec![0; points.len()];
-        for (i, &c) in cells.iter().enumerate() {
-            items[fill[c]] = i;
-            fill[c] += 1;
-        }
+        let (count, items) = bucket_by_cell(&cells, nc);
         RefGrid {
             lo,
             h,

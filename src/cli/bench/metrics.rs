@@ -95,13 +95,7 @@ pub fn run(args: Args) -> CliResult {
                 stage("metrics"),
                 stage("metrics") / stage("total")
             );
-            let flow: Vec<SurfacePoint> = r
-                .map
-                .face
-                .iter()
-                .zip(&r.map.bary)
-                .map(|(&face, &bary)| SurfacePoint { face, bary })
-                .collect();
+            let flow: Vec<SurfacePoint> = r.map.points();
             let nn: Vec<u32> = serde_json::from_value(r.baseline["nn"]["vertex"].clone())?;
             let nn = crate::metrics::vertex_map_points(&tgt.mesh, &nn)?;
             // The match time without its own metrics stage, as the denominator below.
