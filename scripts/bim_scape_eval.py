@@ -5,7 +5,7 @@ USAGE
   python3 scripts/bim_scape_eval.py --flowmatch target/release/flowmatch \
       --data /work/shared/data/scape --evaluator /work/shared/peers/eval_map.py \
       --reference /work/shared/data/bim-reference-curves/scape-direct.csv \
-      [--pairs 10] [--workdir /tmp/bim_scape] [--out summary.json]
+      [--pairs 10] [--workdir /tmp/bim_scape] [--out summary.json] [--guide descriptors|none|DIR]
 
 For each pair (source target) of pairs_BIM71.txt: `flowmatch bim SOURCE TARGET --out map.json`
 (timed), then eval_map.py twice: on the 36 landmarks of Corrs/1.pid (read as 0-based vertex ids;
@@ -29,6 +29,9 @@ def main():
     ap.add_argument("--out", default=None)
     ap.add_argument("--max-points", type=int, default=2000, help="evaluator subset on all vertices")
     ap.add_argument("--options", default=None, help="BIM options JSON passed to flowmatch bim")
+    ap.add_argument("--guide", default="descriptors",
+                    help="flowmatch bim --guide: descriptors (default), none, or a directory "
+                         "holding SOURCE_TARGET.txt vertex maps (e.g. NN maps of earlier runs)")
     a = ap.parse_args()
     os.makedirs(a.workdir, exist_ok=True)
     pairs = [l.split() for l in open(os.path.join(a.data, "pairs_BIM71.txt")) if l.strip()]
@@ -52,7 +55,8 @@ def main():
         T = os.path.join(a.data, "Meshes", t + ".off")
         mp = os.path.join(a.workdir, f"{s}_{t}.json")
         t0 = time.time()
-        cmd = [a.flowmatch, "bim", S, T, "--out", mp] + (["--options", a.options] if a.options else [])
+        guide = a.guide if a.guide in ("descriptors", "none") else os.path.join(a.guide, f"{s}_{t}.txt")
+        cmd = [a.flowmatch, "bim", S, T, "--out", mp, "--guide", guide] + (["--options", a.options] if a.options else [])
         r = subprocess.run(cmd, capture_output=True, text=True)
         dt = time.time() - t0
         if r.returncode != 0:

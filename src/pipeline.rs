@@ -233,7 +233,8 @@ pub struct MatchResult {
 /// Stages: `basis` (both eigenbases through `bases`), `functional_map` (C given, or estimated from
 /// descriptors by `crate::fmap`), `initial_map` (T0 given, else Blended Intrinsic Maps), `vector_field_basis`
 /// (fields + operators D_i on the target), `optimisation` (Eq. 8 by L-BFGS from a = 0),
-/// `flow` (trace `sum a_i V_i` for time 1 from every T0(p)), then the NN baseline of the same C.
+/// `flow` (trace `sum a_i V_i` for time 1 from every T0(p)). The NN conversion of C (the
+/// baseline in the result) is computed right after C: BIM uses it as its guide.
 /// `progress(stage, fraction)` is called at the start and end of every stage and during the long
 /// ones; `cancel` is polled inside the optimiser (every iteration) and the tracer (every chunk).
 pub fn run(
@@ -313,6 +314,16 @@ pub fn run(
             c
         }
     };
+    // The NN conversion of C: the baseline reported with the result, and BIM's guide.
+    check_cancel()?;
+    let t = Instant::now();
+    let nn = crate::fmap::nn_vertex_map(c.as_ref(), &basis_n, &basis_m).map_err(|e| {
+        PipelineError::Numerical {
+            stage: "baseline",
+            message: e.to_string(),
+        }
+    })?;
+    time_stage("baseline_nn", t);
     progress(Stage::FunctionalMap, 1.0);
 
     // 3. initial map
@@ -324,10 +335,11 @@ pub fn run(
         // No T0 given: Blended Intrinsic Maps (closed genus-0 meshes only).
         None => {
             let t = Instant::now();
-            let r = crate::bim::blended_intrinsic_map(
+            let r = crate::bim::blended_intrinsic_map_guided(
                 src,
                 tgt,
                 &crate::bim::BimOptions::default(),
+                Some(&nn),
                 cancel,
             )
             .map_err(|e| match e {
@@ -443,17 +455,6 @@ pub fn run(
     }
     time_stage("flow", t);
     progress(Stage::Flow, 1.0);
-
-    // 7. baseline: nearest-neighbour conversion of the same C
-    check_cancel()?;
-    let t = Instant::now();
-    let nn = crate::fmap::nn_vertex_map(c.as_ref(), &basis_n, &basis_m).map_err(|e| {
-        PipelineError::Numerical {
-            stage: "baseline",
-            message: e.to_string(),
-        }
-    })?;
-    time_stage("baseline_nn", t);
 
     // 8. metrics (issue 5) of T_C, T0 and the NN baseline, sharing geodesic solvers.
     let metrics = if opts.metrics {

@@ -7,7 +7,10 @@
 //! 2. candidate Möbius maps from feature triplets, confidence at farthest-point samples of the
 //!    source ([`candidates`]);
 //! 3. blending matrix, compatible groups, one blended map per group scored by area distortion
-//!    on the samples' one-rings; the best group is evaluated at every source vertex ([`blend`]).
+//!    on the samples' one-rings; the best group is evaluated at every source vertex ([`blend`]);
+//! 4. optionally ([`blended_intrinsic_map_guided`]), a second selection among the candidates
+//!    that agree with a rough guide map, used when plain BIM's choice disagrees with the guide
+//!    (the front/back swaps of human bodies).
 //!
 //! The map goes from `source` (N) to `target` (M), one [`SurfacePoint`] per source vertex.
 //! Both meshes must be closed, connected, genus 0 and consistently outward-oriented (a mirrored
@@ -37,6 +40,8 @@ pub enum BimError {
     TooFewFeatures { mesh: &'static str, reason: String },
     #[error("numerical failure: {0}")]
     Numerical(String),
+    #[error("guide map: {0}")]
+    InvalidGuide(String),
     #[error("canceled")]
     Canceled,
 }
@@ -87,6 +92,15 @@ pub struct BimOptions {
     /// Also return every group's blended map (diagnostics).
     pub all_group_maps: bool,
     pub seed: u64,
+    /// With a guide map: a sample agrees with the guide when its image lies within this
+    /// distance (× √Area of the target, 3-D chord) of the guide's image.
+    pub guide_radius: f64,
+    /// With a guide map: candidates whose agreement is below this fraction of the best
+    /// candidate's agreement are left out of the blending.
+    pub guide_keep: f64,
+    /// With a guide map: the guided selection is used when plain BIM's top group agrees with
+    /// the guide at fewer than this fraction of the guided top group's samples.
+    pub guide_switch: f64,
 }
 
 impl Default for BimOptions {
@@ -109,6 +123,9 @@ impl Default for BimOptions {
             force_group: None,
             all_group_maps: false,
             seed: 0x5eed,
+            guide_radius: 0.1,
+            guide_keep: 0.5,
+            guide_switch: 0.75,
         }
     }
 }
@@ -141,6 +158,18 @@ pub struct BimInfo {
     /// Pinched (non-manifold) vertices split before flattening.
     pub source_split_vertices: usize,
     pub target_split_vertices: usize,
+    /// A guide map was given (see [`blended_intrinsic_map_guided`]).
+    pub guided: bool,
+    /// Best candidate agreement with the guide (fraction of samples).
+    pub guide_best_candidate_agreement: f64,
+    /// Candidates left out of the blending for disagreeing with the guide.
+    pub guide_dropped_candidates: usize,
+    /// Agreement with the guide (fraction of samples) of plain BIM's top group, and of the
+    /// top group over the candidates that agree with the guide.
+    pub guide_plain_agreement: f64,
+    pub guide_filtered_agreement: f64,
+    /// The guided selection replaced plain BIM's (see `BimOptions::guide_switch`).
+    pub guide_switched: bool,
     pub timings_s: Vec<(String, f64)>,
 }
 
@@ -356,7 +385,74 @@ pub fn blended_intrinsic_map(
     opts: &BimOptions,
     cancel: &AtomicBool,
 ) -> Result<BimResult, BimError> {
-    let mut info = BimInfo::default();
+    blended_intrinsic_map_guided(source, target, opts, None, cancel)
+}
+
+/// Fraction of the samples (with a located image and a guide entry) whose image lies within
+/// `radius` of the guide's image `target.vertices[guide[s]]`.
+fn guide_agreement(
+    images: &[[f64; 3]],
+    samples: &[usize],
+    guide: &[u32],
+    target: &Mesh,
+    radius: f64,
+) -> f64 {
+    let (mut hit, mut n) = (0usize, 0usize);
+    for (x, &s) in images.iter().zip(samples) {
+        if s >= guide.len() || !x[0].is_finite() {
+            continue;
+        }
+        n += 1;
+        if norm(sub(*x, target.vertices[guide[s] as usize])) <= radius {
+            hit += 1;
+        }
+    }
+    if n == 0 { 0.0 } else { hit as f64 / n as f64 }
+}
+
+/// [`blended_intrinsic_map`] steered by a rough guide map: `guide[v]` is a target vertex for
+/// every source vertex `v` (e.g. the nearest-neighbour conversion of a descriptor functional
+/// map). BIM's candidates are all orientation preserving, but on near-symmetric shapes
+/// (humans) a front/back-swapped set of candidates can be as conformal and as consistent as
+/// the right one; descriptors tell them apart although their pointwise maps are noisy.
+///
+/// A sample agrees with the guide when its image is within `guide_radius` √Area(M) of the
+/// guide's image. Plain BIM's selection is made first; a second one is made over the
+/// candidates that agree at no fewer than `guide_keep` × the best candidate's fraction of the
+/// samples. The second replaces the first only when the first's top group agrees at fewer than
+/// `guide_switch` × the second's fraction, so that a guide with its own symmetric flips (NN maps
+/// flip left and right) leaves a good plain result alone. The output is still BIM's blend, so
+/// it stays continuous whatever the guide's tears.
+pub fn blended_intrinsic_map_guided(
+    source: &Mesh,
+    target: &Mesh,
+    opts: &BimOptions,
+    guide: Option<&[u32]>,
+    cancel: &AtomicBool,
+) -> Result<BimResult, BimError> {
+    if let Some(g) = guide {
+        if g.len() != source.n_vertices() {
+            return Err(BimError::InvalidGuide(format!(
+                "{} entries for a source of {} vertices",
+                g.len(),
+                source.n_vertices()
+            )));
+        }
+        if let Some((v, &t)) = g
+            .iter()
+            .enumerate()
+            .find(|&(_, &t)| t as usize >= target.n_vertices())
+        {
+            return Err(BimError::InvalidGuide(format!(
+                "source vertex {v} goes to target vertex {t}, but the target has {} vertices",
+                target.n_vertices()
+            )));
+        }
+    }
+    let mut info = BimInfo {
+        guided: guide.is_some(),
+        ..BimInfo::default()
+    };
     let t0 = Instant::now();
     let lap = |info: &mut BimInfo, name: &str, t: &mut Instant| {
         info.timings_s
@@ -396,22 +492,77 @@ pub fn blended_intrinsic_map(
     lap(&mut info, "candidates", &mut t);
 
     evals.sort_by(|a, b| b.mean_conf.total_cmp(&a.mean_conf));
-    evals.truncate(opts.max_blend_candidates.max(1));
-    let maps: Vec<&candidates::Evaluated> = evals.iter().collect();
-    info.blend_candidates = maps.len();
-    let bmat = blend::blending_matrix(&maps, opts.sigma2, tgt.area);
-    let mut groups = blend::compatible_groups(
-        &bmat,
-        &maps,
-        opts.eigen_ratio,
-        opts.entry_frac,
-        opts.seed_frac,
-        opts.max_eigenvectors,
-    );
-    groups.truncate(opts.max_groups.max(1));
-    if groups.is_empty() {
-        groups.push(vec![0]);
+    let splats = blend::sample_splats(&src, &samples, cover_radius, opts.smoothing_sigma);
+    // Blending matrix and compatible groups over the best `max_blend_candidates` of `pool`
+    // (indices into `evals`, best first).
+    let select = |pool: &[usize]| {
+        let maps: Vec<&candidates::Evaluated> = pool
+            .iter()
+            .take(opts.max_blend_candidates.max(1))
+            .map(|&i| &evals[i])
+            .collect();
+        let bmat = blend::blending_matrix(&maps, opts.sigma2, tgt.area);
+        let mut groups = blend::compatible_groups(
+            &bmat,
+            &maps,
+            opts.eigen_ratio,
+            opts.entry_frac,
+            opts.seed_frac,
+            opts.max_eigenvectors,
+        );
+        groups.truncate(opts.max_groups.max(1));
+        if groups.is_empty() {
+            groups.push(vec![0]);
+        }
+        (maps, bmat, groups)
+    };
+    let guide_radius = opts.guide_radius * tgt.area.sqrt();
+    // Agreement with the guide of a group's blend at the samples.
+    let group_agreement = |maps: &[&candidates::Evaluated], g: &[usize], gd: &[u32]| {
+        let gm: Vec<&candidates::Evaluated> = g.iter().map(|&i| maps[i]).collect();
+        let images: Vec<[f64; 3]> = samples
+            .par_iter()
+            .map(|&s| {
+                let w = blend::weights_at(&gm, &splats[s]);
+                blend::blend_at(&src, &tgt, &gm, &w, s)
+                    .0
+                    .map_or([f64::NAN; 3], |p| p.position(&tgt.mesh))
+            })
+            .collect();
+        guide_agreement(&images, &samples, gd, &tgt.mesh, guide_radius)
+    };
+    let all: Vec<usize> = (0..evals.len()).collect();
+    let (mut maps, mut bmat, mut groups) = select(&all);
+    if let Some(gd) = guide {
+        // Second pass over the candidates that agree with the guide; its top group replaces
+        // plain BIM's only when plain BIM's agrees markedly less (a symmetric swap), so that
+        // a guide with its own symmetric flips cannot spoil a good plain result.
+        let agree: Vec<f64> = evals
+            .par_iter()
+            .map(|e| guide_agreement(&e.image, &samples, gd, &tgt.mesh, guide_radius))
+            .collect();
+        let top = agree.iter().cloned().fold(0.0, f64::max);
+        let pool: Vec<usize> = all
+            .iter()
+            .copied()
+            .filter(|&i| agree[i] >= opts.guide_keep * top)
+            .collect();
+        info.guide_best_candidate_agreement = top;
+        info.guide_dropped_candidates = evals.len() - pool.len();
+        if cancel.load(Ordering::Relaxed) {
+            return Err(BimError::Canceled);
+        }
+        let (maps2, bmat2, groups2) = select(&pool);
+        let plain = group_agreement(&maps, &groups[0], gd);
+        let filtered = group_agreement(&maps2, &groups2[0], gd);
+        info.guide_plain_agreement = plain;
+        info.guide_filtered_agreement = filtered;
+        if plain < opts.guide_switch * filtered {
+            info.guide_switched = true;
+            (maps, bmat, groups) = (maps2, bmat2, groups2);
+        }
     }
+    info.blend_candidates = maps.len();
     info.groups = groups.len();
     info.group_sizes = groups.iter().map(|g| g.len()).collect();
     if cancel.load(Ordering::Relaxed) {
@@ -419,7 +570,6 @@ pub fn blended_intrinsic_map(
     }
     lap(&mut info, "consistency", &mut t);
 
-    let splats = blend::sample_splats(&src, &samples, cover_radius, opts.smoothing_sigma);
     // Score each group on the closed one-rings of the samples.
     let mut ring: Vec<usize> = Vec::new();
     {
@@ -627,6 +777,104 @@ mod tests {
         check_map(&src, &src.transformed(r, 1.0, [0.5, -2.0, 1.0]), "rigid");
         // Bent by 30 degrees (bend radius 6, capsule radius 0.4: strain <= 7 %).
         check_map(&src, &generate::bend_along_x(&src, 6.0), "bent");
+    }
+
+    /// A capsule with two equal bumps related by the half-turn `(x, y, z) -> (-x, -y, z)`:
+    /// the identity and the half-turn are equally good orientation-preserving maps.
+    fn half_turn_capsule() -> (Mesh, Vec<u32>) {
+        let mut m = generate::capsule(0.4, 1.2, 32, 24, 8);
+        for p in m.vertices.iter_mut() {
+            let rho = (p[1] * p[1] + p[2] * p[2]).sqrt();
+            if rho < 1e-9 {
+                continue;
+            }
+            let mut grow = 0.0;
+            for c in [[-0.5, 0.4, 0.0], [0.5, -0.4, 0.0]] {
+                let d2 = (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2);
+                grow += 0.5 * (-d2 / (0.22 * 0.22)).exp();
+            }
+            let s = (rho + grow) / rho;
+            p[1] *= s;
+            p[2] *= s;
+        }
+        let turn: Vec<u32> = m
+            .vertices
+            .iter()
+            .map(|p| {
+                let q = [-p[0], -p[1], p[2]];
+                (0..m.n_vertices())
+                    .min_by(|&a, &b| {
+                        norm(sub(m.vertices[a], q)).total_cmp(&norm(sub(m.vertices[b], q)))
+                    })
+                    .unwrap() as u32
+            })
+            .collect();
+        (m, turn)
+    }
+
+    /// On a shape with an orientation-preserving symmetry, plain BIM may return either of the
+    /// two good maps; a guide pointing at one of them (with 30 % of its entries replaced by
+    /// random vertices) gets that one, whichever plain BIM picked.
+    #[test]
+    fn a_noisy_guide_chooses_between_symmetric_maps() {
+        let (m, turn) = half_turn_capsule();
+        let target = m.transformed(
+            generate::rotation([0.2, 0.9, -0.3], 0.7),
+            1.0,
+            [1.0, 0.0, 2.0],
+        );
+        let n = m.n_vertices();
+        let sa = target.area().sqrt();
+        let identity: Vec<u32> = (0..n as u32).collect();
+        for (name, truth) in [("identity", &identity), ("half turn", &turn)] {
+            let mut rng = candidates::Rng::new(7);
+            let guide: Vec<u32> = truth
+                .iter()
+                .map(|&t| {
+                    if rng.below(10) < 3 {
+                        rng.below(n) as u32
+                    } else {
+                        t
+                    }
+                })
+                .collect();
+            let res = blended_intrinsic_map_guided(
+                &m,
+                &target,
+                &BimOptions::default(),
+                Some(&guide),
+                &AtomicBool::new(false),
+            )
+            .unwrap();
+            let mean = (0..n)
+                .map(|v| {
+                    norm(sub(
+                        res.map[v].position(&target),
+                        target.vertices[truth[v] as usize],
+                    )) / sa
+                })
+                .sum::<f64>()
+                / n as f64;
+            eprintln!("{name}: mean {mean:.4}, info {:?}", res.info);
+            assert!(res.info.guided);
+            assert!(
+                mean < 0.03,
+                "{name}: mean error {mean} against the guided map"
+            );
+            assert_eq!(res.info.flipped_faces, 0, "{name}: flipped faces");
+        }
+        // A guide of the wrong length is refused with its sizes.
+        let e = blended_intrinsic_map_guided(
+            &m,
+            &target,
+            &BimOptions::default(),
+            Some(&identity[1..]),
+            &AtomicBool::new(false),
+        );
+        assert!(
+            matches!(&e, Err(BimError::InvalidGuide(r)) if r.contains(&format!("{}", n - 1))),
+            "{e:?}"
+        );
     }
 
     #[test]

@@ -1,11 +1,20 @@
 //! `flowmatch bim SOURCE TARGET [--out map.json]`: Blended Intrinsic Maps from SOURCE to TARGET.
 //! Writes the map in the `flowmatch match --init` JSON form `{"face", "bary", "vertex"}`
 //! (0-based, one entry per source vertex of the cleaned mesh) and prints the run's info as JSON.
+//!
+//! `--guide` (default `descriptors`) steers the choice among BIM's candidate maps with a rough
+//! vertex map, as `flowmatch match` does: `descriptors` computes both eigenbases at `--k`, the
+//! descriptor functional map and its nearest-neighbour conversion; a path reads a vertex map
+//! (the `match --init` formats; surface points are rounded to their nearest corner); `none`
+//! runs plain BIM.
 
 use super::CliResult;
-use crate::bim::{BimOptions, blended_intrinsic_map};
+use crate::bim::{BimOptions, blended_intrinsic_map_guided};
+use crate::cli::matching::{parse_initial_map, remap};
 use crate::mesh::io::load_mesh;
+use crate::pipeline::InitialMap;
 use crate::pipeline::MapOutput;
+use crate::spectral::{EigenOptions, compute_eigenbasis};
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
@@ -21,6 +30,50 @@ pub struct Args {
     /// BIM options as a JSON object (fields of `BimOptions`; missing fields take defaults).
     #[arg(long)]
     pub options: Option<String>,
+    /// Guide map: `descriptors`, `none`, or a vertex-map file (see the module doc).
+    #[arg(long, default_value = "descriptors")]
+    pub guide: String,
+    /// Eigenbasis size for `--guide descriptors`.
+    #[arg(long, default_value_t = 150)]
+    pub k: usize,
+}
+
+/// A guide read from a map file: one target vertex per source vertex (ids of the cleaned
+/// meshes). Surface points go to the corner of largest barycentric weight.
+fn guide_from_file(
+    path: &std::path::Path,
+    src: &crate::mesh::validate::CleanMesh,
+    tgt: &crate::mesh::validate::CleanMesh,
+) -> Result<Vec<u32>, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let name = path.display().to_string();
+    let faces_changed = tgt.report.removed_duplicate_faces
+        + tgt.report.removed_degenerate_faces
+        + tgt.report.removed_component_faces
+        > 0;
+    let map = remap(
+        parse_initial_map(&text, &name)?,
+        &src.old_to_new,
+        &tgt.old_to_new,
+        faces_changed,
+    )
+    .map_err(|e| format!("{name}: {e}"))?;
+    match map {
+        InitialMap::Vertex { vertex } => Ok(vertex),
+        InitialMap::Points { face, bary } => face
+            .iter()
+            .zip(&bary)
+            .enumerate()
+            .map(|(i, (&f, b))| {
+                let t = tgt.mesh.faces.get(f as usize).ok_or(format!(
+                    "{name}: entry {i}: face {f} out of range ({} faces)",
+                    tgt.mesh.n_faces()
+                ))?;
+                let c = (0..3).fold(0, |c, j| if b[j] > b[c] { j } else { c });
+                Ok(t[c])
+            })
+            .collect(),
+    }
 }
 
 /// `--options` as [`BimOptions`] (defaults when absent; unknown fields are refused).
@@ -28,11 +81,50 @@ pub fn parse_options(options: Option<&str>) -> Result<BimOptions, serde_json::Er
     options.map_or_else(|| Ok(BimOptions::default()), serde_json::from_str)
 }
 
+/// The guide selected by `--guide` (`descriptors`, `none` or a file; see the module doc).
+pub fn guide_map(
+    spec: &str,
+    k: usize,
+    src: &crate::mesh::validate::CleanMesh,
+    tgt: &crate::mesh::validate::CleanMesh,
+) -> Result<Option<Vec<u32>>, Box<dyn std::error::Error + Send + Sync>> {
+    Ok(match spec {
+        "none" => None,
+        "descriptors" => {
+            let eo = EigenOptions::default();
+            let (bn, bm) = rayon::join(
+                || compute_eigenbasis(&src.mesh, k, &eo),
+                || compute_eigenbasis(&tgt.mesh, k, &eo),
+            );
+            let (bn, bm) = (bn?, bm?);
+            let (c, _) = crate::fmap::descriptor_functional_map(
+                &src.mesh,
+                &bn,
+                &tgt.mesh,
+                &bm,
+                &crate::fmap::FmapOptions::default(),
+            )?;
+            Some(crate::fmap::nn_vertex_map(c.as_ref(), &bn, &bm)?)
+        }
+        path => Some(guide_from_file(std::path::Path::new(path), src, tgt)?),
+    })
+}
+
 pub fn run(args: Args) -> CliResult {
     let opts = parse_options(args.options.as_deref())?;
     let src = load_mesh(&args.source, None)?;
     let tgt = load_mesh(&args.target, None)?;
-    let res = blended_intrinsic_map(&src.mesh, &tgt.mesh, &opts, &AtomicBool::new(false))?;
+    let t = std::time::Instant::now();
+    let guide = guide_map(&args.guide, args.k, &src, &tgt)?;
+    let guide_s = t.elapsed().as_secs_f64();
+    let mut res = blended_intrinsic_map_guided(
+        &src.mesh,
+        &tgt.mesh,
+        &opts,
+        guide.as_deref(),
+        &AtomicBool::new(false),
+    )?;
+    res.info.timings_s.insert(0, ("guide".into(), guide_s));
     if let Some(out) = &args.out {
         let m = MapOutput::from_points(&tgt.mesh, &res.map);
         std::fs::write(out, serde_json::to_vec(&m)?)?;

@@ -88,7 +88,7 @@ pub fn parse_initial_map(text: &str, name: &str) -> Result<InitialMap, String> {
     Ok(InitialMap::Vertex { vertex })
 }
 
-fn remap(
+pub fn remap(
     init: InitialMap,
     src_old_to_new: &[Option<u32>],
     tgt_old_to_new: &[Option<u32>],

@@ -1,9 +1,10 @@
 //! `flowmatch bench bim SOURCE TARGET [--repeat R]`: wall-clock time of Blended Intrinsic Maps
 //! per stage. There is no maintained BIM peer to run beside it; the cotangent Dirichlet
 //! factorisation of the source (the flattening's solve) is timed in the same invocation as a
-//! machine-load reference.
+//! machine-load reference. `--guide` as in `flowmatch bim` (default `descriptors`: the
+//! eigenbases, descriptor functional map and NN conversion are timed as `guide_s`).
 
-use crate::bim::blended_intrinsic_map;
+use crate::bim::blended_intrinsic_map_guided;
 use crate::cli::CliResult;
 use crate::mesh::io::load_mesh;
 use std::path::PathBuf;
@@ -19,6 +20,12 @@ pub struct Args {
     /// BIM options as a JSON object.
     #[arg(long)]
     pub options: Option<String>,
+    /// `descriptors`, `none` or a vertex-map file (see `flowmatch bim`).
+    #[arg(long, default_value = "descriptors")]
+    pub guide: String,
+    /// Eigenbasis size for `--guide descriptors`.
+    #[arg(long, default_value_t = 150)]
+    pub k: usize,
 }
 
 pub fn run(args: Args) -> CliResult {
@@ -32,7 +39,16 @@ pub fn run(args: Args) -> CliResult {
         crate::bim::flatten::flatten(&src.mesh, &topo, cut, src.mesh.n_vertices() - 1)?;
         let t_ref = t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let res = blended_intrinsic_map(&src.mesh, &tgt.mesh, &opts, &AtomicBool::new(false))?;
+        let guide = crate::cli::bim::guide_map(&args.guide, args.k, &src, &tgt)?;
+        let t_guide = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let res = blended_intrinsic_map_guided(
+            &src.mesh,
+            &tgt.mesh,
+            &opts,
+            guide.as_deref(),
+            &AtomicBool::new(false),
+        )?;
         let t_bim = t.elapsed().as_secs_f64();
         println!(
             "{}",
@@ -40,7 +56,11 @@ pub fn run(args: Args) -> CliResult {
                 "run": r,
                 "source_vertices": src.mesh.n_vertices(),
                 "target_vertices": tgt.mesh.n_vertices(),
+                "guide": args.guide,
+                "guide_s": t_guide,
                 "bim_s": t_bim,
+                "total_s": t_guide + t_bim,
+                "guide_switched": res.info.guide_switched,
                 "reference_flatten_s": t_ref,
                 "ratio_bim_over_flatten": t_bim / t_ref,
                 "stages_s": res.info.timings_s,
