@@ -235,7 +235,9 @@ pub struct MatchResult {
 /// (fields + operators D_i on the target), `optimisation` (Eq. 8 by L-BFGS from a = 0),
 /// `flow` (trace `sum a_i V_i` for time 1 from every T0(p)), then the NN baseline of the same C.
 /// `progress(stage, fraction)` is called at the start and end of every stage and during the long
-/// ones; `cancel` is polled inside the optimiser (every iteration) and the tracer (every chunk).
+/// ones; `cancel` is polled inside the optimiser (every iteration) and the tracer (every chunk),
+/// and inside the descriptor-based functional map (between descriptor families, per vertex of
+/// the saliency, per row of the fit).
 pub fn run(
     input: &PipelineInput,
     bases: &dyn BasisProvider,
@@ -298,16 +300,20 @@ pub fn run(
         Some(c) => c,
         None => {
             let t = Instant::now();
-            let (c, _info) = crate::fmap::descriptor_functional_map(
+            let (c, _info) = crate::fmap::descriptor_functional_map_with(
                 src,
                 &basis_n,
                 tgt,
                 &basis_m,
                 &crate::fmap::FmapOptions::default(),
+                cancel,
             )
-            .map_err(|e| PipelineError::Numerical {
-                stage: "functional_map",
-                message: e.to_string(),
+            .map_err(|e| match e {
+                e if e.is_canceled() => PipelineError::Canceled,
+                e => PipelineError::Numerical {
+                    stage: "functional_map",
+                    message: e.to_string(),
+                },
             })?;
             time_stage("functional_map", t);
             c
@@ -948,6 +954,42 @@ mod tests {
         assert!(matches!(r, Err(PipelineError::Canceled)), "{:?}", r.err());
         let seen = stages.lock().unwrap();
         assert_eq!(seen.last(), Some(&(Stage::VectorFieldBasis, 0.0)));
+        // without the flag the same input runs to the end
+        assert!(run(&inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).is_ok());
+    }
+
+    #[test]
+    fn a_cancel_during_the_descriptor_functional_map_stops_inside_the_stage() {
+        // No C given: descriptors + fit. The flag is raised by the stage's first progress call,
+        // after its entry check: only the checks inside descriptors / the fit can see it.
+        let m = Arc::new(ellipsoid(2));
+        let vf = crate::mesh::Topology::new(&m).vertex_faces;
+        let t0: Vec<SurfacePoint> = (0..m.n_vertices() as u32)
+            .map(|v| SurfacePoint::at_vertex(&m, &vf, v).unwrap())
+            .collect();
+        let mut inp = input(
+            &m,
+            &t0,
+            Mat::identity(20, 20),
+            FieldBasisKind::LaplaceBeltrami,
+            20,
+            8,
+        );
+        inp.functional_map = None;
+        let cancel = AtomicBool::new(false);
+        let stages = std::sync::Mutex::new(Vec::new());
+        let progress = |s: Stage, f: f64| {
+            stages.lock().unwrap().push((s, f));
+            if s == Stage::FunctionalMap {
+                cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        };
+        let r = run(&inp, &DirectBasis, &progress, &cancel);
+        assert!(matches!(r, Err(PipelineError::Canceled)), "{:?}", r.err());
+        assert_eq!(
+            stages.lock().unwrap().last(),
+            Some(&(Stage::FunctionalMap, 0.0))
+        );
         // without the flag the same input runs to the end
         assert!(run(&inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).is_ok());
     }

@@ -798,6 +798,33 @@ fn mean_identity_error(result: &Value, target: &Mesh) -> f64 {
     sum / face.len() as f64 / area.sqrt()
 }
 
+/// The functional map of the pair's ground truth (the identity vertex map), k x k in the bases
+/// the server computes (same deterministic solver and options), plus a fixed pseudo-random
+/// error of 0.05 per entry: so that `C_T0 - C` is not zero and the objective, the flow and the
+/// `y_basis` invariances are exercised from a known C, independently of the descriptors (on this
+/// small symmetric capsule a descriptor-based C is weakly determined and its quality is not what
+/// this test is about).
+fn perturbed_ground_truth_fmap(src: &Mesh, tgt: &Mesh, k: usize) -> Vec<Vec<f64>> {
+    use flowmatch::spectral::{EigenOptions, compute_eigenbasis};
+    let bn = compute_eigenbasis(src, k, &EigenOptions::default()).unwrap();
+    let bm = compute_eigenbasis(tgt, k, &EigenOptions::default()).unwrap();
+    let c = flowmatch::fmap::pointmap_to_fmap(&identity(src.n_vertices()), &bn, &bm, k, k).unwrap();
+    let mut state = 7u64;
+    (0..k)
+        .map(|i| {
+            (0..k)
+                .map(|j| {
+                    state = state
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    let u = (state >> 11) as f64 / (1u64 << 53) as f64;
+                    c[(i, j)] + 0.05 * (2.0 * u - 1.0)
+                })
+                .collect()
+        })
+        .collect()
+}
+
 fn metric(text: &str, name: &str) -> f64 {
     text.lines()
         .find_map(|l| l.strip_prefix(name).and_then(|r| r.trim().parse().ok()))
@@ -817,7 +844,8 @@ fn walkthrough_and_concurrent_jobs_share_bases() {
     let a = s.upload(&src);
     let b = s.upload(&tgt);
     let (aid, bid) = (a["id"].as_str().unwrap(), b["id"].as_str().unwrap());
-    let body = job_body(aid, bid, src.n_vertices());
+    let mut body = job_body(aid, bid, src.n_vertices());
+    body["functional_map"] = json!(perturbed_ground_truth_fmap(&src, &tgt, 20));
     let ids: Vec<String> = std::thread::scope(|sc| {
         let hs: Vec<_> = (0..2)
             .map(|_| sc.spawn(|| s.post_json("/v1/jobs", &body)))
@@ -850,7 +878,10 @@ fn walkthrough_and_concurrent_jobs_share_bases() {
         assert!(h + m >= 2, "both meshes' bases were asked for: {t}");
         misses += m;
         let err = mean_identity_error(&v, &tgt);
-        assert!(err < 0.05, "mean error {err} from an exact initial map");
+        assert!(
+            err < 0.02,
+            "mean error {err} from an exact initial map and a near-exact C"
+        );
         // Strong ETag and 304.
         let etag = res.header("etag").unwrap().to_string();
         assert!(etag.starts_with('"') && !etag.starts_with("W/"));
@@ -930,7 +961,7 @@ fn walkthrough_and_concurrent_jobs_share_bases() {
         obj(&base, "initial")
     );
     assert!(rel(obj(&rotated, "final"), obj(&base, "final")) < 1e-6);
-    assert!(mean_identity_error(&rotated, &tgt) < 0.05);
+    assert!(mean_identity_error(&rotated, &tgt) < 0.02);
     let one = run_with(&e1);
     assert!(
         obj(&one, "initial") < obj(&base, "initial"),

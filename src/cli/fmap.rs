@@ -23,6 +23,20 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// Which saliency kernel computes the descriptors (`DescriptorOptions::fast_saliency`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SaliencyKernel {
+    Fast,
+    Reference,
+}
+
+impl SaliencyKernel {
+    /// The value of `DescriptorOptions::fast_saliency`; `--fast-saliency` forces `fast`.
+    pub fn is_fast(self, fast_flag: bool) -> bool {
+        fast_flag || self == SaliencyKernel::Fast
+    }
+}
+
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Source mesh N (the map goes source -> target).
@@ -57,8 +71,12 @@ pub struct Args {
     /// every column of the family (the diagonal D of Eq. 2); default all 1.
     #[arg(long, value_delimiter = ',', num_args = 5)]
     pub family_weights: Option<Vec<f64>>,
-    /// Saliency by the fast kernel (descriptors::saliency::saliency; ~15x faster descriptors).
-    #[arg(long)]
+    /// Saliency kernel: `fast` (default, descriptors::saliency::saliency) or `reference`
+    /// (saliency_reference: same values to ~1e-12, ~10x slower descriptors).
+    #[arg(long, value_enum, default_value_t = SaliencyKernel::Fast)]
+    pub saliency_kernel: SaliencyKernel,
+    /// Obsolete (the fast kernel is the default); accepted for old command lines.
+    #[arg(long, hide = true)]
     pub fast_saliency: bool,
     /// Commutativity weight alpha of Eq. (1) (eigenvalues divided by the largest one).
     #[arg(long, default_value_t = crate::fmap::EstimateOptions::default().alpha)]
@@ -226,7 +244,7 @@ pub fn run(args: Args) -> CliResult {
 
     let mut opts = FmapOptions::default();
     opts.estimate.alpha = args.alpha;
-    opts.descriptors.fast_saliency = args.fast_saliency;
+    opts.descriptors.fast_saliency = args.saliency_kernel.is_fast(args.fast_saliency);
     if let Some(kf) = args.k_fit {
         if kf == 0 || kf > args.k {
             return Err(format!("--k-fit {kf} must be in 1..={}", args.k).into());

@@ -21,9 +21,21 @@
 //! The diffused copies of one base function have coefficients `e^{-lambda t} a`: they re-weight
 //! frequencies of the same function rather than adding independent information.
 //!
-//! **Normalisation**: every column has unit A-norm (`f^T A f = 1`; zero columns stay zero), then
-//! each family is scaled by `1 / sqrt(its column count)` so every non-empty family has the same
-//! total weight (squared Frobenius A-norm 1) in the fit, whatever its count.
+//! **Normalisation**: every column has unit A-norm (`f^T A f = 1`), then each family is scaled
+//! by `1 / sqrt(its column count)` so every family has the same total weight (squared Frobenius
+//! A-norm 1, less by the columns left zero below) in the fit, whatever its count. A column whose
+//! A-norm is at most [`COLUMN_NOISE_REL`] times its family's scale (the largest A-norm among the
+//! family's columns, and at least `sqrt(area)`, the A-norm of the constant 1, for the scale-free
+//! curvature, log-curvature and saliency families) is rounding noise of an identically-zero
+//! function (e.g. H on a plane, an identically-zero saliency level): it is **left zero**, not
+//! stretched to unit norm, so it constrains nothing in the fit.
+//!
+//! **Saliency kernel**: [`saliency::saliency`] by default (`fast_saliency = true`);
+//! [`saliency::saliency_reference`] (same values to ~1e-12, about 10x slower) with
+//! `fast_saliency = false`.
+//!
+//! [`compute_descriptors_with`] polls a cancel flag between families and, inside the saliency
+//! kernels, once per vertex.
 
 pub mod curvature;
 pub mod saliency;
@@ -32,6 +44,10 @@ pub mod spectral;
 use crate::mesh::Mesh;
 use crate::spectral::Eigenbasis;
 use faer::{Mat, MatRef};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Relative A-norm under which a descriptor column is left zero (module documentation).
+pub const COLUMN_NOISE_REL: f64 = 1e-10;
 
 /// A family of descriptors.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -70,8 +86,8 @@ pub struct DescriptorOptions {
     pub spectral_k: Option<usize>,
     /// Apply the per-column and per-family normalisation.
     pub normalize: bool,
-    /// Saliency by the fast kernel [`saliency::saliency`] instead of
-    /// [`saliency::saliency_reference`] (same values up to rounding on real meshes; see both).
+    /// Saliency by the fast kernel [`saliency::saliency`] (default) instead of
+    /// [`saliency::saliency_reference`] (same values to ~1e-12, about 10x slower).
     pub fast_saliency: bool,
 }
 
@@ -89,7 +105,7 @@ impl Default for DescriptorOptions {
             saliency_scales: vec![2.0, 3.0, 4.0, 5.0, 6.0],
             spectral_k: None,
             normalize: true,
-            fast_saliency: false,
+            fast_saliency: true,
         }
     }
 }
@@ -129,6 +145,8 @@ pub enum DescriptorError {
         column: usize,
         vertex: usize,
     },
+    #[error("canceled")]
+    Canceled,
 }
 
 /// Split `total` into `parts` near-equal counts (the first ones get the remainder).
@@ -232,6 +250,25 @@ pub fn compute_descriptors(
     basis: &Eigenbasis,
     opts: &DescriptorOptions,
 ) -> Result<Descriptors, DescriptorError> {
+    compute_descriptors_with(mesh, basis, opts, &AtomicBool::new(false))
+}
+
+/// [`compute_descriptors`] polling `cancel` between families and inside the saliency kernel
+/// ([`DescriptorError::Canceled`] when it is raised).
+pub fn compute_descriptors_with(
+    mesh: &Mesh,
+    basis: &Eigenbasis,
+    opts: &DescriptorOptions,
+    cancel: &AtomicBool,
+) -> Result<Descriptors, DescriptorError> {
+    let check = || {
+        if cancel.load(Ordering::Relaxed) {
+            Err(DescriptorError::Canceled)
+        } else {
+            Ok(())
+        }
+    };
+    check()?;
     let n = mesh.n_vertices();
     if basis.n() != n || basis.evecs.nrows() != n {
         return Err(DescriptorError::BasisMismatch {
@@ -264,6 +301,7 @@ pub fn compute_descriptors(
         Family::Wks,
         hw.subcols(n_hks, weights.len() - n_hks).to_owned(),
     ));
+    check()?;
     // Curvatures
     let kg = curvature::gaussian_curvature(&mesh.vertices, &mesh.faces);
     let hm = curvature::mean_curvature(&mesh.vertices, &mesh.faces);
@@ -300,6 +338,7 @@ pub fn compute_descriptors(
     };
     blocks.push((Family::Curvature, curv));
     blocks.push((Family::LogCurvature, log_curv));
+    check()?;
     // Saliency
     if opts.saliency > 0 {
         let diag = diameter(&mesh.vertices);
@@ -309,11 +348,22 @@ pub fn compute_descriptors(
             .map(|s| s * opts.saliency_eps * diag)
             .collect();
         let nb = saliency::vertex_neighbours(n, &mesh.faces);
-        let s = if opts.fast_saliency {
-            saliency::saliency(&mesh.vertices, &hm, &nb, &sigmas)
+        // Curvature scale of the flat-level rule: max |H|, at least that of the sphere of the
+        // same area (so that H which is itself rounding noise gives flat levels).
+        let h_scale = hm
+            .iter()
+            .fold((4.0 * std::f64::consts::PI / area).sqrt(), |m, x| {
+                m.max(x.abs())
+            });
+        let noise = saliency::NOISE_REL * h_scale;
+        let kernel = if opts.fast_saliency {
+            saliency::saliency
         } else {
-            saliency::saliency_reference(&mesh.vertices, &hm, &nb, &sigmas)
+            saliency::saliency_reference
         };
+        let s = kernel(&mesh.vertices, &hm, &nb, &sigmas, noise, cancel)
+            .ok_or(DescriptorError::Canceled)?;
+        check()?;
         let mut base = s.levels;
         base.push(s.combined);
         blocks.push((
@@ -324,10 +374,18 @@ pub fn compute_descriptors(
         blocks.push((Family::Saliency, Mat::zeros(n, 0)));
     }
 
+    check()?;
     let q: usize = blocks.iter().map(|(_, b)| b.ncols()).sum();
     let mut values = Mat::zeros(n, q);
     let mut families = Vec::with_capacity(blocks.len());
     let mut start = 0;
+    let a_norm = |col: &[f64]| {
+        col.iter()
+            .zip(mass)
+            .map(|(x, a)| a * x * x)
+            .sum::<f64>()
+            .sqrt()
+    };
     for (family, b) in blocks {
         let len = b.ncols();
         for c in 0..len {
@@ -340,19 +398,26 @@ pub fn compute_descriptors(
                     vertex,
                 });
             }
-            if opts.normalize {
-                let nrm = col
-                    .iter()
-                    .zip(mass)
-                    .map(|(x, a)| a * x * x)
-                    .sum::<f64>()
-                    .sqrt();
-                let s = if nrm > 0.0 {
+        }
+        if opts.normalize && len > 0 {
+            let norms: Vec<f64> = (0..len)
+                .map(|c| a_norm(values.col_as_slice(start + c)))
+                .collect();
+            let floor = match family {
+                Family::Hks | Family::Wks => 0.0,
+                Family::Curvature | Family::LogCurvature | Family::Saliency => area.sqrt(),
+            };
+            let tiny = COLUMN_NOISE_REL * norms.iter().fold(floor, |m, &x| m.max(x));
+            for (c, &nrm) in norms.iter().enumerate() {
+                let s = if nrm > tiny {
                     1.0 / (nrm * (len as f64).sqrt())
                 } else {
                     0.0
                 };
-                col.iter_mut().for_each(|x| *x *= s);
+                values
+                    .col_as_slice_mut(start + c)
+                    .iter_mut()
+                    .for_each(|x| *x *= s);
             }
         }
         families.push(FamilyRange { family, start, len });
@@ -421,6 +486,7 @@ mod tests {
                     fro += b.mass[i] * d.values[(i, c)].powi(2);
                 }
             }
+            // (no column of this mesh is left zero by the noise rule)
             assert!((fro - 1.0).abs() < 1e-9, "{:?}: {fro}", f.family);
         }
         // Counts are options.
@@ -434,6 +500,61 @@ mod tests {
         };
         let d = compute_descriptors(&m, &b, &o).unwrap();
         assert_eq!(d.values.ncols(), 19);
+    }
+
+    #[test]
+    fn noise_only_columns_are_left_zero_not_stretched() {
+        // A tilted plane: H (and so every saliency level) is rounding noise of 0, K is not
+        // (the corners carry an angle defect of pi / 2).
+        let m = generate::rectangle(1.0, 0.7, 10, 7).transformed(
+            generate::rotation([1.0, 0.3, -0.2], 0.9),
+            1.0,
+            [0.2, 0.1, -0.3],
+        );
+        let hm = curvature::mean_curvature(&m.vertices, &m.faces);
+        let h_max = hm.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+        assert!(
+            h_max > 0.0 && h_max < 1e-10,
+            "H should be rounding noise, max |H| = {h_max}"
+        );
+        let b = basis(&m, 20);
+        let d = compute_descriptors(&m, &b, &DescriptorOptions::default()).unwrap();
+        let norm = |c: usize| {
+            (0..m.n_vertices())
+                .map(|i| b.mass[i] * d.values[(i, c)].powi(2))
+                .sum::<f64>()
+                .sqrt()
+        };
+        assert!(
+            (0..d.values.ncols())
+                .all(|c| (0..m.n_vertices()).all(|i| d.values[(i, c)].is_finite()))
+        );
+        let unit = 1.0 / 62f64.sqrt();
+        let fam = |f: Family| d.families.iter().find(|r| r.family == f).unwrap().clone();
+        // Curvature family: 31 K columns (kept, unit norm / sqrt(62)), 31 H columns (zero).
+        let curv = fam(Family::Curvature);
+        for c in curv.start..curv.start + 31 {
+            assert!((norm(c) - unit).abs() < 1e-12, "K column {c}: {}", norm(c));
+        }
+        for c in curv.start + 31..curv.start + curv.len {
+            assert!(
+                d.values.col(c).iter().all(|&x| x == 0.0),
+                "H column {c} is not zero"
+            );
+        }
+        // Log curvature of the H noise is the constant ln(eps): a genuine column, kept.
+        let logc = fam(Family::LogCurvature);
+        for c in logc.start..logc.start + logc.len {
+            assert!((norm(c) - unit).abs() < 1e-12, "log column {c}");
+        }
+        // Every saliency level is flat: the whole family is zero.
+        let sal = fam(Family::Saliency);
+        for c in sal.start..sal.start + sal.len {
+            assert!(
+                d.values.col(c).iter().all(|&x| x == 0.0),
+                "saliency column {c}"
+            );
+        }
     }
 
     #[test]

@@ -15,10 +15,22 @@
 //! into rings by the cut-offs, so the Gaussian of scale s runs over a prefix of the rings, with a
 //! branch-free exponential ([`exp_neg2`], |error| < 4e-15 relative on its domain) that the
 //! compiler vectorises. Results agree with the direct formula to ~1e-14 relative.
+//!
+//! **Flat levels.** A level whose range `max S_i - min S_i` is at most the caller's `noise`
+//! (e.g. constant curvature over both neighbourhoods, where `S_i = 0` in exact arithmetic) is
+//! returned as exactly zero instead of rounding noise stretched to [0, 1]; it then adds nothing
+//! to the combined map. [`crate::descriptors::compute_descriptors`] passes
+//! `noise = NOISE_REL * max(max |H|, sqrt(4 pi / area))` (the second term is the mean curvature
+//! of the sphere of the same area, so that a curvature that is itself rounding noise, e.g. H on
+//! a plane, also gives flat levels). Both kernels apply the same rule.
+//!
+//! Both kernels poll `cancel` once per vertex and return `None` when it is raised.
 
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
 
-/// A level whose range is below this fraction of `max |values|` counts as identically zero.
+/// Relative size of a level's range, against the curvature scale, under which the level counts
+/// as identically zero (see the module documentation).
 pub const NOISE_REL: f64 = 1e-10;
 
 /// Per-level and combined saliency.
@@ -86,13 +98,16 @@ fn gaussian_sums(d2: &[f64], val: &[f64], c: f64) -> (f64, f64) {
 type Buffers = (Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<f64>, Vec<f64>);
 
 /// Saliency of `values` (length n) on the points `positions` at the scales `sigmas` (absolute
-/// lengths). `neighbours[v]` lists the 1-ring of v (for the local maxima).
+/// lengths). `neighbours[v]` lists the 1-ring of v (for the local maxima); levels whose range is
+/// `<= noise` are zero (module documentation). `None` when `cancel` was raised.
 pub fn saliency(
     positions: &[[f64; 3]],
     values: &[f64],
     neighbours: &[Vec<u32>],
     sigmas: &[f64],
-) -> Saliency {
+    noise: f64,
+    cancel: &AtomicBool,
+) -> Option<Saliency> {
     let n = positions.len();
     let ns = sigmas.len();
     // Distinct Gaussians (ascending) among sigma_i and 2 sigma_i; `slot[i]` / `slot[ns + i]` is
@@ -103,10 +118,10 @@ pub fn saliency(
     }
     let bad = gs.iter().any(|g| !(g.is_finite() && *g > 0.0));
     if n == 0 || ns == 0 || bad {
-        return Saliency {
+        return Some(Saliency {
             levels: vec![vec![0.0; n]; ns],
             combined: vec![0.0; n],
-        };
+        });
     }
     let mut uniq = gs.clone();
     uniq.sort_by(f64::total_cmp);
@@ -137,6 +152,9 @@ pub fn saliency(
                 )
             },
             |bufs: &mut Buffers, v| {
+                if cancel.load(Ordering::Relaxed) {
+                    return Vec::new();
+                }
                 let (rd2, rval, sd2, sval) = bufs;
                 let p = positions[v];
                 rd2.iter_mut().for_each(Vec::clear);
@@ -172,29 +190,40 @@ pub fn saliency(
             },
         )
         .collect();
-    let value_scale = values.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    if cancel.load(Ordering::Relaxed) {
+        return None;
+    }
+    Some(finish(
+        n,
+        ns,
+        |v, i| (averages[v][slot[i]] - averages[v][slot[ns + i]]).abs(),
+        neighbours,
+        noise,
+    ))
+}
+
+/// Levels and combined map from the raw `S_i(v) = raw(v, i)`: each level rescaled to [0, 1]
+/// (zero when its range is `<= noise`), then Lee et al.'s suppression ([`add_level`]).
+fn finish(
+    n: usize,
+    ns: usize,
+    raw: impl Fn(usize, usize) -> f64,
+    neighbours: &[Vec<u32>],
+    noise: f64,
+) -> Saliency {
     let mut levels = Vec::with_capacity(ns);
     let mut combined = vec![0.0; n];
     for i in 0..ns {
-        let (fine, coarse) = (slot[i], slot[ns + i]);
-        let mut s: Vec<f64> = (0..n)
-            .map(|v| (averages[v][fine] - averages[v][coarse]).abs())
-            .collect();
+        let mut s: Vec<f64> = (0..n).map(|v| raw(v, i)).collect();
         let (lo, hi) = s
             .iter()
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
                 (a.min(x), b.max(x))
             });
-        // A level whose spread is at rounding level (e.g. constant curvature across both
-        // neighbourhoods, where S_i = 0 exactly) is zero, not rounding noise stretched to [0, 1].
         let range = hi - lo;
-        let flat = range <= NOISE_REL * value_scale;
+        let flat = !(range > 0.0 && range > noise);
         for x in &mut s {
-            *x = if range > 0.0 && !flat {
-                (*x - lo) / range
-            } else {
-                0.0
-            };
+            *x = if flat { 0.0 } else { (*x - lo) / range };
         }
         add_level(&s, neighbours, &mut combined);
         levels.push(s);
@@ -221,15 +250,20 @@ fn bucket_by_cell(cells: &[usize], nc: usize) -> (Vec<usize>, Vec<usize>) {
     (start, items)
 }
 
+/// Values of a normalised level (in [0, 1]) closer than this are ties for the local maxima.
+pub const TIE: f64 = 1e-12;
+
 /// Lee et al.'s non-linear suppression: add the normalised level `s` to `combined`, weighted by
-/// `(global max - mean of the other local maxima)^2` (local maxima over the 1-ring `neighbours`).
+/// `(global max - mean of the other local maxima)^2` (local maxima over the 1-ring `neighbours`:
+/// `s[v] >= s[u] - TIE` for every neighbour u, so that exact ties, e.g. between symmetric
+/// vertices, are decided the same way whatever the rounding of the two values).
 fn add_level(s: &[f64], neighbours: &[Vec<u32>], combined: &mut [f64]) {
     let n = s.len();
     let gmax = (0..n).fold(0, |b, v| if s[v] > s[b] { v } else { b });
     let (mut sum, mut cnt) = (0.0, 0usize);
     for v in 0..n {
         if v != gmax
-            && neighbours[v].iter().all(|&u| s[u as usize] <= s[v])
+            && neighbours[v].iter().all(|&u| s[u as usize] <= s[v] + TIE)
             && !neighbours[v].is_empty()
         {
             sum += s[v];
@@ -348,18 +382,20 @@ impl Grid {
     }
 }
 
-/// The session-1 kernel (the default of [`crate::descriptors::DescriptorOptions`]): one libm
-/// exponential per (neighbour, Gaussian) for all 10 Gaussians, in the order of a 27-cell grid
-/// (cell size = the largest cut-off). Same definition as [`saliency`]; the two agree to
-/// ~1e-13 except on levels that are identically zero in exact arithmetic (e.g. constant
-/// curvature over both neighbourhoods), which this kernel returns as rounding noise stretched to
-/// [0, 1] and [`saliency`] returns as zero.
+/// The reference kernel (the session-1 kernel, selected by
+/// `DescriptorOptions::fast_saliency = false`): one libm exponential per (neighbour, Gaussian)
+/// for all 10 Gaussians, in the order of a 27-cell grid (cell size = the largest cut-off). Same
+/// definition and arguments as [`saliency`], about 10x slower; the two agree to ~1e-12 (tested).
+/// Since session 3 it applies the same flat-level rule (it used to stretch rounding noise of
+/// identically-zero levels to [0, 1]).
 pub fn saliency_reference(
     positions: &[[f64; 3]],
     values: &[f64],
     neighbours: &[Vec<u32>],
     sigmas: &[f64],
-) -> Saliency {
+    noise: f64,
+    cancel: &AtomicBool,
+) -> Option<Saliency> {
     let n = positions.len();
     // Gaussians at sigma_i and 2 sigma_i; cut-off radius 2 * (2 sigma_i).
     let gs: Vec<f64> = sigmas
@@ -370,10 +406,10 @@ pub fn saliency_reference(
         .collect();
     let r_max = gs.iter().fold(0.0f64, |m, &s| m.max(2.0 * s));
     if n == 0 || sigmas.is_empty() || r_max.is_nan() || r_max <= 0.0 {
-        return Saliency {
+        return Some(Saliency {
             levels: vec![vec![0.0; n]; sigmas.len()],
             combined: vec![0.0; n],
-        };
+        });
     }
     let grid = RefGrid::new(positions, r_max);
     let inv2s2: Vec<f64> = gs.iter().map(|s| 1.0 / (2.0 * s * s)).collect();
@@ -382,6 +418,9 @@ pub fn saliency_reference(
     let averages: Vec<Vec<f64>> = (0..n)
         .into_par_iter()
         .map(|v| {
+            if cancel.load(Ordering::Relaxed) {
+                return Vec::new();
+            }
             let p = positions[v];
             let mut num = vec![0.0; m];
             let mut den = vec![0.0; m];
@@ -407,26 +446,17 @@ pub fn saliency_reference(
                 .collect()
         })
         .collect();
-    let ns = sigmas.len();
-    let mut levels = Vec::with_capacity(ns);
-    let mut combined = vec![0.0; n];
-    for i in 0..ns {
-        let mut s: Vec<f64> = (0..n)
-            .map(|v| (averages[v][i] - averages[v][i + ns]).abs())
-            .collect();
-        let (lo, hi) = s
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-                (a.min(x), b.max(x))
-            });
-        let range = hi - lo;
-        for x in &mut s {
-            *x = if range > 0.0 { (*x - lo) / range } else { 0.0 };
-        }
-        add_level(&s, neighbours, &mut combined);
-        levels.push(s);
+    if cancel.load(Ordering::Relaxed) {
+        return None;
     }
-    Saliency { levels, combined }
+    let ns = sigmas.len();
+    Some(finish(
+        n,
+        ns,
+        |v, i| (averages[v][i] - averages[v][i + ns]).abs(),
+        neighbours,
+        noise,
+    ))
 }
 
 struct RefGrid {
@@ -571,7 +601,8 @@ mod tests {
         let nb = vertex_neighbours(m.n_vertices(), &m.faces);
         // Scales where sigma_i and 2 sigma_j coincide (0.1 = 2 x 0.05), as in the default.
         let sigmas = [0.05, 0.075, 0.1];
-        let s = saliency(&m.vertices, &val, &nb, &sigmas);
+        let go = AtomicBool::new(false);
+        let s = saliency(&m.vertices, &val, &nb, &sigmas, 1e-10, &go).unwrap();
         for (i, &sg) in sigmas.iter().enumerate() {
             let fine = reference_averages(&m.vertices, &val, sg);
             let coarse = reference_averages(&m.vertices, &val, 2.0 * sg);
@@ -594,7 +625,7 @@ mod tests {
         assert!(s.combined.iter().all(|x| x.is_finite()));
         assert!(s.combined.iter().any(|&x| x > 0.0));
         // The reference kernel gives the same saliency (no degenerate level here).
-        let r = saliency_reference(&m.vertices, &val, &nb, &sigmas);
+        let r = saliency_reference(&m.vertices, &val, &nb, &sigmas, 1e-10, &go).unwrap();
         for (a, b) in s.levels.iter().flatten().zip(r.levels.iter().flatten()) {
             assert!((a - b).abs() < 1e-12);
         }
@@ -607,14 +638,93 @@ mod tests {
     fn constant_curvature_has_zero_saliency_and_a_bump_is_salient() {
         let m = crate::mesh::generate::icosphere(3);
         let nb = vertex_neighbours(m.n_vertices(), &m.faces);
-        let flat = saliency(&m.vertices, &vec![1.0; m.n_vertices()], &nb, &[0.1, 0.2]);
-        assert!(flat.combined.iter().all(|&x| x.abs() < 1e-12));
+        let go = AtomicBool::new(false);
+        let ones = vec![1.0; m.n_vertices()];
+        for kernel in [saliency, saliency_reference] {
+            let flat = kernel(&m.vertices, &ones, &nb, &[0.1, 0.2], 1e-10, &go).unwrap();
+            assert!(flat.levels.iter().flatten().all(|&x| x == 0.0));
+            assert!(flat.combined.iter().all(|&x| x == 0.0));
+        }
         // A curvature spike at vertex 0: the most salient vertex is vertex 0's neighbourhood.
         let mut c = vec![0.0; m.n_vertices()];
         c[0] = 1.0;
-        let s = saliency(&m.vertices, &c, &nb, &[0.05, 0.08]);
+        let s = saliency(&m.vertices, &c, &nb, &[0.05, 0.08], 1e-10, &go).unwrap();
         let best = (0..c.len()).fold(0, |b, v| if s.combined[v] > s.combined[b] { v } else { b });
         let d = crate::mesh::norm(crate::mesh::sub(m.vertices[best], m.vertices[0]));
         assert!(d < 0.2, "most salient vertex {best} at distance {d}");
+    }
+
+    #[test]
+    fn identically_zero_levels_are_zero_in_both_kernels() {
+        // The straight symmetric capsule of the service tests: on its cylinder the mean
+        // curvature is constant, and at the fine scales both neighbourhoods of every vertex see
+        // one constant value (or the vertex alone), so some levels are zero in exact arithmetic.
+        let m = crate::mesh::generate::capsule(0.25, 0.75, 12, 6, 3);
+        let h = crate::descriptors::curvature::mean_curvature(&m.vertices, &m.faces);
+        let nb = vertex_neighbours(m.n_vertices(), &m.faces);
+        let diag = crate::descriptors::diameter(&m.vertices);
+        let sigmas: Vec<f64> = [2.0, 3.0, 4.0, 5.0, 6.0].map(|s| s * 0.003 * diag).to_vec();
+        let scale = h.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+        let noise = NOISE_REL * scale;
+        let go = AtomicBool::new(false);
+        let fast = saliency(&m.vertices, &h, &nb, &sigmas, noise, &go).unwrap();
+        let refk = saliency_reference(&m.vertices, &h, &nb, &sigmas, noise, &go).unwrap();
+        let (mut n_flat, mut n_live) = (0, 0);
+        for (i, &sg) in sigmas.iter().enumerate() {
+            let fine = reference_averages(&m.vertices, &h, sg);
+            let coarse = reference_averages(&m.vertices, &h, 2.0 * sg);
+            let raw: Vec<f64> = fine
+                .iter()
+                .zip(&coarse)
+                .map(|(a, b)| (a - b).abs())
+                .collect();
+            let lo = raw.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = raw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            if hi - lo <= 1e-12 * scale {
+                // Rounding noise in the direct formula: both kernels return exact zeros.
+                n_flat += 1;
+                assert!(fast.levels[i].iter().all(|&x| x == 0.0), "fast level {i}");
+                assert!(
+                    refk.levels[i].iter().all(|&x| x == 0.0),
+                    "reference level {i}"
+                );
+            } else {
+                n_live += 1;
+                for (v, r) in raw.iter().enumerate() {
+                    let want = (r - lo) / (hi - lo);
+                    assert!(
+                        (fast.levels[i][v] - want).abs() < 1e-9,
+                        "level {i} vertex {v}"
+                    );
+                    assert!(
+                        (refk.levels[i][v] - want).abs() < 1e-9,
+                        "level {i} vertex {v}"
+                    );
+                }
+            }
+        }
+        assert!(n_flat >= 1 && n_live >= 1, "flat {n_flat}, live {n_live}");
+        for (a, b) in fast.combined.iter().zip(&refk.combined) {
+            assert!(a.is_finite() && (a - b).abs() < 1e-9 * (1.0 + b.abs()));
+        }
+        // Without the rule, the flat levels would be rounding noise stretched to [0, 1].
+        let raw_noise = saliency_reference(&m.vertices, &h, &nb, &sigmas, 0.0, &go).unwrap();
+        let stretched = (0..sigmas.len())
+            .filter(|&i| fast.levels[i].iter().all(|&x| x == 0.0))
+            .any(|i| raw_noise.levels[i].iter().any(|&x| x > 0.5));
+        assert!(
+            stretched,
+            "the capsule has no noise-only level: the test checks nothing"
+        );
+    }
+
+    #[test]
+    fn a_raised_cancel_flag_stops_both_kernels() {
+        let m = crate::mesh::generate::icosphere(2);
+        let nb = vertex_neighbours(m.n_vertices(), &m.faces);
+        let val: Vec<f64> = m.vertices.iter().map(|p| p[0]).collect();
+        let stop = AtomicBool::new(true);
+        assert!(saliency(&m.vertices, &val, &nb, &[0.1], 0.0, &stop).is_none());
+        assert!(saliency_reference(&m.vertices, &val, &nb, &[0.1], 0.0, &stop).is_none());
     }
 }

@@ -18,6 +18,7 @@ use super::FmapError;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::{Accum, Mat, MatRef, Par};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Options of [`estimate`].
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -60,6 +61,26 @@ pub fn estimate(
     evals_source: &[f64],
     evals_target: &[f64],
     opts: &EstimateOptions,
+) -> Result<(Mat<f64>, EstimateInfo), FmapError> {
+    estimate_with(
+        a_source,
+        a_target,
+        evals_source,
+        evals_target,
+        opts,
+        &AtomicBool::new(false),
+    )
+}
+
+/// [`estimate`] polling `cancel` before the Gram matrices and before every row solve
+/// ([`FmapError::Canceled`] when it is raised).
+pub fn estimate_with(
+    a_source: MatRef<'_, f64>,
+    a_target: MatRef<'_, f64>,
+    evals_source: &[f64],
+    evals_target: &[f64],
+    opts: &EstimateOptions,
+    cancel: &AtomicBool,
 ) -> Result<(Mat<f64>, EstimateInfo), FmapError> {
     let (kn, km, q) = (a_source.nrows(), a_target.nrows(), a_source.ncols());
     if a_target.ncols() != q {
@@ -120,6 +141,9 @@ pub fn estimate(
     let ln: Vec<f64> = evals_source.iter().map(|l| l * s).collect();
     let lm: Vec<f64> = evals_target.iter().map(|l| l * s).collect();
 
+    if cancel.load(Ordering::Relaxed) {
+        return Err(FmapError::Canceled);
+    }
     // G = A_M D^2 A_M^T (k_M x k_M), R = A_M D^2 A_N^T (k_M x k_N).
     let am_d = Mat::from_fn(km, q, |i, j| a_target[(i, j)] * d2[j]);
     let mut g = Mat::zeros(km, km);
@@ -146,6 +170,9 @@ pub fn estimate(
     let rows: Vec<Result<Vec<f64>, FmapError>> = (0..kn)
         .into_par_iter()
         .map(|i| {
+            if cancel.load(Ordering::Relaxed) {
+                return Err(FmapError::Canceled);
+            }
             let mut sys = g.clone();
             for j in 0..km {
                 sys[(j, j)] += opts.alpha * (lm[j] - ln[i]).powi(2) + ridge;

@@ -13,13 +13,16 @@ pub mod estimate;
 pub mod zoomout;
 
 pub use convert::{nearest_rows, nn_vertex_map, pointmap_to_fmap, surface_map_to_fmap};
-pub use estimate::{EstimateInfo, EstimateOptions, estimate};
+pub use estimate::{EstimateInfo, EstimateOptions, estimate, estimate_with};
 pub use zoomout::{ZoomOutOptions, ZoomOutResult, zoomout};
 
-use crate::descriptors::{DescriptorError, DescriptorOptions, Descriptors, compute_descriptors};
+use crate::descriptors::{
+    DescriptorError, DescriptorOptions, Descriptors, compute_descriptors_with,
+};
 use crate::mesh::Mesh;
 use crate::spectral::Eigenbasis;
 use faer::Mat;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 /// Why a functional-map computation failed. Each variant names the element and the reason.
@@ -76,6 +79,22 @@ pub enum FmapError {
         #[source]
         source: DescriptorError,
     },
+    #[error("canceled")]
+    Canceled,
+}
+
+impl FmapError {
+    /// Whether this is a cancellation (directly or inside the descriptors).
+    pub fn is_canceled(&self) -> bool {
+        matches!(
+            self,
+            FmapError::Canceled
+                | FmapError::Descriptors {
+                    source: DescriptorError::Canceled,
+                    ..
+                }
+        )
+    }
 }
 
 /// Options of [`descriptor_functional_map`].
@@ -111,6 +130,27 @@ pub fn descriptor_functional_map(
     target_basis: &Eigenbasis,
     opts: &FmapOptions,
 ) -> Result<(Mat<f64>, FmapInfo), FmapError> {
+    descriptor_functional_map_with(
+        source_mesh,
+        source_basis,
+        target_mesh,
+        target_basis,
+        opts,
+        &AtomicBool::new(false),
+    )
+}
+
+/// [`descriptor_functional_map`] polling `cancel` between descriptor families, inside the
+/// saliency kernel (per vertex), before the projections and before every row of the fit;
+/// the error is [`FmapError::is_canceled`] when it was raised.
+pub fn descriptor_functional_map_with(
+    source_mesh: &Mesh,
+    source_basis: &Eigenbasis,
+    target_mesh: &Mesh,
+    target_basis: &Eigenbasis,
+    opts: &FmapOptions,
+    cancel: &AtomicBool,
+) -> Result<(Mat<f64>, FmapInfo), FmapError> {
     let kn = opts.k_source.unwrap_or(source_basis.k());
     let km = opts.k_target.unwrap_or(target_basis.k());
     for (which, k, b) in [("source", kn, source_basis), ("target", km, target_basis)] {
@@ -123,23 +163,28 @@ pub fn descriptor_functional_map(
         }
     }
     let t0 = Instant::now();
-    let (dn, dm) = both_descriptors(
+    let (dn, dm) = both_descriptors_with(
         source_mesh,
         source_basis,
         target_mesh,
         target_basis,
         &opts.descriptors,
+        cancel,
     )?;
     let descriptors_s = t0.elapsed().as_secs_f64();
+    if cancel.load(Ordering::Relaxed) {
+        return Err(FmapError::Canceled);
+    }
     let t1 = Instant::now();
     let an = project(source_basis, kn, dn.values.as_ref());
     let am = project(target_basis, km, dm.values.as_ref());
-    let (c, info) = estimate(
+    let (c, info) = estimate_with(
         an.as_ref(),
         am.as_ref(),
         &source_basis.evals[..kn],
         &target_basis.evals[..km],
         &opts.estimate,
+        cancel,
     )?;
     Ok((
         c,
@@ -161,9 +206,28 @@ pub fn both_descriptors(
     target_basis: &Eigenbasis,
     opts: &DescriptorOptions,
 ) -> Result<(Descriptors, Descriptors), FmapError> {
+    both_descriptors_with(
+        source_mesh,
+        source_basis,
+        target_mesh,
+        target_basis,
+        opts,
+        &AtomicBool::new(false),
+    )
+}
+
+/// [`both_descriptors`] polling `cancel` (see [`crate::descriptors::compute_descriptors_with`]).
+pub fn both_descriptors_with(
+    source_mesh: &Mesh,
+    source_basis: &Eigenbasis,
+    target_mesh: &Mesh,
+    target_basis: &Eigenbasis,
+    opts: &DescriptorOptions,
+    cancel: &AtomicBool,
+) -> Result<(Descriptors, Descriptors), FmapError> {
     let (dn, dm) = rayon::join(
-        || compute_descriptors(source_mesh, source_basis, opts),
-        || compute_descriptors(target_mesh, target_basis, opts),
+        || compute_descriptors_with(source_mesh, source_basis, opts, cancel),
+        || compute_descriptors_with(target_mesh, target_basis, opts, cancel),
     );
     let dn = dn.map_err(|source| FmapError::Descriptors {
         which: "source",

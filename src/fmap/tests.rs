@@ -1,6 +1,7 @@
 //! Mathematical facts about functional maps, on generated meshes (dense reference eigensolver).
 
 use super::*;
+use crate::descriptors::DescriptorError;
 use crate::mesh::{Mesh, SurfacePoint, generate};
 use crate::spectral::{EigenOptions, compute_eigenbasis};
 use faer::Mat;
@@ -328,4 +329,31 @@ pub(crate) fn lumpy(subdiv: usize) -> Mesh {
         *p = [r * x * 1.3, r * y, r * z * 0.8];
     }
     m
+}
+
+#[test]
+fn a_raised_cancel_flag_stops_descriptors_and_fit() {
+    use std::sync::atomic::AtomicBool;
+    let m = bent_capsule();
+    let b = basis(&m, 12);
+    let stop = AtomicBool::new(true);
+    let r = super::descriptor_functional_map_with(&m, &b, &m, &b, &FmapOptions::default(), &stop);
+    assert!(r.as_ref().is_err_and(|e| e.is_canceled()), "{:?}", r.err());
+    let d = crate::descriptors::compute_descriptors_with(&m, &b, &Default::default(), &stop);
+    assert!(matches!(d, Err(DescriptorError::Canceled)));
+    let a = Mat::<f64>::identity(12, 30);
+    let e = super::estimate_with(
+        a.as_ref(),
+        a.as_ref(),
+        &b.evals,
+        &b.evals,
+        &EstimateOptions::default(),
+        &stop,
+    );
+    assert!(matches!(e, Err(FmapError::Canceled)));
+    // The same calls without the flag succeed.
+    let go = AtomicBool::new(false);
+    assert!(
+        super::descriptor_functional_map_with(&m, &b, &m, &b, &FmapOptions::default(), &go).is_ok()
+    );
 }

@@ -7,7 +7,7 @@
 //! The eigenbases are not part of the timed stages (both sides compute them beforehand).
 
 use crate::cli::CliResult;
-use crate::cli::fmap::{load, read_basis_dir};
+use crate::cli::fmap::{SaliencyKernel, load, read_basis_dir};
 use crate::fmap::{FmapOptions, descriptor_functional_map, nn_vertex_map};
 use crate::spectral::{EigenOptions, compute_eigenbasis};
 use std::path::PathBuf;
@@ -35,8 +35,11 @@ pub struct Args {
     /// Also time scipy's cKDTree at 30 and k dimensions in the peer (k-d tree reference).
     #[arg(long)]
     pub kdtree: bool,
-    /// Saliency by the fast kernel (see `flowmatch fmap --fast-saliency`).
-    #[arg(long)]
+    /// Saliency kernel (see `flowmatch fmap --saliency-kernel`).
+    #[arg(long, value_enum, default_value_t = SaliencyKernel::Fast)]
+    pub saliency_kernel: SaliencyKernel,
+    /// Obsolete (the fast kernel is the default); accepted for old command lines.
+    #[arg(long, hide = true)]
     pub fast_saliency: bool,
 }
 
@@ -57,7 +60,7 @@ pub fn run(args: Args) -> CliResult {
     };
     let basis_s = t.elapsed().as_secs_f64();
     let mut opts = FmapOptions::default();
-    opts.descriptors.fast_saliency = args.fast_saliency;
+    opts.descriptors.fast_saliency = args.saliency_kernel.is_fast(args.fast_saliency);
     let (mut d, mut f, mut nn) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
     for _ in 0..args.repeats.max(1) {
         let (c, info) = descriptor_functional_map(&source, &bn, &target, &bm, &opts)?;
@@ -80,7 +83,7 @@ pub fn run(args: Args) -> CliResult {
         "basis_s": basis_s,
         "ours": {
             "descriptors_s": d, "fit_s": f, "nn_conversion_s": nn, "total_s": ours,
-            "descriptor_columns": opts.descriptors.count(), "fast_saliency": args.fast_saliency, "fit_size": [args.k, args.k],
+            "descriptor_columns": opts.descriptors.count(), "fast_saliency": opts.descriptors.fast_saliency, "fit_size": [args.k, args.k],
         },
         "warnings": warnings,
     });
