@@ -311,16 +311,25 @@ fn library_maps(
         return Ok(out);
     }
     // T0: the given map, or Blended Intrinsic Maps computed here (as the pipeline would) so
-    // that it is measured too.
+    // that it is measured too: guided by the NN map of the descriptor C; plain BIM under
+    // --fmap-blend, so that T0 is the same at every blend weight.
     let t = Instant::now();
     let bim;
     let init: &[SurfacePoint] = match init {
         Some(i) => i,
         None => {
-            bim = crate::bim::blended_intrinsic_map(
+            let guide = match blend {
+                None => Some(
+                    crate::fmap::nn_vertex_map(c.as_ref(), &bn, &bm)
+                        .map_err(|e| format!("NN map of C (BIM's guide): {e}"))?,
+                ),
+                Some(_) => None,
+            };
+            bim = crate::bim::blended_intrinsic_map_guided(
                 source,
                 target,
                 &crate::bim::BimOptions::default(),
+                guide.as_deref(),
                 &AtomicBool::new(false),
             )
             .map_err(|e| format!("Blended Intrinsic Maps (T0): {e}"))?
