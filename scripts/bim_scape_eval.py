@@ -17,16 +17,27 @@ Meshes are read in place; nothing is copied.
 import argparse, json, os, subprocess, sys, time, csv
 
 
-def main():
-    ap = argparse.ArgumentParser()
+def common_args(ap, workdir):
+    """Arguments shared with bim_tosca_eval.py."""
     ap.add_argument("--flowmatch", required=True)
     ap.add_argument("--data", required=True)
     ap.add_argument("--evaluator", required=True)
     ap.add_argument("--reference", required=True)
+    ap.add_argument("--workdir", default=workdir)
+    ap.add_argument("--out", default=None)
+
+
+def read_reference(path):
+    """The published `Blended` curve: {threshold: percent}."""
+    return {float(r["threshold"]): float(r["fraction"])
+            for r in csv.DictReader(open(path)) if r["method"] == "Blended"}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    common_args(ap, "/tmp/bim_scape")
     ap.add_argument("--pairs", type=int, default=71)
     ap.add_argument("--start", type=int, default=0)
-    ap.add_argument("--workdir", default="/tmp/bim_scape")
-    ap.add_argument("--out", default=None)
     ap.add_argument("--max-points", type=int, default=2000, help="evaluator subset on all vertices")
     ap.add_argument("--options", default=None, help="BIM options JSON passed to flowmatch bim")
     ap.add_argument("--guide", default="descriptors",
@@ -78,10 +89,7 @@ def main():
         rows.append(res)
         lmk = res.get("landmarks", {})
         print(f"{s} {t}: {dt:.1f}s landmarks {summ(lmk)} all {summ(res.get('all', {}))}", flush=True)
-    ref = {}
-    for row in csv.DictReader(open(a.reference)):
-        if row["method"] == "Blended":
-            ref[float(row["threshold"])] = float(row["fraction"])
+    ref = read_reference(a.reference)
     ok = [r for r in rows if "landmarks" in r]
     summary = {"pairs_attempted": len(rows), "pairs_evaluated": len(ok),
                "reference_blended_percent": {str(k): ref_at(ref, k) for k in (0.05, 0.1, 0.25)}}

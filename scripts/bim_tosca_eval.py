@@ -16,22 +16,17 @@ mean cumulative curves at 0.05 / 0.1 / 0.25 (direct and allowing flips) per clas
 beside the published BIM curve. The published curve was measured on the full-resolution TOSCA
 meshes and the benchmark's sparse points, so it is indicative only. Meshes are read in place.
 """
-import argparse, csv, json, os, subprocess, sys, time
+import argparse, json, os, subprocess, sys, time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bim_scape_eval import frac_at, mean_of, ref_at, summ  # noqa: E402
+from bim_scape_eval import common_args, frac_at, mean_of, read_reference, ref_at, summ  # noqa: E402
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--flowmatch", required=True)
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--evaluator", required=True)
-    ap.add_argument("--reference", required=True)
+    common_args(ap, "/tmp/bim_tosca")
     ap.add_argument("--per-class", type=int, default=3)
     ap.add_argument("--max-points", type=int, default=300)
-    ap.add_argument("--workdir", default="/tmp/bim_tosca")
-    ap.add_argument("--out", default=None)
     ap.add_argument("--guide", default="descriptors")
     a = ap.parse_args()
     os.makedirs(a.workdir, exist_ok=True)
@@ -72,10 +67,7 @@ def main():
                "guide_switched": info.get("guide_switched"), "flipped_faces": info.get("flipped_faces")}
         rows.append(res)
         print(f"{s} {t}: {dt:.1f}s {summ(res['eval'])} switched {res['guide_switched']}", flush=True)
-    ref = {}
-    for row in csv.DictReader(open(a.reference)):
-        if row["method"] == "Blended":
-            ref[float(row["threshold"])] = float(row["fraction"])
+    ref = read_reference(a.reference)
     ok = [r for r in rows if "eval" in r]
 
     def curve(rs, sym=False):

@@ -110,21 +110,34 @@ pub fn guide_map(
     })
 }
 
-pub fn run(args: Args) -> CliResult {
-    let opts = parse_options(args.options.as_deref())?;
-    let src = load_mesh(&args.source, None)?;
-    let tgt = load_mesh(&args.target, None)?;
+/// BIM with the guide selected by `spec`; the guide's time is the first entry of
+/// `info.timings_s` (`"guide"`), excluded from the `"total"` entry (BIM's own time).
+pub fn guided_bim(
+    spec: &str,
+    k: usize,
+    src: &crate::mesh::validate::CleanMesh,
+    tgt: &crate::mesh::validate::CleanMesh,
+    opts: &BimOptions,
+) -> Result<crate::bim::BimResult, Box<dyn std::error::Error + Send + Sync>> {
     let t = std::time::Instant::now();
-    let guide = guide_map(&args.guide, args.k, &src, &tgt)?;
+    let guide = guide_map(spec, k, src, tgt)?;
     let guide_s = t.elapsed().as_secs_f64();
     let mut res = blended_intrinsic_map_guided(
         &src.mesh,
         &tgt.mesh,
-        &opts,
+        opts,
         guide.as_deref(),
         &AtomicBool::new(false),
     )?;
     res.info.timings_s.insert(0, ("guide".into(), guide_s));
+    Ok(res)
+}
+
+pub fn run(args: Args) -> CliResult {
+    let opts = parse_options(args.options.as_deref())?;
+    let src = load_mesh(&args.source, None)?;
+    let tgt = load_mesh(&args.target, None)?;
+    let res = guided_bim(&args.guide, args.k, &src, &tgt, &opts)?;
     if let Some(out) = &args.out {
         let m = MapOutput::from_points(&tgt.mesh, &res.map);
         std::fs::write(out, serde_json::to_vec(&m)?)?;

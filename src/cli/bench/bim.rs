@@ -4,11 +4,9 @@
 //! machine-load reference. `--guide` as in `flowmatch bim` (default `descriptors`: the
 //! eigenbases, descriptor functional map and NN conversion are timed as `guide_s`).
 
-use crate::bim::blended_intrinsic_map_guided;
 use crate::cli::CliResult;
 use crate::mesh::io::load_mesh;
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -39,17 +37,10 @@ pub fn run(args: Args) -> CliResult {
         crate::bim::flatten::flatten(&src.mesh, &topo, cut, src.mesh.n_vertices() - 1)?;
         let t_ref = t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let guide = crate::cli::bim::guide_map(&args.guide, args.k, &src, &tgt)?;
-        let t_guide = t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let res = blended_intrinsic_map_guided(
-            &src.mesh,
-            &tgt.mesh,
-            &opts,
-            guide.as_deref(),
-            &AtomicBool::new(false),
-        )?;
-        let t_bim = t.elapsed().as_secs_f64();
+        let res = crate::cli::bim::guided_bim(&args.guide, args.k, &src, &tgt, &opts)?;
+        let t_all = t.elapsed().as_secs_f64();
+        let t_guide = res.info.timings_s.first().map_or(0.0, |x| x.1);
+        let t_bim = t_all - t_guide;
         println!(
             "{}",
             serde_json::json!({
