@@ -76,6 +76,8 @@ def main():
             continue
         info = json.loads(r.stdout)
         res = {"pair": [s, t], "bim_s": dt, "info_total_s": dict(info["timings_s"]).get("total")}
+        for k in ("guide_switched", "guide_plain_agreement", "guide_filtered_agreement", "flipped_faces"):
+            res[k] = info.get(k)
         for name, extra in [("landmarks", ["--gt-vts", vts, vts, "--gt-sym", svts]),
                             ("all", ["--gt", "identity", "--max-points", str(a.max_points)])]:
             mo = os.path.join(a.workdir, f"{s}_{t}_{name}.json")

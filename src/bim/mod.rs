@@ -99,7 +99,9 @@ pub struct BimOptions {
     /// candidate's agreement are left out of the blending.
     pub guide_keep: f64,
     /// With a guide map: the guided selection is used when plain BIM's top group agrees with
-    /// the guide at fewer than this fraction of the guided top group's samples.
+    /// the guide at fewer than this fraction of the guided top group's samples. 0.95: on the
+    /// 71 SCAPE pairs every pair with a ratio below 0.92 gained from the switch (8 swaps among
+    /// them), and the pairs above 0.96 gained or lost a few thousandths either way.
     pub guide_switch: f64,
 }
 
@@ -125,7 +127,7 @@ impl Default for BimOptions {
             seed: 0x5eed,
             guide_radius: 0.1,
             guide_keep: 0.5,
-            guide_switch: 0.75,
+            guide_switch: 0.95,
         }
     }
 }
