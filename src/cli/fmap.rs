@@ -69,7 +69,7 @@ pub struct Args {
     pub k_fit: Option<usize>,
     /// Per-family descriptor weights (hks,wks,curvature,log_curvature,saliency), multiplying
     /// every column of the family (the diagonal D of Eq. 2); default all 1.
-    #[arg(long, value_delimiter = ',', num_args = 5)]
+    #[arg(long, value_delimiter = ',')]
     pub family_weights: Option<Vec<f64>>,
     /// Saliency kernel: `fast` (default, descriptors::saliency::saliency) or `reference`
     /// (saliency_reference: same values to ~1e-12, ~10x slower descriptors).
@@ -204,6 +204,13 @@ fn secs(t: Instant) -> serde_json::Value {
 
 pub fn run(args: Args) -> CliResult {
     let t_all = Instant::now();
+    if let Some(w) = args.family_weights.as_ref().filter(|w| w.len() != 5) {
+        return Err(format!(
+            "--family-weights needs 5 comma-separated values (hks,wks,curvature,log_curvature,saliency), got {}",
+            w.len()
+        )
+        .into());
+    }
     let format = match &args.format {
         Some(f) => Some(MeshFormat::from_name(f).ok_or(format!("unknown format {f:?}"))?),
         None => None,
@@ -329,4 +336,36 @@ pub fn run(args: Args) -> CliResult {
     });
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cli::{Cli, Command};
+    use clap::Parser;
+
+    fn args(v: &[&str]) -> Result<Args, clap::Error> {
+        let mut all = vec!["flowmatch", "fmap", "a.off", "b.off"];
+        all.extend_from_slice(v);
+        Cli::try_parse_from(all).map(|c| match c.command {
+            Command::Fmap(a) => a,
+            _ => unreachable!(),
+        })
+    }
+
+    #[test]
+    fn family_weights_and_saliency_kernel_parse() {
+        let a = args(&["--family-weights", "1,0.5,0,0,2"]).unwrap();
+        assert_eq!(a.family_weights, Some(vec![1.0, 0.5, 0.0, 0.0, 2.0]));
+        let w = family_column_weights(&Default::default(), a.family_weights.as_ref().unwrap());
+        assert_eq!(w.len(), 310);
+        assert_eq!((w[0], w[62], w[124], w[309]), (1.0, 0.5, 0.0, 2.0));
+        assert!(args(&["--family-weights", "1,2,x,4,5"]).is_err());
+        // A wrong count parses but is refused by `run` before any file is read.
+        let short = args(&["--family-weights", "1,2"]).unwrap();
+        assert!(run(short).unwrap_err().to_string().contains("needs 5"));
+        assert!(args(&[]).unwrap().saliency_kernel.is_fast(false));
+        let r = args(&["--saliency-kernel", "reference"]).unwrap();
+        assert!(!r.saliency_kernel.is_fast(r.fast_saliency));
+    }
 }
