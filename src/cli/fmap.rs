@@ -12,6 +12,7 @@
 //! `mass.npy`); without them the bases are computed.
 
 use super::CliResult;
+use crate::fmap::orient::{estimate_oriented, orientation_operators};
 use crate::fmap::{
     FmapOptions, ZoomOutOptions, both_descriptors, estimate, nn_vertex_map, project, zoomout,
 };
@@ -78,6 +79,10 @@ pub struct Args {
     /// Obsolete (the fast kernel is the default); accepted for old command lines.
     #[arg(long, hide = true)]
     pub fast_saliency: bool,
+    /// Weight of the orientation-preserving term (fmap::orient, pyFM's w_orient) in the ZoomOut
+    /// initial fit (--zo-fit-k, at most 60), on the HKS and WKS columns; 0 (default) = off.
+    #[arg(long, default_value_t = 0.0)]
+    pub orient_weight: f64,
     /// Commutativity weight alpha of Eq. (1) (eigenvalues divided by the largest one).
     #[arg(long, default_value_t = crate::fmap::EstimateOptions::default().alpha)]
     pub alpha: f64,
@@ -300,7 +305,25 @@ pub fn run(args: Args) -> CliResult {
             step: args.zo_step,
         };
         let t = Instant::now();
-        let c0 = if zo_fit_k > 0 {
+        let c0 = if zo_fit_k > 0 && args.orient_weight > 0.0 {
+            let kz = zo_fit_k;
+            let nspec = opts.descriptors.hks + opts.descriptors.wks;
+            let (on, om) = rayon::join(
+                || orientation_operators(&source, &bn, kz, dn.values.subcols(0, nspec)),
+                || orientation_operators(&target, &bm, kz, dm.values.subcols(0, nspec)),
+            );
+            estimate_oriented(
+                an.subrows(0, kz),
+                am.subrows(0, kz),
+                &bn.evals[..kz],
+                &bm.evals[..kz],
+                &on,
+                &om,
+                &opts.estimate,
+                args.orient_weight,
+            )?
+            .0
+        } else if zo_fit_k > 0 {
             fit(zo_fit_k)?.0
         } else {
             c.clone()
@@ -312,7 +335,7 @@ pub fn run(args: Args) -> CliResult {
         write_map(&args.out_dir.join("map_zoomout.txt"), &z.map)?;
         write_s += t.elapsed().as_secs_f64();
         zo_json = serde_json::json!({
-            "options": zo, "init_fit_k": zo_fit_k, "iterations": z.iterations, "k_final": [z.c.nrows(), z.c.ncols()],
+            "options": zo, "init_fit_k": zo_fit_k, "orient_weight": args.orient_weight, "iterations": z.iterations, "k_final": [z.c.nrows(), z.c.ncols()],
         });
     }
     timings.insert("write".into(), serde_json::json!(write_s));

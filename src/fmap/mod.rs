@@ -10,6 +10,7 @@
 
 pub mod convert;
 pub mod estimate;
+pub mod orient;
 pub mod zoomout;
 
 pub use convert::{nearest_rows, nn_vertex_map, pointmap_to_fmap, surface_map_to_fmap};
