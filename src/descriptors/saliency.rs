@@ -583,6 +583,16 @@ mod tests {
             .collect()
     }
 
+    /// `|G(σ) - G(2σ)|` per vertex by the direct formula (one saliency level before scaling).
+    fn raw_level(vertices: &[[f64; 3]], values: &[f64], sigma: f64) -> Vec<f64> {
+        let fine = reference_averages(vertices, values, sigma);
+        let coarse = reference_averages(vertices, values, 2.0 * sigma);
+        fine.iter()
+            .zip(&coarse)
+            .map(|(a, b)| (a - b).abs())
+            .collect()
+    }
+
     #[test]
     fn saliency_levels_match_the_direct_formula() {
         // Jittered capsule (no symmetry, so no ties among local maxima) with a bumpy "curvature".
@@ -604,13 +614,7 @@ mod tests {
         let go = AtomicBool::new(false);
         let s = saliency(&m.vertices, &val, &nb, &sigmas, 1e-10, &go).unwrap();
         for (i, &sg) in sigmas.iter().enumerate() {
-            let fine = reference_averages(&m.vertices, &val, sg);
-            let coarse = reference_averages(&m.vertices, &val, 2.0 * sg);
-            let raw: Vec<f64> = fine
-                .iter()
-                .zip(&coarse)
-                .map(|(a, b)| (a - b).abs())
-                .collect();
+            let raw = raw_level(&m.vertices, &val, sg);
             let lo = raw.iter().copied().fold(f64::INFINITY, f64::min);
             let hi = raw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             for (v, r) in raw.iter().enumerate() {
@@ -671,13 +675,7 @@ mod tests {
         let refk = saliency_reference(&m.vertices, &h, &nb, &sigmas, noise, &go).unwrap();
         let (mut n_flat, mut n_live) = (0, 0);
         for (i, &sg) in sigmas.iter().enumerate() {
-            let fine = reference_averages(&m.vertices, &h, sg);
-            let coarse = reference_averages(&m.vertices, &h, 2.0 * sg);
-            let raw: Vec<f64> = fine
-                .iter()
-                .zip(&coarse)
-                .map(|(a, b)| (a - b).abs())
-                .collect();
+            let raw = raw_level(&m.vertices, &h, sg);
             let lo = raw.iter().copied().fold(f64::INFINITY, f64::min);
             let hi = raw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             if hi - lo <= 1e-12 * scale {
