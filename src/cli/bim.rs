@@ -33,7 +33,7 @@ pub struct Args {
     /// Guide map: `descriptors`, `none`, or a vertex-map file (see the module doc).
     #[arg(long, default_value = "descriptors")]
     pub guide: String,
-    /// Eigenbasis size for `--guide descriptors`.
+    /// Eigenbasis size for `--guide descriptors` (capped at the smaller mesh's vertex count - 1).
     #[arg(long, default_value_t = 150)]
     pub k: usize,
 }
@@ -91,6 +91,9 @@ pub fn guide_map(
     Ok(match spec {
         "none" => None,
         "descriptors" => {
+            // Small meshes: at most n - 1 eigenpairs on either mesh.
+            let n = src.mesh.n_vertices().min(tgt.mesh.n_vertices());
+            let k = k.min(n.saturating_sub(1)).max(1);
             let eo = EigenOptions::default();
             let (bn, bm) = rayon::join(
                 || compute_eigenbasis(&src.mesh, k, &eo),
@@ -151,4 +154,47 @@ pub fn run(args: Args) -> CliResult {
     }
     println!("{}", serde_json::to_string_pretty(&res.info)?);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::generate;
+    use crate::mesh::io::{MeshFormat, load_mesh_bytes, off::write_off};
+    use crate::mesh::validate::ValidationOptions;
+
+    fn clean(m: &crate::mesh::Mesh) -> crate::mesh::validate::CleanMesh {
+        load_mesh_bytes(
+            &write_off(m),
+            MeshFormat::Off,
+            "m.off",
+            &ValidationOptions::default(),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn guide_specs_descriptors_none_and_files() {
+        // 42 vertices: the default k = 150 is capped at 41.
+        let m = clean(&generate::icosphere(1));
+        let n = m.mesh.n_vertices();
+        let g = guide_map("descriptors", 150, &m, &m).unwrap().unwrap();
+        assert_eq!(g.len(), n);
+        assert!(g.iter().all(|&t| (t as usize) < n));
+        assert!(guide_map("none", 150, &m, &m).unwrap().is_none());
+        let dir = tempfile::tempdir().unwrap();
+        let ok = dir.path().join("ok.txt");
+        let ids: Vec<String> = (0..n).rev().map(|i| i.to_string()).collect();
+        std::fs::write(&ok, ids.join("\n")).unwrap();
+        let g = guide_map(ok.to_str().unwrap(), 150, &m, &m)
+            .unwrap()
+            .unwrap();
+        assert_eq!(g, (0..n as u32).rev().collect::<Vec<_>>());
+        let bad = dir.path().join("bad.txt");
+        std::fs::write(&bad, "0\n1\nx\n").unwrap();
+        let e = guide_map(bad.to_str().unwrap(), 150, &m, &m)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("bad.txt:3"), "{e}");
+    }
 }

@@ -21,7 +21,7 @@ pub struct Args {
     /// `descriptors`, `none` or a vertex-map file (see `flowmatch bim`).
     #[arg(long, default_value = "descriptors")]
     pub guide: String,
-    /// Eigenbasis size for `--guide descriptors`.
+    /// Eigenbasis size for `--guide descriptors` (capped as in `flowmatch bim`).
     #[arg(long, default_value_t = 150)]
     pub k: usize,
 }
