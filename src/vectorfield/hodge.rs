@@ -32,7 +32,7 @@ use faer::sparse::linalg::cholesky::{
     factorize_symbolic_cholesky,
 };
 use faer::sparse::{SparseColMat, Triplet};
-use faer::{Conj, Mat, MatMut, Par, Side};
+use faer::{Conj, Mat, MatMut, MatRef, Par, Side};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Sparse Cholesky with every kernel on `Par::Seq` (faer's high-level solver follows the global
@@ -175,6 +175,27 @@ pub fn whitney_face_vectors(topo: &Topology, frames: &FaceFrames, w: &[f64]) -> 
         .collect()
 }
 
+/// `f(b)` for a column-wise `f`, with the two halves of b's columns on two threads (the same
+/// arithmetic per column as one call).
+fn by_column_halves(
+    b: MatRef<'_, f64>,
+    f: impl Fn(MatRef<'_, f64>) -> Mat<f64> + Sync,
+) -> Mat<f64> {
+    let (n, h) = (b.ncols(), b.ncols() / 2);
+    if h == 0 {
+        return f(b);
+    }
+    let (lo, hi) = rayon::join(|| f(b.subcols(0, h)), || f(b.subcols(h, n - h)));
+    Mat::from_fn(lo.nrows(), n, |i, j| {
+        if j < h { lo[(i, j)] } else { hi[(i, j - h)] }
+    })
+}
+
+/// `a b`, see [`by_column_halves`].
+fn mm2(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
+    by_column_halves(b, |c| mm(a, c))
+}
+
 /// Co-exact spectrum: the `q` smallest non-zero pairs of `S u = mu A_F u`, returned as
 /// `(mu, w)` with `w = M1^{-1} d1^T u / sqrt(mu)` (M1-normalised 1-forms, |E| each).
 /// `cancel` is polled once per subspace iteration ([`HodgeError::Canceled`]).
@@ -224,8 +245,9 @@ pub fn coexact_eigenforms(
     let kf = fact(&k_trip, "shifted dual")?;
     let m1f = fact(&m1_trip, "Whitney mass")?;
     let af = &frames.areas;
-    // T x = (S + sigma A_F)^{-1} A_F x
-    let apply_t = |x: &Mat<f64>| -> Mat<f64> {
+    // T x = (S + sigma A_F)^{-1} A_F x, column by column (so the two halves of a block run in
+    // parallel with the same arithmetic as one call).
+    let apply_t_cols = |x: MatRef<'_, f64>| -> Mat<f64> {
         let b = Mat::from_fn(nf, x.ncols(), |f, j| af[f] * x[(f, j)]);
         let sb = Mat::from_fn(nf, x.ncols(), |f, j| b[(f, j)] / (sigma * af[f]));
         let mut y = d1t(topo, &sb);
@@ -235,6 +257,7 @@ pub fn coexact_eigenforms(
             (b[(f, j)] - dy[(f, j)]) / (sigma * af[f])
         })
     };
+    let apply_t = |x: &Mat<f64>| by_column_halves(x.as_ref(), apply_t_cols);
     let deflate = |x: &mut Mat<f64>| {
         if closed {
             // remove the constant (kernel of S): A_F-orthogonal projection
@@ -251,7 +274,7 @@ pub fn coexact_eigenforms(
         let mut x = x.clone();
         for _ in 0..2 {
             let ax = Mat::from_fn(nf, x.ncols(), |f, j| af[f] * x[(f, j)]);
-            let g = mm(x.transpose(), ax.as_ref());
+            let g = mm2(x.transpose(), ax.as_ref());
             let evd = g
                 .self_adjoint_eigen(Side::Lower)
                 .map_err(|e| HodgeError::Dense(format!("{e:?}")))?;
@@ -261,7 +284,7 @@ pub fn coexact_eigenforms(
             let inv = Mat::from_fn(u.nrows(), u.ncols(), |i, j| {
                 u[(i, j)] / s[j].max(1e-14 * smax).sqrt()
             });
-            x = mm(x.as_ref(), inv.as_ref());
+            x = mm2(x.as_ref(), inv.as_ref());
         }
         Ok(x)
     };
@@ -287,7 +310,7 @@ pub fn coexact_eigenforms(
         deflate(&mut z);
         // Rayleigh-Ritz on span(x): H = X^T A_F T X (T is A_F-self-adjoint)
         let az = Mat::from_fn(nf, p, |f, j| af[f] * z[(f, j)]);
-        let h = mm(x.transpose(), az.as_ref());
+        let h = mm2(x.transpose(), az.as_ref());
         let h = Mat::from_fn(p, p, |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
         let evd = h
             .self_adjoint_eigen(Side::Lower)
@@ -296,8 +319,10 @@ pub fn coexact_eigenforms(
         let order: Vec<usize> = (0..p).rev().collect();
         let qm = Mat::from_fn(p, p, |i, j| evd.U()[(i, order[j])]);
         let theta: Vec<f64> = order.iter().map(|&j| evd.S()[j]).collect();
-        let xr = mm(x.as_ref(), qm.as_ref());
-        let zr = mm(z.as_ref(), qm.as_ref());
+        let (xr, zr) = rayon::join(
+            || mm(x.as_ref(), qm.as_ref()),
+            || mm(z.as_ref(), qm.as_ref()),
+        );
         // residual of the q wanted pairs: ||T x - theta x||_A / theta
         let mut res = 0.0f64;
         for j in 0..q {

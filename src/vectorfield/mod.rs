@@ -192,22 +192,25 @@ pub fn operator(mesh: &Mesh, frames: &FaceFrames, basis: &Eigenbasis, v: &[[f64;
     let nv = basis.n();
     let phi = &basis.evecs;
     let sp = hat_speeds(frames, v);
-    // W Phi (n_V x k): (W Phi)[v, j] = sum_{t ∋ v} A_t/3 * sum_c <V_t, grad lambda_c> Phi[v_c, j]
+    // W Phi (n_V x k): (W Phi)[v, j] = sum_{t ∋ v} A_t/3 * sum_c <V_t, grad lambda_c> Phi[v_c, j],
+    // one column at a time (the gathers and scatters stay within one n_V-vector).
     let mut wphi = Mat::<f64>::zeros(nv, k);
-    let mut g = vec![0.0; k];
-    for (t, tri) in mesh.faces.iter().enumerate() {
-        let w = frames.areas[t] / 3.0;
-        let s = sp[t];
-        for (j, gj) in g.iter_mut().enumerate() {
-            *gj = w
-                * (s[0] * phi[(tri[0] as usize, j)]
-                    + s[1] * phi[(tri[1] as usize, j)]
-                    + s[2] * phi[(tri[2] as usize, j)]);
+    let (mut col, mut acc) = (vec![0.0; nv], vec![0.0; nv]);
+    for j in 0..k {
+        for (r, x) in col.iter_mut().enumerate() {
+            *x = phi[(r, j)];
         }
-        for &vv in tri {
-            for (j, gj) in g.iter().enumerate() {
-                wphi[(vv as usize, j)] += gj;
-            }
+        acc.fill(0.0);
+        for (t, tri) in mesh.faces.iter().enumerate() {
+            let s = sp[t];
+            let [a, b, c] = tri.map(|u| u as usize);
+            let g = frames.areas[t] / 3.0 * (s[0] * col[a] + s[1] * col[b] + s[2] * col[c]);
+            acc[a] += g;
+            acc[b] += g;
+            acc[c] += g;
+        }
+        for (r, &x) in acc.iter().enumerate() {
+            wphi[(r, j)] = x;
         }
     }
     crate::flow::expm::mm(phi.transpose(), wphi.as_ref())
