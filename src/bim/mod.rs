@@ -96,7 +96,7 @@ pub struct BimOptions {
     /// distance (× √Area of the target, 3-D chord) of the guide's image.
     pub guide_radius: f64,
     /// With a guide map: candidates whose agreement is below this fraction of the best
-    /// candidate's agreement are left out of the blending.
+    /// candidate's agreement are left out of the guided (second) selection.
     pub guide_keep: f64,
     /// With a guide map: the guided selection is used when plain BIM's top group agrees with
     /// the guide at fewer than this fraction of the guided top group's samples. 0.95: on the
@@ -164,7 +164,7 @@ pub struct BimInfo {
     pub guided: bool,
     /// Best candidate agreement with the guide (fraction of samples).
     pub guide_best_candidate_agreement: f64,
-    /// Candidates left out of the blending for disagreeing with the guide.
+    /// Candidates left out of the guided selection for disagreeing with the guide.
     pub guide_dropped_candidates: usize,
     /// Agreement with the guide (fraction of samples) of plain BIM's top group, and of the
     /// top group over the candidates that agree with the guide.
