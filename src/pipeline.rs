@@ -921,53 +921,46 @@ mod tests {
         ));
     }
 
-    #[test]
-    fn a_cancel_during_the_hodge_basis_stops_inside_the_stage() {
-        // The flag is raised by the stage's first progress call, after its entry check: only
-        // the checks inside the Hodge solver and the operator loop can see it.
-        let m = Arc::new(ellipsoid(2));
-        let t0: Vec<SurfacePoint> = (0..m.n_vertices())
-            .map(|v| {
-                let f = m
-                    .faces
-                    .iter()
-                    .position(|f| f.contains(&(v as u32)))
-                    .unwrap();
-                let c = m.faces[f].iter().position(|&u| u == v as u32).unwrap();
-                let mut bary = [0.0; 3];
-                bary[c] = 1.0;
-                SurfacePoint {
-                    face: f as u32,
-                    bary,
-                }
-            })
-            .collect();
-        let inp = input(&m, &t0, Mat::identity(20, 20), FieldBasisKind::Hodge, 20, 8);
+    /// Raises `cancel` from the first progress call of `stage` (after the stage's entry check,
+    /// so only the checks inside the stage can see it), asserts that the run stops there, and
+    /// that the same input without the flag runs to the end.
+    fn assert_cancel_stops_inside(inp: &PipelineInput, stage: Stage) {
         let cancel = AtomicBool::new(false);
         let stages = std::sync::Mutex::new(Vec::new());
         let progress = |s: Stage, f: f64| {
             stages.lock().unwrap().push((s, f));
-            if s == Stage::VectorFieldBasis {
+            if s == stage {
                 cancel.store(true, std::sync::atomic::Ordering::Relaxed);
             }
         };
-        let r = run(&inp, &DirectBasis, &progress, &cancel);
+        let r = run(inp, &DirectBasis, &progress, &cancel);
         assert!(matches!(r, Err(PipelineError::Canceled)), "{:?}", r.err());
-        let seen = stages.lock().unwrap();
-        assert_eq!(seen.last(), Some(&(Stage::VectorFieldBasis, 0.0)));
-        // without the flag the same input runs to the end
-        assert!(run(&inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).is_ok());
+        assert_eq!(stages.lock().unwrap().last(), Some(&(stage, 0.0)));
+        assert!(run(inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).is_ok());
+    }
+
+    /// T0 = the identity, one surface point at every vertex.
+    fn identity_points(m: &Mesh) -> Vec<SurfacePoint> {
+        let vf = crate::mesh::Topology::new(m).vertex_faces;
+        (0..m.n_vertices() as u32)
+            .map(|v| SurfacePoint::at_vertex(m, &vf, v).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn a_cancel_during_the_hodge_basis_stops_inside_the_stage() {
+        // Only the checks inside the Hodge solver and the operator loop can see the flag.
+        let m = Arc::new(ellipsoid(2));
+        let t0 = identity_points(&m);
+        let inp = input(&m, &t0, Mat::identity(20, 20), FieldBasisKind::Hodge, 20, 8);
+        assert_cancel_stops_inside(&inp, Stage::VectorFieldBasis);
     }
 
     #[test]
     fn a_cancel_during_the_descriptor_functional_map_stops_inside_the_stage() {
-        // No C given: descriptors + fit. The flag is raised by the stage's first progress call,
-        // after its entry check: only the checks inside descriptors / the fit can see it.
+        // No C given: only the checks inside descriptors / the fit can see the flag.
         let m = Arc::new(ellipsoid(2));
-        let vf = crate::mesh::Topology::new(&m).vertex_faces;
-        let t0: Vec<SurfacePoint> = (0..m.n_vertices() as u32)
-            .map(|v| SurfacePoint::at_vertex(&m, &vf, v).unwrap())
-            .collect();
+        let t0 = identity_points(&m);
         let mut inp = input(
             &m,
             &t0,
@@ -977,21 +970,6 @@ mod tests {
             8,
         );
         inp.functional_map = None;
-        let cancel = AtomicBool::new(false);
-        let stages = std::sync::Mutex::new(Vec::new());
-        let progress = |s: Stage, f: f64| {
-            stages.lock().unwrap().push((s, f));
-            if s == Stage::FunctionalMap {
-                cancel.store(true, std::sync::atomic::Ordering::Relaxed);
-            }
-        };
-        let r = run(&inp, &DirectBasis, &progress, &cancel);
-        assert!(matches!(r, Err(PipelineError::Canceled)), "{:?}", r.err());
-        assert_eq!(
-            stages.lock().unwrap().last(),
-            Some(&(Stage::FunctionalMap, 0.0))
-        );
-        // without the flag the same input runs to the end
-        assert!(run(&inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).is_ok());
+        assert_cancel_stops_inside(&inp, Stage::FunctionalMap);
     }
 }
