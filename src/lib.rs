@@ -15,6 +15,7 @@ pub mod io;
 pub mod mesh;
 pub mod metrics;
 pub mod pipeline;
+pub mod refine;
 pub mod service;
 pub mod spectral;
 pub mod vectorfield;

@@ -66,6 +66,8 @@ pub struct PipelineOptions {
     pub zoomout: bool,
     /// Compute the metrics (distortion, area ratios, errors when a ground truth is given).
     pub metrics: bool,
+    /// Refinement of the flowed map (`crate::refine`); `refine.enabled = false` skips it.
+    pub refine: crate::refine::RefineOptions,
 }
 
 impl Default for PipelineOptions {
@@ -78,6 +80,7 @@ impl Default for PipelineOptions {
             field_basis: FieldBasisKind::Hodge,
             zoomout: false,
             metrics: true,
+            refine: crate::refine::RefineOptions::default(),
         }
     }
 }
@@ -110,6 +113,7 @@ pub enum Stage {
     VectorFieldBasis,
     Optimisation,
     Flow,
+    Refine,
     Metrics,
 }
 
@@ -123,6 +127,7 @@ impl Stage {
             Stage::VectorFieldBasis => "vector_field_basis",
             Stage::Optimisation => "optimisation",
             Stage::Flow => "flow",
+            Stage::Refine => "refine",
             Stage::Metrics => "metrics",
         }
     }
@@ -462,12 +467,49 @@ pub fn run(
     time_stage("flow", t);
     progress(Stage::Flow, 1.0);
 
+    // 7. refinement of the flowed map (issue 13): all of C's frequencies, continuity kept
+    let flowed = points;
+    let (points, refine_json) = if opts.refine.enabled {
+        check_cancel()?;
+        progress(Stage::Refine, 0.0);
+        let t = Instant::now();
+        let r = crate::refine::refine(
+            src,
+            &basis_n,
+            tgt,
+            &basis_m,
+            &flowed,
+            Some(c.as_ref()),
+            &opts.refine,
+            cancel,
+        )
+        .map_err(|e| match e {
+            crate::refine::RefineError::Canceled => PipelineError::Canceled,
+            e => PipelineError::Numerical {
+                stage: "refine",
+                message: e.to_string(),
+            },
+        })?;
+        time_stage("refine", t);
+        progress(Stage::Refine, 1.0);
+        let j = serde_json::json!({
+            "flipped_initial": r.flipped_initial,
+            "passes": r.passes,
+            "untangle_rounds": r.untangle_rounds,
+            "flipped_final": r.flipped_final,
+        });
+        (r.points, j)
+    } else {
+        (flowed.clone(), serde_json::Value::Null)
+    };
+
     // 8. metrics (issue 5) of T_C, T0 and the NN baseline, sharing geodesic solvers.
     let metrics = if opts.metrics {
         check_cancel()?;
         progress(Stage::Metrics, 0.0);
         let t = Instant::now();
-        let metrics = compute_metrics(input, &points, &t0_points, &nn, cancel)?;
+        let refined = opts.refine.enabled.then_some(&points[..]);
+        let metrics = compute_metrics(input, &flowed, refined, &t0_points, &nn, cancel)?;
         time_stage("metrics", t);
         metrics
     } else {
@@ -501,6 +543,7 @@ pub fn run(
             "evaluations": res.evaluations,
             "stop": res.stop,
             "trace": res.trace,
+            "refine": refine_json,
         }),
         metrics,
         timings_s: timings,
@@ -508,10 +551,12 @@ pub fn run(
     })
 }
 
-/// `{"flow": M, "initial": M, "nn": M}` of [`crate::metrics::maps_metrics`].
+/// `{"flow": M, "initial": M, "nn": M}` (and `"refine": M` for the refined map) of
+/// [`crate::metrics::maps_metrics`].
 fn compute_metrics(
     input: &PipelineInput,
     flow: &[SurfacePoint],
+    refined: Option<&[SurfacePoint]>,
     initial: &[SurfacePoint],
     nn: &[u32],
     cancel: &AtomicBool,
@@ -527,17 +572,23 @@ fn compute_metrics(
         },
     };
     let nn_points = crate::metrics::vertex_map_points(tgt, nn).map_err(err)?;
+    let mut maps = vec![flow, initial, &nn_points];
+    maps.extend(refined);
     let m = maps_metrics(
         src,
         tgt,
-        &[flow, initial, &nn_points],
+        &maps,
         input.ground_truth.as_ref(),
         &MetricsOptions::default(),
         &GeodesicCache::default(),
         cancel,
     )
     .map_err(err)?;
-    Ok(serde_json::json!({"flow": m[0], "initial": m[1], "nn": m[2]}))
+    let mut out = serde_json::json!({"flow": m[0], "initial": m[1], "nn": m[2]});
+    if let Some(r) = m.get(3) {
+        out["refine"] = serde_json::to_value(r).unwrap_or_default();
+    }
+    Ok(out)
 }
 
 /// Checks of the typed input that do not need any computation; errors name the offending item.

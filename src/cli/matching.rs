@@ -50,6 +50,10 @@ pub struct Args {
     /// .json/.txt 0-based) or SRC.vts:TGT.vts[:TGT.sym.vts] (1-based).
     #[arg(long)]
     pub ground_truth: Option<String>,
+    /// Job options as a JSON object (fields of `PipelineOptions`, e.g. `{"refine": {"enabled":
+    /// false}}`), applied over the flags above.
+    #[arg(long)]
+    pub options: Option<String>,
     /// Output file (stdout when absent).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -157,6 +161,27 @@ fn read_mat(path: &Path) -> Result<faer::Mat<f64>, String> {
     crate::io::npy::read_npy_mat(path).map_err(|e| format!("{}: {e}", path.display()))
 }
 
+/// `base` with the fields of the JSON object `json` replaced (one level deep for nested objects).
+fn merge_options(base: &PipelineOptions, json: &str) -> Result<PipelineOptions, String> {
+    let over: serde_json::Value =
+        serde_json::from_str(json).map_err(|e| format!("--options: not JSON: {e}"))?;
+    let serde_json::Value::Object(over) = over else {
+        return Err("--options: expected a JSON object".into());
+    };
+    let mut v = serde_json::to_value(base).map_err(|e| e.to_string())?;
+    for (key, val) in over {
+        match (v.get_mut(&key), val) {
+            (Some(serde_json::Value::Object(dst)), serde_json::Value::Object(src)) => {
+                dst.extend(src);
+            }
+            (_, val) => {
+                v[&key] = val;
+            }
+        }
+    }
+    serde_json::from_value(v).map_err(|e| format!("--options: {e}"))
+}
+
 pub fn run(args: Args) -> CliResult {
     let field_basis = match args.field_basis.as_str() {
         "hodge" => FieldBasisKind::Hodge,
@@ -215,6 +240,10 @@ pub fn run(args: Args) -> CliResult {
             ..Default::default()
         },
     };
+    let mut input = input;
+    if let Some(o) = &args.options {
+        input.options = merge_options(&input.options, o)?;
+    }
     let verbose = args.verbose;
     let progress = move |s: Stage, f: f64| {
         if verbose && (f == 0.0 || f == 1.0) {

@@ -1,0 +1,471 @@
+//! Refinement of a continuous map after the flow (issue 13, item 3): every source vertex keeps a
+//! surface point on the target and moves locally, so that the map uses all of C's frequencies
+//! while staying continuous.
+//!
+//! Conventions of DESIGN.md §1: `T : N -> M` (source N, target M), `C` is k_N x k_M and takes
+//! coefficients on M to coefficients on N; `C_T = Phi_N^T A_N P_T Phi_M`.
+//!
+//! One pass at size k (spectral point step of ZoomOut, Melzi et al. 2019, done on target
+//! *faces* as in Ezuz & Ben-Chen, "Deblurring and Denoising of Maps between Shapes", SGP 2017,
+//! with the Dirichlet term of Magnet et al., 3DV 2022):
+//! ```text
+//! C_k   = C (fixed, given)  or  Phi_N[:, :k]^T A_N P_T Phi_M[:, :k]    (ZoomOut re-estimation)
+//! E     = [ Phi_M[:, :k] C_k^T | w X_M ]           target embedding, n_M x (k + 3)
+//! Y     = (A_N + tau L_N)^{-1} A_N X_T             smoothed images (X_T = positions of T(p)), n_N x 3
+//! Q     = [ Phi_N[:, :k] | w Y ]                   query, n_N x (k + 3)
+//! T'(p) = argmin over points x in the target faces near T(p) of | E(x) - Q[p] |^2
+//! ```
+//! `E(x)` is the barycentric interpolation of E in x's face, so the minimiser is the closest
+//! point on an embedded triangle (`project::closest_on_triangle`). The smoothing `Y` is the
+//! minimiser of `|Y - X_T|^2_A + tau tr(Y^T L_N Y)` (the Dirichlet energy of the map); pulling
+//! each point towards it in the last three coordinates is the Dirichlet regularisation. The
+//! coordinate weight is `w^2 = mu * sum_{i<k} lambda_M,i / (2 area_M)`: a displacement h moves the
+//! spectral part by about `h^2 sum lambda_i / (2 area)` (since `∫|grad phi_i|^2 = lambda_i`), so
+//! `mu = 1` weighs both parts alike. `tau = smoothing * hbar^2` with `hbar` the mean source edge.
+//!
+//! Untangling after the passes: the corners of every flipped source face move to the target point
+//! closest (in R^3, local search) to the mean image of their source neighbours (one Jacobi round
+//! of Laplacian smoothing projected on the target); a round is kept only when it lowers the
+//! number of flipped faces, and rounds stop at the first that does not. The flip test is the
+//! one of `metrics::quality::face_area_ratios` (image normal against the sum of the target
+//! normals of the corners' faces). A hard barrier during the passes (undo the moves that flip a
+//! face) was tried and rejected: undoing one corner while its neighbours moved flips the next
+//! face, and on SCAPE it cascaded to a third of the vertices and froze the map.
+//!
+//! Schedule: ZoomOut sizes `k0, k0 + step, ..., k_final`, then `final_iterations` more passes at
+//! `k_final`; with a fixed C, `final_iterations` passes at C's size.
+
+pub mod project;
+
+use crate::mesh::{Mesh, SurfacePoint, add, cross, dot, norm, sub};
+use crate::spectral::factor::{SparseLlt, combine};
+use crate::spectral::{Eigenbasis, cotangent_stiffness};
+use faer::{Accum, Mat, MatRef, Par};
+use project::{LocalSearch, Scratch, vertex_adjacency};
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Options of [`refine`] (job option `refine`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RefineOptions {
+    /// Run the refinement after the flow.
+    pub enabled: bool,
+    /// Use the job's functional map C as given (fixed) instead of re-estimating C from the map
+    /// at every pass (ZoomOut). Only sensible when C is trusted (e.g. a ground-truth C).
+    pub fixed_c: bool,
+    /// First ZoomOut size.
+    pub k0: usize,
+    /// ZoomOut growth per pass (>= 1).
+    pub step: usize,
+    /// Final size; `None` = the basis size k.
+    pub k_final: Option<usize>,
+    /// Passes at the final size after the schedule.
+    pub final_iterations: usize,
+    /// Search radius in target vertex rings around each point's current face.
+    pub rings: usize,
+    /// mu: weight of the Dirichlet (smoothed-image) coordinates; 0 = plain spectral projection.
+    pub dirichlet: f64,
+    /// tau in squared mean source edge lengths.
+    pub smoothing: f64,
+    /// Maximum number of untangling rounds (module doc); 0 = none.
+    pub untangle: usize,
+}
+
+impl Default for RefineOptions {
+    fn default() -> Self {
+        RefineOptions {
+            enabled: true,
+            fixed_c: false,
+            k0: 20,
+            step: 5,
+            k_final: None,
+            final_iterations: 2,
+            rings: 2,
+            dirichlet: 1.0,
+            smoothing: 1.0,
+            untangle: 10,
+        }
+    }
+}
+
+/// Why the refinement failed.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum RefineError {
+    #[error("invalid option: {0}")]
+    InvalidOption(String),
+    #[error("shape mismatch: {0}")]
+    Shape(String),
+    #[error("Dirichlet smoothing: {0}")]
+    Factor(String),
+    #[error("canceled")]
+    Canceled,
+}
+
+/// One pass of [`refine`].
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct PassStats {
+    /// Spectral size k of this pass.
+    pub k: usize,
+    /// Area-weighted mean of `|E(T'(p)) - Q[p]|^2` over the source, spectral part only
+    /// (the ZoomOut alignment energy of the new map under this pass' C_k).
+    pub energy: f64,
+    /// Source vertices whose point changed.
+    pub moved: usize,
+    /// Flipped source faces after the pass.
+    pub flipped: usize,
+}
+
+/// Result of [`refine`].
+#[derive(Clone, Debug)]
+pub struct RefineResult {
+    pub points: Vec<SurfacePoint>,
+    /// C_k of the last pass (k x k).
+    pub c: Mat<f64>,
+    /// Flipped source faces of the input map.
+    pub flipped_initial: usize,
+    pub passes: Vec<PassStats>,
+    /// Untangling rounds kept, and the flipped faces after them.
+    pub untangle_rounds: usize,
+    pub flipped_final: usize,
+}
+
+/// Refine `init` (one target surface point per source vertex). `fixed_c` (k_N x k_M, at least
+/// the final size square) is used when `opts.fixed_c`. `cancel` is polled between passes.
+#[allow(clippy::too_many_arguments)]
+pub fn refine(
+    source: &Mesh,
+    basis_n: &Eigenbasis,
+    target: &Mesh,
+    basis_m: &Eigenbasis,
+    init: &[SurfacePoint],
+    fixed_c: Option<MatRef<'_, f64>>,
+    opts: &RefineOptions,
+    cancel: &AtomicBool,
+) -> Result<RefineResult, RefineError> {
+    let (nn, nm) = (source.n_vertices(), target.n_vertices());
+    if init.len() != nn || basis_n.n() != nn || basis_m.n() != nm {
+        return Err(RefineError::Shape(format!(
+            "map has {} points, source {nn} vertices (basis {}), target {nm} (basis {})",
+            init.len(),
+            basis_n.n(),
+            basis_m.n()
+        )));
+    }
+    if opts.step == 0 {
+        return Err(RefineError::InvalidOption("refine.step must be >= 1".into()));
+    }
+    let kmax = basis_n.k().min(basis_m.k());
+    let kf = opts.k_final.unwrap_or(kmax);
+    if kf == 0 || kf > kmax {
+        return Err(RefineError::InvalidOption(format!(
+            "refine.k_final = {kf} is outside 1..={kmax}"
+        )));
+    }
+    let schedule: Vec<usize> = if opts.fixed_c {
+        let c = fixed_c.ok_or_else(|| {
+            RefineError::InvalidOption("refine.fixed_c needs a functional map".into())
+        })?;
+        let k = kf.min(c.nrows()).min(c.ncols());
+        vec![k; opts.final_iterations.max(1)]
+    } else {
+        let mut s = Vec::new();
+        let mut k = opts.k0.clamp(1, kf);
+        loop {
+            s.push(k);
+            if k == kf {
+                break;
+            }
+            k = (k + opts.step).min(kf);
+        }
+        s.extend(std::iter::repeat_n(kf, opts.final_iterations));
+        s
+    };
+    if init.iter().any(|p| p.face as usize >= target.n_faces()) {
+        return Err(RefineError::Shape("a point's face is out of range".into()));
+    }
+
+    let (adj_offsets, adj) = vertex_adjacency(nm, &target.faces);
+    let mut vertex_faces = vec![Vec::new(); nm];
+    for (f, t) in target.faces.iter().enumerate() {
+        for &v in t {
+            vertex_faces[v as usize].push(f as u32);
+        }
+    }
+    let target_normals = target.face_normals();
+    let smoother = if opts.dirichlet > 0.0 {
+        let h = mean_edge(source);
+        let l = cotangent_stiffness(source);
+        let k = combine(&l, opts.smoothing * h * h, &basis_n.mass, 1.0)
+            .map_err(|e| RefineError::Factor(e.to_string()))?;
+        Some(SparseLlt::new(&k).map_err(|e| RefineError::Factor(e.to_string()))?)
+    } else {
+        None
+    };
+
+    let mut points = init.to_vec();
+    let flips = |pts: &[SurfacePoint]| flipped_faces(source, target, &target_normals, pts);
+    let flipped_initial = flips(&points).iter().filter(|&&f| f).count();
+    let mut passes = Vec::with_capacity(schedule.len());
+    let mut c_last = Mat::zeros(0, 0);
+    for &k in &schedule {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(RefineError::Canceled);
+        }
+        let c = match (opts.fixed_c, fixed_c) {
+            (true, Some(c)) => c.submatrix(0, 0, k, k).to_owned(),
+            _ => crate::fmap::convert::surface_map_to_fmap_kernel(
+                &points,
+                &target.faces,
+                basis_n.evecs.subcols(0, k),
+                &basis_n.mass,
+                basis_m.evecs.subcols(0, k),
+            )
+            .map_err(|e| RefineError::Shape(e.to_string()))?,
+        };
+        let w = if smoother.is_some() {
+            let s: f64 = basis_m.evals[..k].iter().sum();
+            (opts.dirichlet * s / (2.0 * target.area())).sqrt()
+        } else {
+            0.0
+        };
+        let d = if smoother.is_some() { k + 3 } else { k };
+        // target embedding E, row-major n_M x d
+        let mut e = Mat::<f64>::zeros(nm, k);
+        faer::linalg::matmul::matmul(
+            e.as_mut(),
+            Accum::Replace,
+            basis_m.evecs.subcols(0, k),
+            c.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        let mut emb = vec![0.0; nm * d];
+        emb.par_chunks_mut(d).enumerate().for_each(|(q, row)| {
+            for j in 0..k {
+                row[j] = e[(q, j)];
+            }
+            if d > k {
+                for j in 0..3 {
+                    row[k + j] = w * target.vertices[q][j];
+                }
+            }
+        });
+        drop(e);
+        // smoothed images Y (n_N x 3)
+        let y = smoother.as_ref().map(|llt| {
+            let mut rhs = Mat::from_fn(nn, 3, |p, j| {
+                basis_n.mass[p] * points[p].position(target)[j]
+            });
+            llt.solve_in_place(rhs.as_mut());
+            rhs
+        });
+        let search = LocalSearch {
+            emb: &emb,
+            d,
+            faces: &target.faces,
+            adj_offsets: &adj_offsets,
+            adj: &adj,
+            vertex_faces: &vertex_faces,
+        };
+        let proposals: Vec<SurfacePoint> = (0..nn)
+            .into_par_iter()
+            .map_init(
+                || (Scratch::new(nm), vec![0.0; d]),
+                |(scratch, x), p| {
+                    for j in 0..k {
+                        x[j] = basis_n.evecs[(p, j)];
+                    }
+                    if let Some(y) = &y {
+                        for j in 0..3 {
+                            x[k + j] = w * y[(p, j)];
+                        }
+                    }
+                    let (face, bary, _) = search.best_point(x, points[p].face, opts.rings, scratch);
+                    SurfacePoint { face, bary }
+                },
+            )
+            .collect();
+        let moved = proposals
+            .iter()
+            .zip(&points)
+            .filter(|(a, b)| a != b)
+            .count();
+        points = proposals;
+        let energy = spectral_energy(&points, &emb, d, k, basis_n, &target.faces);
+        passes.push(PassStats {
+            k,
+            energy,
+            moved,
+            flipped: flips(&points).iter().filter(|&&f| f).count(),
+        });
+        c_last = c;
+    }
+    if cancel.load(Ordering::Relaxed) {
+        return Err(RefineError::Canceled);
+    }
+    let coords: Vec<f64> = target.vertices.iter().flatten().copied().collect();
+    let search = LocalSearch {
+        emb: &coords,
+        d: 3,
+        faces: &target.faces,
+        adj_offsets: &adj_offsets,
+        adj: &adj,
+        vertex_faces: &vertex_faces,
+    };
+    let (untangle_rounds, flipped_final) = untangle(
+        source,
+        target,
+        &target_normals,
+        &search,
+        &mut points,
+        opts.untangle,
+        opts.rings,
+    );
+    Ok(RefineResult {
+        points,
+        c: c_last,
+        flipped_initial,
+        passes,
+        untangle_rounds,
+        flipped_final,
+    })
+}
+
+/// Untangling rounds of the module doc over `search` (the target in R^3). Returns the rounds
+/// kept and the flipped faces at the end.
+fn untangle(
+    source: &Mesh,
+    target: &Mesh,
+    target_normals: &[[f64; 3]],
+    search: &LocalSearch<'_>,
+    points: &mut Vec<SurfacePoint>,
+    rounds: usize,
+    rings: usize,
+) -> (usize, usize) {
+    let count = |p: &[SurfacePoint]| -> (Vec<bool>, usize) {
+        let f = flipped_faces(source, target, target_normals, p);
+        let c = f.iter().filter(|&&x| x).count();
+        (f, c)
+    };
+    let (mut flipped, mut n_flipped) = count(points);
+    if rounds == 0 || n_flipped == 0 {
+        return (0, n_flipped);
+    }
+    let (offsets, adj) = vertex_adjacency(source.n_vertices(), &source.faces);
+    let mut kept = 0;
+    for _ in 0..rounds {
+        let mut active = vec![false; points.len()];
+        for (f, tri) in source.faces.iter().enumerate() {
+            if flipped[f] {
+                tri.iter().for_each(|&v| active[v as usize] = true);
+            }
+        }
+        let pos: Vec<[f64; 3]> = points.iter().map(|p| p.position(target)).collect();
+        let nt = search.emb.len() / 3;
+        let next: Vec<SurfacePoint> = (0..points.len())
+            .into_par_iter()
+            .map_init(
+                || Scratch::new(nt),
+                |scratch, v| {
+                    let nb = &adj[offsets[v]..offsets[v + 1]];
+                    if !active[v] || nb.is_empty() {
+                        return points[v];
+                    }
+                    let mut x = [0.0; 3];
+                    for &w in nb {
+                        x = add(x, pos[w as usize]);
+                    }
+                    let x = x.map(|c| c / nb.len() as f64);
+                    let (face, bary, _) = search.best_point(&x, points[v].face, rings, scratch);
+                    SurfacePoint { face, bary }
+                },
+            )
+            .collect();
+        let (f2, n2) = count(&next);
+        if n2 >= n_flipped {
+            break;
+        }
+        *points = next;
+        flipped = f2;
+        n_flipped = n2;
+        kept += 1;
+    }
+    (kept, n_flipped)
+}
+
+/// Per source face: its image under `pts` is non-degenerate and faces against the target
+/// (the sum of the normals of the corners' target faces).
+pub fn flipped_faces(
+    source: &Mesh,
+    target: &Mesh,
+    target_normals: &[[f64; 3]],
+    pts: &[SurfacePoint],
+) -> Vec<bool> {
+    source
+        .faces
+        .par_iter()
+        .map(|tri| {
+            let [i, j, k] = tri.map(|v| v as usize);
+            let (a, b, c) = (
+                pts[i].position(target),
+                pts[j].position(target),
+                pts[k].position(target),
+            );
+            let n = cross(sub(b, a), sub(c, a));
+            let nt = add(
+                add(
+                    target_normals[pts[i].face as usize],
+                    target_normals[pts[j].face as usize],
+                ),
+                target_normals[pts[k].face as usize],
+            );
+            norm(n) > 0.0 && dot(n, nt) < 0.0
+        })
+        .collect()
+}
+
+/// Area-weighted mean over source vertices of the spectral residual `|E(T(p)) - Phi_N[p, :k]|^2`.
+fn spectral_energy(
+    points: &[SurfacePoint],
+    emb: &[f64],
+    d: usize,
+    k: usize,
+    basis_n: &Eigenbasis,
+    faces: &[[u32; 3]],
+) -> f64 {
+    let total: f64 = basis_n.mass.iter().sum();
+    points
+        .par_iter()
+        .enumerate()
+        .map(|(p, sp)| {
+            let f = faces[sp.face as usize];
+            let r: f64 = (0..k)
+                .map(|j| {
+                    let ex: f64 = (0..3).map(|c| sp.bary[c] * emb[f[c] as usize * d + j]).sum();
+                    let t = ex - basis_n.evecs[(p, j)];
+                    t * t
+                })
+                .sum();
+            basis_n.mass[p] * r
+        })
+        .sum::<f64>()
+        / total
+}
+
+/// Mean edge length over the faces' edges (each interior edge counted twice).
+fn mean_edge(m: &Mesh) -> f64 {
+    let mut s = 0.0;
+    for f in &m.faces {
+        for c in 0..3 {
+            s += norm(sub(
+                m.vertices[f[c] as usize],
+                m.vertices[f[(c + 1) % 3] as usize],
+            ));
+        }
+    }
+    s / (3 * m.faces.len()).max(1) as f64
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,196 @@
+//! The point step of the refinement: closest point on an embedded triangle, in any dimension,
+//! and the local search over target faces around a point's current face.
+
+/// Closest point of `p` on the triangle `(a, b, c)` of R^d, as barycentric weights, and the
+/// squared distance. Ericson, *Real-Time Collision Detection* §5.1.5: the Voronoi-region
+/// tests use only dot products, so they hold in R^d unchanged. All slices have length d.
+pub fn closest_on_triangle(p: &[f64], a: &[f64], b: &[f64], c: &[f64]) -> ([f64; 3], f64) {
+    // Gram entries of ab = b - a, ac = c - a, ap = p - a.
+    let (mut abab, mut abac, mut acac, mut abap, mut acap, mut apap) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for i in 0..p.len() {
+        let (ab, ac, ap) = (b[i] - a[i], c[i] - a[i], p[i] - a[i]);
+        abab += ab * ab;
+        abac += ab * ac;
+        acac += ac * ac;
+        abap += ab * ap;
+        acap += ac * ap;
+        apap += ap * ap;
+    }
+    let bary = closest_bary(abab, abac, acac, abap, acap);
+    let (v, w) = (bary[1], bary[2]);
+    // |ap - v ab - w ac|^2
+    let d2 = apap - 2.0 * (v * abap + w * acap)
+        + v * v * abab
+        + 2.0 * v * w * abac
+        + w * w * acac;
+    (bary, d2.max(0.0))
+}
+
+/// Ericson's region tests from the Gram entries (`d1 = ab.ap`, `d2 = ac.ap`, ...).
+fn closest_bary(abab: f64, abac: f64, acac: f64, abap: f64, acap: f64) -> [f64; 3] {
+    let (d1, d2) = (abap, acap);
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return [1.0, 0.0, 0.0];
+    }
+    // bp = ap - ab, cp = ap - ac
+    let (d3, d4) = (abap - abab, acap - abac);
+    if d3 >= 0.0 && d4 <= d3 {
+        return [0.0, 1.0, 0.0];
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        let v = d1 / (d1 - d3);
+        return [1.0 - v, v, 0.0];
+    }
+    let (d5, d6) = (abap - abac, acap - acac);
+    if d6 >= 0.0 && d5 <= d6 {
+        return [0.0, 0.0, 1.0];
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        let w = d2 / (d2 - d6);
+        return [1.0 - w, 0.0, w];
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return [0.0, 1.0 - w, w];
+    }
+    let s = va + vb + vc;
+    if !(s > 0.0) || !s.is_finite() {
+        // degenerate (collinear) triangle: all region tests failed; take vertex a
+        return [1.0, 0.0, 0.0];
+    }
+    let (v, w) = (vb / s, vc / s);
+    [1.0 - v - w, v, w]
+}
+
+/// Vertex adjacency in CSR form (`offsets` has n + 1 entries), from the faces.
+pub fn vertex_adjacency(n: usize, faces: &[[u32; 3]]) -> (Vec<usize>, Vec<u32>) {
+    let mut nb: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for f in faces {
+        for c in 0..3 {
+            let (a, b) = (f[c], f[(c + 1) % 3]);
+            nb[a as usize].push(b);
+            nb[b as usize].push(a);
+        }
+    }
+    let mut offsets = Vec::with_capacity(n + 1);
+    let mut adj = Vec::new();
+    offsets.push(0);
+    for mut l in nb {
+        l.sort_unstable();
+        l.dedup();
+        adj.extend_from_slice(&l);
+        offsets.push(adj.len());
+    }
+    (offsets, adj)
+}
+
+/// Scratch of [`LocalSearch::best_point`] (one per thread): generation stamps per target vertex.
+pub struct Scratch {
+    stamp: Vec<u32>,
+    epoch: u32,
+    ring: Vec<u32>,
+}
+
+impl Scratch {
+    pub fn new(n_target: usize) -> Scratch {
+        Scratch {
+            stamp: vec![0; n_target],
+            epoch: 0,
+            ring: Vec::new(),
+        }
+    }
+}
+
+/// Local search on the target M: the target embedding `emb` (n_M x d, row-major: row q is
+/// `emb[q * d..(q + 1) * d]`), faces, adjacency and vertex-face incidence.
+pub struct LocalSearch<'a> {
+    pub emb: &'a [f64],
+    pub d: usize,
+    pub faces: &'a [[u32; 3]],
+    pub adj_offsets: &'a [usize],
+    pub adj: &'a [u32],
+    pub vertex_faces: &'a [Vec<u32>],
+}
+
+impl LocalSearch<'_> {
+    fn row(&self, q: u32) -> &[f64] {
+        &self.emb[q as usize * self.d..(q as usize + 1) * self.d]
+    }
+
+    fn dist2(&self, q: u32, x: &[f64]) -> f64 {
+        self.row(q)
+            .iter()
+            .zip(x)
+            .map(|(a, b)| (a - b) * (a - b))
+            .sum()
+    }
+
+    /// The point of M closest to the query `x` (length d) in the embedding, searched locally:
+    /// the target vertices within `rings` rings of `face`'s corners are ranked by distance to
+    /// `x`, then `x` is projected ([`closest_on_triangle`]) onto every face incident to the two
+    /// best vertices and onto `face` itself. Returns `(face, bary, squared distance)`.
+    pub fn best_point(
+        &self,
+        x: &[f64],
+        face: u32,
+        rings: usize,
+        s: &mut Scratch,
+    ) -> (u32, [f64; 3], f64) {
+        s.epoch = s.epoch.wrapping_add(1);
+        if s.epoch == 0 {
+            s.stamp.iter_mut().for_each(|v| *v = 0);
+            s.epoch = 1;
+        }
+        s.ring.clear();
+        for &v in &self.faces[face as usize] {
+            if s.stamp[v as usize] != s.epoch {
+                s.stamp[v as usize] = s.epoch;
+                s.ring.push(v);
+            }
+        }
+        let mut start = 0;
+        for _ in 0..rings {
+            let end = s.ring.len();
+            for i in start..end {
+                let v = s.ring[i] as usize;
+                for &w in &self.adj[self.adj_offsets[v]..self.adj_offsets[v + 1]] {
+                    if s.stamp[w as usize] != s.epoch {
+                        s.stamp[w as usize] = s.epoch;
+                        s.ring.push(w);
+                    }
+                }
+            }
+            start = end;
+        }
+        let (mut b1, mut b2) = ((f64::INFINITY, u32::MAX), (f64::INFINITY, u32::MAX));
+        for &q in &s.ring {
+            let dq = self.dist2(q, x);
+            if dq < b1.0 {
+                b2 = b1;
+                b1 = (dq, q);
+            } else if dq < b2.0 {
+                b2 = (dq, q);
+            }
+        }
+        let mut best = (face, [1.0 / 3.0; 3], f64::INFINITY);
+        let mut try_face = |f: u32| {
+            let [i, j, k] = self.faces[f as usize];
+            let (bary, d2) = closest_on_triangle(x, self.row(i), self.row(j), self.row(k));
+            if d2 < best.2 {
+                best = (f, bary, d2);
+            }
+        };
+        try_face(face);
+        for q in [b1.1, b2.1] {
+            if q != u32::MAX {
+                for &f in &self.vertex_faces[q as usize] {
+                    try_face(f);
+                }
+            }
+        }
+        best
+    }
+}

@@ -1,0 +1,153 @@
+use super::project::closest_on_triangle;
+use super::*;
+use crate::flow::tracer::{TraceOptions, Tracer};
+use crate::mesh::{generate, scale};
+use crate::spectral::{EigenOptions, compute_eigenbasis};
+
+#[test]
+fn closest_point_on_a_triangle_in_r5_matches_a_dense_search() {
+    let a = [0.0, 0.0, 0.0, 0.0, 0.0];
+    let b = [1.0, 0.2, 0.0, -0.3, 0.1];
+    let c = [0.1, 1.0, 0.4, 0.0, -0.2];
+    let queries = [
+        [0.3, 0.3, 0.5, 0.2, -0.4],
+        [2.0, 0.0, 0.0, 0.0, 0.0],
+        [-1.0, -1.0, 0.3, 0.0, 0.0],
+        [0.6, 0.7, 0.1, -0.2, 0.0],
+        [0.0, 2.0, 1.0, 0.0, -0.5],
+    ];
+    for p in &queries {
+        let (bary, d2) = closest_on_triangle(p, &a, &b, &c);
+        assert!(bary.iter().all(|&x| x >= -1e-12) && (bary.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        let n = 400;
+        let mut best = f64::INFINITY;
+        for i in 0..=n {
+            for j in 0..=(n - i) {
+                let (v, w) = (i as f64 / n as f64, j as f64 / n as f64);
+                let d: f64 = (0..5)
+                    .map(|t| {
+                        let q = a[t] + v * (b[t] - a[t]) + w * (c[t] - a[t]);
+                        (q - p[t]) * (q - p[t])
+                    })
+                    .sum();
+                best = best.min(d);
+            }
+        }
+        assert!(d2 <= best + 1e-12, "{p:?}: {d2} > grid {best}");
+        assert!(best - d2 < 1e-4, "{p:?}: {d2} far below grid {best}");
+    }
+}
+
+/// Target M: an ellipsoid; source N: the same mesh bent (nearly isometric; identity ground
+/// truth); T0: the identity pushed by a smooth tangential flow on M (a few edge lengths).
+fn pair() -> (Mesh, Mesh, Vec<SurfacePoint>) {
+    let m = generate::ellipsoid(3, [1.2, 0.8, 0.6]);
+    let n = generate::bend_along_x(&m, 2.0);
+    let field: Vec<[f64; 3]> = (0..m.n_faces())
+        .map(|f| {
+            let c = m.face_centroid(f);
+            let v = scale(cross([0.3, 0.4, 1.0], c), 0.12);
+            let nf = m.face_normal_scaled(f);
+            let nf = scale(nf, 1.0 / norm(nf));
+            sub(v, scale(nf, dot(v, nf)))
+        })
+        .collect();
+    let tr = Tracer::new(&m);
+    let starts: Vec<SurfacePoint> = (0..m.n_vertices() as u32)
+        .map(|v| SurfacePoint::at_vertex(&m, &tr.topology().vertex_faces, v).unwrap())
+        .collect();
+    let t0 = tr
+        .trace(&field, &starts, &TraceOptions::default(), &AtomicBool::new(false))
+        .unwrap()
+        .0;
+    (n, m, t0)
+}
+
+fn mean_err(m: &Mesh, pts: &[SurfacePoint]) -> f64 {
+    pts.iter()
+        .enumerate()
+        .map(|(v, p)| norm(sub(p.position(m), m.vertices[v])))
+        .sum::<f64>()
+        / pts.len() as f64
+}
+
+#[test]
+fn refinement_recovers_the_identity_with_the_true_c_and_by_zoomout() {
+    let (n, m, t0) = pair();
+    let k = 40;
+    let bn = compute_eigenbasis(&n, k, &EigenOptions::default()).unwrap();
+    let bm = compute_eigenbasis(&m, k, &EigenOptions::default()).unwrap();
+    // C_gt = Phi_N^T A_N Phi_M (the identity vertex map)
+    let c_gt = crate::fmap::convert::vertex_map_to_fmap_kernel(
+        &(0..n.n_vertices() as u32).collect::<Vec<_>>(),
+        bn.evecs.as_ref(),
+        &bn.mass,
+        bm.evecs.as_ref(),
+    )
+    .unwrap();
+    let e0 = mean_err(&m, &t0);
+    let tn = m.face_normals();
+    let flips0 = flipped_faces(&n, &m, &tn, &t0).iter().filter(|&&f| f).count();
+    let cancel = AtomicBool::new(false);
+    let fixed = RefineOptions {
+        fixed_c: true,
+        final_iterations: 12,
+        ..Default::default()
+    };
+    let r = refine(&n, &bn, &m, &bm, &t0, Some(c_gt.as_ref()), &fixed, &cancel).unwrap();
+    let e1 = mean_err(&m, &r.points);
+    eprintln!("fixed C_gt: {e0:.4} -> {e1:.4}, flips {flips0} -> {:?}", r.passes);
+    assert!(e0 > 0.03, "T0 should be off by a few edges: {e0}");
+    assert!(e1 < 0.35 * e0, "fixed C_gt: {e0} -> {e1}");
+    assert_eq!(r.flipped_initial, flips0);
+    assert_eq!(r.flipped_final, 0);
+
+    // ZoomOut re-estimation at the full size (no C given)
+    let zo = RefineOptions {
+        k0: k,
+        final_iterations: 4,
+        ..Default::default()
+    };
+    let r = refine(&n, &bn, &m, &bm, &t0, None, &zo, &cancel).unwrap();
+    let e2 = mean_err(&m, &r.points);
+    eprintln!("zoomout: {e0:.4} -> {e2:.4}, {:?}", r.passes);
+    // It lowers the alignment energy it minimises; on this coarse pair (642 vertices, k = 40)
+    // that does not buy accuracy (SCAPE: docs/results/refine.md), so only bound the error.
+    let en: Vec<f64> = r.passes.iter().map(|p| p.energy).collect();
+    assert!(en[en.len() - 1] < 0.9 * en[0], "zoomout energy {en:?}");
+    assert!(e2 < 1.2 * e0, "zoomout: {e0} -> {e2}");
+    assert_eq!(r.c.nrows(), k);
+    assert_eq!(r.flipped_final, 0);
+
+    cancel.store(true, Ordering::Relaxed);
+    assert_eq!(
+        refine(&n, &bn, &m, &bm, &t0, None, &zo, &cancel).unwrap_err(),
+        RefineError::Canceled
+    );
+}
+
+#[test]
+fn invalid_refine_inputs_are_named() {
+    let (n, m, t0) = pair();
+    let bn = compute_eigenbasis(&n, 10, &EigenOptions::default()).unwrap();
+    let bm = compute_eigenbasis(&m, 10, &EigenOptions::default()).unwrap();
+    let c = AtomicBool::new(false);
+    let bad = |o: RefineOptions| refine(&n, &bn, &m, &bm, &t0, None, &o, &c).unwrap_err();
+    assert!(matches!(
+        bad(RefineOptions { step: 0, ..Default::default() }),
+        RefineError::InvalidOption(_)
+    ));
+    assert!(matches!(
+        bad(RefineOptions { k_final: Some(11), ..Default::default() }),
+        RefineError::InvalidOption(_)
+    ));
+    assert!(matches!(
+        bad(RefineOptions { fixed_c: true, ..Default::default() }),
+        RefineError::InvalidOption(_)
+    ));
+    let short = &t0[..10];
+    assert!(matches!(
+        refine(&n, &bn, &m, &bm, short, None, &RefineOptions::default(), &c),
+        Err(RefineError::Shape(_))
+    ));
+}
