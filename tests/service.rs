@@ -392,7 +392,7 @@ fn router_routes_equal_the_openapi_paths() {
             }
         }
     }
-    let mut from_router: Vec<(String, String)> = flowmatch::service::routes::route_list()
+    let mut from_router: Vec<(String, String)> = flowmatch::service::http::route_list()
         .into_iter()
         .map(|(m, p)| (m.to_string(), p.to_string()))
         .collect();

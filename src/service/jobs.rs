@@ -11,9 +11,9 @@
 use super::cache::{BasisCache, JobBases};
 use super::config::Config;
 use super::files::{Files, hash_bytes};
-use super::metrics::Metrics;
 use super::request::JobRequest;
 use super::store::{JobRow, MeshRow, Store};
+use super::telemetry::Telemetry;
 use crate::mesh::Mesh;
 use crate::mesh::io::{MeshFormat, read_mesh_bytes};
 use crate::mesh::validate::{ValidationOptions, validate_and_clean};
@@ -42,7 +42,7 @@ pub struct Executor {
     pub store: Store,
     pub files: Files,
     pub cache: Arc<BasisCache>,
-    pub metrics: Arc<Metrics>,
+    pub telemetry: Arc<Telemetry>,
     pub config: Config,
     pub running: Mutex<HashMap<String, Arc<Running>>>,
     pub wake: tokio::sync::Notify,
@@ -57,7 +57,7 @@ impl Executor {
         store: Store,
         files: Files,
         cache: Arc<BasisCache>,
-        metrics: Arc<Metrics>,
+        telemetry: Arc<Telemetry>,
         config: Config,
     ) -> Result<Arc<Executor>, rayon::ThreadPoolBuildError> {
         let mut pools = Vec::new();
@@ -72,7 +72,7 @@ impl Executor {
             store,
             files,
             cache,
-            metrics,
+            telemetry,
             config,
             running: Mutex::new(HashMap::new()),
             wake: tokio::sync::Notify::new(),
@@ -151,7 +151,7 @@ impl Executor {
     async fn run_job(self: &Arc<Self>, job: JobRow) {
         let id = job.id.clone();
         tracing::info!(attempt = job.attempts, "job started");
-        self.metrics.jobs_started.fetch_add(1, Ordering::Relaxed);
+        self.telemetry.jobs_started.fetch_add(1, Ordering::Relaxed);
         let running = Arc::new(Running {
             cancel: Arc::new(AtomicBool::new(false)),
             canceled_by: Mutex::new(None),
@@ -168,7 +168,7 @@ impl Executor {
         let res = match outcome {
             Ok((hash, size)) => {
                 tracing::info!(job_id = %id, "job succeeded");
-                self.metrics.job_finished("succeeded");
+                self.telemetry.job_finished("succeeded");
                 self.store.finish_succeeded(&id, &hash, size as i64).await
             }
             Err(f) if f.code == "canceled" && canceled_by == Some("shutdown") => {
@@ -182,7 +182,7 @@ impl Executor {
                     "failed"
                 };
                 tracing::info!(job_id = %id, code = %f.code, message = %f.message, "job {status}");
-                self.metrics.job_finished(status);
+                self.telemetry.job_finished(status);
                 let by = (status == "canceled").then_some(canceled_by.unwrap_or("api"));
                 self.store
                     .finish_error(&id, status, &f.code, &f.message, by)
@@ -252,7 +252,7 @@ impl Executor {
         match r {
             Ok(Ok(x)) => x,
             Ok(Err(panic)) => {
-                self.metrics.jobs_panicked.fetch_add(1, Ordering::Relaxed);
+                self.telemetry.jobs_panicked.fetch_add(1, Ordering::Relaxed);
                 let msg = panic
                     .downcast_ref::<String>()
                     .cloned()
@@ -296,7 +296,7 @@ impl Executor {
                     Some((st, _)) if st == stage => {}
                     prev => {
                         if let Some((st, t0)) = prev {
-                            self.metrics
+                            self.telemetry
                                 .stage_done(st.as_str(), t0.elapsed().as_secs_f64());
                         }
                         *s = Some((stage, Instant::now()));
@@ -315,7 +315,7 @@ impl Executor {
         if let Ok(s) = stage_start.lock()
             && let Some((st, t0)) = *s
         {
-            self.metrics
+            self.telemetry
                 .stage_done(st.as_str(), t0.elapsed().as_secs_f64());
         }
         let mut result = out.map_err(|e| Failure {

@@ -1,21 +1,22 @@
 //! The HTTP matching service (issue 6): axum + tokio, a durable job queue in SQLite feeding rayon
 //! worker pools, an eigenbasis cache, content-addressed files. `flowmatch serve`.
 //!
-//! Modules: [`config`] (flags and `FLOWMATCH_*`), [`routes`] (handlers, route table),
+//! Modules: [`config`] (flags and `FLOWMATCH_*`), [`http`] (handlers per resource, route table),
 //! [`errors`] (the one error catalogue, RFC 9457), [`store`] (sqlx SQLite + migrations),
 //! [`files`] (atomic content-addressed files), [`jobs`] (queue and executor), [`cache`]
-//! (eigenbasis LRU, persisted), [`metrics`] (Prometheus text), [`request`] (job body).
+//! (eigenbasis LRU, persisted), [`telemetry`] (Prometheus counters and text), [`request`] (job
+//! body).
 //! Middleware is assembled in one place, [`router`].
 
 pub mod cache;
 pub mod config;
 pub mod errors;
 pub mod files;
+pub mod http;
 pub mod jobs;
-pub mod metrics;
 pub mod request;
-pub mod routes;
 pub mod store;
+pub mod telemetry;
 
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, Request, State};
@@ -64,7 +65,7 @@ pub struct App {
     pub store: store::Store,
     pub files: files::Files,
     pub cache: Arc<cache::BasisCache>,
-    pub metrics: Arc<metrics::Metrics>,
+    pub telemetry: Arc<telemetry::Telemetry>,
     pub executor: Arc<jobs::Executor>,
     pub shutting_down: AtomicBool,
 }
@@ -99,12 +100,12 @@ impl App {
             Some(files.clone()),
             config.cache_bytes,
         ));
-        let metrics = Arc::new(metrics::Metrics::default());
+        let telemetry = Arc::new(telemetry::Telemetry::default());
         let executor = jobs::Executor::new(
             store.clone(),
             files.clone(),
             cache.clone(),
-            metrics.clone(),
+            telemetry.clone(),
             config.clone(),
         )?;
         Ok(Arc::new(App {
@@ -112,7 +113,7 @@ impl App {
             store,
             files,
             cache,
-            metrics,
+            telemetry,
             executor,
             shutting_down: AtomicBool::new(false),
         }))
@@ -146,7 +147,7 @@ async fn request_context(State(app): State<Arc<App>>, req: Request, next: Next) 
             }
         })
         .await;
-    app.metrics.count_request(resp.status().as_u16());
+    app.telemetry.count_request(resp.status().as_u16());
     resp
 }
 
@@ -162,7 +163,7 @@ fn panic_response(err: Box<dyn std::any::Any + Send + 'static>) -> Response {
 /// The router with all middleware.
 pub fn router(app: Arc<App>) -> Router {
     let mut r = Router::new();
-    for (_, path, handler) in routes::route_table() {
+    for (_, path, handler) in http::route_table() {
         r = r.route(path, handler);
     }
     let middleware = ServiceBuilder::new()
@@ -184,8 +185,8 @@ pub fn router(app: Arc<App>) -> Router {
         .layer(CompressionLayer::new())
         .layer(axum::middleware::from_fn_with_state(app.clone(), request_context))
         .layer(CatchPanicLayer::custom(panic_response));
-    r.fallback(routes::route_not_found)
-        .method_not_allowed_fallback(routes::method_not_allowed)
+    r.fallback(http::route_not_found)
+        .method_not_allowed_fallback(http::method_not_allowed)
         .layer(DefaultBodyLimit::max(app.config.max_json_bytes))
         .layer(middleware)
         .with_state(app)

@@ -8,7 +8,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 #[derive(Default)]
-pub struct Metrics {
+pub struct Telemetry {
     pub http_requests: Mutex<BTreeMap<u16, u64>>,
     pub jobs_started: AtomicU64,
     pub jobs_finished: Mutex<BTreeMap<String, u64>>,
@@ -20,7 +20,7 @@ pub struct Metrics {
     pub upload_bytes: AtomicU64,
 }
 
-impl Metrics {
+impl Telemetry {
     pub fn count_request(&self, status: u16) {
         if let Ok(mut m) = self.http_requests.lock() {
             *m.entry(status).or_default() += 1;
@@ -59,7 +59,7 @@ fn header(out: &mut String, name: &str, kind: &str, help: &str) {
     let _ = writeln!(out, "# TYPE {name} {kind}");
 }
 
-pub fn render(m: &Metrics, s: &Snapshot) -> String {
+pub fn render(m: &Telemetry, s: &Snapshot) -> String {
     let mut o = String::new();
     let depth = s
         .jobs_by_status

@@ -1,0 +1,355 @@
+//! `/v1/jobs`: create (idempotent, bounded queue), list, get, cancel, and the immutable result
+//! (strong ETag, gzip on request).
+
+use super::extract::{ApiJson, ApiPath, ApiQuery};
+use super::{AppState, Page, json_response, with_location};
+use crate::service::App;
+use crate::service::errors::{ApiError, Code};
+use crate::service::files::hash_bytes;
+use crate::service::request::{Counts, JobRequest, StoredOptions};
+use crate::service::store::{Inserted, JobRow, MeshRow};
+use axum::extract::State;
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::Deserialize;
+use serde_json::{Value, json};
+use std::sync::atomic::Ordering;
+
+async fn job_view(app: &App, row: &JobRow, full: bool) -> Result<Value, ApiError> {
+    let queue_position = if row.status == "enqueued" {
+        Some(app.store.queue_position(row.seq).await?)
+    } else {
+        None
+    };
+    let (stage, progress) = match (row.status.as_str(), app.executor.running_job(&row.id)) {
+        ("processing", Some(r)) => match r.progress.lock().ok().and_then(|p| *p) {
+            Some((s, f)) => (Some(s.as_str()), Some(f)),
+            None => (None, Some(0.0)),
+        },
+        ("processing", None) => (None, Some(0.0)),
+        ("succeeded", _) => (None, Some(1.0)),
+        _ => (None, None),
+    };
+    let error = match (&row.error_code, &row.error_message) {
+        (Some(c), m) => json!({"code": c, "message": m.clone().unwrap_or_default()}),
+        _ => Value::Null,
+    };
+    let mut v = json!({
+        "id": row.id,
+        "status": row.status,
+        "source": row.source_id,
+        "target": row.target_id,
+        "enqueued_at": row.enqueued_at,
+        "queue_position": queue_position,
+    });
+    if full {
+        let stored: Option<StoredOptions> = serde_json::from_str(&row.request).ok();
+        v["started_at"] = json!(row.started_at);
+        v["finished_at"] = json!(row.finished_at);
+        v["duration_s"] = json!(row.duration_s);
+        v["attempts"] = json!(row.attempts);
+        v["stage"] = json!(stage);
+        v["progress"] = json!(progress);
+        v["error"] = error;
+        v["canceled_by"] = json!(row.canceled_by);
+        v["options"] = json!(stored.map(|r| r.options.unwrap_or_default()));
+        v["result"] = if row.status == "succeeded" {
+            json!(format!("/v1/jobs/{}/result", row.id))
+        } else {
+            Value::Null
+        };
+    }
+    Ok(v)
+}
+
+fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
+    let Some(v) = headers.get("idempotency-key") else {
+        return Ok(None);
+    };
+    let s = v.to_str().unwrap_or("");
+    if s.is_empty() || s.len() > 255 || !s.bytes().all(|b| (0x21..0x7f).contains(&b)) {
+        return Err(ApiError::new(
+            Code::InvalidIdempotencyKey,
+            "Idempotency-Key must be 1 to 255 visible ASCII characters",
+        ));
+    }
+    Ok(Some(s.to_string()))
+}
+
+pub async fn create(
+    State(app): State<AppState>,
+    headers: HeaderMap,
+    ApiJson(req): ApiJson<JobRequest>,
+) -> Result<Response, ApiError> {
+    let key = idempotency_key(&headers)?;
+    let canonical = serde_json::to_string(&req).map_err(ApiError::internal)?;
+    let request_hash = hash_bytes(canonical.as_bytes());
+    let counts = |m: &MeshRow| Counts {
+        vertices: m.vertices as usize,
+        faces: m.faces as usize,
+    };
+    let mesh = |id: String| {
+        let app = app.clone();
+        async move {
+            app.store
+                .get_mesh(&id)
+                .await?
+                .ok_or_else(|| ApiError::new(Code::UnknownMesh, format!("no mesh with id {id:?}")))
+        }
+    };
+    let s = mesh(req.source.clone()).await?;
+    let t = mesh(req.target.clone()).await?;
+    req.validate(counts(&s), counts(&t))?;
+    // A replay of a known key is answered even when the queue is full.
+    let known = match &key {
+        Some(k) => app.store.job_by_key(k).await?.is_some(),
+        None => false,
+    };
+    let enqueued = app.store.count_status("enqueued").await?;
+    if !known && enqueued >= app.config.queue_bound as i64 {
+        app.telemetry
+            .jobs_rejected_queue_full
+            .fetch_add(1, Ordering::Relaxed);
+        let mut e = ApiError::new(
+            Code::QueueFull,
+            format!(
+                "{enqueued} jobs are waiting (bound {}); retry later",
+                app.config.queue_bound
+            ),
+        );
+        e.retry_after = Some(5);
+        return Err(e);
+    }
+    let id = uuid::Uuid::new_v4().to_string();
+    let inserted = app
+        .store
+        .insert_job(&id, &s.id, &t.id, &canonical, &request_hash, key.as_deref())
+        .await?;
+    let (row, replayed) = match inserted {
+        Inserted::New(r) => (r, false),
+        Inserted::Existing(r) if r.request_hash == request_hash => (r, true),
+        Inserted::Existing(r) => {
+            return Err(ApiError::new(
+                Code::IdempotencyKeyReused,
+                format!(
+                    "Idempotency-Key already used for job {} with a different body",
+                    r.id
+                ),
+            ));
+        }
+    };
+    if !replayed {
+        app.executor.wake.notify_one();
+    }
+    let view = job_view(&app, &row, false).await?;
+    let loc = format!("/v1/jobs/{}", row.id);
+    let mut resp = with_location(json_response(StatusCode::ACCEPTED, &view), &loc);
+    resp.headers_mut()
+        .insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+    if replayed {
+        resp.headers_mut()
+            .insert("idempotent-replayed", HeaderValue::from_static("true"));
+    }
+    Ok(resp)
+}
+
+#[derive(Deserialize)]
+pub struct JobListQuery {
+    status: Option<String>,
+    limit: Option<i64>,
+    offset: Option<i64>,
+}
+
+const STATUSES: [&str; 5] = ["enqueued", "processing", "succeeded", "failed", "canceled"];
+
+pub async fn list(
+    State(app): State<AppState>,
+    ApiQuery(q): ApiQuery<JobListQuery>,
+) -> Result<Response, ApiError> {
+    let (limit, offset) = Page {
+        limit: q.limit,
+        offset: q.offset,
+    }
+    .get()?;
+    if let Some(s) = &q.status
+        && !STATUSES.contains(&s.as_str())
+    {
+        return Err(ApiError::new(
+            Code::InvalidQuery,
+            format!("status = {s:?}: expected one of {STATUSES:?}"),
+        ));
+    }
+    let (rows, total) = app
+        .store
+        .list_jobs(q.status.as_deref(), limit, offset)
+        .await?;
+    let mut items = Vec::with_capacity(rows.len());
+    for r in &rows {
+        items.push(job_view(&app, r, true).await?);
+    }
+    Ok(json_response(
+        StatusCode::OK,
+        &json!({"items": items, "total": total, "limit": limit, "offset": offset}),
+    ))
+}
+
+async fn find_job(app: &App, id: &str) -> Result<JobRow, ApiError> {
+    app.store
+        .get_job(id)
+        .await?
+        .ok_or_else(|| ApiError::new(Code::JobNotFound, format!("no job with id {id:?}")))
+}
+
+pub async fn get_one(
+    State(app): State<AppState>,
+    ApiPath(id): ApiPath,
+) -> Result<Response, ApiError> {
+    let row = find_job(&app, &id).await?;
+    Ok(json_response(
+        StatusCode::OK,
+        &job_view(&app, &row, true).await?,
+    ))
+}
+
+pub async fn cancel(
+    State(app): State<AppState>,
+    ApiPath(id): ApiPath,
+) -> Result<Response, ApiError> {
+    let row = find_job(&app, &id).await?;
+    match row.status.as_str() {
+        "enqueued" if app.store.cancel_enqueued(&id).await? => {}
+        "enqueued" | "processing" => {
+            // Claimed meanwhile, or running: signal the worker; it records `canceled`.
+            app.executor.cancel(&id, "api");
+        }
+        s => {
+            return Err(ApiError::new(
+                Code::JobFinished,
+                format!("job {id} has already finished ({s})"),
+            ));
+        }
+    }
+    let row = find_job(&app, &id).await?;
+    Ok(json_response(
+        StatusCode::ACCEPTED,
+        &job_view(&app, &row, true).await?,
+    ))
+}
+
+fn accepts_gzip(headers: &HeaderMap) -> bool {
+    headers
+        .get_all(header::ACCEPT_ENCODING)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(','))
+        .any(|item| {
+            let mut parts = item.split(';');
+            let name = parts.next().unwrap_or("").trim();
+            let q_zero = parts.any(|p| {
+                let p = p.trim();
+                p.strip_prefix("q=")
+                    .is_some_and(|q| q.trim().parse::<f64>().ok() == Some(0.0))
+            });
+            (name.eq_ignore_ascii_case("gzip") || name == "*") && !q_zero
+        })
+}
+
+fn etag_matches(headers: &HeaderMap, etag: &str) -> bool {
+    headers
+        .get_all(header::IF_NONE_MATCH)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(','))
+        .map(|t| t.trim().trim_start_matches("W/"))
+        .any(|t| t == "*" || t == etag)
+}
+
+pub async fn result(
+    State(app): State<AppState>,
+    ApiPath(id): ApiPath,
+    headers: HeaderMap,
+) -> Result<Response, ApiError> {
+    let row = find_job(&app, &id).await?;
+    let (Some(hash), "succeeded") = (&row.result_hash, row.status.as_str()) else {
+        return Err(ApiError::new(
+            Code::ResultNotReady,
+            format!(
+                "job {id} is {}; a result exists only once it has succeeded",
+                row.status
+            ),
+        ));
+    };
+    let gzip = accepts_gzip(&headers);
+    let etag = if gzip {
+        format!("\"{hash}-gzip\"")
+    } else {
+        format!("\"{hash}\"")
+    };
+    let common = |r: &mut Response| {
+        let h = r.headers_mut();
+        if let Ok(v) = HeaderValue::from_str(&etag) {
+            h.insert(header::ETAG, v);
+        }
+        h.insert(header::VARY, HeaderValue::from_static("accept-encoding"));
+        h.insert(
+            header::CACHE_CONTROL,
+            HeaderValue::from_static("public, max-age=31536000, immutable"),
+        );
+    };
+    if etag_matches(&headers, &etag) {
+        let mut r = StatusCode::NOT_MODIFIED.into_response();
+        common(&mut r);
+        return Ok(r);
+    }
+    let path = app.files.result_path(hash);
+    let bytes = tokio::fs::read(&path).await.map_err(ApiError::internal)?;
+    let mut r = if gzip {
+        let gz = tokio::task::spawn_blocking(move || {
+            use std::io::Write;
+            let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+            e.write_all(&bytes)?;
+            e.finish()
+        })
+        .await
+        .map_err(ApiError::internal)?
+        .map_err(ApiError::internal)?;
+        let mut r = gz.into_response();
+        r.headers_mut()
+            .insert(header::CONTENT_ENCODING, HeaderValue::from_static("gzip"));
+        r
+    } else {
+        bytes.into_response()
+    };
+    r.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/json"),
+    );
+    common(&mut r);
+    Ok(r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gzip_negotiation_and_etag_matching() {
+        let mut h = HeaderMap::new();
+        h.insert(
+            header::ACCEPT_ENCODING,
+            HeaderValue::from_static("br, gzip;q=0.5"),
+        );
+        assert!(accepts_gzip(&h));
+        h.insert(
+            header::ACCEPT_ENCODING,
+            HeaderValue::from_static("gzip;q=0, br"),
+        );
+        assert!(!accepts_gzip(&h));
+        h.insert(
+            header::IF_NONE_MATCH,
+            HeaderValue::from_static("\"a\", W/\"b\""),
+        );
+        assert!(etag_matches(&h, "\"b\""));
+        assert!(!etag_matches(&h, "\"c\""));
+    }
+}

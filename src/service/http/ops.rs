@@ -1,0 +1,55 @@
+//! Operational endpoints: liveness, readiness, Prometheus metrics, the OpenAPI document.
+
+use super::{AppState, json_response};
+use crate::service::errors::{ApiError, Code};
+use crate::service::telemetry::{Snapshot, render};
+use axum::extract::State;
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde_json::json;
+use std::sync::atomic::Ordering;
+
+pub async fn healthz() -> Response {
+    json_response(StatusCode::OK, &json!({"status": "ok"}))
+}
+
+pub async fn readyz(State(app): State<AppState>) -> Result<Response, ApiError> {
+    if let Err(e) = app.store.ping().await {
+        return Err(ApiError::new(
+            Code::NotReady,
+            format!("database unavailable: {e}"),
+        ));
+    }
+    if app.shutting_down.load(Ordering::SeqCst) {
+        return Err(ApiError::new(Code::NotReady, "shutting down"));
+    }
+    Ok(json_response(StatusCode::OK, &json!({"status": "ready"})))
+}
+
+pub async fn metrics(State(app): State<AppState>) -> Result<Response, ApiError> {
+    let snap = Snapshot {
+        jobs_by_status: app.store.counts_by_status().await?,
+        running: app.executor.running_count(),
+        cache_memory_hits: app.cache.memory_hits.load(Ordering::Relaxed),
+        cache_disk_hits: app.cache.disk_hits.load(Ordering::Relaxed),
+        cache_misses: app.cache.misses.load(Ordering::Relaxed),
+        cache_bytes: app.cache.bytes(),
+        cache_entries: app.cache.entries(),
+        cache_budget: app.config.cache_bytes,
+    };
+    let text = render(&app.telemetry, &snap);
+    Ok((
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        text,
+    )
+        .into_response())
+}
+
+pub const OPENAPI_YAML: &str = include_str!("../../../openapi.yaml");
+
+pub async fn openapi() -> Response {
+    ([(header::CONTENT_TYPE, "application/yaml")], OPENAPI_YAML).into_response()
+}
