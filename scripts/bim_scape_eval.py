@@ -3,8 +3,8 @@
 
 USAGE
   python3 scripts/bim_scape_eval.py --flowmatch target/release/flowmatch \
-      --data /work/shared/data/scape --evaluator /work/shared/peers/eval_map.py \
-      --reference /work/shared/data/bim-reference-curves/scape-direct.csv \
+      --data ../shared/data/scape --evaluator ../shared/peers/eval_map.py \
+      --reference ../shared/data/bim-reference-curves/scape-direct.csv \
       [--pairs 10] [--workdir /tmp/bim_scape] [--out summary.json] [--guide descriptors|none|DIR]
 
 For each pair (source target) of pairs_BIM71.txt: `flowmatch bim SOURCE TARGET --out map.json`

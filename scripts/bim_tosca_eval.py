@@ -4,8 +4,8 @@ independent evaluator on the dense ground truth of `vtx_5k/corres/*.vts`.
 
 USAGE
   python3 scripts/bim_tosca_eval.py --flowmatch target/release/flowmatch \
-      --data /work/shared/data/tosca-5k --evaluator /work/shared/peers/eval_map.py \
-      --reference /work/shared/data/bim-reference-curves/tosca-direct.csv \
+      --data ../shared/data/tosca-5k --evaluator ../shared/peers/eval_map.py \
+      --reference ../shared/data/bim-reference-curves/tosca-direct.csv \
       [--per-class 3] [--max-points 300] [--workdir /tmp/bim_tosca] [--out summary.json] \
       [--guide descriptors|none]
 

@@ -7,13 +7,13 @@
 For the first --pairs lines of data/scape/pairs_BIM71.txt: runs
 `flowmatch fmap SRC TGT --k 150 --zoomout --source-basis BASES/SRC --target-basis BASES/TGT`
 (basis dirs as written by `flowmatch basis` or scripts/scipy_basis.py; computed when --bases is
-absent), then /work/shared/peers/eval_map.py --gt identity on {map_nn, map_zoomout}. With
---pyfm, also runs /work/shared/peers/pyfm_baseline.py --zoomout on the pair and evaluates its
+absent), then ../shared/peers/eval_map.py --gt identity on {map_nn, map_zoomout}. With
+--pyfm, also runs ../shared/peers/pyfm_baseline.py --zoomout on the pair and evaluates its
 maps in the same run. Writes WORK/summary.json and prints one line per pair.
 """
 import argparse, json, os, subprocess, sys, time
 
-SHARED = "/work/shared"
+SHARED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared")
 
 
 def run(cmd):

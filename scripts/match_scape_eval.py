@@ -4,7 +4,7 @@ SCAPE pairs, with our metrics and the independent evaluator.
 
 USAGE
   python3 scripts/match_scape_eval.py --flowmatch target/release/flowmatch \
-      --data /work/shared/data/scape [--evaluator /work/shared/peers/eval_map.py] \
+      --data ../shared/data/scape [--evaluator ../shared/peers/eval_map.py] \
       [--start 0] [--pairs 10] [--workdir /tmp/match_scape] [--out summary.json]
 
 For each pair (source target) of pairs_BIM71.txt: `flowmatch match S T --ground-truth identity

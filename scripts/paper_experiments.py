@@ -32,6 +32,14 @@ def uptime():
     return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
 
 
+PARENT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))) + "/"
+
+
+def shown(cmd):
+    """The command as written in the reports: the repository's parent folder as `../`."""
+    return " ".join(cmd).replace(PARENT, "../")
+
+
 def run(cmd):
     up = uptime()
     print("+", " ".join(cmd), file=sys.stderr, flush=True)
@@ -40,7 +48,7 @@ def run(cmd):
     dt = time.time() - t
     if r.returncode != 0:
         sys.exit(f"failed ({r.returncode}): {' '.join(cmd)}\n{r.stderr[-3000:]}")
-    log.append((" ".join(cmd), up, dt))
+    log.append((shown(cmd), up, dt))
     return r.stdout
 
 

@@ -831,7 +831,7 @@ fn metric(text: &str, name: &str) -> f64 {
         .unwrap_or_else(|| panic!("metric {name} missing in\n{text}"))
 }
 
-/// The README walk-through, and two concurrent jobs on the same meshes computing each basis once.
+/// The walk-through of docs/service.md, and two concurrent jobs on the same meshes computing each basis once.
 #[test]
 fn walkthrough_and_concurrent_jobs_share_bases() {
     let spec = spec();

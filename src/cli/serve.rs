@@ -1,4 +1,4 @@
-//! `flowmatch serve`: the HTTP matching service (see `crate::service` and README "HTTP service").
+//! `flowmatch serve`: the HTTP matching service (see `crate::service` and docs/service.md).
 //! Every setting has a default; flags and `FLOWMATCH_*` environment variables override them.
 
 use super::CliResult;
