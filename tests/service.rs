@@ -399,7 +399,7 @@ fn router_routes_equal_the_openapi_paths() {
     from_spec.sort();
     from_router.sort();
     assert_eq!(from_router, from_spec);
-    // The spec's error codes are exactly the catalogue's.
+    // The spec's error codes are exactly the catalogue's: problems and job errors.
     let mut codes: Vec<String> =
         spec["components"]["schemas"]["Problem"]["properties"]["code"]["enum"]
             .as_array()
@@ -407,7 +407,7 @@ fn router_routes_equal_the_openapi_paths() {
             .iter()
             .map(|c| c.as_str().unwrap().to_string())
             .collect();
-    let mut catalogue: Vec<String> = flowmatch::service::errors::Code::ALL
+    let mut catalogue: Vec<String> = flowmatch::service::errors::Code::PROBLEM
         .iter()
         .map(|c| c.as_str().to_string())
         .collect();
@@ -421,7 +421,10 @@ fn router_routes_equal_the_openapi_paths() {
         .iter()
         .map(|c| c.as_str().unwrap())
         .collect();
-    let mut known = flowmatch::service::errors::JOB_ERROR_CODES.to_vec();
+    let mut known: Vec<&str> = flowmatch::service::errors::Code::JOB
+        .iter()
+        .map(|c| c.as_str())
+        .collect();
     job_codes.sort();
     known.sort();
     assert_eq!(job_codes, known);

@@ -5,8 +5,12 @@
 //! `{type, title, status, detail, code, request_id}`. Internal errors get a generic detail plus
 //! the request id; the real error goes to the log.
 //!
-//! Job failures (`job.error.code`) use the codes of [`crate::pipeline::PipelineError::code`] plus
-//! `internal` (a panic in a job) and `mesh_unavailable`; they are listed in [`JOB_ERROR_CODES`].
+//! The catalogue also holds the codes of a failed or canceled job (`job.error.code`): the
+//! pipeline's (`invalid_input`, `initial_map_required`, `numerical_failure`, `canceled`), plus
+//! `mesh_unavailable` and `internal` (a panic in a job). [`Code::PROBLEM`] lists the codes answered
+//! as problem+json (the `Problem` schema of `openapi.yaml`), [`Code::JOB`] those of a job (its
+//! `Job.error` schema); `internal` is in both. A job code's status is the one a synchronous answer
+//! would have; jobs report it in their view, never as a response status.
 
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -44,10 +48,15 @@ pub enum Code {
     QueueFull,
     NotReady,
     Internal,
+    InvalidInput,
+    InitialMapRequired,
+    NumericalFailure,
+    Canceled,
+    MeshUnavailable,
 }
 
 impl Code {
-    /// Every code, for the catalogue listing and the OpenAPI test.
+    /// Every code.
     pub const ALL: &'static [Code] = &[
         Code::MalformedJson,
         Code::InvalidRequest,
@@ -76,6 +85,53 @@ impl Code {
         Code::JobFinished,
         Code::QueueFull,
         Code::NotReady,
+        Code::Internal,
+        Code::InvalidInput,
+        Code::InitialMapRequired,
+        Code::NumericalFailure,
+        Code::Canceled,
+        Code::MeshUnavailable,
+    ];
+
+    /// The codes a response can carry (`Problem.code` of `openapi.yaml`).
+    pub const PROBLEM: &'static [Code] = &[
+        Code::MalformedJson,
+        Code::InvalidRequest,
+        Code::UnknownField,
+        Code::InvalidQuery,
+        Code::InvalidIdempotencyKey,
+        Code::UnsupportedMediaType,
+        Code::PayloadTooLarge,
+        Code::RequestTimeout,
+        Code::RouteNotFound,
+        Code::MethodNotAllowed,
+        Code::MeshNotFound,
+        Code::JobNotFound,
+        Code::UnknownMesh,
+        Code::MeshParseError,
+        Code::InvalidMesh,
+        Code::MeshTooLarge,
+        Code::InvalidInitialMap,
+        Code::InvalidFunctionalMap,
+        Code::InvalidGroundTruth,
+        Code::InvalidYBasis,
+        Code::InvalidOptions,
+        Code::IdempotencyKeyReused,
+        Code::MeshInUse,
+        Code::ResultNotReady,
+        Code::JobFinished,
+        Code::QueueFull,
+        Code::NotReady,
+        Code::Internal,
+    ];
+
+    /// The codes of a failed or canceled job (`Job.error.code` of `openapi.yaml`).
+    pub const JOB: &'static [Code] = &[
+        Code::InvalidInput,
+        Code::InitialMapRequired,
+        Code::NumericalFailure,
+        Code::Canceled,
+        Code::MeshUnavailable,
         Code::Internal,
     ];
 
@@ -183,23 +239,39 @@ impl Code {
             ),
             Code::NotReady => (S::SERVICE_UNAVAILABLE, "not_ready", "Service not ready"),
             Code::Internal => (S::INTERNAL_SERVER_ERROR, "internal", "Internal error"),
+            Code::InvalidInput => (
+                S::UNPROCESSABLE_ENTITY,
+                "invalid_input",
+                "The pipeline refused its input",
+            ),
+            Code::InitialMapRequired => (
+                S::UNPROCESSABLE_ENTITY,
+                "initial_map_required",
+                "An initial map is required",
+            ),
+            Code::NumericalFailure => (
+                S::INTERNAL_SERVER_ERROR,
+                "numerical_failure",
+                "A numerical stage failed",
+            ),
+            Code::Canceled => (S::CONFLICT, "canceled", "The job was canceled"),
+            Code::MeshUnavailable => (
+                S::CONFLICT,
+                "mesh_unavailable",
+                "A mesh of the job is no longer available",
+            ),
         }
     }
 
     pub fn as_str(self) -> &'static str {
         self.info().1
     }
-}
 
-/// Codes that appear in `job.error.code` of a failed or canceled job.
-pub const JOB_ERROR_CODES: &[&str] = &[
-    "invalid_input",
-    "initial_map_required",
-    "numerical_failure",
-    "canceled",
-    "mesh_unavailable",
-    "internal",
-];
+    /// The job code of a pipeline error (`None` for a code outside [`Code::JOB`]).
+    pub fn of_job(code: &str) -> Option<Code> {
+        Code::JOB.iter().copied().find(|c| c.as_str() == code)
+    }
+}
 
 /// An error answered as `application/problem+json`.
 #[derive(Debug)]
@@ -308,5 +380,11 @@ mod tests {
             assert_eq!(serde_json::to_value(c).unwrap(), code);
         }
         assert_eq!(seen.len(), Code::ALL.len());
+        // Every code is answered or reported by a job (or both).
+        for c in Code::ALL {
+            assert!(Code::PROBLEM.contains(c) || Code::JOB.contains(c), "{c:?}");
+        }
+        assert_eq!(Code::of_job("canceled"), Some(Code::Canceled));
+        assert_eq!(Code::of_job("malformed_json"), None);
     }
 }

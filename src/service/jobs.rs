@@ -5,18 +5,20 @@
 //! a rayon pool of `threads_per_job` threads; the job runs there (`ThreadPool::spawn`) and reports
 //! back on a oneshot channel, so no compute runs on the async runtime and no job can be stolen
 //! into another job's stack. The job is wrapped in `catch_unwind` (a panic fails that job with
-//! code `internal`) and gets a cooperative cancel flag. A result file is written atomically before
+//! code `internal`) and gets a cooperative cancel flag. Failures carry a code of [`Code::JOB`]. A result file is written atomically before
 //! the job is marked `succeeded`, so a result is never half-written or lost.
 
 use super::cache::{BasisCache, JobBases};
 use super::config::Config;
+use super::errors::Code;
 use super::files::{Files, hash_bytes};
+use super::ingest::read_clean;
 use super::request::JobRequest;
 use super::store::{JobRow, MeshRow, Store};
+use super::task::JobStatus;
 use super::telemetry::Telemetry;
 use crate::mesh::Mesh;
-use crate::mesh::io::{MeshFormat, read_mesh_bytes};
-use crate::mesh::validate::{ValidationOptions, validate_and_clean};
+use crate::mesh::io::MeshFormat;
 use crate::pipeline::{self, PipelineError, Stage};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -32,10 +34,32 @@ pub struct Running {
     pub progress: Mutex<Option<(Stage, f64)>>,
 }
 
-/// Why a job did not succeed.
+/// Why a job did not succeed: a code of [`Code::JOB`] and a message for `job.error`.
 struct Failure {
-    code: String,
+    code: Code,
     message: String,
+}
+
+impl Failure {
+    fn internal(message: impl Into<String>) -> Failure {
+        Failure {
+            code: Code::Internal,
+            message: message.into(),
+        }
+    }
+
+    /// The job code of a pipeline error; a code outside [`Code::JOB`] is logged and reported
+    /// as `internal`.
+    fn of_pipeline(e: &PipelineError) -> Failure {
+        let code = Code::of_job(e.code()).unwrap_or_else(|| {
+            tracing::error!(code = e.code(), "pipeline error code outside the catalogue");
+            Code::Internal
+        });
+        Failure {
+            code,
+            message: e.to_string(),
+        }
+    }
 }
 
 pub struct Executor {
@@ -168,24 +192,24 @@ impl Executor {
         let res = match outcome {
             Ok((hash, size)) => {
                 tracing::info!(job_id = %id, "job succeeded");
-                self.telemetry.job_finished("succeeded");
+                self.telemetry.job_finished(JobStatus::Succeeded);
                 self.store.finish_succeeded(&id, &hash, size as i64).await
             }
-            Err(f) if f.code == "canceled" && canceled_by == Some("shutdown") => {
+            Err(f) if f.code == Code::Canceled && canceled_by == Some("shutdown") => {
                 tracing::info!(job_id = %id, "job interrupted by shutdown, re-enqueued");
                 self.store.requeue(&id).await
             }
             Err(f) => {
-                let status = if f.code == "canceled" {
-                    "canceled"
+                let status = if f.code == Code::Canceled {
+                    JobStatus::Canceled
                 } else {
-                    "failed"
+                    JobStatus::Failed
                 };
-                tracing::info!(job_id = %id, code = %f.code, message = %f.message, "job {status}");
+                tracing::info!(job_id = %id, code = f.code.as_str(), message = %f.message, "job {status}");
                 self.telemetry.job_finished(status);
-                let by = (status == "canceled").then_some(canceled_by.unwrap_or("api"));
+                let by = (status == JobStatus::Canceled).then_some(canceled_by.unwrap_or("api"));
                 self.store
-                    .finish_error(&id, status, &f.code, &f.message, by)
+                    .finish_error(&id, status, f.code, &f.message, by)
                     .await
             }
         };
@@ -200,21 +224,16 @@ impl Executor {
     }
 
     async fn prepare(&self, job: &JobRow) -> Result<(JobRequest, MeshRow, MeshRow), Failure> {
-        let req: JobRequest = serde_json::from_str(&job.request).map_err(|e| Failure {
-            code: "internal".into(),
-            message: format!("stored request is unreadable: {e}"),
-        })?;
+        let req: JobRequest = serde_json::from_str(&job.request)
+            .map_err(|e| Failure::internal(format!("stored request is unreadable: {e}")))?;
         let get = |id: String| async move {
             match self.store.get_mesh(&id).await {
                 Ok(Some(m)) => Ok(m),
                 Ok(None) => Err(Failure {
-                    code: "mesh_unavailable".into(),
+                    code: Code::MeshUnavailable,
                     message: format!("mesh {id} no longer exists"),
                 }),
-                Err(e) => Err(Failure {
-                    code: "internal".into(),
-                    message: format!("database: {e}"),
-                }),
+                Err(e) => Err(Failure::internal(format!("database: {e}"))),
             }
         };
         let s = get(req.source.clone()).await?;
@@ -232,10 +251,7 @@ impl Executor {
     ) -> Result<(String, usize), Failure> {
         let pool = self.pools.lock().ok().and_then(|mut p| p.pop());
         let Some(pool) = pool else {
-            return Err(Failure {
-                code: "internal".into(),
-                message: "no free worker pool".into(),
-            });
+            return Err(Failure::internal("no free worker pool"));
         };
         let (tx, rx) = tokio::sync::oneshot::channel();
         let me = self.clone();
@@ -259,16 +275,11 @@ impl Executor {
                     .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
                     .unwrap_or_else(|| "unknown panic".into());
                 tracing::error!(panic = %msg, "job panicked");
-                Err(Failure {
-                    code: "internal".into(),
-                    message: "the job failed with an internal error (a panic); see the server log"
-                        .into(),
-                })
+                Err(Failure::internal(
+                    "the job failed with an internal error (a panic); see the server log",
+                ))
             }
-            Err(_) => Err(Failure {
-                code: "internal".into(),
-                message: "the worker disappeared".into(),
-            }),
+            Err(_) => Err(Failure::internal("the worker disappeared")),
         }
     }
 
@@ -318,13 +329,7 @@ impl Executor {
             self.telemetry
                 .stage_done(st.as_str(), t0.elapsed().as_secs_f64());
         }
-        let mut result = out.map_err(|e| Failure {
-            code: match &e {
-                PipelineError::Canceled => "canceled".into(),
-                e => e.code().to_string(),
-            },
-            message: e.to_string(),
-        })?;
+        let mut result = out.map_err(|e| Failure::of_pipeline(&e))?;
         let hits = bases.hits.load(Ordering::Relaxed);
         let misses = bases.misses.load(Ordering::Relaxed);
         result
@@ -333,34 +338,25 @@ impl Executor {
         result
             .timings_s
             .insert("basis_cache_misses".into(), serde_json::json!(misses));
-        let bytes = serde_json::to_vec(&result).map_err(|e| Failure {
-            code: "internal".into(),
-            message: format!("cannot serialise the result: {e}"),
-        })?;
+        let bytes = serde_json::to_vec(&result)
+            .map_err(|e| Failure::internal(format!("cannot serialise the result: {e}")))?;
         let hash = hash_bytes(&bytes);
         self.files
             .write_atomic(&self.files.result_path(&hash), &bytes)
-            .map_err(|e| Failure {
-                code: "internal".into(),
-                message: format!("cannot write the result: {e}"),
-            })?;
+            .map_err(|e| Failure::internal(format!("cannot write the result: {e}")))?;
         Ok((hash, bytes.len()))
     }
 
     fn load_mesh(&self, row: &MeshRow) -> Result<Mesh, Failure> {
         let unavailable = |m: String| Failure {
-            code: "mesh_unavailable".into(),
+            code: Code::MeshUnavailable,
             message: format!("mesh {}: {m}", row.id),
         };
         let bytes = std::fs::read(self.files.mesh_path(&row.file_hash))
             .map_err(|e| unavailable(format!("cannot read its file: {e}")))?;
         let format = MeshFormat::from_name(&row.format)
             .ok_or_else(|| unavailable(format!("unknown format {}", row.format)))?;
-        let read =
-            read_mesh_bytes(&bytes, format, &row.id).map_err(|e| unavailable(e.to_string()))?;
-        let clean = validate_and_clean(&read.mesh, &ValidationOptions::default())
-            .map_err(|e| unavailable(e.to_string()))?;
-        Ok(clean.mesh)
+        read_clean(&bytes, format, &row.id).map_err(|e| unavailable(e.to_string()))
     }
 
     /// Graceful shutdown: stop claiming, give running jobs `grace` to finish, then cancel them so

@@ -13,9 +13,11 @@ pub mod config;
 pub mod errors;
 pub mod files;
 pub mod http;
+pub mod ingest;
 pub mod jobs;
 pub mod request;
 pub mod store;
+pub mod task;
 pub mod telemetry;
 
 use axum::Router;

@@ -4,6 +4,8 @@
 //! `UPDATE ... WHERE seq = (SELECT ... LIMIT 1) RETURNING`, and jobs left `processing` by a crash
 //! are put back to `enqueued` by [`Store::requeue_processing`] at start-up.
 
+use super::errors::Code;
+use super::task::JobStatus;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use sqlx::{FromRow, SqlitePool};
 use std::str::FromStr;
@@ -46,7 +48,7 @@ pub struct MeshRow {
 pub struct JobRow {
     pub seq: i64,
     pub id: String,
-    pub status: String,
+    pub status: JobStatus,
     pub source_id: String,
     pub target_id: String,
     pub request: String,
@@ -172,10 +174,12 @@ impl Store {
     ) -> Result<Result<Option<Option<String>>, ()>, sqlx::Error> {
         let mut tx = self.pool.begin().await?;
         let in_use = sqlx::query_scalar::<_, i64>(
-            "SELECT COUNT(*) FROM jobs WHERE status IN ('enqueued', 'processing') \
+            "SELECT COUNT(*) FROM jobs WHERE status IN (?2, ?3) \
              AND (source_id = ?1 OR target_id = ?1)",
         )
         .bind(id)
+        .bind(JobStatus::Enqueued)
+        .bind(JobStatus::Processing)
         .fetch_one(&mut *tx)
         .await?;
         if in_use > 0 {
@@ -226,10 +230,11 @@ impl Store {
         }
         let res = sqlx::query_as::<_, JobRow>(sql!(
             "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
-             idempotency_key, enqueued_at) VALUES (?, 'enqueued', ?, ?, ?, ?, ?, {NOW}) \
+             idempotency_key, enqueued_at) VALUES (?, ?, ?, ?, ?, ?, ?, {NOW}) \
              RETURNING {JOB_COLS}"
         ))
         .bind(id)
+        .bind(JobStatus::Enqueued)
         .bind(source_id)
         .bind(target_id)
         .bind(request)
@@ -273,7 +278,7 @@ impl Store {
     /// A page of jobs in queue order (optionally of one status) and the total count.
     pub async fn list_jobs(
         &self,
-        status: Option<&str>,
+        status: Option<JobStatus>,
         limit: i64,
         offset: i64,
     ) -> Result<(Vec<JobRow>, i64), sqlx::Error> {
@@ -297,15 +302,14 @@ impl Store {
 
     /// Number of enqueued jobs ahead of the job with queue number `seq`.
     pub async fn queue_position(&self, seq: i64) -> Result<i64, sqlx::Error> {
-        sqlx::query_scalar::<_, i64>(
-            "SELECT COUNT(*) FROM jobs WHERE status = 'enqueued' AND seq < ?",
-        )
-        .bind(seq)
-        .fetch_one(&self.pool)
-        .await
+        sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM jobs WHERE status = ? AND seq < ?")
+            .bind(JobStatus::Enqueued)
+            .bind(seq)
+            .fetch_one(&self.pool)
+            .await
     }
 
-    pub async fn count_status(&self, status: &str) -> Result<i64, sqlx::Error> {
+    pub async fn count_status(&self, status: JobStatus) -> Result<i64, sqlx::Error> {
         sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM jobs WHERE status = ?")
             .bind(status)
             .fetch_one(&self.pool)
@@ -313,8 +317,8 @@ impl Store {
     }
 
     /// `(status, count)` for every status present.
-    pub async fn counts_by_status(&self) -> Result<Vec<(String, i64)>, sqlx::Error> {
-        sqlx::query_as::<_, (String, i64)>("SELECT status, COUNT(*) FROM jobs GROUP BY status")
+    pub async fn counts_by_status(&self) -> Result<Vec<(JobStatus, i64)>, sqlx::Error> {
+        sqlx::query_as::<_, (JobStatus, i64)>("SELECT status, COUNT(*) FROM jobs GROUP BY status")
             .fetch_all(&self.pool)
             .await
     }
@@ -322,10 +326,12 @@ impl Store {
     /// Claim the oldest enqueued job atomically (it becomes `processing`).
     pub async fn claim_next(&self) -> Result<Option<JobRow>, sqlx::Error> {
         sqlx::query_as::<_, JobRow>(sql!(
-            "UPDATE jobs SET status = 'processing', started_at = {NOW}, attempts = attempts + 1 \
-             WHERE seq = (SELECT seq FROM jobs WHERE status = 'enqueued' ORDER BY seq LIMIT 1) \
-             AND status = 'enqueued' RETURNING {JOB_COLS}"
+            "UPDATE jobs SET status = ?1, started_at = {NOW}, attempts = attempts + 1 \
+             WHERE seq = (SELECT seq FROM jobs WHERE status = ?2 ORDER BY seq LIMIT 1) \
+             AND status = ?2 RETURNING {JOB_COLS}"
         ))
+        .bind(JobStatus::Processing)
+        .bind(JobStatus::Enqueued)
         .fetch_optional(&self.pool)
         .await
     }
@@ -338,35 +344,38 @@ impl Store {
         result_size: i64,
     ) -> Result<(), sqlx::Error> {
         sqlx::query(sql!(
-            "UPDATE jobs SET status = 'succeeded', finished_at = {NOW}, result_hash = ?, \
-             result_size = ? WHERE id = ? AND status = 'processing'"
+            "UPDATE jobs SET status = ?, finished_at = {NOW}, result_hash = ?, \
+             result_size = ? WHERE id = ? AND status = ?"
         ))
+        .bind(JobStatus::Succeeded)
         .bind(result_hash)
         .bind(result_size)
         .bind(id)
+        .bind(JobStatus::Processing)
         .execute(&self.pool)
         .await
         .map(|_| ())
     }
 
-    /// Mark a processing job `failed` or `canceled` with an error.
+    /// Mark a processing job `failed` or `canceled` (`status`) with an error of [`Code::JOB`].
     pub async fn finish_error(
         &self,
         id: &str,
-        status: &str,
-        code: &str,
+        status: JobStatus,
+        code: Code,
         message: &str,
         canceled_by: Option<&str>,
     ) -> Result<(), sqlx::Error> {
         sqlx::query(sql!(
             "UPDATE jobs SET status = ?, finished_at = {NOW}, error_code = ?, error_message = ?, \
-             canceled_by = ? WHERE id = ? AND status = 'processing'"
+             canceled_by = ? WHERE id = ? AND status = ?"
         ))
         .bind(status)
-        .bind(code)
+        .bind(code.as_str())
         .bind(message)
         .bind(canceled_by)
         .bind(id)
+        .bind(JobStatus::Processing)
         .execute(&self.pool)
         .await
         .map(|_| ())
@@ -375,11 +384,14 @@ impl Store {
     /// Cancel a job that is still enqueued; `true` when it was.
     pub async fn cancel_enqueued(&self, id: &str) -> Result<bool, sqlx::Error> {
         let r = sqlx::query(sql!(
-            "UPDATE jobs SET status = 'canceled', finished_at = {NOW}, error_code = 'canceled', \
+            "UPDATE jobs SET status = ?, finished_at = {NOW}, error_code = ?, \
              error_message = 'canceled before it started', canceled_by = 'api' \
-             WHERE id = ? AND status = 'enqueued'"
+             WHERE id = ? AND status = ?"
         ))
+        .bind(JobStatus::Canceled)
+        .bind(Code::Canceled.as_str())
         .bind(id)
+        .bind(JobStatus::Enqueued)
         .execute(&self.pool)
         .await?;
         Ok(r.rows_affected() == 1)
@@ -387,23 +399,22 @@ impl Store {
 
     /// Put one processing job back in the queue (graceful shutdown).
     pub async fn requeue(&self, id: &str) -> Result<(), sqlx::Error> {
-        sqlx::query(
-            "UPDATE jobs SET status = 'enqueued', started_at = NULL WHERE id = ? \
-             AND status = 'processing'",
-        )
-        .bind(id)
-        .execute(&self.pool)
-        .await
-        .map(|_| ())
+        sqlx::query("UPDATE jobs SET status = ?, started_at = NULL WHERE id = ? AND status = ?")
+            .bind(JobStatus::Enqueued)
+            .bind(id)
+            .bind(JobStatus::Processing)
+            .execute(&self.pool)
+            .await
+            .map(|_| ())
     }
 
     /// Start-up: every job left `processing` goes back to `enqueued`. Returns how many.
     pub async fn requeue_processing(&self) -> Result<u64, sqlx::Error> {
-        let r = sqlx::query(
-            "UPDATE jobs SET status = 'enqueued', started_at = NULL WHERE status = 'processing'",
-        )
-        .execute(&self.pool)
-        .await?;
+        let r = sqlx::query("UPDATE jobs SET status = ?, started_at = NULL WHERE status = ?")
+            .bind(JobStatus::Enqueued)
+            .bind(JobStatus::Processing)
+            .execute(&self.pool)
+            .await?;
         Ok(r.rows_affected())
     }
 }
@@ -439,7 +450,7 @@ mod tests {
         }
         let first = store.claim_next().await.unwrap().unwrap();
         assert_eq!(first.id, "j0");
-        assert_eq!(first.status, "processing");
+        assert_eq!(first.status, JobStatus::Processing);
         let j1 = store.get_job("j1").await.unwrap().unwrap();
         assert_eq!(store.queue_position(j1.seq).await.unwrap(), 0);
         let j2 = store.get_job("j2").await.unwrap().unwrap();
@@ -453,20 +464,20 @@ mod tests {
         assert_eq!(again.attempts, 2);
         store.finish_succeeded("j0", "abc", 3).await.unwrap();
         let done = store.get_job("j0").await.unwrap().unwrap();
-        assert_eq!(done.status, "succeeded");
+        assert_eq!(done.status, JobStatus::Succeeded);
         assert!(done.duration_s.unwrap() >= 0.0);
         // Finishing twice does not overwrite.
         store
-            .finish_error("j0", "failed", "internal", "x", None)
+            .finish_error("j0", JobStatus::Failed, Code::Internal, "x", None)
             .await
             .unwrap();
         assert_eq!(
             store.get_job("j0").await.unwrap().unwrap().status,
-            "succeeded"
+            JobStatus::Succeeded
         );
         assert!(store.cancel_enqueued("j1").await.unwrap());
         assert!(!store.cancel_enqueued("j1").await.unwrap());
-        assert_eq!(store.count_status("enqueued").await.unwrap(), 2);
+        assert_eq!(store.count_status(JobStatus::Enqueued).await.unwrap(), 2);
     }
 
     #[tokio::test]

@@ -2,6 +2,7 @@
 //! `flowmatch_`. Gauges that live in the database (jobs by status, queue depth) are read when
 //! `/metrics` is scraped.
 
+use super::task::JobStatus;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::sync::Mutex;
@@ -11,7 +12,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 pub struct Telemetry {
     pub http_requests: Mutex<BTreeMap<u16, u64>>,
     pub jobs_started: AtomicU64,
-    pub jobs_finished: Mutex<BTreeMap<String, u64>>,
+    pub jobs_finished: Mutex<BTreeMap<&'static str, u64>>,
     pub jobs_rejected_queue_full: AtomicU64,
     pub jobs_panicked: AtomicU64,
     /// Per stage: (count, total seconds).
@@ -27,9 +28,9 @@ impl Telemetry {
         }
     }
 
-    pub fn job_finished(&self, status: &str) {
+    pub fn job_finished(&self, status: JobStatus) {
         if let Ok(mut m) = self.jobs_finished.lock() {
-            *m.entry(status.to_string()).or_default() += 1;
+            *m.entry(status.as_str()).or_default() += 1;
         }
     }
 
@@ -44,7 +45,7 @@ impl Telemetry {
 
 /// Values read at scrape time from the store, the cache and the executor.
 pub struct Snapshot {
-    pub jobs_by_status: Vec<(String, i64)>,
+    pub jobs_by_status: Vec<(JobStatus, i64)>,
     pub running: usize,
     pub cache_memory_hits: u64,
     pub cache_disk_hits: u64,
@@ -64,7 +65,7 @@ pub fn render(m: &Telemetry, s: &Snapshot) -> String {
     let depth = s
         .jobs_by_status
         .iter()
-        .find(|(k, _)| k == "enqueued")
+        .find(|(k, _)| *k == JobStatus::Enqueued)
         .map(|x| x.1)
         .unwrap_or(0);
     header(
@@ -80,11 +81,11 @@ pub fn render(m: &Telemetry, s: &Snapshot) -> String {
         "gauge",
         "Jobs in the store by status.",
     );
-    for st in ["enqueued", "processing", "succeeded", "failed", "canceled"] {
+    for st in JobStatus::ALL {
         let n = s
             .jobs_by_status
             .iter()
-            .find(|(k, _)| k == st)
+            .find(|(k, _)| *k == st)
             .map(|x| x.1)
             .unwrap_or(0);
         let _ = writeln!(o, "flowmatch_jobs{{status=\"{st}\"}} {n}");

@@ -8,6 +8,7 @@ use crate::service::errors::{ApiError, Code};
 use crate::service::files::hash_bytes;
 use crate::service::request::{Counts, JobRequest, StoredOptions};
 use crate::service::store::{Inserted, JobRow, MeshRow};
+use crate::service::task::JobStatus;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -16,18 +17,18 @@ use serde_json::{Value, json};
 use std::sync::atomic::Ordering;
 
 async fn job_view(app: &App, row: &JobRow, full: bool) -> Result<Value, ApiError> {
-    let queue_position = if row.status == "enqueued" {
+    let queue_position = if row.status == JobStatus::Enqueued {
         Some(app.store.queue_position(row.seq).await?)
     } else {
         None
     };
-    let (stage, progress) = match (row.status.as_str(), app.executor.running_job(&row.id)) {
-        ("processing", Some(r)) => match r.progress.lock().ok().and_then(|p| *p) {
+    let (stage, progress) = match (row.status, app.executor.running_job(&row.id)) {
+        (JobStatus::Processing, Some(r)) => match r.progress.lock().ok().and_then(|p| *p) {
             Some((s, f)) => (Some(s.as_str()), Some(f)),
             None => (None, Some(0.0)),
         },
-        ("processing", None) => (None, Some(0.0)),
-        ("succeeded", _) => (None, Some(1.0)),
+        (JobStatus::Processing, None) => (None, Some(0.0)),
+        (JobStatus::Succeeded, _) => (None, Some(1.0)),
         _ => (None, None),
     };
     let error = match (&row.error_code, &row.error_message) {
@@ -53,7 +54,7 @@ async fn job_view(app: &App, row: &JobRow, full: bool) -> Result<Value, ApiError
         v["error"] = error;
         v["canceled_by"] = json!(row.canceled_by);
         v["options"] = json!(stored.map(|r| r.options.unwrap_or_default()));
-        v["result"] = if row.status == "succeeded" {
+        v["result"] = if row.status == JobStatus::Succeeded {
             json!(format!("/v1/jobs/{}/result", row.id))
         } else {
             Value::Null
@@ -105,7 +106,7 @@ pub async fn create(
         Some(k) => app.store.job_by_key(k).await?.is_some(),
         None => false,
     };
-    let enqueued = app.store.count_status("enqueued").await?;
+    let enqueued = app.store.count_status(JobStatus::Enqueued).await?;
     if !known && enqueued >= app.config.queue_bound as i64 {
         app.telemetry
             .jobs_rejected_queue_full
@@ -160,8 +161,6 @@ pub struct JobListQuery {
     offset: Option<i64>,
 }
 
-const STATUSES: [&str; 5] = ["enqueued", "processing", "succeeded", "failed", "canceled"];
-
 pub async fn list(
     State(app): State<AppState>,
     ApiQuery(q): ApiQuery<JobListQuery>,
@@ -171,18 +170,14 @@ pub async fn list(
         offset: q.offset,
     }
     .get()?;
-    if let Some(s) = &q.status
-        && !STATUSES.contains(&s.as_str())
-    {
-        return Err(ApiError::new(
-            Code::InvalidQuery,
-            format!("status = {s:?}: expected one of {STATUSES:?}"),
-        ));
-    }
-    let (rows, total) = app
-        .store
-        .list_jobs(q.status.as_deref(), limit, offset)
-        .await?;
+    let status = match &q.status {
+        Some(s) => Some(
+            s.parse::<JobStatus>()
+                .map_err(|e| ApiError::new(Code::InvalidQuery, e.to_string()))?,
+        ),
+        None => None,
+    };
+    let (rows, total) = app.store.list_jobs(status, limit, offset).await?;
     let mut items = Vec::with_capacity(rows.len());
     for r in &rows {
         items.push(job_view(&app, r, true).await?);
@@ -216,13 +211,13 @@ pub async fn cancel(
     ApiPath(id): ApiPath,
 ) -> Result<Response, ApiError> {
     let row = find_job(&app, &id).await?;
-    match row.status.as_str() {
-        "enqueued" if app.store.cancel_enqueued(&id).await? => {}
-        "enqueued" | "processing" => {
+    match row.status {
+        JobStatus::Enqueued if app.store.cancel_enqueued(&id).await? => {}
+        JobStatus::Enqueued | JobStatus::Processing => {
             // Claimed meanwhile, or running: signal the worker; it records `canceled`.
             app.executor.cancel(&id, "api");
         }
-        s => {
+        s @ (JobStatus::Succeeded | JobStatus::Failed | JobStatus::Canceled) => {
             return Err(ApiError::new(
                 Code::JobFinished,
                 format!("job {id} has already finished ({s})"),
@@ -270,7 +265,7 @@ pub async fn result(
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
     let row = find_job(&app, &id).await?;
-    let (Some(hash), "succeeded") = (&row.result_hash, row.status.as_str()) else {
+    let (Some(hash), JobStatus::Succeeded) = (&row.result_hash, row.status) else {
         return Err(ApiError::new(
             Code::ResultNotReady,
             format!(

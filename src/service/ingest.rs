@@ -1,0 +1,370 @@
+//! Ingest of an uploaded mesh (`POST /v1/meshes`), in steps with typed errors:
+//!
+//! 1. [`declared_format`]: the format named by the `format` query parameter or the Content-Type;
+//! 2. [`receive`]: stream the body to a temporary file under a size limit and an idle timeout,
+//!    hashing it (BLAKE3 of the bytes: the file's content address);
+//! 3. [`parse`] (blocking): recognise the format, read, refuse too many vertices, validate and
+//!    clean (DESIGN.md §2.1), and hash the cleaned mesh ([`Mesh::content_hash`]);
+//! 4. [`Received::commit`]: move the file into the content-addressed store.
+//!
+//! The handler inserts the row. [`read_clean`] (read + validate) is also how a job loads a
+//! stored mesh, so a job sees exactly the mesh whose counts the upload reported.
+
+use super::errors::{ApiError, Code};
+use super::files::Files;
+use crate::mesh::Mesh;
+use crate::mesh::io::{MeshFormat, MeshIoError, ReadMesh, read_mesh_bytes, sniff_format};
+use crate::mesh::validate::{
+    CleanMesh, ValidationError, ValidationOptions, ValidationReport, validate_and_clean,
+};
+use axum::body::Body;
+use axum::http::{HeaderMap, header};
+use http_body_util::BodyExt;
+use std::path::PathBuf;
+use std::time::Duration;
+use tokio::io::AsyncWriteExt;
+
+/// Why an upload was refused. [`IngestError::code`] maps each to the catalogue; the `Display` is
+/// the problem's `detail`.
+#[derive(Debug, thiserror::Error)]
+pub enum IngestError {
+    #[error("format = {0:?}: expected obj, off or ply")]
+    UnknownFormatName(String),
+    #[error(
+        "Content-Type {0:?} is not a mesh type (use model/obj, model/x-off, model/x-ply, \
+         application/octet-stream, or the `format` query parameter)"
+    )]
+    NotAMeshType(String),
+    #[error("the upload exceeds the limit of {max} bytes")]
+    TooLarge { max: u64 },
+    #[error("no upload data received for {0} s")]
+    Idle(u64),
+    #[error("cannot read the body: {0}")]
+    Body(String),
+    #[error(
+        "cannot recognise the mesh format; give it with the `format` query parameter or Content-Type"
+    )]
+    UnrecognisedFormat,
+    #[error("{0}")]
+    Parse(MeshIoError),
+    #[error("the mesh has {vertices} vertices; the limit is {max}")]
+    TooManyVertices { vertices: usize, max: usize },
+    #[error("{0}")]
+    Invalid(ValidationError),
+    /// A failure of the data directory (an internal error).
+    #[error("upload file: {0}")]
+    Io(#[from] std::io::Error),
+    /// The blocking parse task did not finish (an internal error).
+    #[error("parse task: {0}")]
+    Task(#[from] tokio::task::JoinError),
+}
+
+impl IngestError {
+    pub fn code(&self) -> Code {
+        match self {
+            IngestError::UnknownFormatName(_) => Code::InvalidQuery,
+            IngestError::NotAMeshType(_) => Code::UnsupportedMediaType,
+            IngestError::TooLarge { .. } => Code::PayloadTooLarge,
+            IngestError::Idle(_) => Code::RequestTimeout,
+            IngestError::Body(_) => Code::InvalidRequest,
+            IngestError::UnrecognisedFormat | IngestError::Parse(_) => Code::MeshParseError,
+            IngestError::TooManyVertices { .. } => Code::MeshTooLarge,
+            IngestError::Invalid(_) => Code::InvalidMesh,
+            IngestError::Io(_) | IngestError::Task(_) => Code::Internal,
+        }
+    }
+}
+
+impl From<IngestError> for ApiError {
+    fn from(e: IngestError) -> ApiError {
+        match e.code() {
+            Code::Internal => ApiError::internal(e),
+            code => ApiError::new(code, e.to_string()),
+        }
+    }
+}
+
+/// Limits of one upload (from the service's `Config`).
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    /// Bytes of the body.
+    pub max_bytes: u64,
+    /// Longest wait for the next chunk of the body.
+    pub idle: Duration,
+    /// Vertices of the mesh as read (before cleaning).
+    pub max_vertices: usize,
+}
+
+/// Step 1: the format given by the `format` query parameter, else by a mesh Content-Type;
+/// `None` when neither names one (the bytes are sniffed in [`parse`]). A Content-Type that is
+/// neither a mesh type nor generic (`application/octet-stream`, `text/plain`) is refused even
+/// when `format` is given.
+pub fn declared_format(
+    query: Option<&str>,
+    headers: &HeaderMap,
+) -> Result<Option<MeshFormat>, IngestError> {
+    let from_query = match query {
+        Some(f) => {
+            Some(MeshFormat::from_name(f).ok_or_else(|| IngestError::UnknownFormatName(f.into()))?)
+        }
+        None => None,
+    };
+    let from_type = content_type_format(headers)?;
+    Ok(from_query.or(from_type))
+}
+
+/// Mesh format named by a Content-Type; `Ok(None)` for none or a generic type.
+fn content_type_format(headers: &HeaderMap) -> Result<Option<MeshFormat>, IngestError> {
+    let Some(ct) = headers.get(header::CONTENT_TYPE) else {
+        return Ok(None);
+    };
+    let mime = ct
+        .to_str()
+        .unwrap_or("")
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    match mime.as_str() {
+        "" | "application/octet-stream" | "text/plain" => Ok(None),
+        "model/obj" | "application/x-obj" | "text/x-obj" => Ok(Some(MeshFormat::Obj)),
+        "model/off" | "model/x-off" | "application/x-off" | "text/x-off" => {
+            Ok(Some(MeshFormat::Off))
+        }
+        "model/ply" | "model/x-ply" | "application/ply" | "application/x-ply" | "text/x-ply" => {
+            Ok(Some(MeshFormat::Ply))
+        }
+        _ => Err(IngestError::NotAMeshType(mime)),
+    }
+}
+
+/// The lower-case name of a format (`format` of a mesh row).
+pub fn format_name(f: MeshFormat) -> &'static str {
+    match f {
+        MeshFormat::Obj => "obj",
+        MeshFormat::Off => "off",
+        MeshFormat::Ply => "ply",
+    }
+}
+
+/// A body received into a temporary file, removed on drop unless committed.
+pub struct Received {
+    tmp: Option<PathBuf>,
+    /// BLAKE3 of the bytes (hex).
+    pub file_hash: String,
+    /// Bytes received.
+    pub size: u64,
+}
+
+impl Received {
+    pub fn path(&self) -> Option<&std::path::Path> {
+        self.tmp.as_deref()
+    }
+
+    /// Step 4: move the file to `meshes/<file_hash>` (dropped if that content exists already).
+    pub fn commit(mut self, files: &Files) -> Result<(), IngestError> {
+        if let Some(tmp) = self.tmp.take() {
+            files.commit(&tmp, &files.mesh_path(&self.file_hash))?;
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Received {
+    fn drop(&mut self) {
+        if let Some(p) = self.tmp.take() {
+            let _ = std::fs::remove_file(p);
+        }
+    }
+}
+
+/// Step 2: stream `body` into a temporary file of `files`, hashing it. A `Content-Length` over
+/// the limit is refused before reading; a body that grows over it is refused when it does.
+pub async fn receive(
+    files: &Files,
+    headers: &HeaderMap,
+    body: Body,
+    limits: &Limits,
+) -> Result<Received, IngestError> {
+    let max = limits.max_bytes;
+    if let Some(len) = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|s| s.parse::<u64>().ok())
+        && len > max
+    {
+        return Err(IngestError::TooLarge { max });
+    }
+    let tmp = files.tmp_path();
+    let mut received = Received {
+        tmp: Some(tmp.clone()),
+        file_hash: String::new(),
+        size: 0,
+    };
+    let mut file = tokio::fs::File::create(&tmp).await?;
+    let mut hasher = blake3::Hasher::new();
+    let mut body = body;
+    loop {
+        let frame = match tokio::time::timeout(limits.idle, body.frame()).await {
+            Err(_) => return Err(IngestError::Idle(limits.idle.as_secs())),
+            Ok(None) => break,
+            Ok(Some(Err(e))) => return Err(IngestError::Body(e.to_string())),
+            Ok(Some(Ok(frame))) => frame,
+        };
+        if let Ok(data) = frame.into_data() {
+            received.size += data.len() as u64;
+            if received.size > max {
+                return Err(IngestError::TooLarge { max });
+            }
+            hasher.update(&data);
+            file.write_all(&data).await?;
+        }
+    }
+    file.flush().await?;
+    drop(file);
+    received.file_hash = hasher.finalize().to_hex().to_string();
+    Ok(received)
+}
+
+/// What [`parse`] learnt about an upload.
+#[derive(Debug)]
+pub struct Parsed {
+    pub format: MeshFormat,
+    /// Validation report of the cleaned mesh, reader warnings first.
+    pub report: ValidationReport,
+    /// [`Mesh::content_hash`] of the cleaned mesh (the eigenbasis cache key).
+    pub content_hash: String,
+}
+
+/// Step 3 (blocking): format (declared, else sniffed), read, vertex limit, validate and clean.
+pub fn parse(
+    bytes: &[u8],
+    declared: Option<MeshFormat>,
+    max_vertices: usize,
+) -> Result<Parsed, IngestError> {
+    let format = declared
+        .or_else(|| sniff_format(bytes))
+        .ok_or(IngestError::UnrecognisedFormat)?;
+    let read = read_mesh_bytes(bytes, format, "upload").map_err(IngestError::Parse)?;
+    if read.mesh.n_vertices() > max_vertices {
+        return Err(IngestError::TooManyVertices {
+            vertices: read.mesh.n_vertices(),
+            max: max_vertices,
+        });
+    }
+    let clean = clean(read)?;
+    Ok(Parsed {
+        format,
+        content_hash: clean.mesh.content_hash(),
+        report: clean.report,
+    })
+}
+
+/// Validate and clean a mesh as read; the reader's warnings come first in the report.
+fn clean(read: ReadMesh) -> Result<CleanMesh, IngestError> {
+    let mut clean = validate_and_clean(&read.mesh, &ValidationOptions::default())
+        .map_err(IngestError::Invalid)?;
+    let mut w = read.warnings;
+    w.append(&mut clean.report.warnings);
+    clean.report.warnings = w;
+    Ok(clean)
+}
+
+/// Read and clean stored bytes (`name` for messages): the mesh a job computes on.
+pub fn read_clean(bytes: &[u8], format: MeshFormat, name: &str) -> Result<Mesh, IngestError> {
+    let read = read_mesh_bytes(bytes, format, name).map_err(IngestError::Parse)?;
+    Ok(clean(read)?.mesh)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::generate::icosphere;
+    use crate::mesh::io::write_mesh_bytes;
+    use axum::http::HeaderValue;
+
+    fn with_type(t: &'static str) -> HeaderMap {
+        let mut h = HeaderMap::new();
+        h.insert(header::CONTENT_TYPE, HeaderValue::from_static(t));
+        h
+    }
+
+    #[test]
+    fn format_comes_from_the_query_then_the_content_type() {
+        let none = HeaderMap::new();
+        assert_eq!(declared_format(None, &none).unwrap(), None);
+        let ply = with_type("model/x-ply; charset=binary");
+        assert_eq!(declared_format(None, &ply).unwrap(), Some(MeshFormat::Ply));
+        assert_eq!(
+            declared_format(Some("off"), &ply).unwrap(),
+            Some(MeshFormat::Off)
+        );
+        let e = declared_format(Some("stl"), &none).unwrap_err();
+        assert_eq!(e.code(), Code::InvalidQuery);
+        assert_eq!(e.to_string(), "format = \"stl\": expected obj, off or ply");
+        let e = declared_format(Some("off"), &with_type("image/png")).unwrap_err();
+        assert_eq!(e.code(), Code::UnsupportedMediaType);
+        assert!(
+            e.to_string().starts_with("Content-Type \"image/png\""),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn parse_names_each_refusal_and_hashes_the_cleaned_mesh() {
+        let mesh = icosphere(1);
+        let off = write_mesh_bytes(&mesh, MeshFormat::Off);
+        let p = parse(&off, None, 1000).unwrap();
+        assert_eq!(p.format, MeshFormat::Off);
+        assert_eq!(p.report.vertices, 42);
+        assert_eq!(p.content_hash, mesh.content_hash());
+        let stored = read_clean(&off, MeshFormat::Off, "m").unwrap();
+        assert_eq!(stored.content_hash(), p.content_hash);
+        let e = parse(b"\x00\x01 not a mesh", None, 1000).unwrap_err();
+        assert!(matches!(e, IngestError::UnrecognisedFormat));
+        assert_eq!(e.code(), Code::MeshParseError);
+        let e = parse(b"OFF\n3 1 0\n0 0 0\n", Some(MeshFormat::Off), 1000).unwrap_err();
+        assert!(matches!(e, IngestError::Parse(_)), "{e:?}");
+        let e = parse(&off, None, 41).unwrap_err();
+        assert_eq!(e.code(), Code::MeshTooLarge);
+        assert_eq!(e.to_string(), "the mesh has 42 vertices; the limit is 41");
+        // Two triangles sharing an edge with opposite orientation: not orientable.
+        let bad = b"OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n3 1 2 3\n";
+        let e = parse(bad, None, 1000).unwrap_err();
+        assert_eq!(e.code(), Code::InvalidMesh, "{e}");
+    }
+
+    #[tokio::test]
+    async fn receive_enforces_the_limit_and_removes_its_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let files = Files::open(dir.path()).unwrap();
+        let limits = Limits {
+            max_bytes: 8,
+            idle: Duration::from_secs(5),
+            max_vertices: 10,
+        };
+        let tmp_count = || std::fs::read_dir(dir.path().join("tmp")).unwrap().count();
+        let r = receive(&files, &HeaderMap::new(), Body::from("12345678"), &limits)
+            .await
+            .unwrap();
+        assert_eq!(r.size, 8);
+        assert_eq!(r.file_hash, super::super::files::hash_bytes(b"12345678"));
+        assert_eq!(tmp_count(), 1);
+        drop(r);
+        assert_eq!(tmp_count(), 0, "an uncommitted upload leaves no file");
+        let e = receive(&files, &HeaderMap::new(), Body::from("123456789"), &limits)
+            .await
+            .err()
+            .unwrap();
+        assert_eq!(e.code(), Code::PayloadTooLarge);
+        assert_eq!(tmp_count(), 0);
+        let r = receive(&files, &HeaderMap::new(), Body::from("abc"), &limits)
+            .await
+            .unwrap();
+        let hash = r.file_hash.clone();
+        r.commit(&files).unwrap();
+        assert_eq!(std::fs::read(files.mesh_path(&hash)).unwrap(), b"abc");
+        assert_eq!(tmp_count(), 0);
+    }
+}
