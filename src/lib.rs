@@ -7,6 +7,7 @@
 //! Numerical modules know nothing of HTTP, files or the database.
 
 pub mod bim;
+pub mod cancel;
 pub mod cli;
 pub mod descriptors;
 pub mod flow;

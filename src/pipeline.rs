@@ -5,11 +5,11 @@
 //! CLI computes directly), a progress callback `(stage, fraction in [0, 1])` and a cooperative
 //! cancellation flag checked inside every long stage.
 
+use crate::cancel::{CancelToken, Canceled};
 use crate::mesh::{Mesh, SurfacePoint};
 use crate::spectral::{EigenOptions, Eigenbasis, SpectralError, compute_eigenbasis};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 /// The initial continuous map T0 : source -> target.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -139,7 +139,12 @@ pub struct DirectBasis;
 impl BasisProvider for DirectBasis {
     fn basis(&self, mesh: &Mesh, k: usize) -> Result<(Arc<Eigenbasis>, bool), SpectralError> {
         Ok((
-            Arc::new(compute_eigenbasis(mesh, k, &EigenOptions::default())?),
+            Arc::new(compute_eigenbasis(
+                mesh,
+                k,
+                &EigenOptions::default(),
+                &CancelToken::never(),
+            )?),
             false,
         ))
     }
@@ -159,8 +164,8 @@ pub enum PipelineError {
         stage: &'static str,
         message: String,
     },
-    #[error("canceled")]
-    Canceled,
+    #[error(transparent)]
+    Canceled(#[from] crate::cancel::Canceled),
 }
 
 impl PipelineError {
@@ -168,7 +173,7 @@ impl PipelineError {
         match self {
             PipelineError::InvalidInput(_) => "invalid_input",
             PipelineError::InitialMapRequired(_) => "initial_map_required",
-            PipelineError::Spectral(SpectralError::Canceled) | PipelineError::Canceled => {
+            PipelineError::Spectral(SpectralError::Canceled(_)) | PipelineError::Canceled(_) => {
                 "canceled"
             }
             PipelineError::Spectral(_) => "numerical_failure",
@@ -243,7 +248,7 @@ pub fn run(
     input: &PipelineInput,
     bases: &dyn BasisProvider,
     progress: &(dyn Fn(Stage, f64) + Sync),
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<MatchResult, PipelineError> {
     use crate::flow::lbfgs::{LbfgsOptions, StopReason, minimize};
     use crate::flow::objective::Objective;
@@ -256,13 +261,7 @@ pub fn run(
     let mut warnings = Vec::new();
     let opts = &input.options;
     let (src, tgt) = (&*input.source, &*input.target);
-    let check_cancel = || {
-        if cancel.load(Ordering::Relaxed) {
-            Err(PipelineError::Canceled)
-        } else {
-            Ok(())
-        }
-    };
+    let check_cancel = || cancel.check();
     validate_input(input)?;
     let mut time_stage = |name: &str, t: Instant| {
         timings.insert(
@@ -301,7 +300,7 @@ pub fn run(
         Some(c) => c,
         None => {
             let t = Instant::now();
-            let (c, _info) = crate::fmap::descriptor_functional_map_with(
+            let (c, _info) = crate::fmap::descriptor_functional_map(
                 src,
                 &basis_n,
                 tgt,
@@ -310,7 +309,7 @@ pub fn run(
                 cancel,
             )
             .map_err(|e| match e {
-                e if e.is_canceled() => PipelineError::Canceled,
+                e if e.is_canceled() => PipelineError::Canceled(Canceled),
                 e => PipelineError::Numerical {
                     stage: "functional_map",
                     message: e.to_string(),
@@ -349,7 +348,9 @@ pub fn run(
                 cancel,
             )
             .map_err(|e| match e {
-                crate::bim::BimError::Canceled => PipelineError::Canceled,
+                crate::bim::BimError::Canceled(_) => {
+                    PipelineError::Canceled(crate::cancel::Canceled)
+                }
                 crate::bim::BimError::Numerical(m) => PipelineError::Numerical {
                     stage: "initial_map",
                     message: format!("Blended Intrinsic Maps: {m}"),
@@ -373,9 +374,11 @@ pub fn run(
             crate::vectorfield::lb_field_basis(tgt, &basis_m, opts.fields)
         }
         FieldBasisKind::Hodge => {
-            crate::vectorfield::hodge::hodge_field_basis_with(tgt, &basis_m, opts.fields, cancel)
+            crate::vectorfield::hodge::hodge_field_basis(tgt, &basis_m, opts.fields, cancel)
                 .map_err(|e| match e {
-                    crate::vectorfield::hodge::HodgeError::Canceled => PipelineError::Canceled,
+                    crate::vectorfield::hodge::HodgeError::Canceled(_) => {
+                        PipelineError::Canceled(crate::cancel::Canceled)
+                    }
                     e => PipelineError::Numerical {
                         stage: "vector_field_basis",
                         message: e.to_string(),
@@ -392,8 +395,7 @@ pub fn run(
     }
     progress(Stage::VectorFieldBasis, 0.5);
     check_cancel()?;
-    let ops = crate::vectorfield::operators_with(tgt, &basis_m, &fields, cancel)
-        .ok_or(PipelineError::Canceled)?;
+    let ops = crate::vectorfield::operators(tgt, &basis_m, &fields, cancel)?;
     time_stage("vector_field_basis", t);
     progress(Stage::VectorFieldBasis, 1.0);
 
@@ -418,7 +420,7 @@ pub fn run(
         &|| {
             let i = iters_seen.fetch_add(1, Ordering::Relaxed);
             progress(Stage::Optimisation, (i as f64 / max_it).min(0.99));
-            cancel.load(Ordering::Relaxed)
+            cancel.is_canceled()
         },
     )
     .map_err(|e| PipelineError::Numerical {
@@ -426,7 +428,7 @@ pub fn run(
         message: e.to_string(),
     })?;
     match res.stop {
-        StopReason::Canceled => return Err(PipelineError::Canceled),
+        StopReason::Canceled => return Err(Canceled.into()),
         StopReason::MaxIterations => warnings.push(format!(
             "optimisation stopped at the iteration cap ({})",
             opts.max_iters
@@ -444,9 +446,7 @@ pub fn run(
     let t = Instant::now();
     let field = fields.combine(&res.x);
     let tracer = Tracer::new(tgt);
-    let (points, stats) = tracer
-        .trace(&field, &t0_points, &TraceOptions::default(), cancel)
-        .ok_or(PipelineError::Canceled)?;
+    let (points, stats) = tracer.trace(&field, &t0_points, &TraceOptions::default(), cancel)?;
     if stats.step_capped > 0 {
         warnings.push(format!(
             "{} flow lines reached the step cap",
@@ -514,12 +514,12 @@ fn compute_metrics(
     flow: &[SurfacePoint],
     initial: &[SurfacePoint],
     nn: &[u32],
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<serde_json::Value, PipelineError> {
     use crate::metrics::{GeodesicCache, MetricsError, MetricsOptions, maps_metrics};
     let (src, tgt) = (&*input.source, &*input.target);
     let err = |e: MetricsError| match e {
-        MetricsError::Canceled => PipelineError::Canceled,
+        MetricsError::Canceled(_) => PipelineError::Canceled(crate::cancel::Canceled),
         MetricsError::InvalidGroundTruth { .. } => PipelineError::InvalidInput(e.to_string()),
         e => PipelineError::Numerical {
             stage: "metrics",
@@ -711,7 +711,7 @@ mod tests {
             field,
             &starts,
             &TraceOptions::default(),
-            &AtomicBool::new(false),
+            &CancelToken::never(),
         )
         .unwrap()
         .0
@@ -767,7 +767,7 @@ mod tests {
         for kind in [FieldBasisKind::LaplaceBeltrami, FieldBasisKind::Hodge] {
             let k = 30;
             let inp = input(&m, &t0, Mat::identity(k, k), kind, k, 20);
-            let r = run(&inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).unwrap();
+            let r = run(&inp, &DirectBasis, &|_, _| {}, &CancelToken::never()).unwrap();
             let e = mean_err(&m, &out_points(&r), &id);
             let (fi, ff) = (
                 r.objective["initial"].as_f64().unwrap(),
@@ -795,7 +795,7 @@ mod tests {
             20,
         );
         inp.ground_truth = Some(GroundTruth::Identity);
-        let r = run(&inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).unwrap();
+        let r = run(&inp, &DirectBasis, &|_, _| {}, &CancelToken::never()).unwrap();
         let err = |w: &str| r.metrics[w]["geodesic_error"]["mean"].as_f64().unwrap();
         assert!(
             err("flow") < 0.5 * err("initial"),
@@ -815,7 +815,7 @@ mod tests {
             );
         }
         inp.ground_truth = None;
-        let r = run(&inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).unwrap();
+        let r = run(&inp, &DirectBasis, &|_, _| {}, &CancelToken::never()).unwrap();
         assert!(r.metrics["flow"].get("geodesic_error").is_none());
         assert!(r.metrics["flow"]["distortion"]["r"].is_array());
     }
@@ -854,7 +854,7 @@ mod tests {
                 &input(&m, &t0, c.clone(), kind, k, 20),
                 &DirectBasis,
                 &|_, _| {},
-                &AtomicBool::new(false),
+                &CancelToken::never(),
             )
             .unwrap();
             let out = out_points(&r);
@@ -888,7 +888,7 @@ mod tests {
             4,
         );
         let err = |inp: &PipelineInput| {
-            run(inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false))
+            run(inp, &DirectBasis, &|_, _| {}, &CancelToken::never())
                 .err()
                 .map(|e| e.to_string())
                 .unwrap_or_default()
@@ -908,16 +908,17 @@ mod tests {
         a.initial_map = None;
         a.source = Arc::new(generate::torus(2.0, 0.5, 12, 6));
         assert_eq!(
-            run(&a, &DirectBasis, &|_, _| {}, &AtomicBool::new(false))
+            run(&a, &DirectBasis, &|_, _| {}, &CancelToken::never())
                 .err()
                 .unwrap()
                 .code(),
             "initial_map_required"
         );
-        let cancel = AtomicBool::new(true);
+        let cancel = CancelToken::new();
+        cancel.cancel();
         assert!(matches!(
             run(&base, &DirectBasis, &|_, _| {}, &cancel),
-            Err(PipelineError::Canceled)
+            Err(PipelineError::Canceled(_))
         ));
     }
 
@@ -925,18 +926,22 @@ mod tests {
     /// so only the checks inside the stage can see it), asserts that the run stops there, and
     /// that the same input without the flag runs to the end.
     fn assert_cancel_stops_inside(inp: &PipelineInput, stage: Stage) {
-        let cancel = AtomicBool::new(false);
+        let cancel = CancelToken::never();
         let stages = std::sync::Mutex::new(Vec::new());
         let progress = |s: Stage, f: f64| {
             stages.lock().unwrap().push((s, f));
             if s == stage {
-                cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+                cancel.cancel();
             }
         };
         let r = run(inp, &DirectBasis, &progress, &cancel);
-        assert!(matches!(r, Err(PipelineError::Canceled)), "{:?}", r.err());
+        assert!(
+            matches!(r, Err(PipelineError::Canceled(_))),
+            "{:?}",
+            r.err()
+        );
         assert_eq!(stages.lock().unwrap().last(), Some(&(stage, 0.0)));
-        assert!(run(inp, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).is_ok());
+        assert!(run(inp, &DirectBasis, &|_, _| {}, &CancelToken::never()).is_ok());
     }
 
     /// T0 = the identity, one surface point at every vertex.

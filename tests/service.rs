@@ -2,6 +2,7 @@
 //! with a temporary data directory, driven over raw HTTP/1.1. Every response is checked against
 //! the schemas of `openapi.yaml` by a small validator of the JSON-Schema subset the spec uses.
 
+use flowmatch::cancel::CancelToken;
 use flowmatch::mesh::Mesh;
 use flowmatch::mesh::generate::{bend_along_x, capsule, icosphere};
 use flowmatch::mesh::io::{MeshFormat, write_mesh_bytes};
@@ -806,8 +807,8 @@ fn mean_identity_error(result: &Value, target: &Mesh) -> f64 {
 /// this test is about).
 fn perturbed_ground_truth_fmap(src: &Mesh, tgt: &Mesh, k: usize) -> Vec<Vec<f64>> {
     use flowmatch::spectral::{EigenOptions, compute_eigenbasis};
-    let bn = compute_eigenbasis(src, k, &EigenOptions::default()).unwrap();
-    let bm = compute_eigenbasis(tgt, k, &EigenOptions::default()).unwrap();
+    let bn = compute_eigenbasis(src, k, &EigenOptions::default(), &CancelToken::never()).unwrap();
+    let bm = compute_eigenbasis(tgt, k, &EigenOptions::default(), &CancelToken::never()).unwrap();
     let c = flowmatch::fmap::pointmap_to_fmap(&identity(src.n_vertices()), &bn, &bm, k, k).unwrap();
     let mut state = 7u64;
     (0..k)

@@ -10,8 +10,8 @@
 
 use super::Shape;
 use super::mobius::{Mobius, canonical_triplet};
+use crate::cancel::{CancelToken, Canceled};
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// One candidate map: its Möbius transform (flat source -> flat target) and its three
 /// generating correspondences (source feature index, target feature index).
@@ -127,8 +127,8 @@ pub fn evaluate(
     tgt: &Shape,
     samples: &[usize],
     cands: Vec<Candidate>,
-    cancel: &AtomicBool,
-) -> Option<(Vec<Evaluated>, usize)> {
+    cancel: &CancelToken,
+) -> Result<(Vec<Evaluated>, usize), Canceled> {
     let area_ratio = src.area / tgt.area;
     let out: Vec<(Evaluated, usize)> = cands
         .into_par_iter()
@@ -136,7 +136,7 @@ pub fn evaluate(
             let mut conf = Vec::with_capacity(samples.len());
             let mut image = Vec::with_capacity(samples.len());
             let mut fallbacks = 0;
-            if cancel.load(Ordering::Relaxed) {
+            if cancel.is_canceled() {
                 return (
                     Evaluated {
                         candidate: cand,
@@ -192,9 +192,7 @@ pub fn evaluate(
             )
         })
         .collect();
-    if cancel.load(Ordering::Relaxed) {
-        return None;
-    }
+    cancel.check()?;
     let fallbacks = out.iter().map(|o| o.1).sum();
-    Some((out.into_iter().map(|o| o.0).collect(), fallbacks))
+    Ok((out.into_iter().map(|o| o.0).collect(), fallbacks))
 }

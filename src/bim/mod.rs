@@ -24,11 +24,11 @@ pub mod locate;
 pub mod mobius;
 pub mod sampling;
 
+use crate::cancel::CancelToken;
 use crate::mesh::{Mesh, SurfacePoint, Topology, add, cross, dot, norm, sub};
 use geodesic::EdgeGraph;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 /// Why BIM failed.
@@ -42,8 +42,8 @@ pub enum BimError {
     Numerical(String),
     #[error("guide map: {0}")]
     InvalidGuide(String),
-    #[error("canceled")]
-    Canceled,
+    #[error(transparent)]
+    Canceled(#[from] crate::cancel::Canceled),
 }
 
 /// How the final group is chosen among the compatible groups.
@@ -290,7 +290,7 @@ impl Shape {
         input: &Mesh,
         opts: &BimOptions,
         which: &'static str,
-        cancel: &AtomicBool,
+        cancel: &CancelToken,
     ) -> Result<Shape, BimError> {
         let topo0 = Topology::new(input);
         let (split, n_split) = split_pinched_vertices(input, &topo0);
@@ -303,8 +303,7 @@ impl Shape {
         check_genus_zero(mesh, &topo, which)?;
         let graph = EdgeGraph::new(mesh);
         let area = mesh.area();
-        let agd = sampling::average_geodesic_distance(&graph, opts.agd_samples, cancel)
-            .ok_or(BimError::Canceled)?;
+        let agd = sampling::average_geodesic_distance(&graph, opts.agd_samples, cancel)?;
         if agd.iter().any(|d| !d.is_finite()) {
             return Err(BimError::NotGenusZero {
                 mesh: which,
@@ -385,7 +384,7 @@ pub fn blended_intrinsic_map(
     source: &Mesh,
     target: &Mesh,
     opts: &BimOptions,
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<BimResult, BimError> {
     blended_intrinsic_map_guided(source, target, opts, None, cancel)
 }
@@ -430,7 +429,7 @@ pub fn blended_intrinsic_map_guided(
     target: &Mesh,
     opts: &BimOptions,
     guide: Option<&[u32]>,
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<BimResult, BimError> {
     if let Some(g) = guide {
         if g.len() != source.n_vertices() {
@@ -488,8 +487,7 @@ pub fn blended_intrinsic_map_guided(
             "no non-degenerate candidate map".into(),
         ));
     }
-    let (mut evals, fb) =
-        candidates::evaluate(&src, &tgt, &samples, cands, cancel).ok_or(BimError::Canceled)?;
+    let (mut evals, fb) = candidates::evaluate(&src, &tgt, &samples, cands, cancel)?;
     info.location_fallbacks_candidates = fb;
     lap(&mut info, "candidates", &mut t);
 
@@ -551,9 +549,7 @@ pub fn blended_intrinsic_map_guided(
             .collect();
         info.guide_best_candidate_agreement = top;
         info.guide_dropped_candidates = evals.len() - pool.len();
-        if cancel.load(Ordering::Relaxed) {
-            return Err(BimError::Canceled);
-        }
+        cancel.check()?;
         let (maps2, bmat2, groups2) = select(&pool);
         let plain = group_agreement(&maps, &groups[0], gd);
         let filtered = group_agreement(&maps2, &groups2[0], gd);
@@ -567,9 +563,7 @@ pub fn blended_intrinsic_map_guided(
     info.blend_candidates = maps.len();
     info.groups = groups.len();
     info.group_sizes = groups.iter().map(|g| g.len()).collect();
-    if cancel.load(Ordering::Relaxed) {
-        return Err(BimError::Canceled);
-    }
+    cancel.check()?;
     lap(&mut info, "consistency", &mut t);
 
     // Score each group on the closed one-rings of the samples.
@@ -611,9 +605,7 @@ pub fn blended_intrinsic_map_guided(
         let ns = samples.len() as f64;
         scores.push(per.iter().map(|p| p.0).sum::<f64>() / ns);
         log_dist.push(per.iter().map(|p| p.1).sum::<f64>() / ns);
-        if cancel.load(Ordering::Relaxed) {
-            return Err(BimError::Canceled);
-        }
+        cancel.check()?;
     }
     // Choice among groups (see [`GroupChoice`]); energies and scores are reported either way.
     let energies: Vec<f64> = groups
@@ -651,16 +643,14 @@ pub fn blended_intrinsic_map_guided(
         let results: Vec<(Option<SurfacePoint>, usize)> = (0..source.n_vertices())
             .into_par_iter()
             .map(|v| {
-                if cancel.load(Ordering::Relaxed) {
+                if cancel.is_canceled() {
                     return (None, 0);
                 }
                 let w = blend::weights_at(&gm, &splats[v]);
                 blend::blend_at(&src, &tgt, &gm, &w, v)
             })
             .collect();
-        if cancel.load(Ordering::Relaxed) {
-            return Err(BimError::Canceled);
-        }
+        cancel.check()?;
         let mut map = Vec::with_capacity(results.len());
         for (p, fb) in results {
             info.location_fallbacks_map += fb;
@@ -736,7 +726,7 @@ mod tests {
             source,
             target,
             &BimOptions::default(),
-            &AtomicBool::new(false),
+            &CancelToken::never(),
         )
         .unwrap();
         let e = errors(source, target, &res.map);
@@ -845,7 +835,7 @@ mod tests {
                 &target,
                 &BimOptions::default(),
                 Some(&guide),
-                &AtomicBool::new(false),
+                &CancelToken::never(),
             )
             .unwrap();
             let mean = (0..n)
@@ -871,7 +861,7 @@ mod tests {
             &target,
             &BimOptions::default(),
             Some(&identity[1..]),
-            &AtomicBool::new(false),
+            &CancelToken::never(),
         );
         assert!(
             matches!(&e, Err(BimError::InvalidGuide(r)) if r.contains(&format!("{}", n - 1))),
@@ -919,7 +909,7 @@ mod tests {
             &torus,
             &sphere,
             &BimOptions::default(),
-            &AtomicBool::new(false),
+            &CancelToken::never(),
         );
         assert!(
             matches!(e, Err(BimError::NotGenusZero { mesh: "source", .. })),
@@ -930,14 +920,16 @@ mod tests {
             &sphere,
             &rect,
             &BimOptions::default(),
-            &AtomicBool::new(false),
+            &CancelToken::never(),
         );
         assert!(
             matches!(e, Err(BimError::NotGenusZero { mesh: "target", .. })),
             "{e:?}"
         );
         let src = bumpy_capsule();
-        let e = blended_intrinsic_map(&src, &src, &BimOptions::default(), &AtomicBool::new(true));
-        assert!(matches!(e, Err(BimError::Canceled)), "{e:?}");
+        let stop = CancelToken::new();
+        stop.cancel();
+        let e = blended_intrinsic_map(&src, &src, &BimOptions::default(), &stop);
+        assert!(matches!(e, Err(BimError::Canceled(_))), "{e:?}");
     }
 }

@@ -2,38 +2,36 @@
 //! distance (AGD), its local maxima as feature points, and farthest-point samples.
 
 use super::geodesic::EdgeGraph;
+use crate::cancel::{CancelToken, Canceled};
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// `AGD(v) ≈ mean_s d(v, s)` over `count` farthest-point samples `s` (equal weights: FPS samples
-/// are nearly uniform in area). Returns `None` when canceled.
+/// are nearly uniform in area). `Err(Canceled)` when canceled.
 pub fn average_geodesic_distance(
     graph: &EdgeGraph,
     count: usize,
-    cancel: &AtomicBool,
-) -> Option<Vec<f64>> {
+    cancel: &CancelToken,
+) -> Result<Vec<f64>, Canceled> {
     let n = graph.n_vertices();
     let (samples, _) = graph.farthest_points(0, count.max(1));
     let rows: Vec<Vec<f64>> = samples
         .par_iter()
         .map(|&s| {
-            if cancel.load(Ordering::Relaxed) {
+            if cancel.is_canceled() {
                 Vec::new()
             } else {
                 graph.distances_from(s)
             }
         })
         .collect();
-    if cancel.load(Ordering::Relaxed) {
-        return None;
-    }
+    cancel.check()?;
     let mut agd = vec![0.0; n];
     for row in &rows {
         for (a, d) in agd.iter_mut().zip(row) {
             *a += d / samples.len() as f64;
         }
     }
-    Some(agd)
+    Ok(agd)
 }
 
 /// Feature points: vertices whose AGD is maximal within geodesic `radius`, at least `radius`

@@ -5,6 +5,7 @@
 //! `||L x - lambda A x|| / ||A x||`, `max |Phi^T A Phi - I|` and the timings of every step.
 
 use super::CliResult;
+use crate::cancel::CancelToken;
 use crate::io::npy::{write_npy, write_npy_mat};
 use crate::mesh::io::{MeshFormat, read_mesh};
 use crate::mesh::validate::{ValidationOptions, validate_and_clean};
@@ -53,8 +54,13 @@ pub fn run(args: Args) -> CliResult {
         )
         .into());
     }
-    let (basis, stats) = compute_eigenbasis_stats(mesh, args.k, &EigenOptions::default(), None)
-        .map_err(|e| format!("{}: {e}", args.mesh.display()))?;
+    let (basis, stats) = compute_eigenbasis_stats(
+        mesh,
+        args.k,
+        &EigenOptions::default(),
+        &CancelToken::never(),
+    )
+    .map_err(|e| format!("{}: {e}", args.mesh.display()))?;
 
     let t = Instant::now();
     std::fs::create_dir_all(&args.out_dir)

@@ -10,13 +10,13 @@
 
 use super::CliResult;
 use crate::bim::{BimOptions, blended_intrinsic_map_guided};
+use crate::cancel::CancelToken;
 use crate::cli::matching::{parse_initial_map, remap};
 use crate::mesh::io::load_mesh;
 use crate::pipeline::InitialMap;
 use crate::pipeline::MapOutput;
 use crate::spectral::{EigenOptions, compute_eigenbasis};
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -96,8 +96,8 @@ pub fn guide_map(
             let k = k.min(n.saturating_sub(1)).max(1);
             let eo = EigenOptions::default();
             let (bn, bm) = rayon::join(
-                || compute_eigenbasis(&src.mesh, k, &eo),
-                || compute_eigenbasis(&tgt.mesh, k, &eo),
+                || compute_eigenbasis(&src.mesh, k, &eo, &CancelToken::never()),
+                || compute_eigenbasis(&tgt.mesh, k, &eo, &CancelToken::never()),
             );
             let (bn, bm) = (bn?, bm?);
             let (c, _) = crate::fmap::descriptor_functional_map(
@@ -106,6 +106,7 @@ pub fn guide_map(
                 &tgt.mesh,
                 &bm,
                 &crate::fmap::FmapOptions::default(),
+                &CancelToken::never(),
             )?;
             Some(crate::fmap::nn_vertex_map(c.as_ref(), &bn, &bm)?)
         }
@@ -130,7 +131,7 @@ pub fn guided_bim(
         &tgt.mesh,
         opts,
         guide.as_deref(),
-        &AtomicBool::new(false),
+        &CancelToken::never(),
     )?;
     res.info.timings_s.insert(0, ("guide".into(), guide_s));
     Ok(res)

@@ -17,6 +17,7 @@
 
 use super::CliResult;
 use super::plot::{Chart, Series, line_chart_svg};
+use crate::cancel::CancelToken;
 use crate::fmap::{
     FmapOptions, ZoomOutOptions, descriptor_functional_map, pointmap_to_fmap, zoomout,
 };
@@ -32,7 +33,6 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -277,16 +277,23 @@ fn library_maps(
     let t = Instant::now();
     let eo = EigenOptions::default();
     let (bn, bm) = rayon::join(
-        || compute_eigenbasis(source, k, &eo),
-        || compute_eigenbasis(target, k, &eo),
+        || compute_eigenbasis(source, k, &eo, &CancelToken::never()),
+        || compute_eigenbasis(target, k, &eo, &CancelToken::never()),
     );
     let bn = Arc::new(bn.map_err(|e| format!("source basis: {e}"))?);
     let bm = Arc::new(bm.map_err(|e| format!("target basis: {e}"))?);
     let c = match blend {
         None => {
-            descriptor_functional_map(source, &bn, target, &bm, &FmapOptions::default())
-                .map_err(|e| format!("functional map: {e}"))?
-                .0
+            descriptor_functional_map(
+                source,
+                &bn,
+                target,
+                &bm,
+                &FmapOptions::default(),
+                &CancelToken::never(),
+            )
+            .map_err(|e| format!("functional map: {e}"))?
+            .0
         }
         Some((alpha, gt, sym)) => {
             let f = |m: &[u32]| pointmap_to_fmap(m, &bn, &bm, k, k).map_err(|e| e.to_string());
@@ -330,7 +337,7 @@ fn library_maps(
                 target,
                 &crate::bim::BimOptions::default(),
                 guide.as_deref(),
-                &AtomicBool::new(false),
+                &CancelToken::never(),
             )
             .map_err(|e| format!("Blended Intrinsic Maps (T0): {e}"))?
             .map;
@@ -359,7 +366,7 @@ fn library_maps(
         (target.content_hash(), bm.clone()),
     ]);
     let t = Instant::now();
-    let r = crate::pipeline::run(&input, &bases, &|_, _| {}, &AtomicBool::new(false))
+    let r = crate::pipeline::run(&input, &bases, &|_, _| {}, &CancelToken::never())
         .map_err(|e| format!("pipeline: {e}"))?;
     let secs = common + t0_secs + t.elapsed().as_secs_f64();
     if has("flow") {
@@ -527,7 +534,7 @@ pub fn run(args: Args) -> CliResult {
         ..Default::default()
     };
     let cache = GeodesicCache::new(4);
-    let cancel = AtomicBool::new(false);
+    let cancel = CancelToken::never();
     let mut agg: BTreeMap<String, Aggregate> = BTreeMap::new();
     let mut any_sym = false;
     let total = pairs.len();

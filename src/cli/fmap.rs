@@ -12,6 +12,7 @@
 //! `mass.npy`); without them the bases are computed.
 
 use super::CliResult;
+use crate::cancel::CancelToken;
 use crate::fmap::orient::{estimate_oriented, orientation_operators};
 use crate::fmap::{
     FmapOptions, ZoomOutOptions, both_descriptors, estimate, nn_vertex_map, project, zoomout,
@@ -245,9 +246,9 @@ pub fn run(args: Args) -> CliResult {
         ),
         _ => {
             let eo = EigenOptions::default();
-            let bn = compute_eigenbasis(&source, args.k, &eo)
+            let bn = compute_eigenbasis(&source, args.k, &eo, &CancelToken::never())
                 .map_err(|e| format!("{}: {e}", args.source.display()))?;
-            let bm = compute_eigenbasis(&target, args.k, &eo)
+            let bm = compute_eigenbasis(&target, args.k, &eo, &CancelToken::never())
                 .map_err(|e| format!("{}: {e}", args.target.display()))?;
             (bn, bm)
         }
@@ -270,7 +271,14 @@ pub fn run(args: Args) -> CliResult {
     let kf = args.k_fit.unwrap_or(args.k);
     let zo_fit_k = args.zo_fit_k.min(args.k);
     let t = Instant::now();
-    let (dn, dm) = both_descriptors(&source, &bn, &target, &bm, &opts.descriptors)?;
+    let (dn, dm) = both_descriptors(
+        &source,
+        &bn,
+        &target,
+        &bm,
+        &opts.descriptors,
+        &CancelToken::never(),
+    )?;
     timings.insert("descriptors".into(), secs(t));
     let t = Instant::now();
     let kp = kf.max(zo_fit_k);
@@ -283,6 +291,7 @@ pub fn run(args: Args) -> CliResult {
             &bn.evals[..k],
             &bm.evals[..k],
             &opts.estimate,
+            &CancelToken::never(),
         )
     };
     let (c, info) = fit(kf)?;

@@ -7,13 +7,13 @@
 //! translated to the cleaned meshes (and the result refers to the cleaned meshes, with a warning).
 
 use super::CliResult;
+use crate::cancel::CancelToken;
 use crate::mesh::io::load_mesh;
 use crate::pipeline::{
     DirectBasis, FieldBasisKind, InitialMap, PipelineInput, PipelineOptions, Stage, run as run_job,
 };
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -221,7 +221,7 @@ pub fn run(args: Args) -> CliResult {
             eprintln!("[{}] {:.0}%", s.as_str(), 100.0 * f);
         }
     };
-    let mut result = run_job(&input, &DirectBasis, &progress, &AtomicBool::new(false))?;
+    let mut result = run_job(&input, &DirectBasis, &progress, &CancelToken::never())?;
     let mut w = Vec::new();
     w.extend(src.report.warnings.iter().map(|x| format!("source: {x}")));
     w.extend(tgt.report.warnings.iter().map(|x| format!("target: {x}")));

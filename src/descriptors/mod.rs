@@ -34,17 +34,17 @@
 //! [`saliency::saliency_reference`] (same values to ~1e-12, about 10x slower) with
 //! `fast_saliency = false`.
 //!
-//! [`compute_descriptors_with`] polls a cancel flag between families and, inside the saliency
+//! [`compute_descriptors`] polls a cancel flag between families and, inside the saliency
 //! kernels, once per vertex.
 
 pub mod curvature;
 pub mod saliency;
 pub mod spectral;
 
+use crate::cancel::CancelToken;
 use crate::mesh::Mesh;
 use crate::spectral::Eigenbasis;
 use faer::{Mat, MatRef};
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Relative A-norm under which a descriptor column is left zero (module documentation).
 pub const COLUMN_NOISE_REL: f64 = 1e-10;
@@ -145,8 +145,8 @@ pub enum DescriptorError {
         column: usize,
         vertex: usize,
     },
-    #[error("canceled")]
-    Canceled,
+    #[error(transparent)]
+    Canceled(#[from] crate::cancel::Canceled),
 }
 
 /// Split `total` into `parts` near-equal counts (the first ones get the remainder).
@@ -244,31 +244,16 @@ pub fn diameter(points: &[[f64; 3]]) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// All descriptor families of `mesh` with its eigenbasis (n x `opts.count()`).
+/// All descriptor families of `mesh` with its eigenbasis (n x `opts.count()`), polling `cancel`
+/// between families and inside the saliency kernel ([`DescriptorError::Canceled`] when it is
+/// raised).
 pub fn compute_descriptors(
     mesh: &Mesh,
     basis: &Eigenbasis,
     opts: &DescriptorOptions,
+    cancel: &CancelToken,
 ) -> Result<Descriptors, DescriptorError> {
-    compute_descriptors_with(mesh, basis, opts, &AtomicBool::new(false))
-}
-
-/// [`compute_descriptors`] polling `cancel` between families and inside the saliency kernel
-/// ([`DescriptorError::Canceled`] when it is raised).
-pub fn compute_descriptors_with(
-    mesh: &Mesh,
-    basis: &Eigenbasis,
-    opts: &DescriptorOptions,
-    cancel: &AtomicBool,
-) -> Result<Descriptors, DescriptorError> {
-    let check = || {
-        if cancel.load(Ordering::Relaxed) {
-            Err(DescriptorError::Canceled)
-        } else {
-            Ok(())
-        }
-    };
-    check()?;
+    cancel.check()?;
     let n = mesh.n_vertices();
     if basis.n() != n || basis.evecs.nrows() != n {
         return Err(DescriptorError::BasisMismatch {
@@ -301,7 +286,7 @@ pub fn compute_descriptors_with(
         Family::Wks,
         hw.subcols(n_hks, weights.len() - n_hks).to_owned(),
     ));
-    check()?;
+    cancel.check()?;
     // Curvatures
     let kg = curvature::gaussian_curvature(&mesh.vertices, &mesh.faces);
     let hm = curvature::mean_curvature(&mesh.vertices, &mesh.faces);
@@ -338,7 +323,7 @@ pub fn compute_descriptors_with(
     };
     blocks.push((Family::Curvature, curv));
     blocks.push((Family::LogCurvature, log_curv));
-    check()?;
+    cancel.check()?;
     // Saliency
     if opts.saliency > 0 {
         let diag = diameter(&mesh.vertices);
@@ -361,9 +346,8 @@ pub fn compute_descriptors_with(
         } else {
             saliency::saliency_reference
         };
-        let s = kernel(&mesh.vertices, &hm, &nb, &sigmas, noise, cancel)
-            .ok_or(DescriptorError::Canceled)?;
-        check()?;
+        let s = kernel(&mesh.vertices, &hm, &nb, &sigmas, noise, cancel)?;
+        cancel.check()?;
         let mut base = s.levels;
         base.push(s.combined);
         blocks.push((
@@ -374,7 +358,7 @@ pub fn compute_descriptors_with(
         blocks.push((Family::Saliency, Mat::zeros(n, 0)));
     }
 
-    check()?;
+    cancel.check()?;
     let q: usize = blocks.iter().map(|(_, b)| b.ncols()).sum();
     let mut values = Mat::zeros(n, q);
     let mut families = Vec::with_capacity(blocks.len());
@@ -475,7 +459,8 @@ mod tests {
     fn default_counts_and_family_normalisation() {
         let m = bent_capsule();
         let b = basis(&m, 30);
-        let d = compute_descriptors(&m, &b, &DescriptorOptions::default()).unwrap();
+        let d = compute_descriptors(&m, &b, &DescriptorOptions::default(), &CancelToken::never())
+            .unwrap();
         assert_eq!(d.values.ncols(), 310);
         assert_eq!(d.families.len(), 5);
         for f in &d.families {
@@ -498,7 +483,7 @@ mod tests {
             saliency: 4,
             ..Default::default()
         };
-        let d = compute_descriptors(&m, &b, &o).unwrap();
+        let d = compute_descriptors(&m, &b, &o, &CancelToken::never()).unwrap();
         assert_eq!(d.values.ncols(), 19);
     }
 
@@ -518,7 +503,8 @@ mod tests {
             "H should be rounding noise, max |H| = {h_max}"
         );
         let b = basis(&m, 20);
-        let d = compute_descriptors(&m, &b, &DescriptorOptions::default()).unwrap();
+        let d = compute_descriptors(&m, &b, &DescriptorOptions::default(), &CancelToken::never())
+            .unwrap();
         let norm = |c: usize| {
             (0..m.n_vertices())
                 .map(|i| b.mass[i] * d.values[(i, c)].powi(2))
@@ -570,8 +556,8 @@ mod tests {
         let b0 = b0.truncated(k);
         let b1 = basis(&moved, k);
         let o = DescriptorOptions::default();
-        let d0 = compute_descriptors(&m, &b0, &o).unwrap();
-        let d1 = compute_descriptors(&moved, &b1, &o).unwrap();
+        let d0 = compute_descriptors(&m, &b0, &o, &CancelToken::never()).unwrap();
+        let d1 = compute_descriptors(&moved, &b1, &o, &CancelToken::never()).unwrap();
         for c in 0..d0.values.ncols() {
             let r = rel_diff(&d0.values, &d1.values, &b0.mass, c);
             assert!(r < 1e-6, "column {c}: relative difference {r}");

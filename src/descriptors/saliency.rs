@@ -24,10 +24,10 @@
 //! of the sphere of the same area, so that a curvature that is itself rounding noise, e.g. H on
 //! a plane, also gives flat levels). Both kernels apply the same rule.
 //!
-//! Both kernels poll `cancel` once per vertex and return `None` when it is raised.
+//! Both kernels poll `cancel` once per vertex and return `Err(Canceled)` when it is raised.
 
+use crate::cancel::{CancelToken, Canceled};
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Relative size of a level's range, against the curvature scale, under which the level counts
 /// as identically zero (see the module documentation).
@@ -99,15 +99,15 @@ type Buffers = (Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<f64>, Vec<f64>);
 
 /// Saliency of `values` (length n) on the points `positions` at the scales `sigmas` (absolute
 /// lengths). `neighbours[v]` lists the 1-ring of v (for the local maxima); levels whose range is
-/// `<= noise` are zero (module documentation). `None` when `cancel` was raised.
+/// `<= noise` are zero (module documentation). `Err(Canceled)` when `cancel` was raised.
 pub fn saliency(
     positions: &[[f64; 3]],
     values: &[f64],
     neighbours: &[Vec<u32>],
     sigmas: &[f64],
     noise: f64,
-    cancel: &AtomicBool,
-) -> Option<Saliency> {
+    cancel: &CancelToken,
+) -> Result<Saliency, Canceled> {
     let n = positions.len();
     let ns = sigmas.len();
     // Distinct Gaussians (ascending) among sigma_i and 2 sigma_i; `slot[i]` / `slot[ns + i]` is
@@ -118,7 +118,7 @@ pub fn saliency(
     }
     let bad = gs.iter().any(|g| !(g.is_finite() && *g > 0.0));
     if n == 0 || ns == 0 || bad {
-        return Some(Saliency {
+        return Ok(Saliency {
             levels: vec![vec![0.0; n]; ns],
             combined: vec![0.0; n],
         });
@@ -152,7 +152,7 @@ pub fn saliency(
                 )
             },
             |bufs: &mut Buffers, v| {
-                if cancel.load(Ordering::Relaxed) {
+                if cancel.is_canceled() {
                     return Vec::new();
                 }
                 let (rd2, rval, sd2, sval) = bufs;
@@ -190,10 +190,8 @@ pub fn saliency(
             },
         )
         .collect();
-    if cancel.load(Ordering::Relaxed) {
-        return None;
-    }
-    Some(finish(
+    cancel.check()?;
+    Ok(finish(
         n,
         ns,
         |v, i| (averages[v][slot[i]] - averages[v][slot[ns + i]]).abs(),
@@ -394,8 +392,8 @@ pub fn saliency_reference(
     neighbours: &[Vec<u32>],
     sigmas: &[f64],
     noise: f64,
-    cancel: &AtomicBool,
-) -> Option<Saliency> {
+    cancel: &CancelToken,
+) -> Result<Saliency, Canceled> {
     let n = positions.len();
     // Gaussians at sigma_i and 2 sigma_i; cut-off radius 2 * (2 sigma_i).
     let gs: Vec<f64> = sigmas
@@ -406,7 +404,7 @@ pub fn saliency_reference(
         .collect();
     let r_max = gs.iter().fold(0.0f64, |m, &s| m.max(2.0 * s));
     if n == 0 || sigmas.is_empty() || r_max.is_nan() || r_max <= 0.0 {
-        return Some(Saliency {
+        return Ok(Saliency {
             levels: vec![vec![0.0; n]; sigmas.len()],
             combined: vec![0.0; n],
         });
@@ -418,7 +416,7 @@ pub fn saliency_reference(
     let averages: Vec<Vec<f64>> = (0..n)
         .into_par_iter()
         .map(|v| {
-            if cancel.load(Ordering::Relaxed) {
+            if cancel.is_canceled() {
                 return Vec::new();
             }
             let p = positions[v];
@@ -446,11 +444,9 @@ pub fn saliency_reference(
                 .collect()
         })
         .collect();
-    if cancel.load(Ordering::Relaxed) {
-        return None;
-    }
+    cancel.check()?;
     let ns = sigmas.len();
-    Some(finish(
+    Ok(finish(
         n,
         ns,
         |v, i| (averages[v][i] - averages[v][i + ns]).abs(),
@@ -611,7 +607,7 @@ mod tests {
         let nb = vertex_neighbours(m.n_vertices(), &m.faces);
         // Scales where sigma_i and 2 sigma_j coincide (0.1 = 2 x 0.05), as in the default.
         let sigmas = [0.05, 0.075, 0.1];
-        let go = AtomicBool::new(false);
+        let go = CancelToken::never();
         let s = saliency(&m.vertices, &val, &nb, &sigmas, 1e-10, &go).unwrap();
         for (i, &sg) in sigmas.iter().enumerate() {
             let raw = raw_level(&m.vertices, &val, sg);
@@ -642,7 +638,7 @@ mod tests {
     fn constant_curvature_has_zero_saliency_and_a_bump_is_salient() {
         let m = crate::mesh::generate::icosphere(3);
         let nb = vertex_neighbours(m.n_vertices(), &m.faces);
-        let go = AtomicBool::new(false);
+        let go = CancelToken::never();
         let ones = vec![1.0; m.n_vertices()];
         for kernel in [saliency, saliency_reference] {
             let flat = kernel(&m.vertices, &ones, &nb, &[0.1, 0.2], 1e-10, &go).unwrap();
@@ -670,7 +666,7 @@ mod tests {
         let sigmas: Vec<f64> = [2.0, 3.0, 4.0, 5.0, 6.0].map(|s| s * 0.003 * diag).to_vec();
         let scale = h.iter().fold(0.0f64, |a, x| a.max(x.abs()));
         let noise = NOISE_REL * scale;
-        let go = AtomicBool::new(false);
+        let go = CancelToken::never();
         let fast = saliency(&m.vertices, &h, &nb, &sigmas, noise, &go).unwrap();
         let refk = saliency_reference(&m.vertices, &h, &nb, &sigmas, noise, &go).unwrap();
         let (mut n_flat, mut n_live) = (0, 0);
@@ -721,8 +717,15 @@ mod tests {
         let m = crate::mesh::generate::icosphere(2);
         let nb = vertex_neighbours(m.n_vertices(), &m.faces);
         let val: Vec<f64> = m.vertices.iter().map(|p| p[0]).collect();
-        let stop = AtomicBool::new(true);
-        assert!(saliency(&m.vertices, &val, &nb, &[0.1], 0.0, &stop).is_none());
-        assert!(saliency_reference(&m.vertices, &val, &nb, &[0.1], 0.0, &stop).is_none());
+        let stop = CancelToken::new();
+        stop.cancel();
+        assert_eq!(
+            saliency(&m.vertices, &val, &nb, &[0.1], 0.0, &stop).err(),
+            Some(Canceled)
+        );
+        assert_eq!(
+            saliency_reference(&m.vertices, &val, &nb, &[0.1], 0.0, &stop).err(),
+            Some(Canceled)
+        );
     }
 }

@@ -15,11 +15,11 @@
 //! `max_steps` segments (counted in [`TraceStats`]). Every source point is traced independently, in
 //! parallel (rayon), in chunks that poll a cancellation flag.
 
+use crate::cancel::{CancelToken, Canceled};
 use crate::mesh::topology::NO_FACE;
 use crate::mesh::{Mesh, SurfacePoint, Topology, dot, norm, sub};
 use crate::vectorfield::FaceFrames;
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Options of the tracer.
 #[derive(Clone, Debug)]
@@ -358,27 +358,25 @@ impl<'a> Tracer<'a> {
     }
 
     /// Trace every start point along `field` (one vector per face of the mesh) for `opts.time`.
-    /// Returns `None` if `cancel` was raised.
+    /// `Err(Canceled)` if `cancel` was raised.
     pub fn trace(
         &self,
         field: &[[f64; 3]],
         starts: &[SurfacePoint],
         opts: &TraceOptions,
-        cancel: &AtomicBool,
-    ) -> Option<(Vec<SurfacePoint>, TraceStats)> {
+        cancel: &CancelToken,
+    ) -> Result<(Vec<SurfacePoint>, TraceStats), Canceled> {
         let chunk = opts.chunk.max(1);
-        let parts: Vec<Option<(Vec<SurfacePoint>, TraceStats)>> = starts
+        let parts: Vec<Result<(Vec<SurfacePoint>, TraceStats), Canceled>> = starts
             .par_chunks(chunk)
             .map(|c| {
-                if cancel.load(Ordering::Relaxed) {
-                    return None;
-                }
+                cancel.check()?;
                 let mut st = TraceStats::default();
                 let pts = c
                     .iter()
                     .map(|&p| self.trace_one(field, p, opts, &mut st))
                     .collect();
-                Some((pts, st))
+                Ok((pts, st))
             })
             .collect();
         let mut out = Vec::with_capacity(starts.len());
@@ -391,7 +389,7 @@ impl<'a> Tracer<'a> {
             stats.stopped_stationary += st.stopped_stationary;
             stats.segments += st.segments;
         }
-        Some((out, stats))
+        Ok((out, stats))
     }
 }
 
@@ -435,7 +433,7 @@ mod tests {
                 &zero,
                 &starts,
                 &TraceOptions::default(),
-                &AtomicBool::new(false),
+                &CancelToken::never(),
             )
             .unwrap();
         for (a, b) in starts.iter().zip(&out) {
@@ -457,7 +455,7 @@ mod tests {
             ..Default::default()
         };
         let (out, st) = tr
-            .trace(&field, &starts, &opts, &AtomicBool::new(false))
+            .trace(&field, &starts, &opts, &CancelToken::never())
             .unwrap();
         assert_eq!(st.step_capped, 0);
         let rot = generate::rotation(axis, t);
@@ -505,7 +503,7 @@ mod tests {
             ..Default::default()
         };
         let (out, st) = tr
-            .trace(&field, &starts, &opts, &AtomicBool::new(false))
+            .trace(&field, &starts, &opts, &CancelToken::never())
             .unwrap();
         let (lo, hi) = m.bounding_box().unwrap();
         for (s, e) in starts.iter().zip(&out) {
@@ -520,19 +518,17 @@ mod tests {
     }
 
     #[test]
-    fn cancellation_returns_none() {
+    fn cancellation_is_an_error() {
         let m = generate::icosphere(1);
         let tr = Tracer::new(&m);
         let starts = vertex_starts(&m, tr.topology());
         let field = vec![[0.0; 3]; m.n_faces()];
-        assert!(
-            tr.trace(
-                &field,
-                &starts,
-                &TraceOptions::default(),
-                &AtomicBool::new(true)
-            )
-            .is_none()
+        let stop = CancelToken::new();
+        stop.cancel();
+        assert_eq!(
+            tr.trace(&field, &starts, &TraceOptions::default(), &stop)
+                .err(),
+            Some(Canceled)
         );
     }
 }

@@ -15,10 +15,10 @@
 //! definite when the descriptors do not span all of the target basis.
 
 use super::FmapError;
+use crate::cancel::CancelToken;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::{Accum, Mat, MatRef, Par};
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Options of [`estimate`].
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -54,33 +54,15 @@ pub struct EstimateInfo {
 }
 
 /// Solve Eq. (1) row by row. `a_source` is `A_N` (k_N x q), `a_target` is `A_M` (k_M x q),
-/// `evals_source`/`evals_target` have lengths k_N / k_M. Returns C (k_N x k_M).
+/// `evals_source`/`evals_target` have lengths k_N / k_M. Returns C (k_N x k_M). Polls `cancel` before the Gram matrices and before every row solve
+/// ([`FmapError::Canceled`] when it is raised).
 pub fn estimate(
     a_source: MatRef<'_, f64>,
     a_target: MatRef<'_, f64>,
     evals_source: &[f64],
     evals_target: &[f64],
     opts: &EstimateOptions,
-) -> Result<(Mat<f64>, EstimateInfo), FmapError> {
-    estimate_with(
-        a_source,
-        a_target,
-        evals_source,
-        evals_target,
-        opts,
-        &AtomicBool::new(false),
-    )
-}
-
-/// [`estimate`] polling `cancel` before the Gram matrices and before every row solve
-/// ([`FmapError::Canceled`] when it is raised).
-pub fn estimate_with(
-    a_source: MatRef<'_, f64>,
-    a_target: MatRef<'_, f64>,
-    evals_source: &[f64],
-    evals_target: &[f64],
-    opts: &EstimateOptions,
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<(Mat<f64>, EstimateInfo), FmapError> {
     let (kn, km, q) = (a_source.nrows(), a_target.nrows(), a_source.ncols());
     if a_target.ncols() != q {
@@ -141,9 +123,7 @@ pub fn estimate_with(
     let ln: Vec<f64> = evals_source.iter().map(|l| l * s).collect();
     let lm: Vec<f64> = evals_target.iter().map(|l| l * s).collect();
 
-    if cancel.load(Ordering::Relaxed) {
-        return Err(FmapError::Canceled);
-    }
+    cancel.check()?;
     // G = A_M D^2 A_M^T (k_M x k_M), R = A_M D^2 A_N^T (k_M x k_N).
     let am_d = Mat::from_fn(km, q, |i, j| a_target[(i, j)] * d2[j]);
     let mut g = Mat::zeros(km, km);
@@ -170,9 +150,7 @@ pub fn estimate_with(
     let rows: Vec<Result<Vec<f64>, FmapError>> = (0..kn)
         .into_par_iter()
         .map(|i| {
-            if cancel.load(Ordering::Relaxed) {
-                return Err(FmapError::Canceled);
-            }
+            cancel.check()?;
             let mut sys = g.clone();
             for j in 0..km {
                 sys[(j, j)] += opts.alpha * (lm[j] - ln[i]).powi(2) + ridge;
@@ -281,7 +259,15 @@ mod tests {
             alpha: 0.3,
             weights: Some(w.clone()),
         };
-        let (c, info) = estimate(an.as_ref(), am.as_ref(), &ln, &lm, &opts).unwrap();
+        let (c, info) = estimate(
+            an.as_ref(),
+            am.as_ref(),
+            &ln,
+            &lm,
+            &opts,
+            &CancelToken::never(),
+        )
+        .unwrap();
         let s = info.eigenvalue_scale;
         // Unknown vec(X) with index i * km + j; rows: kn*q descriptor rows, kn*km commutativity rows.
         let nu = kn * km;
@@ -336,7 +322,14 @@ mod tests {
         let b = Mat::<f64>::zeros(3, 5);
         let l = [0.0, 1.0, 2.0];
         assert!(matches!(
-            estimate(a.as_ref(), b.as_ref(), &l, &l, &EstimateOptions::default()),
+            estimate(
+                a.as_ref(),
+                b.as_ref(),
+                &l,
+                &l,
+                &EstimateOptions::default(),
+                &CancelToken::never()
+            ),
             Err(FmapError::DescriptorCount { .. })
         ));
         let opts = EstimateOptions {
@@ -344,7 +337,7 @@ mod tests {
             weights: Some(vec![1.0; 3]),
         };
         assert!(matches!(
-            estimate(a.as_ref(), a.as_ref(), &l, &l, &opts),
+            estimate(a.as_ref(), a.as_ref(), &l, &l, &opts, &CancelToken::never()),
             Err(FmapError::WeightsLength { .. })
         ));
     }

@@ -14,16 +14,14 @@ pub mod orient;
 pub mod zoomout;
 
 pub use convert::{nearest_rows, nn_vertex_map, pointmap_to_fmap, surface_map_to_fmap};
-pub use estimate::{EstimateInfo, EstimateOptions, estimate, estimate_with};
+pub use estimate::{EstimateInfo, EstimateOptions, estimate};
 pub use zoomout::{ZoomOutOptions, ZoomOutResult, zoomout};
 
-use crate::descriptors::{
-    DescriptorError, DescriptorOptions, Descriptors, compute_descriptors_with,
-};
+use crate::cancel::CancelToken;
+use crate::descriptors::{DescriptorError, DescriptorOptions, Descriptors, compute_descriptors};
 use crate::mesh::Mesh;
 use crate::spectral::Eigenbasis;
 use faer::Mat;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 /// Why a functional-map computation failed. Each variant names the element and the reason.
@@ -80,8 +78,8 @@ pub enum FmapError {
         #[source]
         source: DescriptorError,
     },
-    #[error("canceled")]
-    Canceled,
+    #[error(transparent)]
+    Canceled(#[from] crate::cancel::Canceled),
 }
 
 impl FmapError {
@@ -89,9 +87,9 @@ impl FmapError {
     pub fn is_canceled(&self) -> bool {
         matches!(
             self,
-            FmapError::Canceled
+            FmapError::Canceled(_)
                 | FmapError::Descriptors {
-                    source: DescriptorError::Canceled,
+                    source: DescriptorError::Canceled(_),
                     ..
                 }
         )
@@ -123,34 +121,16 @@ pub struct FmapInfo {
 }
 
 /// Descriptors on both shapes + Eq. (1): the functional map C (k_N x k_M) of the unknown
-/// `T : source -> target`.
+/// `T : source -> target`. Polls `cancel` between descriptor families, inside the
+/// saliency kernel (per vertex), before the projections and before every row of the fit;
+/// the error is [`FmapError::is_canceled`] when it was raised.
 pub fn descriptor_functional_map(
     source_mesh: &Mesh,
     source_basis: &Eigenbasis,
     target_mesh: &Mesh,
     target_basis: &Eigenbasis,
     opts: &FmapOptions,
-) -> Result<(Mat<f64>, FmapInfo), FmapError> {
-    descriptor_functional_map_with(
-        source_mesh,
-        source_basis,
-        target_mesh,
-        target_basis,
-        opts,
-        &AtomicBool::new(false),
-    )
-}
-
-/// [`descriptor_functional_map`] polling `cancel` between descriptor families, inside the
-/// saliency kernel (per vertex), before the projections and before every row of the fit;
-/// the error is [`FmapError::is_canceled`] when it was raised.
-pub fn descriptor_functional_map_with(
-    source_mesh: &Mesh,
-    source_basis: &Eigenbasis,
-    target_mesh: &Mesh,
-    target_basis: &Eigenbasis,
-    opts: &FmapOptions,
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<(Mat<f64>, FmapInfo), FmapError> {
     let kn = opts.k_source.unwrap_or(source_basis.k());
     let km = opts.k_target.unwrap_or(target_basis.k());
@@ -164,7 +144,7 @@ pub fn descriptor_functional_map_with(
         }
     }
     let t0 = Instant::now();
-    let (dn, dm) = both_descriptors_with(
+    let (dn, dm) = both_descriptors(
         source_mesh,
         source_basis,
         target_mesh,
@@ -173,13 +153,11 @@ pub fn descriptor_functional_map_with(
         cancel,
     )?;
     let descriptors_s = t0.elapsed().as_secs_f64();
-    if cancel.load(Ordering::Relaxed) {
-        return Err(FmapError::Canceled);
-    }
+    cancel.check()?;
     let t1 = Instant::now();
     let an = project(source_basis, kn, dn.values.as_ref());
     let am = project(target_basis, km, dm.values.as_ref());
-    let (c, info) = estimate_with(
+    let (c, info) = estimate(
         an.as_ref(),
         am.as_ref(),
         &source_basis.evals[..kn],
@@ -199,36 +177,19 @@ pub fn descriptor_functional_map_with(
 
 /// Descriptors of both meshes, computed in `rayon::join`. Their projections with [`project`]
 /// on the first k basis functions contain those on any smaller basis as leading rows, so one
-/// computation serves fits at several sizes.
+/// computation serves fits at several sizes. Polls `cancel` (see
+/// [`crate::descriptors::compute_descriptors`]).
 pub fn both_descriptors(
     source_mesh: &Mesh,
     source_basis: &Eigenbasis,
     target_mesh: &Mesh,
     target_basis: &Eigenbasis,
     opts: &DescriptorOptions,
-) -> Result<(Descriptors, Descriptors), FmapError> {
-    both_descriptors_with(
-        source_mesh,
-        source_basis,
-        target_mesh,
-        target_basis,
-        opts,
-        &AtomicBool::new(false),
-    )
-}
-
-/// [`both_descriptors`] polling `cancel` (see [`crate::descriptors::compute_descriptors_with`]).
-pub fn both_descriptors_with(
-    source_mesh: &Mesh,
-    source_basis: &Eigenbasis,
-    target_mesh: &Mesh,
-    target_basis: &Eigenbasis,
-    opts: &DescriptorOptions,
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<(Descriptors, Descriptors), FmapError> {
     let (dn, dm) = rayon::join(
-        || compute_descriptors_with(source_mesh, source_basis, opts, cancel),
-        || compute_descriptors_with(target_mesh, target_basis, opts, cancel),
+        || compute_descriptors(source_mesh, source_basis, opts, cancel),
+        || compute_descriptors(target_mesh, target_basis, opts, cancel),
     );
     let dn = dn.map_err(|source| FmapError::Descriptors {
         which: "source",

@@ -246,6 +246,7 @@ pub fn estimate_oriented(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cancel::CancelToken;
     use crate::fmap::tests::basis;
     use crate::fmap::{estimate, pointmap_to_fmap};
 
@@ -344,7 +345,15 @@ mod tests {
             alpha: 0.3,
             weights: Some((0..q).map(|j| 0.5 + (j % 3) as f64).collect()),
         };
-        let (c0, _) = estimate(an.as_ref(), am.as_ref(), &ln, &lm, &opts).unwrap();
+        let (c0, _) = estimate(
+            an.as_ref(),
+            am.as_ref(),
+            &ln,
+            &lm,
+            &opts,
+            &CancelToken::never(),
+        )
+        .unwrap();
         let (c1, _) =
             estimate_oriented(an.as_ref(), am.as_ref(), &ln, &lm, &[], &[], &opts, 0.0).unwrap();
         assert!((&c0 - &c1).norm_l2() < 1e-10 * c0.norm_l2());

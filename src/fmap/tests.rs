@@ -7,7 +7,7 @@ use crate::spectral::{EigenOptions, compute_eigenbasis};
 use faer::Mat;
 
 pub(crate) fn basis(m: &Mesh, k: usize) -> Eigenbasis {
-    compute_eigenbasis(m, k, &EigenOptions::default()).unwrap()
+    compute_eigenbasis(m, k, &EigenOptions::default(), &CancelToken::never()).unwrap()
 }
 
 /// Bent capsule: no continuous symmetry (only the y-mirror), so a mostly simple spectrum.
@@ -208,7 +208,8 @@ fn descriptor_fit_on_identical_meshes_is_identity_and_on_a_permuted_copy_is_grou
     let k = k_at_gap(&b.evals, 40);
     let b = b.truncated(k);
     let opts = FmapOptions::default();
-    let (c, info) = descriptor_functional_map(&m, &b, &m, &b, &opts).unwrap();
+    let (c, info) =
+        descriptor_functional_map(&m, &b, &m, &b, &opts, &CancelToken::never()).unwrap();
     assert_eq!(info.estimate.descriptors, 310);
     let i = Mat::<f64>::identity(k, k);
     assert!(
@@ -222,14 +223,15 @@ fn descriptor_fit_on_identical_meshes_is_identity_and_on_a_permuted_copy_is_grou
         k_target: Some(14),
         ..FmapOptions::default()
     };
-    let (c2, _) = descriptor_functional_map(&m, &b, &m, &b, &o2).unwrap();
+    let (c2, _) = descriptor_functional_map(&m, &b, &m, &b, &o2, &CancelToken::never()).unwrap();
     assert_eq!((c2.nrows(), c2.ncols()), (10, 14));
     assert!(max_abs(&(&c2 - Mat::<f64>::identity(10, 14))) < 1e-6);
     // A permuted copy with its own basis: the fit returns the ground-truth C_T.
     let perm = permutation(m.n_vertices(), 11);
     let mp = permuted(&m, &perm);
     let bp = basis(&mp, k);
-    let (cf, _) = descriptor_functional_map(&m, &b, &mp, &bp, &opts).unwrap();
+    let (cf, _) =
+        descriptor_functional_map(&m, &b, &mp, &bp, &opts, &CancelToken::never()).unwrap();
     let ct = pointmap_to_fmap(&perm, &b, &bp, k, k).unwrap();
     assert!(
         max_abs(&(&cf - &ct)) < 1e-4,
@@ -333,16 +335,17 @@ pub(crate) fn lumpy(subdiv: usize) -> Mesh {
 
 #[test]
 fn a_raised_cancel_flag_stops_descriptors_and_fit() {
-    use std::sync::atomic::AtomicBool;
+    use crate::cancel::CancelToken;
     let m = bent_capsule();
     let b = basis(&m, 12);
-    let stop = AtomicBool::new(true);
-    let r = super::descriptor_functional_map_with(&m, &b, &m, &b, &FmapOptions::default(), &stop);
+    let stop = CancelToken::new();
+    stop.cancel();
+    let r = super::descriptor_functional_map(&m, &b, &m, &b, &FmapOptions::default(), &stop);
     assert!(r.as_ref().is_err_and(|e| e.is_canceled()), "{:?}", r.err());
-    let d = crate::descriptors::compute_descriptors_with(&m, &b, &Default::default(), &stop);
-    assert!(matches!(d, Err(DescriptorError::Canceled)));
+    let d = crate::descriptors::compute_descriptors(&m, &b, &Default::default(), &stop);
+    assert!(matches!(d, Err(DescriptorError::Canceled(_))));
     let a = Mat::<f64>::identity(12, 30);
-    let e = super::estimate_with(
+    let e = super::estimate(
         a.as_ref(),
         a.as_ref(),
         &b.evals,
@@ -350,10 +353,8 @@ fn a_raised_cancel_flag_stops_descriptors_and_fit() {
         &EstimateOptions::default(),
         &stop,
     );
-    assert!(matches!(e, Err(FmapError::Canceled)));
+    assert!(matches!(e, Err(FmapError::Canceled(_))));
     // The same calls without the flag succeed.
-    let go = AtomicBool::new(false);
-    assert!(
-        super::descriptor_functional_map_with(&m, &b, &m, &b, &FmapOptions::default(), &go).is_ok()
-    );
+    let go = CancelToken::never();
+    assert!(super::descriptor_functional_map(&m, &b, &m, &b, &FmapOptions::default(), &go).is_ok());
 }

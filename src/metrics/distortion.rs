@@ -9,10 +9,10 @@
 
 use super::geodesic::{HeatGeodesics, PointSource};
 use super::{MetricsError, MetricsOptions, sample_indices};
+use crate::cancel::CancelToken;
 use crate::mesh::{Mesh, SurfacePoint};
 use faer::Mat;
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::AtomicBool;
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Distortion {
@@ -30,7 +30,7 @@ pub fn distortion_curves(
     target_geo: &HeatGeodesics,
     maps: &[&[SurfacePoint]],
     opts: &MetricsOptions,
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<Vec<Distortion>, MetricsError> {
     let n = source.n_vertices();
     let xs = sample_indices(n, opts.distortion_sources.max(1), opts.seed ^ 0xd157);
@@ -118,7 +118,7 @@ mod tests {
             distortion_sources: 12,
             ..Default::default()
         };
-        let cancel = AtomicBool::new(false);
+        let cancel = CancelToken::never();
         let d = &distortion_curves(&m, &m, &g, &g, &[&map], &opts, &cancel).unwrap()[0];
         let dt = d.t[1] - d.t[0];
         let dmax = d.r.last().copied().unwrap();
@@ -144,7 +144,7 @@ mod tests {
             distortion_sources: 8,
             ..Default::default()
         };
-        let cancel = AtomicBool::new(false);
+        let cancel = CancelToken::never();
         let d = &distortion_curves(&m, &m, &g, &g, &[&map], &opts, &cancel).unwrap()[0];
         // Neighbours (t = 0.1 ~ 1.5 edges of the normalised sphere) map far apart.
         let k = d.t.iter().position(|&t| t >= 0.1).unwrap();

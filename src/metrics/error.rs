@@ -12,11 +12,11 @@
 
 use super::geodesic::{HeatGeodesics, PointSource};
 use super::{MetricsError, cumulative, quantile, sample_indices};
+use crate::cancel::CancelToken;
 use crate::mesh::{Mesh, SurfacePoint};
 use crate::pipeline::GroundTruth;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
-use std::sync::atomic::AtomicBool;
 
 /// Thresholds of the cumulative curve: `0, 0.0025, ..., 0.25`.
 pub fn error_thresholds() -> Vec<f64> {
@@ -175,7 +175,7 @@ pub fn geodesic_errors(
     target_geo: &HeatGeodesics,
     pairs: &EvalPairs,
     maps: &[&[SurfacePoint]],
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<Vec<GeodesicError>, MetricsError> {
     let p = pairs.source.len();
     // Distinct sources and, for each, the (point, kind) entries it serves (kind 0 direct, 1 sym).
@@ -272,7 +272,7 @@ mod tests {
         let g = HeatGeodesics::new(&m, &HeatOptions::default()).unwrap();
         let id: Vec<u32> = (0..m.n_vertices() as u32).collect();
         let map = vertex_map_points(&m, &id).unwrap();
-        let cancel = AtomicBool::new(false);
+        let cancel = CancelToken::never();
         for gt in [GroundTruth::Identity, GroundTruth::VertexMap(id.clone())] {
             let pairs =
                 EvalPairs::from_ground_truth(&gt, m.n_vertices(), m.n_vertices(), 0, 1).unwrap();
@@ -312,7 +312,7 @@ mod tests {
         };
         let pairs = EvalPairs::from_ground_truth(&gt, n, n, 200, 3).unwrap();
         assert_eq!(pairs.source.len(), 200);
-        let cancel = AtomicBool::new(false);
+        let cancel = CancelToken::never();
         let e = &geodesic_errors(&m, &g, &pairs, &[&map], &cancel).unwrap()[0];
         let expect = std::f64::consts::PI / (m.area()).sqrt();
         assert!(

@@ -26,6 +26,7 @@
 //! were up to 6.3% low without the bound).
 
 use super::MetricsError;
+use crate::cancel::CancelToken;
 use crate::mesh::{Mesh, SurfacePoint, add, cross, dot, norm, scale, sub};
 use crate::spectral::lumped_mass;
 use crate::spectral::operators::cotangent_stiffness_triplets;
@@ -38,7 +39,6 @@ use faer::sparse::{SparseColMat, Triplet};
 use faer::{Conj, Mat, MatMut, MatRef, Par, Side};
 use rayon::prelude::*;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Options of the heat method.
 #[derive(Clone, Debug, PartialEq)]
@@ -373,7 +373,7 @@ impl HeatGeodesics {
     pub fn for_each_block<R: Send>(
         &self,
         sources: &[PointSource],
-        cancel: &AtomicBool,
+        cancel: &CancelToken,
         visit: impl Fn(usize, MatRef<'_, f64>) -> R + Sync,
     ) -> Result<Vec<R>, MetricsError> {
         for s in sources {
@@ -388,9 +388,7 @@ impl HeatGeodesics {
             .par_chunks(self.block)
             .enumerate()
             .map(|(k, chunk)| {
-                if cancel.load(Ordering::Relaxed) {
-                    return Err(MetricsError::Canceled);
-                }
+                cancel.check()?;
                 let d = self.distances(chunk);
                 Ok(visit(k * self.block, d.as_ref()))
             })
@@ -512,7 +510,7 @@ mod tests {
                 )
             })
             .collect();
-        let cancel = AtomicBool::new(false);
+        let cancel = CancelToken::never();
         let cols = g
             .for_each_block(&srcs, &cancel, |start, d| (start, d.to_owned()))
             .unwrap();
@@ -547,10 +545,10 @@ mod tests {
                 }
             }
         }
-        cancel.store(true, Ordering::Relaxed);
+        cancel.cancel();
         assert!(matches!(
             g.for_each_block(&srcs, &cancel, |_, _| ()),
-            Err(MetricsError::Canceled)
+            Err(MetricsError::Canceled(_))
         ));
     }
 

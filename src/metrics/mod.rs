@@ -25,10 +25,10 @@ pub use error::{ErrorSummary, GeodesicError};
 pub use geodesic::{HeatGeodesics, HeatOptions, PointSource};
 pub use quality::{AreaRatio, EdgeStretch};
 
+use crate::cancel::CancelToken;
 use crate::mesh::{Mesh, SurfacePoint};
 use crate::pipeline::GroundTruth;
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
 /// Why a metric could not be computed. Every variant names the element at fault.
@@ -45,8 +45,8 @@ pub enum MetricsError {
     InvalidMap { index: usize, reason: String },
     #[error("invalid ground truth: entry {index}: {reason}")]
     InvalidGroundTruth { index: usize, reason: String },
-    #[error("canceled")]
-    Canceled,
+    #[error(transparent)]
+    Canceled(#[from] crate::cancel::Canceled),
 }
 
 /// Options of [`map_metrics`]; `Default` gives the values used by `match` and `eval`.
@@ -219,7 +219,7 @@ pub fn map_metrics(
     map: &[SurfacePoint],
     ground_truth: Option<&GroundTruth>,
     opts: &MetricsOptions,
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<MapMetrics, MetricsError> {
     let cache = GeodesicCache::default();
     let mut v = maps_metrics(source, target, &[map], ground_truth, opts, &cache, cancel)?;
@@ -237,7 +237,7 @@ pub fn maps_metrics(
     ground_truth: Option<&GroundTruth>,
     opts: &MetricsOptions,
     cache: &GeodesicCache,
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<Vec<MapMetrics>, MetricsError> {
     for m in maps {
         validate_map(source, target, m)?;

@@ -7,19 +7,19 @@
 //! and its own wait; when the computing job is canceled, a waiting job takes the computation over.
 
 use super::files::Files;
+use crate::cancel::CancelToken;
 use crate::mesh::Mesh;
 use crate::pipeline::BasisProvider;
 use crate::spectral::{
-    EigenOptions, Eigenbasis, EigenbasisKey, SpectralError, compute_eigenbasis_with,
-    eigen::OPERATOR_ID,
+    EigenOptions, Eigenbasis, EigenbasisKey, SpectralError, compute_eigenbasis, eigen::OPERATOR_ID,
 };
 use std::collections::{HashMap, HashSet};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
 type ComputeFn =
-    dyn Fn(&Mesh, usize, Option<&AtomicBool>) -> Result<Eigenbasis, SpectralError> + Send + Sync;
+    dyn Fn(&Mesh, usize, &CancelToken) -> Result<Eigenbasis, SpectralError> + Send + Sync;
 
 /// How often a waiting job looks at its cancel flag.
 const CANCEL_POLL: Duration = Duration::from_millis(50);
@@ -81,9 +81,7 @@ impl BasisCache {
         BasisCache::with_compute(
             files,
             budget,
-            Box::new(|m, k, cancel| {
-                compute_eigenbasis_with(m, k, &EigenOptions::default(), cancel)
-            }),
+            Box::new(|m, k, cancel| compute_eigenbasis(m, k, &EigenOptions::default(), cancel)),
         )
     }
 
@@ -115,9 +113,8 @@ impl BasisCache {
         &self,
         mesh: &Mesh,
         k: usize,
-        cancel: Option<&AtomicBool>,
+        cancel: &CancelToken,
     ) -> Result<(Arc<Eigenbasis>, Source), SpectralError> {
-        let canceled = || cancel.is_some_and(|c| c.load(Ordering::Relaxed));
         let key = EigenbasisKey {
             mesh_hash: mesh_content_hash(mesh),
             k,
@@ -133,9 +130,7 @@ impl BasisCache {
                     self.memory_hits.fetch_add(1, Ordering::Relaxed);
                     return Ok((e.basis.clone(), Source::Memory));
                 }
-                if canceled() {
-                    return Err(SpectralError::Canceled);
-                }
+                cancel.check()?;
                 if g.in_flight.contains(&key) {
                     g = self
                         .ready
@@ -183,7 +178,7 @@ impl BasisCache {
         self.ready.notify_all();
         match (source, &result) {
             // A canceled solve computed nothing; a waiting job takes the key over.
-            (_, Err(SpectralError::Canceled)) => {}
+            (_, Err(SpectralError::Canceled(_))) => {}
             (Source::Disk, _) => {
                 self.disk_hits.fetch_add(1, Ordering::Relaxed);
             }
@@ -328,13 +323,13 @@ pub fn decode(bytes: &[u8]) -> Option<Eigenbasis> {
 pub struct JobBases<'a> {
     pub cache: &'a BasisCache,
     /// The job's cancel flag (the pipeline's).
-    pub cancel: Option<&'a AtomicBool>,
+    pub cancel: &'a CancelToken,
     pub hits: AtomicU64,
     pub misses: AtomicU64,
 }
 
 impl<'a> JobBases<'a> {
-    pub fn new(cache: &'a BasisCache, cancel: Option<&'a AtomicBool>) -> Self {
+    pub fn new(cache: &'a BasisCache, cancel: &'a CancelToken) -> Self {
         JobBases {
             cache,
             cancel,
@@ -360,28 +355,37 @@ impl BasisProvider for JobBases<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cancel::Canceled;
     use crate::mesh::generate::icosphere;
-    use crate::spectral::compute_eigenbasis;
     use std::sync::atomic::AtomicUsize;
 
     fn counting_cache(files: Option<Files>, budget: u64) -> (Arc<BasisCache>, Arc<AtomicUsize>) {
+        counting_cache_blocking(files, budget, false)
+    }
+
+    /// A cache counting its solves; with `block_first` the first solve blocks until its token
+    /// is raised (a long solve).
+    fn counting_cache_blocking(
+        files: Option<Files>,
+        budget: u64,
+        block_first: bool,
+    ) -> (Arc<BasisCache>, Arc<AtomicUsize>) {
         let count = Arc::new(AtomicUsize::new(0));
         let c = count.clone();
         let cache = BasisCache::with_compute(
             files,
             budget,
             Box::new(move |m, k, cancel| {
-                c.fetch_add(1, Ordering::SeqCst);
-                // Slow enough that the other threads arrive while it is in flight; a caller
-                // with a cancel flag blocks until it is raised (a long solve).
+                let first = c.fetch_add(1, Ordering::SeqCst) == 0;
+                // Slow enough that the other threads arrive while it is in flight.
                 std::thread::sleep(std::time::Duration::from_millis(100));
-                if let Some(f) = cancel {
-                    while !f.load(Ordering::SeqCst) {
+                if block_first && first {
+                    while !cancel.is_canceled() {
                         std::thread::sleep(std::time::Duration::from_millis(5));
                     }
-                    return Err(SpectralError::Canceled);
+                    return Err(Canceled.into());
                 }
-                compute_eigenbasis(m, k, &EigenOptions::default())
+                compute_eigenbasis(m, k, &EigenOptions::default(), &CancelToken::never())
             }),
         );
         (Arc::new(cache), count)
@@ -396,7 +400,7 @@ mod tests {
         let handles: Vec<_> = (0..4)
             .map(|_| {
                 let (c, m) = (cache.clone(), mesh.clone());
-                std::thread::spawn(move || c.get(&m, 10, None).unwrap())
+                std::thread::spawn(move || c.get(&m, 10, &CancelToken::never()).unwrap())
             })
             .collect();
         let got: Vec<_> = handles.into_iter().map(|h| h.join().unwrap()).collect();
@@ -410,7 +414,7 @@ mod tests {
         assert!((b.evals[1] - b.evals[3]).abs() < 1e-8 * b.evals[1]);
         // A "restarted" cache finds it on disk and does not compute.
         let (fresh, count2) = counting_cache(Some(files), 1 << 30);
-        let (b2, src) = fresh.get(&mesh, 10, None).unwrap();
+        let (b2, src) = fresh.get(&mesh, 10, &CancelToken::never()).unwrap();
         assert_eq!(src, Source::Disk);
         assert_eq!(count2.load(Ordering::SeqCst), 0);
         assert_eq!(b2.evals, b.evals);
@@ -421,28 +425,25 @@ mod tests {
     #[test]
     fn cancel_ends_a_solve_or_a_wait_and_a_waiter_takes_over() {
         let mesh = Arc::new(icosphere(1));
-        let (cache, count) = counting_cache(None, 1 << 30);
-        // Job A computes (blocked until canceled); C waits for A's key with its own flag;
-        // B waits without one.
-        let (fa, fc) = (
-            Arc::new(AtomicBool::new(false)),
-            Arc::new(AtomicBool::new(false)),
-        );
-        let spawn = |flag: Option<Arc<AtomicBool>>| {
+        let (cache, count) = counting_cache_blocking(None, 1 << 30, true);
+        // Job A computes (blocked until canceled); C waits for A's key and is canceled;
+        // B waits and is never canceled.
+        let (fa, fc) = (CancelToken::new(), CancelToken::new());
+        let spawn = |flag: CancelToken| {
             let (c, m) = (cache.clone(), mesh.clone());
             std::thread::spawn(move || {
                 let t0 = std::time::Instant::now();
-                (c.get(&m, 10, flag.as_deref()), t0.elapsed())
+                (c.get(&m, 10, &flag), t0.elapsed())
             })
         };
-        let a = spawn(Some(fa.clone()));
+        let a = spawn(fa.clone());
         std::thread::sleep(Duration::from_millis(30));
-        let b = spawn(None);
-        let c = spawn(Some(fc.clone()));
+        let b = spawn(CancelToken::never());
+        let c = spawn(fc.clone());
         std::thread::sleep(Duration::from_millis(200));
-        fc.store(true, Ordering::SeqCst);
+        fc.cancel();
         let (rc, tc) = c.join().unwrap();
-        assert_eq!(rc.unwrap_err(), SpectralError::Canceled);
+        assert_eq!(rc.unwrap_err(), SpectralError::Canceled(Canceled));
         assert!(
             tc < Duration::from_secs(2),
             "the waiter took {tc:?} to see its flag"
@@ -452,8 +453,11 @@ mod tests {
             1,
             "only A has started a solve"
         );
-        fa.store(true, Ordering::SeqCst);
-        assert_eq!(a.join().unwrap().0.unwrap_err(), SpectralError::Canceled);
+        fa.cancel();
+        assert_eq!(
+            a.join().unwrap().0.unwrap_err(),
+            SpectralError::Canceled(Canceled)
+        );
         // B takes the key over and computes the basis itself.
         let (rb, _) = b.join().unwrap();
         let (basis, src) = rb.unwrap();
@@ -465,7 +469,10 @@ mod tests {
             1,
             "a canceled solve is no miss"
         );
-        assert_eq!(cache.get(&mesh, 10, None).unwrap().1, Source::Memory);
+        assert_eq!(
+            cache.get(&mesh, 10, &CancelToken::never()).unwrap().1,
+            Source::Memory
+        );
     }
 
     #[test]
@@ -475,22 +482,28 @@ mod tests {
         let one = ((12 * 5 + 12 + 5) * 8) as u64;
         let two = ((42 * 5 + 42 + 5) * 8) as u64;
         let (cache, count) = counting_cache(None, one + two);
-        cache.get(&a, 5, None).unwrap();
-        cache.get(&b, 5, None).unwrap();
+        cache.get(&a, 5, &CancelToken::never()).unwrap();
+        cache.get(&b, 5, &CancelToken::never()).unwrap();
         assert_eq!(cache.bytes(), one + two);
-        cache.get(&a, 5, None).unwrap(); // a is now the most recent
-        cache.get(&a, 6, None).unwrap(); // over budget: b is evicted
+        cache.get(&a, 5, &CancelToken::never()).unwrap(); // a is now the most recent
+        cache.get(&a, 6, &CancelToken::never()).unwrap(); // over budget: b is evicted
         assert_eq!(count.load(Ordering::SeqCst), 3);
         assert!(cache.bytes() <= one + two);
-        cache.get(&a, 5, None).unwrap();
+        cache.get(&a, 5, &CancelToken::never()).unwrap();
         assert_eq!(count.load(Ordering::SeqCst), 3, "a must still be cached");
-        cache.get(&b, 5, None).unwrap();
+        cache.get(&b, 5, &CancelToken::never()).unwrap();
         assert_eq!(count.load(Ordering::SeqCst), 4, "b must have been evicted");
     }
 
     #[test]
     fn decode_rejects_truncated_input() {
-        let b = compute_eigenbasis(&icosphere(0), 4, &EigenOptions::default()).unwrap();
+        let b = compute_eigenbasis(
+            &icosphere(0),
+            4,
+            &EigenOptions::default(),
+            &CancelToken::never(),
+        )
+        .unwrap();
         let bytes = encode(&b);
         assert!(decode(&bytes).is_some());
         for cut in [0, 7, 20, bytes.len() - 1] {

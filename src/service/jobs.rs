@@ -14,6 +14,7 @@ use super::files::{Files, hash_bytes};
 use super::metrics::Metrics;
 use super::request::JobRequest;
 use super::store::{JobRow, MeshRow, Store};
+use crate::cancel::CancelToken;
 use crate::mesh::Mesh;
 use crate::mesh::io::{MeshFormat, read_mesh_bytes};
 use crate::mesh::validate::{ValidationOptions, validate_and_clean};
@@ -26,7 +27,7 @@ use tracing::Instrument;
 
 /// In-memory state of a job being computed.
 pub struct Running {
-    pub cancel: Arc<AtomicBool>,
+    pub cancel: CancelToken,
     pub canceled_by: Mutex<Option<&'static str>>,
     /// Current stage and fraction in [0, 1].
     pub progress: Mutex<Option<(Stage, f64)>>,
@@ -97,7 +98,7 @@ impl Executor {
                 if let Ok(mut c) = r.canceled_by.lock() {
                     c.get_or_insert(by);
                 }
-                r.cancel.store(true, Ordering::SeqCst);
+                r.cancel.cancel();
                 true
             }
             None => false,
@@ -153,7 +154,7 @@ impl Executor {
         tracing::info!(attempt = job.attempts, "job started");
         self.metrics.jobs_started.fetch_add(1, Ordering::Relaxed);
         let running = Arc::new(Running {
-            cancel: Arc::new(AtomicBool::new(false)),
+            cancel: CancelToken::new(),
             canceled_by: Mutex::new(None),
             progress: Mutex::new(None),
         });
@@ -283,7 +284,7 @@ impl Executor {
         let source = Arc::new(self.load_mesh(src)?);
         let target = Arc::new(self.load_mesh(tgt)?);
         let input = req.to_input(source, target);
-        let bases = JobBases::new(&self.cache, Some(&*running.cancel));
+        let bases = JobBases::new(&self.cache, &running.cancel);
         let delay = self.config.debug_stage_delay_ms;
         let stage_start: Mutex<Option<(Stage, Instant)>> = Mutex::new(None);
         let progress = |stage: Stage, fraction: f64| {
@@ -306,7 +307,7 @@ impl Executor {
             }
             if changed && delay > 0 {
                 let until = Instant::now() + Duration::from_millis(delay);
-                while Instant::now() < until && !running.cancel.load(Ordering::SeqCst) {
+                while Instant::now() < until && !running.cancel.is_canceled() {
                     std::thread::sleep(Duration::from_millis(10));
                 }
             }
@@ -320,7 +321,7 @@ impl Executor {
         }
         let mut result = out.map_err(|e| Failure {
             code: match &e {
-                PipelineError::Canceled => "canceled".into(),
+                PipelineError::Canceled(_) => "canceled".into(),
                 e => e.code().to_string(),
             },
             message: e.to_string(),

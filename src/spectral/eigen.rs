@@ -43,14 +43,14 @@
 use super::basis::{Eigenbasis, EigenbasisKey};
 use super::factor::{SparseLlt, combine};
 use super::operators::{cotangent_stiffness, lumped_mass};
+use crate::cancel::{CancelToken, Canceled};
 use crate::mesh::Mesh;
 use faer::linalg::matmul::matmul;
 use faer::sparse::SparseColMat;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-/// Which eigensolver [`compute_eigenbasis_with`] uses.
+/// Which eigensolver [`compute_eigenbasis`] uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum EigenMethod {
     /// Sparse shift-invert block Lanczos, dense only when the mesh is too small for it.
@@ -111,8 +111,8 @@ pub enum SpectralError {
     Factorization(String),
     #[error("eigensolver did not converge: {0}")]
     NoConvergence(String),
-    #[error("canceled")]
-    Canceled,
+    #[error(transparent)]
+    Canceled(#[from] Canceled),
 }
 
 /// Identifier of the operator pair (cotangent stiffness, lumped barycentric mass).
@@ -155,22 +155,13 @@ pub struct EigenStats {
 }
 
 /// The k smallest eigenpairs of the cotangent Laplacian of `mesh` (module doc for the method
-/// and the sign convention).
+/// and the sign convention). When `cancel` is raised the solver stops at the next block and
+/// returns [`SpectralError::Canceled`].
 pub fn compute_eigenbasis(
     mesh: &Mesh,
     k: usize,
     opts: &EigenOptions,
-) -> Result<Eigenbasis, SpectralError> {
-    compute_eigenbasis_with(mesh, k, opts, None)
-}
-
-/// [`compute_eigenbasis`] with an optional cancel flag: when it becomes `true` the solver
-/// stops at the next block and returns [`SpectralError::Canceled`].
-pub fn compute_eigenbasis_with(
-    mesh: &Mesh,
-    k: usize,
-    opts: &EigenOptions,
-    cancel: Option<&AtomicBool>,
+    cancel: &CancelToken,
 ) -> Result<Eigenbasis, SpectralError> {
     compute_eigenbasis_stats(mesh, k, opts, cancel).map(|(b, _)| b)
 }
@@ -182,15 +173,15 @@ pub fn compute_eigenbasis_dense(mesh: &Mesh, k: usize) -> Result<Eigenbasis, Spe
         method: EigenMethod::Dense,
         ..EigenOptions::default()
     };
-    compute_eigenbasis_with(mesh, k, &opts, None)
+    compute_eigenbasis(mesh, k, &opts, &CancelToken::never())
 }
 
-/// [`compute_eigenbasis_with`] returning solver statistics and timings as well.
+/// [`compute_eigenbasis`] returning solver statistics and timings as well.
 pub fn compute_eigenbasis_stats(
     mesh: &Mesh,
     k: usize,
     opts: &EigenOptions,
-    cancel: Option<&AtomicBool>,
+    cancel: &CancelToken,
 ) -> Result<(Eigenbasis, EigenStats), SpectralError> {
     let n = mesh.n_vertices();
     if k > n {
@@ -281,7 +272,7 @@ pub fn solve_generalized(
     k: usize,
     sigma: f64,
     opts: &EigenOptions,
-    cancel: Option<&AtomicBool>,
+    cancel: &CancelToken,
 ) -> Result<(Vec<f64>, Mat<f64>, EigenStats), SpectralError> {
     let n = mass.len();
     if k > n {
@@ -313,13 +304,7 @@ pub fn solve_generalized(
     let nk = k.min(c);
     let nw = k - nk;
 
-    let check_cancel = || -> Result<(), SpectralError> {
-        match cancel {
-            Some(f) if f.load(Ordering::Relaxed) => Err(SpectralError::Canceled),
-            _ => Ok(()),
-        }
-    };
-    check_cancel()?;
+    cancel.check()?;
 
     // Wanted pairs of the complement, as (lambda ascending, u vectors n x nw).
     let (lam_w, u_w) = if nw == 0 {
@@ -373,7 +358,7 @@ pub fn solve_generalized(
             drop(kmat);
             stats.factor_nnz = llt.factor_nnz();
             stats.factor_s = t.elapsed().as_secs_f64();
-            check_cancel()?;
+            cancel.check()?;
             let t = Instant::now();
             let lz = LanczosSetup {
                 llt: &llt,
@@ -394,7 +379,7 @@ pub fn solve_generalized(
             (lam, u)
         }
     };
-    check_cancel()?;
+    cancel.check()?;
 
     // Assemble [kernel | wanted], back to x = A^{-1/2} u, canonical basis, checks.
     let t = Instant::now();
@@ -874,7 +859,7 @@ fn orthonormalize_block(
 /// Returns `(theta descending, u = Ritz vectors (n x nw), cut_in_cluster)`.
 fn block_lanczos(
     s: &LanczosSetup<'_>,
-    cancel: Option<&AtomicBool>,
+    cancel: &CancelToken,
     stats: &mut EigenStats,
 ) -> Result<(Vec<f64>, Mat<f64>, bool), SpectralError> {
     let n = s.sqrt_a.len();
@@ -898,9 +883,7 @@ fn block_lanczos(
     let mut last_rr = (0usize, 0usize); // (block applications, converged count)
 
     loop {
-        if cancel.is_some_and(|f| f.load(Ordering::Relaxed)) {
-            return Err(SpectralError::Canceled);
-        }
+        cancel.check()?;
         // W = A^{1/2} K^{-1} A^{1/2} X for the last block X.
         let x = v.subcols(c + nexp, b);
         let t = Instant::now();
@@ -1083,7 +1066,8 @@ mod tests {
     }
 
     fn sparse(m: &Mesh, k: usize) -> (Eigenbasis, EigenStats) {
-        let (b, st) = compute_eigenbasis_stats(m, k, &sparse_opts(), None).unwrap();
+        let (b, st) =
+            compute_eigenbasis_stats(m, k, &sparse_opts(), &CancelToken::never()).unwrap();
         assert_eq!(st.method, "sparse-block-lanczos");
         (b, st)
     }
@@ -1205,7 +1189,7 @@ mod tests {
             max_subspace: 72,
             ..EigenOptions::default()
         };
-        let (r, st) = compute_eigenbasis_stats(&m, k, &opts, None).unwrap();
+        let (r, st) = compute_eigenbasis_stats(&m, k, &opts, &CancelToken::never()).unwrap();
         assert!(st.restarts >= 2, "only {} restarts", st.restarts);
         check_quality(&r, &st);
         for j in 0..k {
@@ -1332,26 +1316,29 @@ mod tests {
     #[test]
     fn cancel_flag_stops_the_solver() {
         let m = generate::icosphere(3);
-        let flag = AtomicBool::new(true);
-        let r = compute_eigenbasis_with(&m, 30, &sparse_opts(), Some(&flag));
-        assert_eq!(r.unwrap_err(), SpectralError::Canceled);
+        let flag = CancelToken::new();
+        flag.cancel();
+        let r = compute_eigenbasis(&m, 30, &sparse_opts(), &flag);
+        assert_eq!(r.unwrap_err(), SpectralError::Canceled(Canceled));
     }
 
     #[test]
     fn bad_requests_are_errors() {
         let m = generate::icosphere(1);
         assert!(matches!(
-            compute_eigenbasis(&m, 43, &EigenOptions::default()),
+            compute_eigenbasis(&m, 43, &EigenOptions::default(), &CancelToken::never()),
             Err(SpectralError::TooManyEigenpairs { k: 43, n: 42 })
         ));
         let mut iso = m.clone();
         iso.vertices.push([9.0, 9.0, 9.0]); // isolated vertex: zero mass
         assert!(matches!(
-            compute_eigenbasis(&iso, 5, &EigenOptions::default()),
+            compute_eigenbasis(&iso, 5, &EigenOptions::default(), &CancelToken::never()),
             Err(SpectralError::NonPositiveMass { vertex: 42, .. })
         ));
         // small mesh: automatic choice falls back to dense, and still gives l(l+1) groups
-        let (b, st) = compute_eigenbasis_stats(&m, 4, &EigenOptions::default(), None).unwrap();
+        let (b, st) =
+            compute_eigenbasis_stats(&m, 4, &EigenOptions::default(), &CancelToken::never())
+                .unwrap();
         assert_eq!(st.method, "dense");
         assert!(b.evals[1..4].iter().all(|&x| (x - 2.0).abs() < 0.3));
     }

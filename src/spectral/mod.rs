@@ -14,7 +14,7 @@ pub mod operators;
 pub use basis::{Eigenbasis, EigenbasisKey};
 pub use eigen::{
     EigenMethod, EigenOptions, EigenStats, OPERATOR_ID, SpectralError, compute_eigenbasis,
-    compute_eigenbasis_dense, compute_eigenbasis_stats, compute_eigenbasis_with,
+    compute_eigenbasis_dense, compute_eigenbasis_stats,
 };
 pub use factor::{FactorError, SparseLlt};
 pub use operators::{cotangent_stiffness, lumped_mass};

@@ -23,6 +23,7 @@
 //! the one of the flow that is actually traced.
 
 use super::{FaceField, FaceFrames, FieldBasis, face_gradient};
+use crate::cancel::CancelToken;
 use crate::flow::expm::mm;
 use crate::mesh::{Mesh, Topology};
 use crate::spectral::Eigenbasis;
@@ -33,7 +34,6 @@ use faer::sparse::linalg::cholesky::{
 };
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Conj, Mat, MatMut, MatRef, Par, Side};
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Sparse Cholesky with every kernel on `Par::Seq` (faer's high-level solver follows the global
 /// parallelism, 4-10x slower here: NOTES-numerics). Only the lower triangle is read.
@@ -96,8 +96,8 @@ pub enum HodgeError {
     NoConvergence { iterations: usize, residual: f64 },
     #[error("dense eigen decomposition failed: {0}")]
     Dense(String),
-    #[error("canceled")]
-    Canceled,
+    #[error(transparent)]
+    Canceled(#[from] crate::cancel::Canceled),
 }
 
 /// Whitney mass matrix `M1` (|E| x |E|, SPD) as triplets: per face,
@@ -204,7 +204,7 @@ pub fn coexact_eigenforms(
     topo: &Topology,
     frames: &FaceFrames,
     q: usize,
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<Vec<(f64, Vec<f64>)>, HodgeError> {
     let nf = mesh.n_faces();
     let ne = topo.n_edges();
@@ -303,9 +303,7 @@ pub fn coexact_eigenforms(
     let max_iter = 500;
     let mut last_res = f64::INFINITY;
     for it in 0..max_iter {
-        if cancel.load(Ordering::Relaxed) {
-            return Err(HodgeError::Canceled);
-        }
+        cancel.check()?;
         let mut z = apply_t(&x);
         deflate(&mut z);
         // Rayleigh-Ritz on span(x): H = X^T A_F T X (T is A_F-self-adjoint)
@@ -358,20 +356,12 @@ pub fn coexact_eigenforms(
 
 /// The first `n` Hodge eigen-fields (exact and co-exact merged by eigenvalue), one vector per face.
 /// The exact part comes from the target's Laplace-Beltrami basis (its eigenvalues label them).
+/// `cancel` is polled inside the dual eigensolver.
 pub fn hodge_field_basis(
     mesh: &Mesh,
     basis: &Eigenbasis,
     n: usize,
-) -> Result<FieldBasis, HodgeError> {
-    hodge_field_basis_with(mesh, basis, n, &AtomicBool::new(false))
-}
-
-/// [`hodge_field_basis`] with a cancel flag, polled inside the dual eigensolver.
-pub fn hodge_field_basis_with(
-    mesh: &Mesh,
-    basis: &Eigenbasis,
-    n: usize,
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<FieldBasis, HodgeError> {
     let topo = Topology::new(mesh);
     let frames = FaceFrames::new(mesh);
@@ -487,8 +477,9 @@ mod tests {
         let red = ih.transpose() * &kw * &ih;
         let full = red.self_adjoint_eigen(Side::Lower).unwrap();
         let full: Vec<f64> = (0..ne).map(|i| full.S()[i]).collect();
-        let b = compute_eigenbasis(&m, nv, &EigenOptions::default()).unwrap();
-        let co = coexact_eigenforms(&m, &topo, &fr, 20, &AtomicBool::new(false)).unwrap();
+        let b =
+            compute_eigenbasis(&m, nv, &EigenOptions::default(), &CancelToken::never()).unwrap();
+        let co = coexact_eigenforms(&m, &topo, &fr, 20, &CancelToken::never()).unwrap();
         let mut union: Vec<f64> = b.evals[1..].to_vec();
         union.extend(co.iter().map(|x| x.0));
         union.sort_by(f64::total_cmp);
@@ -520,8 +511,9 @@ mod tests {
     #[test]
     fn unit_sphere_spectrum_is_l_l_plus_one_with_multiplicity_2_2l_plus_1() {
         let m = generate::icosphere(3);
-        let b = compute_eigenbasis(&m, 20, &EigenOptions::default()).unwrap();
-        let fb = hodge_field_basis(&m, &b, 16).unwrap();
+        let b =
+            compute_eigenbasis(&m, 20, &EigenOptions::default(), &CancelToken::never()).unwrap();
+        let fb = hodge_field_basis(&m, &b, 16, &CancelToken::never()).unwrap();
         for i in 0..6 {
             assert!(
                 (fb.eigenvalues[i] - 2.0).abs() < 0.05,
@@ -543,9 +535,10 @@ mod tests {
     fn coexact_operators_are_only_approximately_skew() {
         // NOTES §2.5: divergence-free in the DEC sense, not in the P1 sense used by D_V.
         let m = ellipsoid(2);
-        let b = compute_eigenbasis(&m, 30, &EigenOptions::default()).unwrap();
-        let fb = hodge_field_basis(&m, &b, 12).unwrap();
-        let ops = operators(&m, &b, &fb);
+        let b =
+            compute_eigenbasis(&m, 30, &EigenOptions::default(), &CancelToken::never()).unwrap();
+        let fb = hodge_field_basis(&m, &b, 12, &CancelToken::never()).unwrap();
+        let ops = operators(&m, &b, &fb, &CancelToken::never()).unwrap();
         let mut worst: f64 = 0.0;
         for (i, d) in ops.iter().enumerate() {
             let s = skew_defect(d);

@@ -19,6 +19,7 @@
 
 pub mod hodge;
 
+use crate::cancel::{CancelToken, Canceled};
 use crate::mesh::{Mesh, cross, dot, norm, scale, sub};
 use crate::spectral::Eigenbasis;
 use faer::Mat;
@@ -216,26 +217,21 @@ pub fn operator(mesh: &Mesh, frames: &FaceFrames, basis: &Eigenbasis, v: &[[f64;
     crate::flow::expm::mm(phi.transpose(), wphi.as_ref())
 }
 
-/// The operators of every field of a basis (k x k each), computed in parallel over fields.
-pub fn operators(mesh: &Mesh, basis: &Eigenbasis, fields: &FieldBasis) -> Vec<Mat<f64>> {
-    let never = std::sync::atomic::AtomicBool::new(false);
-    operators_with(mesh, basis, fields, &never).unwrap_or_default()
-}
-
-/// [`operators`], polling `cancel` before each field; `None` when canceled.
-pub fn operators_with(
+/// The operators of every field of a basis (k x k each), computed in parallel over fields,
+/// polling `cancel` before each field.
+pub fn operators(
     mesh: &Mesh,
     basis: &Eigenbasis,
     fields: &FieldBasis,
-    cancel: &std::sync::atomic::AtomicBool,
-) -> Option<Vec<Mat<f64>>> {
+    cancel: &CancelToken,
+) -> Result<Vec<Mat<f64>>, Canceled> {
     let frames = FaceFrames::new(mesh);
     fields
         .fields
         .par_iter()
         .map(|v| {
-            (!cancel.load(std::sync::atomic::Ordering::Relaxed))
-                .then(|| operator(mesh, &frames, basis, v))
+            cancel.check()?;
+            Ok(operator(mesh, &frames, basis, v))
         })
         .collect()
 }
@@ -277,9 +273,10 @@ mod tests {
     #[test]
     fn operator_of_rotated_gradient_is_exactly_skew_and_gradient_is_not() {
         let m = ellipsoid(2);
-        let b = compute_eigenbasis(&m, 20, &EigenOptions::default()).unwrap();
+        let b =
+            compute_eigenbasis(&m, 20, &EigenOptions::default(), &CancelToken::never()).unwrap();
         let fb = lb_field_basis(&m, &b, 10);
-        let ops = operators(&m, &b, &fb);
+        let ops = operators(&m, &b, &fb, &CancelToken::never()).unwrap();
         for (i, d) in ops.iter().enumerate() {
             let s = skew_defect(d);
             if fb.coexact[i] {
@@ -298,7 +295,8 @@ mod tests {
         // D_V applied to coefficients of a low-frequency function equals the projection of
         // <V, grad f>, computed independently per face and integrated against phi_i.
         let m = ellipsoid(2);
-        let b = compute_eigenbasis(&m, 15, &EigenOptions::default()).unwrap();
+        let b =
+            compute_eigenbasis(&m, 15, &EigenOptions::default(), &CancelToken::never()).unwrap();
         let fr = FaceFrames::new(&m);
         let phi2: Vec<f64> = (0..b.n()).map(|v| b.evecs[(v, 2)]).collect();
         let v = rotate(&fr, &face_gradient(&m, &fr, &phi2));
@@ -323,7 +321,8 @@ mod tests {
     #[test]
     fn lb_fields_have_unit_norm() {
         let m = ellipsoid(2);
-        let b = compute_eigenbasis(&m, 12, &EigenOptions::default()).unwrap();
+        let b =
+            compute_eigenbasis(&m, 12, &EigenOptions::default(), &CancelToken::never()).unwrap();
         let fb = lb_field_basis(&m, &b, 8);
         let fr = FaceFrames::new(&m);
         assert_eq!(fb.len(), 8);

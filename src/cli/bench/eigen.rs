@@ -7,6 +7,7 @@
 //! Prints one JSON object: both wall times (min and max over the repeats), their ratio, the
 //! largest relative eigenvalue difference, residuals and peak memory (VmHWM) of both processes.
 
+use crate::cancel::CancelToken;
 use crate::cli::CliResult;
 use crate::io::npy::write_npy;
 use crate::mesh::generate::subdivide_midpoint;
@@ -108,7 +109,7 @@ pub fn run(args: Args) -> CliResult {
     let mut last = None;
     for _ in 0..repeats {
         let t = Instant::now();
-        let (basis, stats) = compute_eigenbasis_stats(&mesh, args.k, &opts, None)?;
+        let (basis, stats) = compute_eigenbasis_stats(&mesh, args.k, &opts, &CancelToken::never())?;
         ours.push(t.elapsed().as_secs_f64());
         last = Some((basis, stats));
     }

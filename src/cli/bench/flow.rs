@@ -9,6 +9,7 @@
 //! eigensolver handles it). The reference's whole optimisation is projected from its mean time per
 //! evaluation times our evaluation count unless `--full-reference` is given.
 
+use crate::cancel::CancelToken;
 use crate::cli::CliResult;
 use crate::flow::lbfgs::{LbfgsOptions, minimize};
 use crate::flow::objective::Objective;
@@ -16,7 +17,6 @@ use crate::flow::tracer::{TraceOptions, Tracer};
 use crate::mesh::{Mesh, SurfacePoint, cross, dot, generate, norm, scale, sub};
 use crate::pipeline::{BasisProvider, DirectBasis};
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -83,7 +83,7 @@ pub fn run(args: Args) -> CliResult {
         "laplace-beltrami" | "lb" => crate::pipeline::FieldBasisKind::LaplaceBeltrami,
         o => return Err(format!("--field-basis: unknown basis {o:?}").into()),
     };
-    let never = AtomicBool::new(false);
+    let never = CancelToken::never();
     println!(
         "mesh: {} vertices, {} faces; k = {}, fields = {}, basis {:?}",
         mesh.n_vertices(),
@@ -97,16 +97,19 @@ pub fn run(args: Args) -> CliResult {
     println!("eigenbasis: {:.3} s", t.elapsed().as_secs_f64());
     let t = Instant::now();
     let fields = match kind {
-        crate::pipeline::FieldBasisKind::Hodge => {
-            crate::vectorfield::hodge::hodge_field_basis(&mesh, &basis, args.fields)?
-        }
+        crate::pipeline::FieldBasisKind::Hodge => crate::vectorfield::hodge::hodge_field_basis(
+            &mesh,
+            &basis,
+            args.fields,
+            &CancelToken::never(),
+        )?,
         crate::pipeline::FieldBasisKind::LaplaceBeltrami => {
             crate::vectorfield::lb_field_basis(&mesh, &basis, args.fields)
         }
     };
     let t_fields = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let ops = crate::vectorfield::operators(&mesh, &basis, &fields);
+    let ops = crate::vectorfield::operators(&mesh, &basis, &fields, &never)?;
     println!(
         "field basis: {:.3} s, operators D_i: {:.3} s",
         t_fields,
@@ -119,9 +122,7 @@ pub fn run(args: Args) -> CliResult {
         .filter_map(|v| SurfacePoint::at_vertex(&mesh, &tracer.topology().vertex_faces, v))
         .collect();
     let dist = distortion_field(&mesh, args.amplitude);
-    let (t0, _) = tracer
-        .trace(&dist, &vstarts, &TraceOptions::default(), &never)
-        .ok_or("canceled")?;
+    let (t0, _) = tracer.trace(&dist, &vstarts, &TraceOptions::default(), &never)?;
     let k = args.k;
     let c_t0 = crate::fmap::surface_map_to_fmap(&t0, &mesh, &basis, &basis, k, k)?;
     let c = faer::Mat::<f64>::identity(k, k);
@@ -208,14 +209,11 @@ pub fn run(args: Args) -> CliResult {
     starts.truncate(args.points);
     let opts = TraceOptions::default();
     let t = Instant::now();
-    let (_, st) = tracer
-        .trace(&field, &starts, &opts, &never)
-        .ok_or("canceled")?;
+    let (_, st) = tracer.trace(&field, &starts, &opts, &never)?;
     let t_flow = t.elapsed().as_secs_f64();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let t = Instant::now();
-    pool.install(|| tracer.trace(&field, &starts, &opts, &never))
-        .ok_or("canceled")?;
+    pool.install(|| tracer.trace(&field, &starts, &opts, &never))?;
     let t_flow1 = t.elapsed().as_secs_f64();
     println!(
         "flow of {} points: {:.4} s ({} threads), {:.4} s (1 thread), ratio {:.2}x; {} segments, {} step-capped, {} at boundary",

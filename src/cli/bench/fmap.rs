@@ -6,6 +6,7 @@
 //!
 //! The eigenbases are not part of the timed stages (both sides compute them beforehand).
 
+use crate::cancel::CancelToken;
 use crate::cli::CliResult;
 use crate::cli::fmap::{SaliencyKernel, load, read_basis_dir};
 use crate::fmap::{FmapOptions, descriptor_functional_map, nn_vertex_map};
@@ -54,8 +55,18 @@ pub fn run(args: Args) -> CliResult {
             read_basis_dir(dt, &target, args.k)?,
         ),
         _ => (
-            compute_eigenbasis(&source, args.k, &EigenOptions::default())?,
-            compute_eigenbasis(&target, args.k, &EigenOptions::default())?,
+            compute_eigenbasis(
+                &source,
+                args.k,
+                &EigenOptions::default(),
+                &CancelToken::never(),
+            )?,
+            compute_eigenbasis(
+                &target,
+                args.k,
+                &EigenOptions::default(),
+                &CancelToken::never(),
+            )?,
         ),
     };
     let basis_s = t.elapsed().as_secs_f64();
@@ -63,7 +74,8 @@ pub fn run(args: Args) -> CliResult {
     opts.descriptors.fast_saliency = args.saliency_kernel.is_fast(args.fast_saliency);
     let (mut d, mut f, mut nn) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
     for _ in 0..args.repeats.max(1) {
-        let (c, info) = descriptor_functional_map(&source, &bn, &target, &bm, &opts)?;
+        let (c, info) =
+            descriptor_functional_map(&source, &bn, &target, &bm, &opts, &CancelToken::never())?;
         let t = Instant::now();
         let map = nn_vertex_map(c.as_ref(), &bn, &bm)?;
         nn = nn.min(t.elapsed().as_secs_f64());

@@ -9,6 +9,7 @@
 //! `--match-seconds`. Reported: the stages (two factorisations per mesh, geodesic errors,
 //! distortion, area/stretch) and the ratio metrics / match.
 
+use crate::cancel::CancelToken;
 use crate::cli::CliResult;
 use crate::cli::eval::read_predictions;
 use crate::io::vts::read_ground_truth;
@@ -22,7 +23,6 @@ use crate::metrics::{
 use crate::pipeline::{DirectBasis, InitialMap, PipelineInput, PipelineOptions};
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -50,7 +50,7 @@ pub fn run(args: Args) -> CliResult {
     let tgt = load_mesh(&args.target, None)?;
     let gt = read_ground_truth(&args.ground_truth)?;
     let opts = MetricsOptions::default();
-    let cancel = AtomicBool::new(false);
+    let cancel = CancelToken::never();
     let (maps, match_seconds): (Vec<(String, Vec<SurfacePoint>)>, Option<f64>) = match &args.pred {
         Some(p) => {
             let mut total = args.match_seconds;
