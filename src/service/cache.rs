@@ -1,9 +1,13 @@
 //! Eigenbasis cache: per (content hash of the cleaned mesh, k, operator), in memory with a byte
-//! budget (least recently used evicted first) and persisted in `bases/` of the data directory, so
-//! a restart does not recompute. Concurrent requests for the same key compute it once: the first
-//! marks the key in flight, the others wait on a condition variable (never inside a shared rayon
-//! pool: each job has its own pool, see `jobs`, so a waiting thread cannot be asked to run the
-//! computation it waits for). A job's cancel flag stops its own solve (at the solver's next block)
+//! budget (least recently used evicted first) and persisted in `bases/v2/` of the data directory
+//! with the checksummed [`Eigenbasis::to_bytes`] codec, so a restart does not recompute. The key
+//! is the basis's own [`EigenbasisKey`] ([`Mesh::content_hash`], k, operator). Version 1 of the
+//! cache (`bases/*.bin`: its own "FMEB0001" codec under another mesh hash) is never read; a file
+//! that does not decode (corrupted, truncated) is removed and recomputed.
+//!
+//! Concurrent requests for the same key compute it once: the first marks the key in flight, the
+//! others wait on a condition variable (never inside a shared rayon pool: each job has its own
+//! pool, see `jobs`, so a waiting thread cannot be asked to run the computation it waits for). A job's cancel flag stops its own solve (at the solver's next block)
 //! and its own wait; when the computing job is canceled, a waiting job takes the computation over.
 
 use super::files::Files;
@@ -57,24 +61,6 @@ pub struct BasisCache {
     pub misses: AtomicU64,
 }
 
-/// Blake3 of the cleaned mesh (vertex count, face count, coordinates, indices; little endian).
-pub fn mesh_content_hash(mesh: &Mesh) -> String {
-    let mut h = blake3::Hasher::new();
-    h.update(&(mesh.n_vertices() as u64).to_le_bytes());
-    h.update(&(mesh.n_faces() as u64).to_le_bytes());
-    for v in &mesh.vertices {
-        for c in v {
-            h.update(&c.to_le_bytes());
-        }
-    }
-    for f in &mesh.faces {
-        for i in f {
-            h.update(&i.to_le_bytes());
-        }
-    }
-    h.finalize().to_hex().to_string()
-}
-
 impl BasisCache {
     /// A cache using the crate's eigensolver, persisted in `files` when given.
     pub fn new(files: Option<Files>, budget: u64) -> BasisCache {
@@ -116,7 +102,7 @@ impl BasisCache {
         cancel: &CancelToken,
     ) -> Result<(Arc<Eigenbasis>, Source), SpectralError> {
         let key = EigenbasisKey {
-            mesh_hash: mesh_content_hash(mesh),
+            mesh_hash: mesh.content_hash(),
             k,
             operator: OPERATOR_ID.to_string(),
         };
@@ -155,13 +141,7 @@ impl BasisCache {
                         "the eigensolver panicked".into(),
                     ))
                 });
-                (
-                    r.map(|mut b| {
-                        b.key = key.clone();
-                        b
-                    }),
-                    Source::Computed,
-                )
+                (r, Source::Computed)
             }
         };
         let result = result.map(Arc::new);
@@ -230,17 +210,30 @@ impl BasisCache {
         format!("{}-k{}-{}", key.mesh_hash, key.k, key.operator)
     }
 
+    /// The persisted basis of `key`, if its file decodes to exactly that key and `n` vertices.
     fn load(&self, key: &EigenbasisKey, n: usize) -> Option<Eigenbasis> {
         let files = self.files.as_ref()?;
-        let bytes = std::fs::read(files.basis_path(&Self::file_name(key))).ok()?;
-        let b = decode(&bytes)?;
-        (b.n() == n && b.k() == key.k && &b.key == key).then_some(b)
+        let path = files.basis_path(&Self::file_name(key));
+        let bytes = std::fs::read(&path).ok()?;
+        match Eigenbasis::from_bytes(&bytes) {
+            Ok(b) if b.n() == n && &b.key == key => Some(b),
+            Ok(_) => {
+                tracing::warn!(path = %path.display(), "persisted eigenbasis has another key; recomputing");
+                let _ = std::fs::remove_file(&path);
+                None
+            }
+            Err(e) => {
+                tracing::warn!(path = %path.display(), error = %e, "persisted eigenbasis unreadable; recomputing");
+                let _ = std::fs::remove_file(&path);
+                None
+            }
+        }
     }
 
     fn store(&self, key: &EigenbasisKey, basis: &Eigenbasis) {
         if let Some(files) = &self.files {
             let path = files.basis_path(&Self::file_name(key));
-            if let Err(e) = files.write_atomic(&path, &encode(basis)) {
+            if let Err(e) = files.write_atomic(&path, &basis.to_bytes()) {
                 tracing::warn!(error = %e, "cannot persist eigenbasis");
             }
         }
@@ -250,72 +243,6 @@ impl BasisCache {
 /// Memory held by a basis (eigenvectors, eigenvalues, mass).
 pub fn basis_bytes(b: &Eigenbasis) -> u64 {
     ((b.n() * b.k() + b.n() + b.k()) * 8) as u64
-}
-
-const MAGIC: &[u8; 8] = b"FMEB0001";
-
-/// Binary form: magic, n, k (u64), max_residual, key JSON (u64 length + bytes), evals (k),
-/// mass (n), evecs column-major (n * k); numbers little endian.
-pub fn encode(b: &Eigenbasis) -> Vec<u8> {
-    let (n, k) = (b.n(), b.k());
-    let key = serde_json::to_vec(&b.key).unwrap_or_default();
-    let mut out = Vec::with_capacity(40 + key.len() + 8 * (n * k + n + k));
-    out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&(n as u64).to_le_bytes());
-    out.extend_from_slice(&(k as u64).to_le_bytes());
-    out.extend_from_slice(&b.max_residual.to_le_bytes());
-    out.extend_from_slice(&(key.len() as u64).to_le_bytes());
-    out.extend_from_slice(&key);
-    for x in &b.evals {
-        out.extend_from_slice(&x.to_le_bytes());
-    }
-    for x in &b.mass {
-        out.extend_from_slice(&x.to_le_bytes());
-    }
-    for j in 0..k {
-        for i in 0..n {
-            out.extend_from_slice(&b.evecs[(i, j)].to_le_bytes());
-        }
-    }
-    out
-}
-
-/// Inverse of [`encode`]; `None` for anything malformed or truncated.
-pub fn decode(bytes: &[u8]) -> Option<Eigenbasis> {
-    let mut pos = 0usize;
-    let mut take = |len: usize| -> Option<&[u8]> {
-        let s = bytes.get(pos..pos.checked_add(len)?)?;
-        pos += len;
-        Some(s)
-    };
-    if take(8)? != MAGIC {
-        return None;
-    }
-    let u = |s: &[u8]| u64::from_le_bytes(s.try_into().unwrap_or([0; 8]));
-    let f = |s: &[u8]| f64::from_le_bytes(s.try_into().unwrap_or([0; 8]));
-    let n = usize::try_from(u(take(8)?)).ok()?;
-    let k = usize::try_from(u(take(8)?)).ok()?;
-    let max_residual = f(take(8)?);
-    let key_len = usize::try_from(u(take(8)?)).ok()?;
-    let key: EigenbasisKey = serde_json::from_slice(take(key_len)?).ok()?;
-    let expect = n
-        .checked_mul(k)?
-        .checked_add(n)?
-        .checked_add(k)?
-        .checked_mul(8)?;
-    let rest = take(expect)?;
-    let vals: Vec<f64> = rest.chunks_exact(8).map(f).collect();
-    let evals = vals[..k].to_vec();
-    let mass = vals[k..k + n].to_vec();
-    let ev = &vals[k + n..];
-    let evecs = faer::Mat::from_fn(n, k, |i, j| ev[j * n + i]);
-    Some(Eigenbasis {
-        evals,
-        evecs,
-        mass,
-        max_residual,
-        key,
-    })
 }
 
 /// The [`BasisProvider`] handed to one job: the shared cache plus a tally of this job's hits and
@@ -496,18 +423,40 @@ mod tests {
     }
 
     #[test]
-    fn decode_rejects_truncated_input() {
-        let b = compute_eigenbasis(
-            &icosphere(0),
-            4,
-            &EigenOptions::default(),
-            &CancelToken::never(),
-        )
-        .unwrap();
-        let bytes = encode(&b);
-        assert!(decode(&bytes).is_some());
-        for cut in [0, 7, 20, bytes.len() - 1] {
-            assert!(decode(&bytes[..cut]).is_none());
-        }
+    fn old_or_corrupted_files_on_disk_are_recomputed_not_misread() {
+        let dir = tempfile::tempdir().unwrap();
+        let files = Files::open(dir.path()).unwrap();
+        let mesh = icosphere(0);
+        // A version-1 entry: another codec, another mesh hash, in `bases/`. Never looked at.
+        let old = dir
+            .path()
+            .join("bases")
+            .join("0123abcd-k4-cotan-lumped-v1.bin");
+        std::fs::write(&old, b"FMEB0001 old codec bytes").unwrap();
+        let (cache, count) = counting_cache(Some(files.clone()), 1 << 30);
+        let (b, src) = cache.get(&mesh, 4, &CancelToken::never()).unwrap();
+        assert_eq!(src, Source::Computed);
+        assert_eq!(b.key.mesh_hash, mesh.content_hash());
+        assert!(old.exists(), "version-1 files are left alone");
+        // The persisted file is the checksummed codec, keyed by Mesh::content_hash.
+        let path = files.basis_path(&BasisCache::file_name(&b.key));
+        assert!(path.starts_with(dir.path().join("bases").join("v2")));
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(Eigenbasis::from_bytes(&bytes).unwrap(), *b);
+        // Corrupt it: a fresh cache recomputes, rewrites it, and the next one reads it.
+        let mut bad = bytes.clone();
+        bad[40] ^= 1;
+        std::fs::write(&path, &bad).unwrap();
+        let (fresh, count2) = counting_cache(Some(files.clone()), 1 << 30);
+        assert_eq!(
+            fresh.get(&mesh, 4, &CancelToken::never()).unwrap().1,
+            Source::Computed
+        );
+        assert_eq!(count2.load(Ordering::SeqCst), 1);
+        let (again, count3) = counting_cache(Some(files), 1 << 30);
+        let (b3, src3) = again.get(&mesh, 4, &CancelToken::never()).unwrap();
+        assert_eq!((src3, count3.load(Ordering::SeqCst)), (Source::Disk, 0));
+        assert_eq!(*b3, *b);
+        assert_eq!(count.load(Ordering::SeqCst), 1);
     }
 }

@@ -1,12 +1,16 @@
 //! Content-addressed files in the data directory, written atomically.
 //!
 //! Layout: `meshes/<blake3>` (uploaded bytes), `results/<blake3>.json` (result JSON),
-//! `bases/<key>.bin` (eigenbases), `tmp/` (uploads in progress). Every write goes to a file in
+//! `bases/v2/<key>.bin` (eigenbases, [`BASES`]), `tmp/` (uploads in progress). Every write goes to a file in
 //! `tmp/`, is fsynced, then renamed into place (and the directory fsynced), so a reader never sees
 //! a half-written file and a crash leaves at most a stray temporary file (removed at start-up).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+
+/// Directory of the persisted eigenbases. `v2`: the checksummed `Eigenbasis::to_bytes` codec
+/// keyed by `Mesh::content_hash`; version 1 (files directly in `bases/`) is never read.
+pub const BASES: &str = "bases/v2";
 
 #[derive(Clone, Debug)]
 pub struct Files {
@@ -16,7 +20,7 @@ pub struct Files {
 impl Files {
     /// Create the directory layout under `root` and remove stale temporary files.
     pub fn open(root: &Path) -> std::io::Result<Files> {
-        for d in ["meshes", "results", "bases", "tmp"] {
+        for d in ["meshes", "results", BASES, "tmp"] {
             std::fs::create_dir_all(root.join(d))?;
         }
         for e in std::fs::read_dir(root.join("tmp"))?.flatten() {
@@ -45,7 +49,7 @@ impl Files {
     }
 
     pub fn basis_path(&self, name: &str) -> PathBuf {
-        self.root.join("bases").join(format!("{}.bin", safe(name)))
+        self.root.join(BASES).join(format!("{}.bin", safe(name)))
     }
 
     /// Move the finished temporary file `tmp` to `dst` atomically (fsync, rename, fsync dir).
