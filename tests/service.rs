@@ -2,6 +2,7 @@
 //! with a temporary data directory, driven over raw HTTP/1.1. Every response is checked against
 //! the schemas of `openapi.yaml` by a small validator of the JSON-Schema subset the spec uses.
 
+use flowmatch::cancel::CancelToken;
 use flowmatch::mesh::Mesh;
 use flowmatch::mesh::generate::{bend_along_x, capsule, icosphere};
 use flowmatch::mesh::io::{MeshFormat, write_mesh_bytes};
@@ -392,14 +393,14 @@ fn router_routes_equal_the_openapi_paths() {
             }
         }
     }
-    let mut from_router: Vec<(String, String)> = flowmatch::service::routes::route_list()
+    let mut from_router: Vec<(String, String)> = flowmatch::service::http::route_list()
         .into_iter()
         .map(|(m, p)| (m.to_string(), p.to_string()))
         .collect();
     from_spec.sort();
     from_router.sort();
     assert_eq!(from_router, from_spec);
-    // The spec's error codes are exactly the catalogue's.
+    // The spec's error codes are exactly the catalogue's: problems and job errors.
     let mut codes: Vec<String> =
         spec["components"]["schemas"]["Problem"]["properties"]["code"]["enum"]
             .as_array()
@@ -407,7 +408,7 @@ fn router_routes_equal_the_openapi_paths() {
             .iter()
             .map(|c| c.as_str().unwrap().to_string())
             .collect();
-    let mut catalogue: Vec<String> = flowmatch::service::errors::Code::ALL
+    let mut catalogue: Vec<String> = flowmatch::service::errors::Code::PROBLEM
         .iter()
         .map(|c| c.as_str().to_string())
         .collect();
@@ -421,7 +422,10 @@ fn router_routes_equal_the_openapi_paths() {
         .iter()
         .map(|c| c.as_str().unwrap())
         .collect();
-    let mut known = flowmatch::service::errors::JOB_ERROR_CODES.to_vec();
+    let mut known: Vec<&str> = flowmatch::service::errors::Code::JOB
+        .iter()
+        .map(|c| c.as_str())
+        .collect();
     job_codes.sort();
     known.sort();
     assert_eq!(job_codes, known);
@@ -806,8 +810,8 @@ fn mean_identity_error(result: &Value, target: &Mesh) -> f64 {
 /// this test is about).
 fn perturbed_ground_truth_fmap(src: &Mesh, tgt: &Mesh, k: usize) -> Vec<Vec<f64>> {
     use flowmatch::spectral::{EigenOptions, compute_eigenbasis};
-    let bn = compute_eigenbasis(src, k, &EigenOptions::default()).unwrap();
-    let bm = compute_eigenbasis(tgt, k, &EigenOptions::default()).unwrap();
+    let bn = compute_eigenbasis(src, k, &EigenOptions::default(), &CancelToken::never()).unwrap();
+    let bm = compute_eigenbasis(tgt, k, &EigenOptions::default(), &CancelToken::never()).unwrap();
     let c = flowmatch::fmap::pointmap_to_fmap(&identity(src.n_vertices()), &bn, &bm, k, k).unwrap();
     let mut state = 7u64;
     (0..k)
@@ -831,7 +835,7 @@ fn metric(text: &str, name: &str) -> f64 {
         .unwrap_or_else(|| panic!("metric {name} missing in\n{text}"))
 }
 
-/// The README walk-through, and two concurrent jobs on the same meshes computing each basis once.
+/// The walk-through of docs/service.md, and two concurrent jobs on the same meshes computing each basis once.
 #[test]
 fn walkthrough_and_concurrent_jobs_share_bases() {
     let spec = spec();

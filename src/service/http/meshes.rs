@@ -1,0 +1,167 @@
+//! `/v1/meshes`: upload (streamed, hashed, parsed, validated, committed), list, get, download,
+//! delete.
+
+use super::extract::{ApiPath, ApiQuery};
+use super::{AppState, Page, json_response, with_location};
+use crate::service::App;
+use crate::service::errors::{ApiError, Code};
+use crate::service::ingest::{self, IngestError, Limits, Parsed};
+use crate::service::store::MeshRow;
+use axum::body::Body;
+use axum::extract::State;
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::Deserialize;
+use serde_json::{Value, json};
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+#[derive(Deserialize)]
+pub struct UploadQuery {
+    format: Option<String>,
+}
+
+fn mesh_view(row: &MeshRow) -> Value {
+    let mut v = json!({
+        "id": row.id,
+        "created_at": row.created_at,
+        "format": row.format,
+        "file_size": row.file_size,
+        "file_hash": row.file_hash,
+        "content_hash": row.content_hash,
+    });
+    if let Ok(Value::Object(r)) = serde_json::from_str::<Value>(&row.report) {
+        for (k, x) in r {
+            v[k] = x;
+        }
+    }
+    v["links"] = json!({
+        "self": format!("/v1/meshes/{}", row.id),
+        "file": format!("/v1/meshes/{}/file", row.id),
+    });
+    v
+}
+
+/// `POST /v1/meshes`: the steps of [`ingest`], then the row.
+pub async fn upload(
+    State(app): State<AppState>,
+    ApiQuery(q): ApiQuery<UploadQuery>,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, ApiError> {
+    let declared = ingest::declared_format(q.format.as_deref(), &headers)?;
+    let limits = Limits {
+        max_bytes: app.config.max_upload_bytes,
+        idle: Duration::from_secs(app.config.read_timeout_s),
+        max_vertices: app.config.max_vertices,
+    };
+    let received = ingest::receive(&app.files, &headers, body, &limits).await?;
+    let path = received.path().map(|p| p.to_path_buf());
+    let parsed = tokio::task::spawn_blocking(move || -> Result<Parsed, IngestError> {
+        let bytes = match path {
+            Some(p) => std::fs::read(p)?,
+            None => Vec::new(),
+        };
+        ingest::parse(&bytes, declared, limits.max_vertices)
+    })
+    .await
+    .map_err(IngestError::from)??;
+    let (file_hash, size) = (received.file_hash.clone(), received.size);
+    received.commit(&app.files)?;
+    let row = MeshRow {
+        id: uuid::Uuid::new_v4().to_string(),
+        created_at: String::new(),
+        format: ingest::format_name(parsed.format).into(),
+        file_hash,
+        file_size: size as i64,
+        content_hash: parsed.content_hash,
+        vertices: parsed.report.vertices as i64,
+        faces: parsed.report.faces as i64,
+        report: serde_json::to_string(&parsed.report).map_err(ApiError::internal)?,
+    };
+    let row = app.store.insert_mesh(&row).await?;
+    app.telemetry.uploads.fetch_add(1, Ordering::Relaxed);
+    app.telemetry
+        .upload_bytes
+        .fetch_add(size, Ordering::Relaxed);
+    let loc = format!("/v1/meshes/{}", row.id);
+    Ok(with_location(
+        json_response(StatusCode::CREATED, &mesh_view(&row)),
+        &loc,
+    ))
+}
+
+pub async fn list(
+    State(app): State<AppState>,
+    ApiQuery(page): ApiQuery<Page>,
+) -> Result<Response, ApiError> {
+    let (limit, offset) = page.get()?;
+    let (rows, total) = app.store.list_meshes(limit, offset).await?;
+    let items: Vec<Value> = rows.iter().map(mesh_view).collect();
+    Ok(json_response(
+        StatusCode::OK,
+        &json!({"items": items, "total": total, "limit": limit, "offset": offset}),
+    ))
+}
+
+async fn find_mesh(app: &App, id: &str) -> Result<MeshRow, ApiError> {
+    app.store
+        .get_mesh(id)
+        .await?
+        .ok_or_else(|| ApiError::new(Code::MeshNotFound, format!("no mesh with id {id:?}")))
+}
+
+pub async fn get_one(
+    State(app): State<AppState>,
+    ApiPath(id): ApiPath,
+) -> Result<Response, ApiError> {
+    let row = find_mesh(&app, &id).await?;
+    Ok(json_response(StatusCode::OK, &mesh_view(&row)))
+}
+
+pub async fn file(State(app): State<AppState>, ApiPath(id): ApiPath) -> Result<Response, ApiError> {
+    let row = find_mesh(&app, &id).await?;
+    let bytes = tokio::fs::read(app.files.mesh_path(&row.file_hash))
+        .await
+        .map_err(ApiError::internal)?;
+    let ct = match row.format.as_str() {
+        "obj" => "model/obj",
+        "off" => "model/x-off",
+        _ => "model/x-ply",
+    };
+    let etag = format!("\"{}\"", row.file_hash);
+    Ok((
+        [
+            (header::CONTENT_TYPE, ct.to_string()),
+            (header::ETAG, etag),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{}.{}\"", row.id, row.format),
+            ),
+        ],
+        bytes,
+    )
+        .into_response())
+}
+
+pub async fn delete_one(
+    State(app): State<AppState>,
+    ApiPath(id): ApiPath,
+) -> Result<Response, ApiError> {
+    match app.store.delete_mesh(&id).await? {
+        Err(()) => Err(ApiError::new(
+            Code::MeshInUse,
+            format!("mesh {id} is used by an enqueued or processing job"),
+        )),
+        Ok(None) => Err(ApiError::new(
+            Code::MeshNotFound,
+            format!("no mesh with id {id:?}"),
+        )),
+        Ok(Some(unreferenced)) => {
+            if let Some(hash) = unreferenced {
+                let _ = tokio::fs::remove_file(app.files.mesh_path(&hash)).await;
+            }
+            Ok(StatusCode::NO_CONTENT.into_response())
+        }
+    }
+}
