@@ -386,6 +386,28 @@ components:
         field_basis: {type: string, enum: [hodge, laplace_beltrami]}
         zoomout: {type: boolean}
         metrics: {type: boolean}
+        refine:
+          type: object
+          additionalProperties: false
+          description: >-
+            Refinement of the flowed map (after the flow): each point moves locally on the
+            target to its spectral projection onto target faces, with ZoomOut re-estimation of C
+            from the map (or the job's C held fixed), a Dirichlet-smoothed coordinate channel and
+            untangling rounds for flipped faces. The result's `map` is the refined map; its
+            metrics are `metrics.refine` (`metrics.flow` is the flowed map), its time
+            `timings_s.refine`, its per-pass energies `objective.refine`.
+          properties:
+            enabled: {type: boolean, description: run the refinement (default true)}
+            min_k: {type: integer, minimum: 0, description: skip the refinement when k is below this (default 100)}
+            fixed_c: {type: boolean, description: use the job's C as given instead of ZoomOut re-estimation (default false)}
+            k0: {type: integer, minimum: 1, description: first ZoomOut size (default 20)}
+            step: {type: integer, minimum: 1, description: ZoomOut growth per pass (default 5)}
+            k_final: {type: [integer, "null"], minimum: 1, description: final size (default null = k)}
+            final_iterations: {type: integer, minimum: 0, description: passes at the final size (default 2)}
+            rings: {type: integer, minimum: 0, description: search radius in target vertex rings (default 2)}
+            dirichlet: {type: number, minimum: 0, description: weight mu of the smoothed-coordinate channel (default 1)}
+            smoothing: {type: number, minimum: 0, description: smoothing time in squared mean edge lengths (default 1)}
+            untangle: {type: integer, minimum: 0, description: maximum untangling rounds (default 10)}
     JobRequest:
       type: object
       additionalProperties: false

@@ -469,7 +469,8 @@ pub fn run(
 
     // 7. refinement of the flowed map (issue 13): all of C's frequencies, continuity kept
     let flowed = points;
-    let (points, refine_json) = if opts.refine.enabled {
+    let run_refine = opts.refine.enabled && opts.k >= opts.refine.min_k;
+    let (points, refine_json) = if run_refine {
         check_cancel()?;
         progress(Stage::Refine, 0.0);
         let t = Instant::now();
@@ -484,7 +485,7 @@ pub fn run(
             cancel,
         )
         .map_err(|e| match e {
-            crate::refine::RefineError::Canceled => PipelineError::Canceled,
+            crate::refine::RefineError::Canceled(c) => PipelineError::Canceled(c),
             e => PipelineError::Numerical {
                 stage: "refine",
                 message: e.to_string(),
@@ -500,7 +501,15 @@ pub fn run(
         });
         (r.points, j)
     } else {
-        (flowed.clone(), serde_json::Value::Null)
+        let why = if opts.refine.enabled {
+            format!(
+                "skipped: k = {} < refine.min_k = {}",
+                opts.k, opts.refine.min_k
+            )
+        } else {
+            "disabled".to_string()
+        };
+        (flowed.clone(), serde_json::json!({ "skipped": why }))
     };
 
     // 8. metrics (issue 5) of T_C, T0 and the NN baseline, sharing geodesic solvers.
@@ -508,7 +517,7 @@ pub fn run(
         check_cancel()?;
         progress(Stage::Metrics, 0.0);
         let t = Instant::now();
-        let refined = opts.refine.enabled.then_some(&points[..]);
+        let refined = run_refine.then_some(&points[..]);
         let metrics = compute_metrics(input, &flowed, refined, &t0_points, &nn, cancel)?;
         time_stage("metrics", t);
         metrics

@@ -37,13 +37,13 @@
 
 pub mod project;
 
+use crate::cancel::{CancelToken, Canceled};
 use crate::mesh::{Mesh, SurfacePoint, add, cross, dot, norm, sub};
 use crate::spectral::factor::{SparseLlt, combine};
 use crate::spectral::{Eigenbasis, cotangent_stiffness};
 use faer::{Accum, Mat, MatRef, Par};
 use project::{LocalSearch, Scratch, vertex_adjacency};
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Options of [`refine`] (job option `refine`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -51,6 +51,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 pub struct RefineOptions {
     /// Run the refinement after the flow.
     pub enabled: bool,
+    /// The pipeline skips the refinement when its basis size k is below this: with few basis
+    /// functions the spectral embedding cannot place points more finely than the flow (an exact
+    /// T0 on the service test's small pair at k = 20 came out at mean error 0.025).
+    pub min_k: usize,
     /// Use the job's functional map C as given (fixed) instead of re-estimating C from the map
     /// at every pass (ZoomOut). Only sensible when C is trusted (e.g. a ground-truth C).
     pub fixed_c: bool,
@@ -76,6 +80,7 @@ impl Default for RefineOptions {
     fn default() -> Self {
         RefineOptions {
             enabled: true,
+            min_k: 100,
             fixed_c: false,
             k0: 20,
             step: 5,
@@ -98,8 +103,8 @@ pub enum RefineError {
     Shape(String),
     #[error("Dirichlet smoothing: {0}")]
     Factor(String),
-    #[error("canceled")]
-    Canceled,
+    #[error(transparent)]
+    Canceled(#[from] Canceled),
 }
 
 /// One pass of [`refine`].
@@ -141,7 +146,7 @@ pub fn refine(
     init: &[SurfacePoint],
     fixed_c: Option<MatRef<'_, f64>>,
     opts: &RefineOptions,
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<RefineResult, RefineError> {
     let (nn, nm) = (source.n_vertices(), target.n_vertices());
     if init.len() != nn || basis_n.n() != nn || basis_m.n() != nm {
@@ -153,7 +158,9 @@ pub fn refine(
         )));
     }
     if opts.step == 0 {
-        return Err(RefineError::InvalidOption("refine.step must be >= 1".into()));
+        return Err(RefineError::InvalidOption(
+            "refine.step must be >= 1".into(),
+        ));
     }
     let kmax = basis_n.k().min(basis_m.k());
     let kf = opts.k_final.unwrap_or(kmax);
@@ -209,9 +216,7 @@ pub fn refine(
     let mut passes = Vec::with_capacity(schedule.len());
     let mut c_last = Mat::zeros(0, 0);
     for &k in &schedule {
-        if cancel.load(Ordering::Relaxed) {
-            return Err(RefineError::Canceled);
-        }
+        cancel.check()?;
         let c = match (opts.fixed_c, fixed_c) {
             (true, Some(c)) => c.submatrix(0, 0, k, k).to_owned(),
             _ => crate::fmap::convert::surface_map_to_fmap_kernel(
@@ -273,8 +278,8 @@ pub fn refine(
             .map_init(
                 || (Scratch::new(nm), vec![0.0; d]),
                 |(scratch, x), p| {
-                    for j in 0..k {
-                        x[j] = basis_n.evecs[(p, j)];
+                    for (j, xj) in x.iter_mut().take(k).enumerate() {
+                        *xj = basis_n.evecs[(p, j)];
                     }
                     if let Some(y) = &y {
                         for j in 0..3 {
@@ -301,9 +306,7 @@ pub fn refine(
         });
         c_last = c;
     }
-    if cancel.load(Ordering::Relaxed) {
-        return Err(RefineError::Canceled);
-    }
+    cancel.check()?;
     let coords: Vec<f64> = target.vertices.iter().flatten().copied().collect();
     let search = LocalSearch {
         emb: &coords,
@@ -442,7 +445,9 @@ fn spectral_energy(
             let f = faces[sp.face as usize];
             let r: f64 = (0..k)
                 .map(|j| {
-                    let ex: f64 = (0..3).map(|c| sp.bary[c] * emb[f[c] as usize * d + j]).sum();
+                    let ex: f64 = (0..3)
+                        .map(|c| sp.bary[c] * emb[f[c] as usize * d + j])
+                        .sum();
                     let t = ex - basis_n.evecs[(p, j)];
                     t * t
                 })

@@ -6,7 +6,8 @@
 /// tests use only dot products, so they hold in R^d unchanged. All slices have length d.
 pub fn closest_on_triangle(p: &[f64], a: &[f64], b: &[f64], c: &[f64]) -> ([f64; 3], f64) {
     // Gram entries of ab = b - a, ac = c - a, ap = p - a.
-    let (mut abab, mut abac, mut acac, mut abap, mut acap, mut apap) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut abab, mut abac, mut acac, mut abap, mut acap, mut apap) =
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     for i in 0..p.len() {
         let (ab, ac, ap) = (b[i] - a[i], c[i] - a[i], p[i] - a[i]);
         abab += ab * ab;
@@ -19,10 +20,7 @@ pub fn closest_on_triangle(p: &[f64], a: &[f64], b: &[f64], c: &[f64]) -> ([f64;
     let bary = closest_bary(abab, abac, acac, abap, acap);
     let (v, w) = (bary[1], bary[2]);
     // |ap - v ab - w ac|^2
-    let d2 = apap - 2.0 * (v * abap + w * acap)
-        + v * v * abab
-        + 2.0 * v * w * abac
-        + w * w * acac;
+    let d2 = apap - 2.0 * (v * abap + w * acap) + v * v * abab + 2.0 * v * w * abac + w * w * acac;
     (bary, d2.max(0.0))
 }
 
@@ -57,7 +55,7 @@ fn closest_bary(abab: f64, abac: f64, acac: f64, abap: f64, acap: f64) -> [f64; 
         return [0.0, 1.0 - w, w];
     }
     let s = va + vb + vc;
-    if !(s > 0.0) || !s.is_finite() {
+    if s.is_nan() || s <= 0.0 || s.is_infinite() {
         // degenerate (collinear) triangle: all region tests failed; take vertex a
         return [1.0, 0.0, 0.0];
     }

@@ -1,5 +1,6 @@
 use super::project::closest_on_triangle;
 use super::*;
+use crate::cancel::CancelToken;
 use crate::flow::tracer::{TraceOptions, Tracer};
 use crate::mesh::{generate, scale};
 use crate::spectral::{EigenOptions, compute_eigenbasis};
@@ -18,7 +19,9 @@ fn closest_point_on_a_triangle_in_r5_matches_a_dense_search() {
     ];
     for p in &queries {
         let (bary, d2) = closest_on_triangle(p, &a, &b, &c);
-        assert!(bary.iter().all(|&x| x >= -1e-12) && (bary.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        assert!(
+            bary.iter().all(|&x| x >= -1e-12) && (bary.iter().sum::<f64>() - 1.0).abs() < 1e-12
+        );
         let n = 400;
         let mut best = f64::INFINITY;
         for i in 0..=n {
@@ -57,7 +60,12 @@ fn pair() -> (Mesh, Mesh, Vec<SurfacePoint>) {
         .map(|v| SurfacePoint::at_vertex(&m, &tr.topology().vertex_faces, v).unwrap())
         .collect();
     let t0 = tr
-        .trace(&field, &starts, &TraceOptions::default(), &AtomicBool::new(false))
+        .trace(
+            &field,
+            &starts,
+            &TraceOptions::default(),
+            &CancelToken::never(),
+        )
         .unwrap()
         .0;
     (n, m, t0)
@@ -75,8 +83,8 @@ fn mean_err(m: &Mesh, pts: &[SurfacePoint]) -> f64 {
 fn refinement_recovers_the_identity_with_the_true_c_and_by_zoomout() {
     let (n, m, t0) = pair();
     let k = 40;
-    let bn = compute_eigenbasis(&n, k, &EigenOptions::default()).unwrap();
-    let bm = compute_eigenbasis(&m, k, &EigenOptions::default()).unwrap();
+    let bn = compute_eigenbasis(&n, k, &EigenOptions::default(), &CancelToken::never()).unwrap();
+    let bm = compute_eigenbasis(&m, k, &EigenOptions::default(), &CancelToken::never()).unwrap();
     // C_gt = Phi_N^T A_N Phi_M (the identity vertex map)
     let c_gt = crate::fmap::convert::vertex_map_to_fmap_kernel(
         &(0..n.n_vertices() as u32).collect::<Vec<_>>(),
@@ -87,8 +95,11 @@ fn refinement_recovers_the_identity_with_the_true_c_and_by_zoomout() {
     .unwrap();
     let e0 = mean_err(&m, &t0);
     let tn = m.face_normals();
-    let flips0 = flipped_faces(&n, &m, &tn, &t0).iter().filter(|&&f| f).count();
-    let cancel = AtomicBool::new(false);
+    let flips0 = flipped_faces(&n, &m, &tn, &t0)
+        .iter()
+        .filter(|&&f| f)
+        .count();
+    let cancel = CancelToken::new();
     let fixed = RefineOptions {
         fixed_c: true,
         final_iterations: 12,
@@ -96,7 +107,10 @@ fn refinement_recovers_the_identity_with_the_true_c_and_by_zoomout() {
     };
     let r = refine(&n, &bn, &m, &bm, &t0, Some(c_gt.as_ref()), &fixed, &cancel).unwrap();
     let e1 = mean_err(&m, &r.points);
-    eprintln!("fixed C_gt: {e0:.4} -> {e1:.4}, flips {flips0} -> {:?}", r.passes);
+    eprintln!(
+        "fixed C_gt: {e0:.4} -> {e1:.4}, flips {flips0} -> {:?}",
+        r.passes
+    );
     assert!(e0 > 0.03, "T0 should be off by a few edges: {e0}");
     assert!(e1 < 0.35 * e0, "fixed C_gt: {e0} -> {e1}");
     assert_eq!(r.flipped_initial, flips0);
@@ -119,30 +133,39 @@ fn refinement_recovers_the_identity_with_the_true_c_and_by_zoomout() {
     assert_eq!(r.c.nrows(), k);
     assert_eq!(r.flipped_final, 0);
 
-    cancel.store(true, Ordering::Relaxed);
+    cancel.cancel();
     assert_eq!(
         refine(&n, &bn, &m, &bm, &t0, None, &zo, &cancel).unwrap_err(),
-        RefineError::Canceled
+        RefineError::Canceled(Canceled)
     );
 }
 
 #[test]
 fn invalid_refine_inputs_are_named() {
     let (n, m, t0) = pair();
-    let bn = compute_eigenbasis(&n, 10, &EigenOptions::default()).unwrap();
-    let bm = compute_eigenbasis(&m, 10, &EigenOptions::default()).unwrap();
-    let c = AtomicBool::new(false);
+    let bn = compute_eigenbasis(&n, 10, &EigenOptions::default(), &CancelToken::never()).unwrap();
+    let bm = compute_eigenbasis(&m, 10, &EigenOptions::default(), &CancelToken::never()).unwrap();
+    let c = CancelToken::never();
     let bad = |o: RefineOptions| refine(&n, &bn, &m, &bm, &t0, None, &o, &c).unwrap_err();
     assert!(matches!(
-        bad(RefineOptions { step: 0, ..Default::default() }),
+        bad(RefineOptions {
+            step: 0,
+            ..Default::default()
+        }),
         RefineError::InvalidOption(_)
     ));
     assert!(matches!(
-        bad(RefineOptions { k_final: Some(11), ..Default::default() }),
+        bad(RefineOptions {
+            k_final: Some(11),
+            ..Default::default()
+        }),
         RefineError::InvalidOption(_)
     ));
     assert!(matches!(
-        bad(RefineOptions { fixed_c: true, ..Default::default() }),
+        bad(RefineOptions {
+            fixed_c: true,
+            ..Default::default()
+        }),
         RefineError::InvalidOption(_)
     ));
     let short = &t0[..10];
