@@ -338,10 +338,10 @@ pub fn run(
     let tgt_topo = crate::mesh::Topology::new(tgt);
     let t0_points = match input.initial_map.as_ref() {
         Some(init) => initial_points(tgt, &tgt_topo, init)?,
-        // No T0 given: Blended Intrinsic Maps (closed genus-0 meshes only).
+        // No T0 given: Blended Intrinsic Maps (genus 0; holes are capped on copies).
         None => {
             let t = Instant::now();
-            let r = crate::bim::blended_intrinsic_map_guided(
+            let (r, holes) = crate::bim::open::blended_intrinsic_map_open(
                 src,
                 tgt,
                 &crate::bim::BimOptions::default(),
@@ -359,6 +359,7 @@ pub fn run(
                 )),
             })?;
             time_stage("initial_map", t);
+            warnings.extend(holes.warning());
             r.map
         }
     };

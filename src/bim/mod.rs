@@ -22,6 +22,7 @@ pub mod flatten;
 pub mod geodesic;
 pub mod locate;
 pub mod mobius;
+pub mod open;
 pub mod sampling;
 
 use crate::mesh::{Mesh, SurfacePoint, Topology, add, cross, dot, norm, sub};

@@ -9,7 +9,8 @@
 //! runs plain BIM.
 
 use super::CliResult;
-use crate::bim::{BimOptions, blended_intrinsic_map_guided};
+use crate::bim::BimOptions;
+use crate::bim::open::blended_intrinsic_map_open;
 use crate::cli::matching::{parse_initial_map, remap};
 use crate::mesh::io::load_mesh;
 use crate::pipeline::InitialMap;
@@ -121,11 +122,14 @@ pub fn guided_bim(
     src: &crate::mesh::validate::CleanMesh,
     tgt: &crate::mesh::validate::CleanMesh,
     opts: &BimOptions,
-) -> Result<crate::bim::BimResult, Box<dyn std::error::Error + Send + Sync>> {
+) -> Result<
+    (crate::bim::BimResult, crate::bim::open::OpenInfo),
+    Box<dyn std::error::Error + Send + Sync>,
+> {
     let t = std::time::Instant::now();
     let guide = guide_map(spec, k, src, tgt)?;
     let guide_s = t.elapsed().as_secs_f64();
-    let mut res = blended_intrinsic_map_guided(
+    let (mut res, holes) = blended_intrinsic_map_open(
         &src.mesh,
         &tgt.mesh,
         opts,
@@ -133,14 +137,14 @@ pub fn guided_bim(
         &AtomicBool::new(false),
     )?;
     res.info.timings_s.insert(0, ("guide".into(), guide_s));
-    Ok(res)
+    Ok((res, holes))
 }
 
 pub fn run(args: Args) -> CliResult {
     let opts = parse_options(args.options.as_deref())?;
     let src = load_mesh(&args.source, None)?;
     let tgt = load_mesh(&args.target, None)?;
-    let res = guided_bim(&args.guide, args.k, &src, &tgt, &opts)?;
+    let (res, holes) = guided_bim(&args.guide, args.k, &src, &tgt, &opts)?;
     if let Some(out) = &args.out {
         let m = MapOutput::from_points(&tgt.mesh, &res.map);
         std::fs::write(out, serde_json::to_vec(&m)?)?;
@@ -152,7 +156,9 @@ pub fn run(args: Args) -> CliResult {
             )?;
         }
     }
-    println!("{}", serde_json::to_string_pretty(&res.info)?);
+    let mut info = serde_json::to_value(&res.info)?;
+    info["holes"] = serde_json::to_value(&holes)?;
+    println!("{}", serde_json::to_string_pretty(&info)?);
     Ok(())
 }
 

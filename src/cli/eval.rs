@@ -325,7 +325,7 @@ fn library_maps(
                 ),
                 Some(_) => None,
             };
-            bim = crate::bim::blended_intrinsic_map_guided(
+            bim = crate::bim::open::blended_intrinsic_map_open(
                 source,
                 target,
                 &crate::bim::BimOptions::default(),
@@ -333,6 +333,7 @@ fn library_maps(
                 &AtomicBool::new(false),
             )
             .map_err(|e| format!("Blended Intrinsic Maps (T0): {e}"))?
+            .0
             .map;
             &bim
         }

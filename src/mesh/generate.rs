@@ -225,6 +225,41 @@ pub fn bend_along_x(mesh: &Mesh, bend_radius: f64) -> Mesh {
     Mesh::new(vertices, mesh.faces.clone())
 }
 
+/// `mesh` with holes: the faces whose centroid lies within `radius` (3-D) of any of `centres`
+/// are removed, then the vertices no face uses. Returns the mesh and `new_to_old` (the input id
+/// of every kept vertex, ascending).
+pub fn punch_holes(mesh: &Mesh, centres: &[[f64; 3]], radius: f64) -> (Mesh, Vec<u32>) {
+    let faces: Vec<[u32; 3]> = (0..mesh.n_faces())
+        .filter(|&f| {
+            let c = mesh.face_centroid(f);
+            centres.iter().all(|&x| norm(super::sub(c, x)) > radius)
+        })
+        .map(|f| mesh.faces[f])
+        .collect();
+    let mut old_to_new = vec![u32::MAX; mesh.n_vertices()];
+    for t in &faces {
+        for &v in t {
+            old_to_new[v as usize] = 0;
+        }
+    }
+    let mut new_to_old = Vec::new();
+    for (v, slot) in old_to_new.iter_mut().enumerate() {
+        if *slot == 0 {
+            *slot = new_to_old.len() as u32;
+            new_to_old.push(v as u32);
+        }
+    }
+    let vertices = new_to_old
+        .iter()
+        .map(|&v| mesh.vertices[v as usize])
+        .collect();
+    let faces = faces
+        .iter()
+        .map(|t| t.map(|v| old_to_new[v as usize]))
+        .collect();
+    (Mesh::new(vertices, faces), new_to_old)
+}
+
 /// Rotation matrix (row-major) about a unit `axis` by `angle` radians (Rodrigues).
 pub fn rotation(axis: [f64; 3], angle: f64) -> [[f64; 3]; 3] {
     let l = norm(axis);

@@ -4,6 +4,7 @@
 //! indices are 0-based `u32`, a point on a mesh is a [`SurfacePoint`].
 
 pub mod generate;
+pub mod holes;
 pub mod io;
 pub mod topology;
 pub mod validate;

@@ -37,7 +37,7 @@ pub fn run(args: Args) -> CliResult {
         crate::bim::flatten::flatten(&src.mesh, &topo, cut, src.mesh.n_vertices() - 1)?;
         let t_ref = t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let res = crate::cli::bim::guided_bim(&args.guide, args.k, &src, &tgt, &opts)?;
+        let (res, _) = crate::cli::bim::guided_bim(&args.guide, args.k, &src, &tgt, &opts)?;
         let t_all = t.elapsed().as_secs_f64();
         let t_guide = res.info.timings_s.first().map_or(0.0, |x| x.1);
         let t_bim = t_all - t_guide;
