@@ -1,10 +1,10 @@
 //! A matching job without an initial map on meshes with holes: T0 comes from Blended Intrinsic
 //! Maps on capped copies, and the result refers to the user's meshes.
 
+use flowmatch::cancel::CancelToken;
 use flowmatch::mesh::generate;
 use flowmatch::pipeline::{DirectBasis, PipelineInput, PipelineOptions, run};
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 #[test]
 fn match_runs_on_holed_capsules_without_an_initial_map() {
@@ -41,7 +41,7 @@ fn match_runs_on_holed_capsules_without_an_initial_map() {
             ..Default::default()
         },
     };
-    let r = run(&input, &DirectBasis, &|_, _| {}, &AtomicBool::new(false)).unwrap();
+    let r = run(&input, &DirectBasis, &|_, _| {}, &CancelToken::never()).unwrap();
     assert_eq!(r.source.vertices, src.n_vertices());
     assert_eq!(r.map.face.len(), src.n_vertices());
     assert!(r.map.face.iter().all(|&f| (f as usize) < tgt.n_faces()));

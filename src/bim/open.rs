@@ -19,10 +19,10 @@ use super::{
     BimError, BimOptions, BimResult, blended_intrinsic_map_guided, count_flipped_faces,
     split_pinched_vertices,
 };
+use crate::cancel::CancelToken;
 use crate::mesh::holes::{CapOptions, CappedMesh, close_boundary_loops};
 use crate::mesh::{Mesh, Topology, norm, sub};
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::AtomicBool;
 
 /// What was closed on one mesh.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -137,7 +137,7 @@ pub fn blended_intrinsic_map_open(
     target: &Mesh,
     opts: &BimOptions,
     guide: Option<&[u32]>,
-    cancel: &AtomicBool,
+    cancel: &CancelToken,
 ) -> Result<(BimResult, OpenInfo), BimError> {
     let (cs, info_s) = closed_copy(source, "source")?;
     let (ct, info_t) = closed_copy(target, "target")?;

@@ -1,4 +1,5 @@
 use super::*;
+use crate::cancel::CancelToken;
 use crate::mesh::{SurfacePoint, generate};
 
 /// BIM's asymmetric test capsule with holes around the given vertices (radius 0.12, a few
@@ -32,7 +33,7 @@ fn holed_pair_error(sa: &[usize], ta: &[usize]) -> (f64, f64) {
         &tgt,
         &BimOptions::default(),
         None,
-        &AtomicBool::new(false),
+        &CancelToken::never(),
     )
     .unwrap();
     assert_eq!(
@@ -91,7 +92,7 @@ fn bim_runs_on_holed_capsules_and_recovers_the_identity() {
 #[test]
 fn closed_meshes_go_to_bim_unchanged_and_genus_is_named() {
     let full = super::super::tests::bumpy_capsule();
-    let no = AtomicBool::new(false);
+    let no = CancelToken::never();
     let (a, info) =
         blended_intrinsic_map_open(&full, &full, &BimOptions::default(), None, &no).unwrap();
     let b = super::super::blended_intrinsic_map(&full, &full, &BimOptions::default(), &no).unwrap();
