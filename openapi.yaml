@@ -394,7 +394,7 @@ components:
         source: {type: string, description: id of the source mesh}
         target: {type: string, description: id of the target mesh}
         initial_map:
-          description: T0, one image per source vertex (computed when absent by Blended Intrinsic Maps guided by the nearest-neighbour conversion of the functional map against symmetric swaps). An object with `face` and `bary` is read as surface points even when it also has `vertex` (the form `flowmatch bim` writes).
+          description: T0, one image per source vertex (computed when absent by Blended Intrinsic Maps guided by the nearest-neighbour conversion of the functional map against symmetric swaps; genus-0 meshes, holes are capped on copies with a warning in the result, genus > 0 fails with initial_map_required). An object with `face` and `bary` is read as surface points even when it also has `vertex` (the form `flowmatch bim` writes).
           anyOf:
             - {$ref: "#/components/schemas/VertexMap"}
             - {$ref: "#/components/schemas/PointsMap"}
