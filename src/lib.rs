@@ -13,6 +13,7 @@ pub mod descriptors;
 pub mod flow;
 pub mod fmap;
 pub mod io;
+pub mod linalg;
 pub mod mesh;
 pub mod metrics;
 pub mod pipeline;

@@ -21,8 +21,6 @@ use super::BimError;
 use super::mobius::C64;
 use crate::mesh::{Mesh, Topology, add, cross, dot, norm, scale, sub};
 use crate::spectral::operators::cotangent_stiffness_triplets;
-use faer::Side;
-use faer::linalg::solvers::Solve;
 use faer::sparse::{SparseColMat, Triplet};
 use std::collections::VecDeque;
 
@@ -156,12 +154,13 @@ pub fn flatten(
     }
     let lap = SparseColMat::<usize, f64>::try_new_from_triplets(m, m, &trip)
         .map_err(|e| BimError::Numerical(format!("Laplacian assembly: {e:?}")))?;
-    let llt = lap.sp_cholesky(Side::Lower).map_err(|e| {
+    let llt = crate::linalg::SparseLlt::new(&lap).map_err(|e| {
         BimError::Numerical(format!(
-            "Cholesky of the Dirichlet Laplacian failed ({e:?}); is the mesh connected?"
+            "Cholesky of the Dirichlet Laplacian failed ({e}); is the mesh connected?"
         ))
     })?;
-    let sol = llt.solve(rhs.as_ref());
+    let mut sol = rhs;
+    llt.solve_in_place(sol.as_mut());
     for v in 0..n {
         if index[v] != usize::MAX {
             u[v] = sol[(index[v], 0)];

@@ -34,6 +34,7 @@
 //! surface, area, bounding box, mean edge length.
 
 use super::{Mesh, norm, sub};
+use crate::linalg::UnionFind;
 use serde::Serialize;
 use std::collections::HashSet;
 
@@ -222,31 +223,6 @@ impl ValidationError {
     }
 }
 
-/// Union-find with path halving.
-struct Dsu(Vec<u32>);
-
-impl Dsu {
-    fn new(n: usize) -> Self {
-        Dsu((0..n as u32).collect())
-    }
-    fn find(&mut self, mut x: u32) -> u32 {
-        while self.0[x as usize] != x {
-            let p = self.0[self.0[x as usize] as usize];
-            self.0[x as usize] = p;
-            x = p;
-        }
-        x
-    }
-    fn union(&mut self, a: u32, b: u32) {
-        let (a, b) = (self.find(a), self.find(b));
-        if a != b {
-            // Smaller root wins: deterministic.
-            let (lo, hi) = (a.min(b), a.max(b));
-            self.0[hi as usize] = lo;
-        }
-    }
-}
-
 /// Connectivity of a triangle list, after the edge checks.
 struct Analysis {
     edges: usize,
@@ -285,8 +261,8 @@ fn analyze(
     }
     half.sort_unstable();
     let corner = |f: u32, k: usize| 3 * f + (k % 3) as u32;
-    let mut corners = Dsu::new(3 * nf);
-    let mut comps = Dsu::new(nf);
+    let mut corners = UnionFind::new(3 * nf);
+    let mut comps = UnionFind::new(nf);
     let mut edges = 0usize;
     let mut boundary: Vec<(u32, u8)> = Vec::new();
     let mut i = 0;
@@ -399,7 +375,7 @@ fn analyze(
         i = j;
     }
     // Boundary loops: boundary half-edges join the fans (split vertices) at their two ends.
-    let mut loops = Dsu::new(3 * nf);
+    let mut loops = UnionFind::new(3 * nf);
     for &(f, k) in &boundary {
         let a = corners.find(corner(f, k as usize));
         let b = corners.find(corner(f, k as usize + 1));

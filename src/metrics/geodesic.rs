@@ -27,18 +27,13 @@
 
 use super::MetricsError;
 use crate::cancel::CancelToken;
+use crate::linalg::SparseLlt;
 use crate::mesh::{Mesh, SurfacePoint, add, cross, dot, norm, scale, sub};
 use crate::spectral::lumped_mass;
 use crate::spectral::operators::cotangent_stiffness_triplets;
-use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::linalg::cholesky::llt::factor::LltRegularization;
-use faer::sparse::linalg::cholesky::{
-    LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
-};
 use faer::sparse::{SparseColMat, Triplet};
-use faer::{Conj, Mat, MatMut, MatRef, Par, Side};
+use faer::{Mat, MatRef};
 use rayon::prelude::*;
-use std::sync::Arc;
 
 /// Options of the heat method.
 #[derive(Clone, Debug, PartialEq)]
@@ -59,71 +54,6 @@ impl Default for HeatOptions {
             block: 32,
             chord_bound: true,
         }
-    }
-}
-
-/// A sparse symmetric positive-definite matrix factorised as `P^T L L^T P` (faer supernodal or
-/// simplicial Cholesky with AMD ordering), solved sequentially (`Par::Seq`).
-pub struct CholeskyFactor {
-    symbolic: Arc<SymbolicCholesky<usize>>,
-    values: Vec<f64>,
-}
-
-impl CholeskyFactor {
-    /// Factorise `mat` (lower triangle read) reusing `symbolic` when it is given.
-    pub fn new(
-        mat: &SparseColMat<usize, f64>,
-        symbolic: Option<Arc<SymbolicCholesky<usize>>>,
-    ) -> Result<CholeskyFactor, String> {
-        let symbolic = match symbolic {
-            Some(s) => s,
-            None => Arc::new(
-                factorize_symbolic_cholesky(
-                    mat.symbolic(),
-                    Side::Lower,
-                    SymmetricOrdering::Amd,
-                    Default::default(),
-                )
-                .map_err(|e| format!("symbolic Cholesky: {e:?}"))?,
-            ),
-        };
-        let mut values = vec![0.0; symbolic.len_val()];
-        let par = Par::Seq;
-        let mut mem = MemBuffer::try_new(
-            symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
-        )
-        .map_err(|e| format!("scratch allocation: {e:?}"))?;
-        symbolic
-            .factorize_numeric_llt::<f64>(
-                &mut values,
-                mat.as_ref(),
-                Side::Lower,
-                LltRegularization::default(),
-                par,
-                MemStack::new(&mut mem),
-                Default::default(),
-            )
-            .map_err(|e| format!("numeric Cholesky: {e:?}"))?;
-        Ok(CholeskyFactor { symbolic, values })
-    }
-
-    pub fn symbolic(&self) -> Arc<SymbolicCholesky<usize>> {
-        self.symbolic.clone()
-    }
-
-    /// Solve `K X = B` in place for a block of right-hand sides (n x b).
-    pub fn solve_in_place(&self, rhs: MatMut<'_, f64>) {
-        let par = Par::Seq;
-        let mut mem = MemBuffer::new(
-            self.symbolic
-                .solve_in_place_scratch::<f64>(rhs.ncols(), par),
-        );
-        LltRef::new(&self.symbolic, &self.values).solve_in_place_with_conj(
-            Conj::No,
-            rhs,
-            par,
-            MemStack::new(&mut mem),
-        );
     }
 }
 
@@ -162,8 +92,8 @@ impl PointSource {
 
 /// The cached heat-method solver of one mesh.
 pub struct HeatGeodesics {
-    heat: CholeskyFactor,
-    poisson: CholeskyFactor,
+    heat: SparseLlt,
+    poisson: SparseLlt,
     faces: Vec<[u32; 3]>,
     vertices: Vec<[f64; 3]>,
     face_area: Vec<f64>,
@@ -178,27 +108,10 @@ pub struct HeatGeodesics {
     pub chord_bound: bool,
 }
 
-/// Connected components of the vertex graph of the faces (isolated vertices are their own).
+/// Connected components of the vertex graph of the faces (isolated vertices are their own): the
+/// smallest vertex id of each vertex's component.
 pub fn vertex_components(mesh: &Mesh) -> Vec<u32> {
-    let n = mesh.n_vertices();
-    let mut parent: Vec<u32> = (0..n as u32).collect();
-    fn find(p: &mut [u32], mut x: u32) -> u32 {
-        while p[x as usize] != x {
-            p[x as usize] = p[p[x as usize] as usize];
-            x = p[x as usize];
-        }
-        x
-    }
-    for f in &mesh.faces {
-        for c in 1..3 {
-            let a = find(&mut parent, f[0]);
-            let b = find(&mut parent, f[c]);
-            if a != b {
-                parent[a.max(b) as usize] = a.min(b);
-            }
-        }
-    }
-    (0..n as u32).map(|v| find(&mut parent, v)).collect()
+    crate::linalg::vertex_component_roots(mesh.n_vertices(), &mesh.faces)
 }
 
 impl HeatGeodesics {
@@ -254,17 +167,17 @@ impl HeatGeodesics {
         };
         let heat_m = build(1.0, t)?;
         let poisson_m = build(eps, 1.0)?;
-        let heat =
-            CholeskyFactor::new(&heat_m, None).map_err(|reason| MetricsError::Factorisation {
-                matrix: "A + t L",
-                reason,
-            })?;
-        let poisson = CholeskyFactor::new(&poisson_m, Some(heat.symbolic())).map_err(|reason| {
-            MetricsError::Factorisation {
-                matrix: "L + eps A",
-                reason,
-            }
+        let heat = SparseLlt::new(&heat_m).map_err(|e| MetricsError::Factorisation {
+            matrix: "A + t L",
+            reason: e.to_string(),
         })?;
+        // Same pattern as the heat matrix: the symbolic analysis is reused.
+        let poisson = heat
+            .refactor(&poisson_m)
+            .map_err(|e| MetricsError::Factorisation {
+                matrix: "L + eps A",
+                reason: e.to_string(),
+            })?;
         let mut grads = Vec::with_capacity(mesh.n_faces());
         let mut face_area = Vec::with_capacity(mesh.n_faces());
         for f in 0..mesh.n_faces() {

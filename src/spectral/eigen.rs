@@ -41,9 +41,9 @@
 //! and not unique ([`EigenStats::cut_in_cluster`] reports it).
 
 use super::basis::{Eigenbasis, EigenbasisKey};
-use super::factor::{SparseLlt, combine};
 use super::operators::{cotangent_stiffness, lumped_mass};
 use crate::cancel::{CancelToken, Canceled};
+use crate::linalg::{SparseLlt, combine};
 use crate::mesh::Mesh;
 use faer::linalg::matmul::matmul;
 use faer::sparse::SparseColMat;
@@ -227,37 +227,7 @@ pub fn compute_eigenbasis_stats(
 /// Connected components of the vertex graph: a component id per vertex, numbered in the order
 /// of their smallest vertex id, and the count. Vertices in no face are their own component.
 pub fn components(mesh: &Mesh) -> (Vec<usize>, usize) {
-    let n = mesh.n_vertices();
-    let mut parent: Vec<usize> = (0..n).collect();
-    fn find(p: &mut [usize], mut x: usize) -> usize {
-        while p[x] != x {
-            p[x] = p[p[x]];
-            x = p[x];
-        }
-        x
-    }
-    for f in &mesh.faces {
-        let r0 = find(&mut parent, f[0] as usize);
-        for &v in &f[1..] {
-            let r = find(&mut parent, v as usize);
-            if r != r0 {
-                let (lo, hi) = if r < r0 { (r, r0) } else { (r0, r) };
-                parent[hi] = lo;
-            }
-        }
-    }
-    let mut id = vec![usize::MAX; n];
-    let mut comp = vec![0; n];
-    let mut count = 0;
-    for (v, cv) in comp.iter_mut().enumerate() {
-        let r = find(&mut parent, v);
-        if id[r] == usize::MAX {
-            id[r] = count;
-            count += 1;
-        }
-        *cv = id[r];
-    }
-    (comp, count)
+    crate::linalg::vertex_components(mesh.n_vertices(), &mesh.faces)
 }
 
 /// The k smallest eigenpairs of `L x = lambda A x` for assembled `L` (n x n, PSD, kernel spanned

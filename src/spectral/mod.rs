@@ -8,7 +8,6 @@
 
 pub mod basis;
 pub mod eigen;
-pub mod factor;
 pub mod operators;
 
 pub use basis::{Eigenbasis, EigenbasisKey};
@@ -16,5 +15,4 @@ pub use eigen::{
     EigenMethod, EigenOptions, EigenStats, OPERATOR_ID, SpectralError, compute_eigenbasis,
     compute_eigenbasis_dense, compute_eigenbasis_stats,
 };
-pub use factor::{FactorError, SparseLlt};
 pub use operators::{cotangent_stiffness, lumped_mass};

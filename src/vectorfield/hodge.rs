@@ -25,62 +25,11 @@
 use super::{FaceField, FaceFrames, FieldBasis, face_gradient};
 use crate::cancel::CancelToken;
 use crate::flow::expm::mm;
+use crate::linalg::SparseLlt;
 use crate::mesh::{Mesh, Topology};
 use crate::spectral::Eigenbasis;
-use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::sparse::linalg::cholesky::{
-    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering,
-    factorize_symbolic_cholesky,
-};
 use faer::sparse::{SparseColMat, Triplet};
-use faer::{Conj, Mat, MatMut, MatRef, Par, Side};
-
-/// Sparse Cholesky with every kernel on `Par::Seq` (faer's high-level solver follows the global
-/// parallelism, 4-10x slower here: NOTES-numerics). Only the lower triangle is read.
-struct SeqLlt {
-    symbolic: SymbolicCholesky<usize>,
-    values: Vec<f64>,
-}
-
-impl SeqLlt {
-    fn new(k: &SparseColMat<usize, f64>) -> Result<SeqLlt, String> {
-        let symbolic = factorize_symbolic_cholesky(
-            k.symbolic(),
-            Side::Lower,
-            SymmetricOrdering::Amd,
-            CholeskySymbolicParams::default(),
-        )
-        .map_err(|e| format!("{e:?}"))?;
-        let mut values = vec![0.0; symbolic.len_val()];
-        let mut mem = MemBuffer::try_new(
-            symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default()),
-        )
-        .map_err(|_| "out of memory".to_string())?;
-        symbolic
-            .factorize_numeric_llt(
-                &mut values,
-                k.as_ref(),
-                Side::Lower,
-                Default::default(),
-                Par::Seq,
-                MemStack::new(&mut mem),
-                Default::default(),
-            )
-            .map_err(|e| format!("{e:?}"))?;
-        Ok(SeqLlt { symbolic, values })
-    }
-
-    fn solve_in_place(&self, rhs: MatMut<'_, f64>) {
-        let q = rhs.ncols();
-        let mut mem = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(q, Par::Seq));
-        LltRef::new(&self.symbolic, &self.values).solve_in_place_with_conj(
-            Conj::No,
-            rhs,
-            Par::Seq,
-            MemStack::new(&mut mem),
-        );
-    }
-}
+use faer::{Mat, MatRef, Side};
 
 /// Failures of the Hodge basis.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
@@ -240,7 +189,10 @@ pub fn coexact_eigenforms(
                 message: format!("{e:?}"),
             }
         })?;
-        SeqLlt::new(&k).map_err(|message| HodgeError::Factorization { which, message })
+        SparseLlt::new(&k).map_err(|e| HodgeError::Factorization {
+            which,
+            message: e.to_string(),
+        })
     };
     let kf = fact(&k_trip, "shifted dual")?;
     let m1f = fact(&m1_trip, "Whitney mass")?;

@@ -10,7 +10,8 @@
 //!
 //! ```
 //! use flowmatch::mesh::generate::icosphere;
-//! use flowmatch::spectral::{cotangent_stiffness, lumped_mass, factor::{SparseLlt, combine}};
+//! use flowmatch::linalg::{SparseLlt, combine};
+//! use flowmatch::spectral::{cotangent_stiffness, lumped_mass};
 //! let m = icosphere(2);
 //! let (l, a) = (cotangent_stiffness(&m), lumped_mass(&m));
 //! // heat method step: (A + t L) u = A delta
@@ -180,7 +181,7 @@ fn check_matrix(k: SparseColMatRef<'_, usize, f64>) -> Result<(), FactorError> {
 }
 
 /// `l_scale * L + a_scale * diag(mass)` with the sparsity pattern of `L` (which must store every
-/// diagonal entry, as [`super::cotangent_stiffness`] does). Examples: `L - sigma A` is
+/// diagonal entry, as [`crate::spectral::cotangent_stiffness`] does). Examples: `L - sigma A` is
 /// `combine(l, 1.0, mass, -sigma)`; `A + t L` is `combine(l, t, mass, 1.0)`.
 pub fn combine(
     l: &SparseColMat<usize, f64>,
