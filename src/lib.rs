@@ -8,10 +8,11 @@
 
 pub mod bim;
 pub mod cli;
+pub mod correspondence;
 pub mod descriptors;
 pub mod flow;
 pub mod fmap;
-pub mod io;
+pub mod formats;
 pub mod mesh;
 pub mod metrics;
 pub mod pipeline;

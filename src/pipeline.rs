@@ -5,38 +5,12 @@
 //! CLI computes directly), a progress callback `(stage, fraction in [0, 1])` and a cooperative
 //! cancellation flag checked inside every long stage.
 
+pub use crate::correspondence::{GroundTruth, InitialMap, MapOutput};
 use crate::mesh::{Mesh, SurfacePoint};
 use crate::spectral::{EigenOptions, Eigenbasis, SpectralError, compute_eigenbasis};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
-
-/// The initial continuous map T0 : source -> target.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
-pub enum InitialMap {
-    /// One surface point on the target per source vertex. Listed first so that JSON carrying
-    /// both forms (what `flowmatch bim` and `match` write) keeps its surface points.
-    Points { face: Vec<u32>, bary: Vec<[f64; 3]> },
-    /// One 0-based target vertex per source vertex.
-    Vertex { vertex: Vec<u32> },
-}
-
-/// Ground truth for the error metrics (all indices 0-based).
-#[derive(Clone, Debug, PartialEq)]
-pub enum GroundTruth {
-    /// Source vertex i corresponds to target vertex i (same connectivity, e.g. SCAPE).
-    Identity,
-    /// One target vertex per source vertex.
-    VertexMap(Vec<u32>),
-    /// Sparse correspondences: `source[j]` corresponds to `target[j]`; `target_sym[j]` is the
-    /// left-right mirror of `target[j]` when given.
-    Pairs {
-        source: Vec<u32>,
-        target: Vec<u32>,
-        target_sym: Option<Vec<u32>>,
-    },
-}
 
 /// Which vector-field basis spans the flow's field (issue 4).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -183,34 +157,6 @@ pub struct MeshSummary {
     pub vertices: usize,
     pub faces: usize,
     pub area: f64,
-}
-
-/// A map as surface points plus nearest vertices.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct MapOutput {
-    pub face: Vec<u32>,
-    pub bary: Vec<[f64; 3]>,
-    /// Nearest vertex of each point.
-    pub vertex: Vec<u32>,
-}
-
-impl MapOutput {
-    pub fn from_points(target: &Mesh, points: &[SurfacePoint]) -> MapOutput {
-        MapOutput {
-            face: points.iter().map(|p| p.face).collect(),
-            bary: points.iter().map(|p| p.bary).collect(),
-            vertex: points.iter().map(|p| p.nearest_vertex(target)).collect(),
-        }
-    }
-
-    /// The surface points (`face`, `bary`), the inverse of [`MapOutput::from_points`].
-    pub fn points(&self) -> Vec<SurfacePoint> {
-        self.face
-            .iter()
-            .zip(&self.bary)
-            .map(|(&face, &bary)| SurfacePoint { face, bary })
-            .collect()
-    }
 }
 
 /// The result of a job: the JSON of `flowmatch match` and of `GET /v1/jobs/{id}/result`.

@@ -20,7 +20,7 @@ use super::plot::{Chart, Series, line_chart_svg};
 use crate::fmap::{
     FmapOptions, ZoomOutOptions, descriptor_functional_map, pointmap_to_fmap, zoomout,
 };
-use crate::io::vts::read_indices;
+use crate::formats::vts::read_indices;
 use crate::mesh::io::load_mesh;
 use crate::mesh::validate::CleanMesh;
 use crate::mesh::{Mesh, SurfacePoint};

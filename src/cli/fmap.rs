@@ -16,7 +16,7 @@ use crate::fmap::orient::{estimate_oriented, orientation_operators};
 use crate::fmap::{
     FmapOptions, ZoomOutOptions, both_descriptors, estimate, nn_vertex_map, project, zoomout,
 };
-use crate::io::npy::{read_npy, read_npy_mat, write_npy_mat};
+use crate::formats::npy::{read_npy, read_npy_mat, write_npy_mat};
 use crate::mesh::Mesh;
 use crate::mesh::io::{MeshFormat, load_mesh};
 use crate::spectral::{EigenOptions, Eigenbasis, EigenbasisKey, compute_eigenbasis};

@@ -154,7 +154,7 @@ pub fn remap(
 }
 
 fn read_mat(path: &Path) -> Result<faer::Mat<f64>, String> {
-    crate::io::npy::read_npy_mat(path).map_err(|e| format!("{}: {e}", path.display()))
+    crate::formats::npy::read_npy_mat(path).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 pub fn run(args: Args) -> CliResult {
@@ -191,7 +191,7 @@ pub fn run(args: Args) -> CliResult {
     };
     let ground_truth = match &args.ground_truth {
         Some(spec) => Some(crate::cli::eval::remap_ground_truth(
-            crate::io::vts::read_ground_truth(spec)?,
+            crate::formats::vts::read_ground_truth(spec)?,
             &src,
             &tgt,
         )),

@@ -25,8 +25,8 @@ pub use error::{ErrorSummary, GeodesicError};
 pub use geodesic::{HeatGeodesics, HeatOptions, PointSource};
 pub use quality::{AreaRatio, EdgeStretch};
 
+use crate::correspondence::GroundTruth;
 use crate::mesh::{Mesh, SurfacePoint};
-use crate::pipeline::GroundTruth;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
@@ -171,45 +171,20 @@ pub fn validate_map(
     Ok(())
 }
 
-/// One-hot surface points of a vertex map (`vertex[i]` is the target vertex of source vertex i).
+/// One-hot surface points of a vertex map (`vertex[i]` is the target vertex of source vertex i);
+/// [`crate::correspondence::vertex_map_points`] with the metrics' error.
 pub fn vertex_map_points(target: &Mesh, vertex: &[u32]) -> Result<Vec<SurfacePoint>, MetricsError> {
-    let mut first_face = vec![u32::MAX; target.n_vertices()];
-    for (f, t) in target.faces.iter().enumerate() {
-        for &v in t {
-            if let Some(slot) = first_face.get_mut(v as usize)
-                && *slot == u32::MAX
-            {
-                *slot = f as u32;
-            }
-        }
-    }
-    vertex
-        .iter()
-        .enumerate()
-        .map(|(i, &v)| {
-            let face = *first_face
-                .get(v as usize)
-                .ok_or_else(|| MetricsError::InvalidMap {
-                    index: i,
-                    reason: format!("target vertex {v} out of range"),
-                })?;
-            if face == u32::MAX {
-                return Err(MetricsError::InvalidMap {
-                    index: i,
-                    reason: format!("target vertex {v} is in no face"),
-                });
-            }
-            let tri = target.faces[face as usize];
-            let mut bary = [0.0; 3];
-            for c in 0..3 {
-                if tri[c] == v {
-                    bary[c] = 1.0;
-                    break;
-                }
-            }
-            Ok(SurfacePoint { face, bary })
-        })
-        .collect()
+    use crate::correspondence::VertexMapError as E;
+    crate::correspondence::vertex_map_points(target, vertex).map_err(|e| match e {
+        E::OutOfRange { index, vertex } => MetricsError::InvalidMap {
+            index,
+            reason: format!("target vertex {vertex} out of range"),
+        },
+        E::NoFace { index, vertex } => MetricsError::InvalidMap {
+            index,
+            reason: format!("target vertex {vertex} is in no face"),
+        },
+    })
 }
 
 /// All metrics of one map `T : source -> target`.

@@ -8,7 +8,7 @@
 //! largest relative eigenvalue difference, residuals and peak memory (VmHWM) of both processes.
 
 use crate::cli::CliResult;
-use crate::io::npy::write_npy;
+use crate::formats::npy::write_npy;
 use crate::mesh::generate::subdivide_midpoint;
 use crate::mesh::io::{MeshFormat, load_mesh};
 use crate::spectral::{EigenOptions, compute_eigenbasis_stats, cotangent_stiffness, lumped_mass};

@@ -11,7 +11,7 @@
 
 use crate::cli::CliResult;
 use crate::cli::eval::read_predictions;
-use crate::io::vts::read_ground_truth;
+use crate::formats::vts::read_ground_truth;
 use crate::mesh::SurfacePoint;
 use crate::mesh::io::load_mesh;
 use crate::metrics::error::{EvalPairs, geodesic_errors};
@@ -67,7 +67,7 @@ pub fn run(args: Args) -> CliResult {
         None => {
             let initial_map = match &args.init {
                 Some(p) => Some(InitialMap::Vertex {
-                    vertex: crate::io::vts::read_indices(p)?,
+                    vertex: crate::formats::vts::read_indices(p)?,
                 }),
                 None => None,
             };

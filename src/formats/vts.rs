@@ -5,7 +5,7 @@
 //! FAUST tradition; the reader subtracts 1); `.json` files (an array of integers) and any other
 //! text file (one index per line) are **0-based**. In memory everything is 0-based.
 
-use crate::pipeline::GroundTruth;
+use crate::correspondence::GroundTruth;
 use std::path::Path;
 
 #[derive(Debug, thiserror::Error)]
