@@ -392,7 +392,7 @@ fn router_routes_equal_the_openapi_paths() {
             }
         }
     }
-    let mut from_router: Vec<(String, String)> = flowmatch::service::routes::route_list()
+    let mut from_router: Vec<(String, String)> = flowmatch::service::http::route_list()
         .into_iter()
         .map(|(m, p)| (m.to_string(), p.to_string()))
         .collect();
@@ -831,7 +831,7 @@ fn metric(text: &str, name: &str) -> f64 {
         .unwrap_or_else(|| panic!("metric {name} missing in\n{text}"))
 }
 
-/// The README walk-through, and two concurrent jobs on the same meshes computing each basis once.
+/// The walk-through of docs/service.md, and two concurrent jobs on the same meshes computing each basis once.
 #[test]
 fn walkthrough_and_concurrent_jobs_share_bases() {
     let spec = spec();
