@@ -5,8 +5,8 @@
 //! `||L x - lambda A x|| / ||A x||`, `max |Phi^T A Phi - I|` and the timings of every step.
 
 use super::CliResult;
-use crate::formats::npy::{write_npy, write_npy_mat};
 use crate::cancel::CancelToken;
+use crate::formats::npy::{write_npy, write_npy_mat};
 use crate::mesh::io::{MeshFormat, read_mesh};
 use crate::mesh::validate::{ValidationOptions, validate_and_clean};
 use crate::spectral::{EigenOptions, compute_eigenbasis_stats};

@@ -12,8 +12,8 @@
 
 use super::geodesic::{HeatGeodesics, PointSource};
 use super::{MetricsError, cumulative, quantile, sample_indices};
-use crate::correspondence::GroundTruth;
 use crate::cancel::CancelToken;
+use crate::correspondence::GroundTruth;
 use crate::mesh::{Mesh, SurfacePoint};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;

@@ -25,8 +25,8 @@ pub use error::{ErrorSummary, GeodesicError};
 pub use geodesic::{HeatGeodesics, HeatOptions, PointSource};
 pub use quality::{AreaRatio, EdgeStretch};
 
-use crate::correspondence::GroundTruth;
 use crate::cancel::CancelToken;
+use crate::correspondence::GroundTruth;
 use crate::mesh::{Mesh, SurfacePoint};
 use serde::{Deserialize, Serialize};
 use std::sync::{Arc, Mutex};
