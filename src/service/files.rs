@@ -1,9 +1,10 @@
 //! Content-addressed files in the data directory, written atomically.
 //!
 //! Layout: `meshes/<blake3>` (uploaded bytes), `results/<blake3>.json` (result JSON),
-//! `bases/v2/<key>.bin` (eigenbases, [`BASES`]), `tmp/` (uploads in progress). Every write goes to a file in
-//! `tmp/`, is fsynced, then renamed into place (and the directory fsynced), so a reader never sees
-//! a half-written file and a crash leaves at most a stray temporary file (removed at start-up).
+//! `bases/v2/<key>.bin` (eigenbases, [`BASES`]), `tmp/` (uploads in progress). Every write goes
+//! to a file in `tmp/`, is fsynced, then renamed into place (and the directory fsynced), so a
+//! reader never sees a half-written file and a crash leaves at most a stray temporary file
+//! (removed at start-up).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};

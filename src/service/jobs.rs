@@ -15,7 +15,7 @@ use super::files::{Files, hash_bytes};
 use super::ingest::read_clean;
 use super::request::JobRequest;
 use super::store::{JobRow, MeshRow, Store};
-use super::task::JobStatus;
+use super::task::{CanceledBy, JobStatus};
 use super::telemetry::Telemetry;
 use crate::cancel::CancelToken;
 use crate::mesh::Mesh;
@@ -30,7 +30,7 @@ use tracing::Instrument;
 /// In-memory state of a job being computed.
 pub struct Running {
     pub cancel: CancelToken,
-    pub canceled_by: Mutex<Option<&'static str>>,
+    pub canceled_by: Mutex<Option<CanceledBy>>,
     /// Current stage and fraction in [0, 1].
     pub progress: Mutex<Option<(Stage, f64)>>,
 }
@@ -116,7 +116,7 @@ impl Executor {
     }
 
     /// Ask a running job to stop; `false` when it is not running here.
-    pub fn cancel(&self, id: &str, by: &'static str) -> bool {
+    pub fn cancel(&self, id: &str, by: CanceledBy) -> bool {
         match self.running_job(id) {
             Some(r) => {
                 if let Ok(mut c) = r.canceled_by.lock() {
@@ -196,7 +196,7 @@ impl Executor {
                 self.telemetry.job_finished(JobStatus::Succeeded);
                 self.store.finish_succeeded(&id, &hash, size as i64).await
             }
-            Err(f) if f.code == Code::Canceled && canceled_by == Some("shutdown") => {
+            Err(f) if f.code == Code::Canceled && canceled_by == Some(CanceledBy::Shutdown) => {
                 tracing::info!(job_id = %id, "job interrupted by shutdown, re-enqueued");
                 self.store.requeue(&id).await
             }
@@ -208,7 +208,8 @@ impl Executor {
                 };
                 tracing::info!(job_id = %id, code = f.code.as_str(), message = %f.message, "job {status}");
                 self.telemetry.job_finished(status);
-                let by = (status == JobStatus::Canceled).then_some(canceled_by.unwrap_or("api"));
+                let by = (status == JobStatus::Canceled)
+                    .then_some(canceled_by.unwrap_or(CanceledBy::Api));
                 self.store
                     .finish_error(&id, status, f.code, &f.message, by)
                     .await
@@ -375,7 +376,7 @@ impl Executor {
             .map(|r| r.keys().cloned().collect())
             .unwrap_or_default();
         for id in &ids {
-            self.cancel(id, "shutdown");
+            self.cancel(id, CanceledBy::Shutdown);
         }
         let deadline = Instant::now() + Duration::from_secs(5);
         while self.running_count() > 0 && Instant::now() < deadline {

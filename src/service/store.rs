@@ -5,7 +5,7 @@
 //! are put back to `enqueued` by [`Store::requeue_processing`] at start-up.
 
 use super::errors::Code;
-use super::task::JobStatus;
+use super::task::{CanceledBy, JobStatus};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use sqlx::{FromRow, SqlitePool};
 use std::str::FromStr;
@@ -60,7 +60,7 @@ pub struct JobRow {
     pub attempts: i64,
     pub error_code: Option<String>,
     pub error_message: Option<String>,
-    pub canceled_by: Option<String>,
+    pub canceled_by: Option<CanceledBy>,
     pub result_hash: Option<String>,
     pub result_size: Option<i64>,
     pub duration_s: Option<f64>,
@@ -364,7 +364,7 @@ impl Store {
         status: JobStatus,
         code: Code,
         message: &str,
-        canceled_by: Option<&str>,
+        canceled_by: Option<CanceledBy>,
     ) -> Result<(), sqlx::Error> {
         sqlx::query(sql!(
             "UPDATE jobs SET status = ?, finished_at = {NOW}, error_code = ?, error_message = ?, \
@@ -385,11 +385,12 @@ impl Store {
     pub async fn cancel_enqueued(&self, id: &str) -> Result<bool, sqlx::Error> {
         let r = sqlx::query(sql!(
             "UPDATE jobs SET status = ?, finished_at = {NOW}, error_code = ?, \
-             error_message = 'canceled before it started', canceled_by = 'api' \
+             error_message = 'canceled before it started', canceled_by = ? \
              WHERE id = ? AND status = ?"
         ))
         .bind(JobStatus::Canceled)
         .bind(Code::Canceled.as_str())
+        .bind(CanceledBy::Api)
         .bind(id)
         .bind(JobStatus::Enqueued)
         .execute(&self.pool)

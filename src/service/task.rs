@@ -17,6 +17,16 @@ pub enum JobStatus {
     Canceled,
 }
 
+/// Who canceled a job: a client (`POST /v1/jobs/{id}/cancel`) or the graceful shutdown (the job
+/// is then re-enqueued, not recorded as canceled).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, sqlx::Type)]
+#[serde(rename_all = "lowercase")]
+#[sqlx(rename_all = "lowercase")]
+pub enum CanceledBy {
+    Api,
+    Shutdown,
+}
+
 /// A `status` string that is none of [`JobStatus::ALL`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("status = {0:?}: expected one of {names:?}", names = JobStatus::NAMES)]
@@ -88,5 +98,10 @@ mod tests {
             r#"status = "done": expected one of ["enqueued", "processing", "succeeded", "failed", "canceled"]"#
         );
         assert!(!JobStatus::Processing.is_finished() && JobStatus::Canceled.is_finished());
+        assert_eq!(serde_json::to_value(CanceledBy::Api).unwrap(), "api");
+        assert_eq!(
+            serde_json::to_value(CanceledBy::Shutdown).unwrap(),
+            "shutdown"
+        );
     }
 }

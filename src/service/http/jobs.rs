@@ -8,7 +8,7 @@ use crate::service::errors::{ApiError, Code};
 use crate::service::files::hash_bytes;
 use crate::service::request::{Counts, JobRequest, StoredOptions};
 use crate::service::store::{Inserted, JobRow, MeshRow};
-use crate::service::task::JobStatus;
+use crate::service::task::{CanceledBy, JobStatus};
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -215,7 +215,7 @@ pub async fn cancel(
         JobStatus::Enqueued if app.store.cancel_enqueued(&id).await? => {}
         JobStatus::Enqueued | JobStatus::Processing => {
             // Claimed meanwhile, or running: signal the worker; it records `canceled`.
-            app.executor.cancel(&id, "api");
+            app.executor.cancel(&id, CanceledBy::Api);
         }
         s @ (JobStatus::Succeeded | JobStatus::Failed | JobStatus::Canceled) => {
             return Err(ApiError::new(
