@@ -9,10 +9,11 @@
 pub mod bim;
 pub mod cancel;
 pub mod cli;
+pub mod correspondence;
 pub mod descriptors;
 pub mod flow;
 pub mod fmap;
-pub mod io;
+pub mod formats;
 pub mod mesh;
 pub mod metrics;
 pub mod pipeline;
