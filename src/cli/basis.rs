@@ -6,7 +6,7 @@
 
 use super::CliResult;
 use crate::cancel::CancelToken;
-use crate::io::npy::{write_npy, write_npy_mat};
+use crate::formats::npy::{write_npy, write_npy_mat};
 use crate::mesh::io::{MeshFormat, read_mesh};
 use crate::mesh::validate::{ValidationOptions, validate_and_clean};
 use crate::spectral::{EigenOptions, compute_eigenbasis_stats};
