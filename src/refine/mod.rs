@@ -38,8 +38,8 @@
 pub mod project;
 
 use crate::cancel::{CancelToken, Canceled};
+use crate::linalg::{SparseLlt, combine};
 use crate::mesh::{Mesh, SurfacePoint, add, cross, dot, norm, sub};
-use crate::spectral::factor::{SparseLlt, combine};
 use crate::spectral::{Eigenbasis, cotangent_stiffness};
 use faer::{Accum, Mat, MatRef, Par};
 use project::{LocalSearch, Scratch, vertex_adjacency};
