@@ -1,25 +1,29 @@
 //! Eigenbasis cache: per (content hash of the cleaned mesh, k, operator), in memory with a byte
-//! budget (least recently used evicted first) and persisted in `bases/` of the data directory, so
-//! a restart does not recompute. Concurrent requests for the same key compute it once: the first
-//! marks the key in flight, the others wait on a condition variable (never inside a shared rayon
-//! pool: each job has its own pool, see `jobs`, so a waiting thread cannot be asked to run the
-//! computation it waits for). A job's cancel flag stops its own solve (at the solver's next block)
+//! budget (least recently used evicted first) and persisted in `bases/v2/` of the data directory
+//! with the checksummed [`Eigenbasis::to_bytes`] codec, so a restart does not recompute. The key
+//! is the basis's own [`EigenbasisKey`] ([`Mesh::content_hash`], k, operator). Version 1 of the
+//! cache (`bases/*.bin`: its own "FMEB0001" codec under another mesh hash) is never read; a file
+//! that does not decode (corrupted, truncated) is removed and recomputed.
+//!
+//! Concurrent requests for the same key compute it once: the first marks the key in flight, the
+//! others wait on a condition variable (never inside a shared rayon pool: each job has its own
+//! pool, see `jobs`, so a waiting thread cannot be asked to run the computation it waits for). A job's cancel flag stops its own solve (at the solver's next block)
 //! and its own wait; when the computing job is canceled, a waiting job takes the computation over.
 
 use super::files::Files;
+use crate::cancel::CancelToken;
 use crate::mesh::Mesh;
 use crate::pipeline::BasisProvider;
 use crate::spectral::{
-    EigenOptions, Eigenbasis, EigenbasisKey, SpectralError, compute_eigenbasis_with,
-    eigen::OPERATOR_ID,
+    EigenOptions, Eigenbasis, EigenbasisKey, SpectralError, compute_eigenbasis, eigen::OPERATOR_ID,
 };
 use std::collections::{HashMap, HashSet};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
 type ComputeFn =
-    dyn Fn(&Mesh, usize, Option<&AtomicBool>) -> Result<Eigenbasis, SpectralError> + Send + Sync;
+    dyn Fn(&Mesh, usize, &CancelToken) -> Result<Eigenbasis, SpectralError> + Send + Sync;
 
 /// How often a waiting job looks at its cancel flag.
 const CANCEL_POLL: Duration = Duration::from_millis(50);
@@ -57,33 +61,13 @@ pub struct BasisCache {
     pub misses: AtomicU64,
 }
 
-/// Blake3 of the cleaned mesh (vertex count, face count, coordinates, indices; little endian).
-pub fn mesh_content_hash(mesh: &Mesh) -> String {
-    let mut h = blake3::Hasher::new();
-    h.update(&(mesh.n_vertices() as u64).to_le_bytes());
-    h.update(&(mesh.n_faces() as u64).to_le_bytes());
-    for v in &mesh.vertices {
-        for c in v {
-            h.update(&c.to_le_bytes());
-        }
-    }
-    for f in &mesh.faces {
-        for i in f {
-            h.update(&i.to_le_bytes());
-        }
-    }
-    h.finalize().to_hex().to_string()
-}
-
 impl BasisCache {
     /// A cache using the crate's eigensolver, persisted in `files` when given.
     pub fn new(files: Option<Files>, budget: u64) -> BasisCache {
         BasisCache::with_compute(
             files,
             budget,
-            Box::new(|m, k, cancel| {
-                compute_eigenbasis_with(m, k, &EigenOptions::default(), cancel)
-            }),
+            Box::new(|m, k, cancel| compute_eigenbasis(m, k, &EigenOptions::default(), cancel)),
         )
     }
 
@@ -115,11 +99,10 @@ impl BasisCache {
         &self,
         mesh: &Mesh,
         k: usize,
-        cancel: Option<&AtomicBool>,
+        cancel: &CancelToken,
     ) -> Result<(Arc<Eigenbasis>, Source), SpectralError> {
-        let canceled = || cancel.is_some_and(|c| c.load(Ordering::Relaxed));
         let key = EigenbasisKey {
-            mesh_hash: mesh_content_hash(mesh),
+            mesh_hash: mesh.content_hash(),
             k,
             operator: OPERATOR_ID.to_string(),
         };
@@ -133,9 +116,7 @@ impl BasisCache {
                     self.memory_hits.fetch_add(1, Ordering::Relaxed);
                     return Ok((e.basis.clone(), Source::Memory));
                 }
-                if canceled() {
-                    return Err(SpectralError::Canceled);
-                }
+                cancel.check()?;
                 if g.in_flight.contains(&key) {
                     g = self
                         .ready
@@ -160,13 +141,7 @@ impl BasisCache {
                         "the eigensolver panicked".into(),
                     ))
                 });
-                (
-                    r.map(|mut b| {
-                        b.key = key.clone();
-                        b
-                    }),
-                    Source::Computed,
-                )
+                (r, Source::Computed)
             }
         };
         let result = result.map(Arc::new);
@@ -183,7 +158,7 @@ impl BasisCache {
         self.ready.notify_all();
         match (source, &result) {
             // A canceled solve computed nothing; a waiting job takes the key over.
-            (_, Err(SpectralError::Canceled)) => {}
+            (_, Err(SpectralError::Canceled(_))) => {}
             (Source::Disk, _) => {
                 self.disk_hits.fetch_add(1, Ordering::Relaxed);
             }
@@ -235,17 +210,30 @@ impl BasisCache {
         format!("{}-k{}-{}", key.mesh_hash, key.k, key.operator)
     }
 
+    /// The persisted basis of `key`, if its file decodes to exactly that key and `n` vertices.
     fn load(&self, key: &EigenbasisKey, n: usize) -> Option<Eigenbasis> {
         let files = self.files.as_ref()?;
-        let bytes = std::fs::read(files.basis_path(&Self::file_name(key))).ok()?;
-        let b = decode(&bytes)?;
-        (b.n() == n && b.k() == key.k && &b.key == key).then_some(b)
+        let path = files.basis_path(&Self::file_name(key));
+        let bytes = std::fs::read(&path).ok()?;
+        match Eigenbasis::from_bytes(&bytes) {
+            Ok(b) if b.n() == n && &b.key == key => Some(b),
+            Ok(_) => {
+                tracing::warn!(path = %path.display(), "persisted eigenbasis has another key; recomputing");
+                let _ = std::fs::remove_file(&path);
+                None
+            }
+            Err(e) => {
+                tracing::warn!(path = %path.display(), error = %e, "persisted eigenbasis unreadable; recomputing");
+                let _ = std::fs::remove_file(&path);
+                None
+            }
+        }
     }
 
     fn store(&self, key: &EigenbasisKey, basis: &Eigenbasis) {
         if let Some(files) = &self.files {
             let path = files.basis_path(&Self::file_name(key));
-            if let Err(e) = files.write_atomic(&path, &encode(basis)) {
+            if let Err(e) = files.write_atomic(&path, &basis.to_bytes()) {
                 tracing::warn!(error = %e, "cannot persist eigenbasis");
             }
         }
@@ -257,84 +245,18 @@ pub fn basis_bytes(b: &Eigenbasis) -> u64 {
     ((b.n() * b.k() + b.n() + b.k()) * 8) as u64
 }
 
-const MAGIC: &[u8; 8] = b"FMEB0001";
-
-/// Binary form: magic, n, k (u64), max_residual, key JSON (u64 length + bytes), evals (k),
-/// mass (n), evecs column-major (n * k); numbers little endian.
-pub fn encode(b: &Eigenbasis) -> Vec<u8> {
-    let (n, k) = (b.n(), b.k());
-    let key = serde_json::to_vec(&b.key).unwrap_or_default();
-    let mut out = Vec::with_capacity(40 + key.len() + 8 * (n * k + n + k));
-    out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&(n as u64).to_le_bytes());
-    out.extend_from_slice(&(k as u64).to_le_bytes());
-    out.extend_from_slice(&b.max_residual.to_le_bytes());
-    out.extend_from_slice(&(key.len() as u64).to_le_bytes());
-    out.extend_from_slice(&key);
-    for x in &b.evals {
-        out.extend_from_slice(&x.to_le_bytes());
-    }
-    for x in &b.mass {
-        out.extend_from_slice(&x.to_le_bytes());
-    }
-    for j in 0..k {
-        for i in 0..n {
-            out.extend_from_slice(&b.evecs[(i, j)].to_le_bytes());
-        }
-    }
-    out
-}
-
-/// Inverse of [`encode`]; `None` for anything malformed or truncated.
-pub fn decode(bytes: &[u8]) -> Option<Eigenbasis> {
-    let mut pos = 0usize;
-    let mut take = |len: usize| -> Option<&[u8]> {
-        let s = bytes.get(pos..pos.checked_add(len)?)?;
-        pos += len;
-        Some(s)
-    };
-    if take(8)? != MAGIC {
-        return None;
-    }
-    let u = |s: &[u8]| u64::from_le_bytes(s.try_into().unwrap_or([0; 8]));
-    let f = |s: &[u8]| f64::from_le_bytes(s.try_into().unwrap_or([0; 8]));
-    let n = usize::try_from(u(take(8)?)).ok()?;
-    let k = usize::try_from(u(take(8)?)).ok()?;
-    let max_residual = f(take(8)?);
-    let key_len = usize::try_from(u(take(8)?)).ok()?;
-    let key: EigenbasisKey = serde_json::from_slice(take(key_len)?).ok()?;
-    let expect = n
-        .checked_mul(k)?
-        .checked_add(n)?
-        .checked_add(k)?
-        .checked_mul(8)?;
-    let rest = take(expect)?;
-    let vals: Vec<f64> = rest.chunks_exact(8).map(f).collect();
-    let evals = vals[..k].to_vec();
-    let mass = vals[k..k + n].to_vec();
-    let ev = &vals[k + n..];
-    let evecs = faer::Mat::from_fn(n, k, |i, j| ev[j * n + i]);
-    Some(Eigenbasis {
-        evals,
-        evecs,
-        mass,
-        max_residual,
-        key,
-    })
-}
-
 /// The [`BasisProvider`] handed to one job: the shared cache plus a tally of this job's hits and
 /// misses (reported in the result's timings).
 pub struct JobBases<'a> {
     pub cache: &'a BasisCache,
     /// The job's cancel flag (the pipeline's).
-    pub cancel: Option<&'a AtomicBool>,
+    pub cancel: &'a CancelToken,
     pub hits: AtomicU64,
     pub misses: AtomicU64,
 }
 
 impl<'a> JobBases<'a> {
-    pub fn new(cache: &'a BasisCache, cancel: Option<&'a AtomicBool>) -> Self {
+    pub fn new(cache: &'a BasisCache, cancel: &'a CancelToken) -> Self {
         JobBases {
             cache,
             cancel,
@@ -360,28 +282,37 @@ impl BasisProvider for JobBases<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cancel::Canceled;
     use crate::mesh::generate::icosphere;
-    use crate::spectral::compute_eigenbasis;
     use std::sync::atomic::AtomicUsize;
 
     fn counting_cache(files: Option<Files>, budget: u64) -> (Arc<BasisCache>, Arc<AtomicUsize>) {
+        counting_cache_blocking(files, budget, false)
+    }
+
+    /// A cache counting its solves; with `block_first` the first solve blocks until its token
+    /// is raised (a long solve).
+    fn counting_cache_blocking(
+        files: Option<Files>,
+        budget: u64,
+        block_first: bool,
+    ) -> (Arc<BasisCache>, Arc<AtomicUsize>) {
         let count = Arc::new(AtomicUsize::new(0));
         let c = count.clone();
         let cache = BasisCache::with_compute(
             files,
             budget,
             Box::new(move |m, k, cancel| {
-                c.fetch_add(1, Ordering::SeqCst);
-                // Slow enough that the other threads arrive while it is in flight; a caller
-                // with a cancel flag blocks until it is raised (a long solve).
+                let first = c.fetch_add(1, Ordering::SeqCst) == 0;
+                // Slow enough that the other threads arrive while it is in flight.
                 std::thread::sleep(std::time::Duration::from_millis(100));
-                if let Some(f) = cancel {
-                    while !f.load(Ordering::SeqCst) {
+                if block_first && first {
+                    while !cancel.is_canceled() {
                         std::thread::sleep(std::time::Duration::from_millis(5));
                     }
-                    return Err(SpectralError::Canceled);
+                    return Err(Canceled.into());
                 }
-                compute_eigenbasis(m, k, &EigenOptions::default())
+                compute_eigenbasis(m, k, &EigenOptions::default(), &CancelToken::never())
             }),
         );
         (Arc::new(cache), count)
@@ -396,7 +327,7 @@ mod tests {
         let handles: Vec<_> = (0..4)
             .map(|_| {
                 let (c, m) = (cache.clone(), mesh.clone());
-                std::thread::spawn(move || c.get(&m, 10, None).unwrap())
+                std::thread::spawn(move || c.get(&m, 10, &CancelToken::never()).unwrap())
             })
             .collect();
         let got: Vec<_> = handles.into_iter().map(|h| h.join().unwrap()).collect();
@@ -410,7 +341,7 @@ mod tests {
         assert!((b.evals[1] - b.evals[3]).abs() < 1e-8 * b.evals[1]);
         // A "restarted" cache finds it on disk and does not compute.
         let (fresh, count2) = counting_cache(Some(files), 1 << 30);
-        let (b2, src) = fresh.get(&mesh, 10, None).unwrap();
+        let (b2, src) = fresh.get(&mesh, 10, &CancelToken::never()).unwrap();
         assert_eq!(src, Source::Disk);
         assert_eq!(count2.load(Ordering::SeqCst), 0);
         assert_eq!(b2.evals, b.evals);
@@ -421,28 +352,25 @@ mod tests {
     #[test]
     fn cancel_ends_a_solve_or_a_wait_and_a_waiter_takes_over() {
         let mesh = Arc::new(icosphere(1));
-        let (cache, count) = counting_cache(None, 1 << 30);
-        // Job A computes (blocked until canceled); C waits for A's key with its own flag;
-        // B waits without one.
-        let (fa, fc) = (
-            Arc::new(AtomicBool::new(false)),
-            Arc::new(AtomicBool::new(false)),
-        );
-        let spawn = |flag: Option<Arc<AtomicBool>>| {
+        let (cache, count) = counting_cache_blocking(None, 1 << 30, true);
+        // Job A computes (blocked until canceled); C waits for A's key and is canceled;
+        // B waits and is never canceled.
+        let (fa, fc) = (CancelToken::new(), CancelToken::new());
+        let spawn = |flag: CancelToken| {
             let (c, m) = (cache.clone(), mesh.clone());
             std::thread::spawn(move || {
                 let t0 = std::time::Instant::now();
-                (c.get(&m, 10, flag.as_deref()), t0.elapsed())
+                (c.get(&m, 10, &flag), t0.elapsed())
             })
         };
-        let a = spawn(Some(fa.clone()));
+        let a = spawn(fa.clone());
         std::thread::sleep(Duration::from_millis(30));
-        let b = spawn(None);
-        let c = spawn(Some(fc.clone()));
+        let b = spawn(CancelToken::never());
+        let c = spawn(fc.clone());
         std::thread::sleep(Duration::from_millis(200));
-        fc.store(true, Ordering::SeqCst);
+        fc.cancel();
         let (rc, tc) = c.join().unwrap();
-        assert_eq!(rc.unwrap_err(), SpectralError::Canceled);
+        assert_eq!(rc.unwrap_err(), SpectralError::Canceled(Canceled));
         assert!(
             tc < Duration::from_secs(2),
             "the waiter took {tc:?} to see its flag"
@@ -452,8 +380,11 @@ mod tests {
             1,
             "only A has started a solve"
         );
-        fa.store(true, Ordering::SeqCst);
-        assert_eq!(a.join().unwrap().0.unwrap_err(), SpectralError::Canceled);
+        fa.cancel();
+        assert_eq!(
+            a.join().unwrap().0.unwrap_err(),
+            SpectralError::Canceled(Canceled)
+        );
         // B takes the key over and computes the basis itself.
         let (rb, _) = b.join().unwrap();
         let (basis, src) = rb.unwrap();
@@ -465,7 +396,10 @@ mod tests {
             1,
             "a canceled solve is no miss"
         );
-        assert_eq!(cache.get(&mesh, 10, None).unwrap().1, Source::Memory);
+        assert_eq!(
+            cache.get(&mesh, 10, &CancelToken::never()).unwrap().1,
+            Source::Memory
+        );
     }
 
     #[test]
@@ -475,26 +409,54 @@ mod tests {
         let one = ((12 * 5 + 12 + 5) * 8) as u64;
         let two = ((42 * 5 + 42 + 5) * 8) as u64;
         let (cache, count) = counting_cache(None, one + two);
-        cache.get(&a, 5, None).unwrap();
-        cache.get(&b, 5, None).unwrap();
+        cache.get(&a, 5, &CancelToken::never()).unwrap();
+        cache.get(&b, 5, &CancelToken::never()).unwrap();
         assert_eq!(cache.bytes(), one + two);
-        cache.get(&a, 5, None).unwrap(); // a is now the most recent
-        cache.get(&a, 6, None).unwrap(); // over budget: b is evicted
+        cache.get(&a, 5, &CancelToken::never()).unwrap(); // a is now the most recent
+        cache.get(&a, 6, &CancelToken::never()).unwrap(); // over budget: b is evicted
         assert_eq!(count.load(Ordering::SeqCst), 3);
         assert!(cache.bytes() <= one + two);
-        cache.get(&a, 5, None).unwrap();
+        cache.get(&a, 5, &CancelToken::never()).unwrap();
         assert_eq!(count.load(Ordering::SeqCst), 3, "a must still be cached");
-        cache.get(&b, 5, None).unwrap();
+        cache.get(&b, 5, &CancelToken::never()).unwrap();
         assert_eq!(count.load(Ordering::SeqCst), 4, "b must have been evicted");
     }
 
     #[test]
-    fn decode_rejects_truncated_input() {
-        let b = compute_eigenbasis(&icosphere(0), 4, &EigenOptions::default()).unwrap();
-        let bytes = encode(&b);
-        assert!(decode(&bytes).is_some());
-        for cut in [0, 7, 20, bytes.len() - 1] {
-            assert!(decode(&bytes[..cut]).is_none());
-        }
+    fn old_or_corrupted_files_on_disk_are_recomputed_not_misread() {
+        let dir = tempfile::tempdir().unwrap();
+        let files = Files::open(dir.path()).unwrap();
+        let mesh = icosphere(0);
+        // A version-1 entry: another codec, another mesh hash, in `bases/`. Never looked at.
+        let old = dir
+            .path()
+            .join("bases")
+            .join("0123abcd-k4-cotan-lumped-v1.bin");
+        std::fs::write(&old, b"FMEB0001 old codec bytes").unwrap();
+        let (cache, count) = counting_cache(Some(files.clone()), 1 << 30);
+        let (b, src) = cache.get(&mesh, 4, &CancelToken::never()).unwrap();
+        assert_eq!(src, Source::Computed);
+        assert_eq!(b.key.mesh_hash, mesh.content_hash());
+        assert!(old.exists(), "version-1 files are left alone");
+        // The persisted file is the checksummed codec, keyed by Mesh::content_hash.
+        let path = files.basis_path(&BasisCache::file_name(&b.key));
+        assert!(path.starts_with(dir.path().join("bases").join("v2")));
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(Eigenbasis::from_bytes(&bytes).unwrap(), *b);
+        // Corrupt it: a fresh cache recomputes, rewrites it, and the next one reads it.
+        let mut bad = bytes.clone();
+        bad[40] ^= 1;
+        std::fs::write(&path, &bad).unwrap();
+        let (fresh, count2) = counting_cache(Some(files.clone()), 1 << 30);
+        assert_eq!(
+            fresh.get(&mesh, 4, &CancelToken::never()).unwrap().1,
+            Source::Computed
+        );
+        assert_eq!(count2.load(Ordering::SeqCst), 1);
+        let (again, count3) = counting_cache(Some(files), 1 << 30);
+        let (b3, src3) = again.get(&mesh, 4, &CancelToken::never()).unwrap();
+        assert_eq!((src3, count3.load(Ordering::SeqCst)), (Source::Disk, 0));
+        assert_eq!(*b3, *b);
+        assert_eq!(count.load(Ordering::SeqCst), 1);
     }
 }

@@ -9,9 +9,10 @@
 //! `--match-seconds`. Reported: the stages (two factorisations per mesh, geodesic errors,
 //! distortion, area/stretch) and the ratio metrics / match.
 
+use crate::cancel::CancelToken;
 use crate::cli::CliResult;
 use crate::cli::eval::read_predictions;
-use crate::io::vts::read_ground_truth;
+use crate::formats::vts::read_ground_truth;
 use crate::mesh::SurfacePoint;
 use crate::mesh::io::load_mesh;
 use crate::metrics::error::{EvalPairs, geodesic_errors};
@@ -22,7 +23,6 @@ use crate::metrics::{
 use crate::pipeline::{DirectBasis, InitialMap, PipelineInput, PipelineOptions};
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -50,7 +50,7 @@ pub fn run(args: Args) -> CliResult {
     let tgt = load_mesh(&args.target, None)?;
     let gt = read_ground_truth(&args.ground_truth)?;
     let opts = MetricsOptions::default();
-    let cancel = AtomicBool::new(false);
+    let cancel = CancelToken::never();
     let (maps, match_seconds): (Vec<(String, Vec<SurfacePoint>)>, Option<f64>) = match &args.pred {
         Some(p) => {
             let mut total = args.match_seconds;
@@ -67,7 +67,7 @@ pub fn run(args: Args) -> CliResult {
         None => {
             let initial_map = match &args.init {
                 Some(p) => Some(InitialMap::Vertex {
-                    vertex: crate::io::vts::read_indices(p)?,
+                    vertex: crate::formats::vts::read_indices(p)?,
                 }),
                 None => None,
             };
