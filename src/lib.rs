@@ -14,6 +14,7 @@ pub mod descriptors;
 pub mod flow;
 pub mod fmap;
 pub mod formats;
+pub mod linalg;
 pub mod mesh;
 pub mod metrics;
 pub mod pipeline;
