@@ -112,7 +112,9 @@ fn every_module_has_a_layer_and_no_import_runs_upward() {
     let mut bad = Vec::new();
     for (from, deps) in &graph {
         let Some(lf) = layer_of(from) else {
-            bad.push(format!("{from}: not in any layer (add it to docs/design.md and LAYERS)"));
+            bad.push(format!(
+                "{from}: not in any layer (add it to docs/design.md and LAYERS)"
+            ));
             continue;
         };
         for to in deps {

@@ -13,9 +13,9 @@
 
 use super::CliResult;
 use crate::cancel::CancelToken;
-use crate::fmap::orient::{estimate_oriented, orientation_operators};
 use crate::fmap::{
-    FmapOptions, ZoomOutOptions, both_descriptors, estimate, nn_vertex_map, project, zoomout,
+    FmapOptions, OrientedZoomOutOptions, ZoomOutOptions, both_descriptors, estimate, nn_vertex_map,
+    oriented_zoomout, project, zoomout,
 };
 use crate::formats::npy::{read_npy, read_npy_mat, write_npy_mat};
 use crate::mesh::Mesh;
@@ -81,8 +81,9 @@ pub struct Args {
     #[arg(long, hide = true)]
     pub fast_saliency: bool,
     /// Weight of the orientation-preserving term (fmap::orient, pyFM's w_orient) in the ZoomOut
-    /// initial fit (--zo-fit-k, at most 60), on the HKS and WKS columns; 0 (default) = off.
-    #[arg(long, default_value_t = 0.0)]
+    /// initial fit (--zo-fit-k, at most 60), on the HKS and WKS columns; 0 = off. Default 0.1
+    /// (`fmap::OrientedZoomOutOptions`; chosen on TOSCA-5k, docs/results/orient_weight.md).
+    #[arg(long, default_value_t = OrientedZoomOutOptions::default().orient_weight)]
     pub orient_weight: f64,
     /// Commutativity weight alpha of Eq. (1) (eigenvalues divided by the largest one).
     #[arg(long, default_value_t = crate::fmap::EstimateOptions::default().alpha)]
@@ -314,30 +315,27 @@ pub fn run(args: Args) -> CliResult {
             step: args.zo_step,
         };
         let t = Instant::now();
-        let c0 = if zo_fit_k > 0 && args.orient_weight > 0.0 {
-            let kz = zo_fit_k;
-            let nspec = opts.descriptors.hks + opts.descriptors.wks;
-            let (on, om) = rayon::join(
-                || orientation_operators(&source, &bn, kz, dn.values.subcols(0, nspec)),
-                || orientation_operators(&target, &bm, kz, dm.values.subcols(0, nspec)),
-            );
-            estimate_oriented(
-                an.subrows(0, kz),
-                am.subrows(0, kz),
-                &bn.evals[..kz],
-                &bm.evals[..kz],
-                &on,
-                &om,
+        let z = if zo_fit_k > 0 {
+            let oz = OrientedZoomOutOptions {
+                fit_k: zo_fit_k,
+                orient_weight: args.orient_weight,
+                zoomout: zo.clone(),
+            };
+            oriented_zoomout(
+                &source,
+                &bn,
+                &dn,
+                &target,
+                &bm,
+                &dm,
+                &opts.descriptors,
                 &opts.estimate,
-                args.orient_weight,
+                &oz,
             )?
-            .0
-        } else if zo_fit_k > 0 {
-            fit(zo_fit_k)?.0
+            .refined
         } else {
-            c.clone()
+            zoomout(c.as_ref(), &bn, &bm, &zo)?
         };
-        let z = zoomout(c0.as_ref(), &bn, &bm, &zo)?;
         timings.insert("zoomout".into(), secs(t));
         let t = Instant::now();
         write_npy_mat(&args.out_dir.join("C_zoomout.npy"), z.c.as_ref())?;

@@ -34,12 +34,7 @@ const THETA13: f64 = 5.371920351148152;
 /// ell_13 of Al-Mohy & Higham 2009 (Table 6.1): the same bound for the Fréchet derivative.
 const ELL13: f64 = 4.74;
 
-/// `a * b` (sequential GEMM).
-pub fn mm(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
-    let mut c = Mat::zeros(a.nrows(), b.ncols());
-    matmul(c.as_mut(), Accum::Replace, a, b, 1.0, Par::Seq);
-    c
-}
+pub use crate::linalg::mm;
 
 /// `c += alpha * a * b` (sequential GEMM).
 fn mm_acc(c: &mut Mat<f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>, alpha: f64) {

@@ -11,10 +11,12 @@
 pub mod convert;
 pub mod estimate;
 pub mod orient;
+pub mod oriented_zoomout;
 pub mod zoomout;
 
 pub use convert::{nearest_rows, nn_vertex_map, pointmap_to_fmap, surface_map_to_fmap};
 pub use estimate::{EstimateInfo, EstimateOptions, estimate};
+pub use oriented_zoomout::{OrientedZoomOut, OrientedZoomOutOptions, oriented_zoomout};
 pub use zoomout::{ZoomOutOptions, ZoomOutResult, zoomout};
 
 use crate::cancel::CancelToken;

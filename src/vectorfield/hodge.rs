@@ -24,8 +24,8 @@
 
 use super::{FaceField, FaceFrames, FieldBasis, face_gradient};
 use crate::cancel::CancelToken;
-use crate::flow::expm::mm;
 use crate::linalg::SparseLlt;
+use crate::linalg::mm;
 use crate::mesh::{Mesh, Topology};
 use crate::spectral::Eigenbasis;
 use faer::sparse::{SparseColMat, Triplet};

@@ -214,7 +214,7 @@ pub fn operator(mesh: &Mesh, frames: &FaceFrames, basis: &Eigenbasis, v: &[[f64;
             wphi[(r, j)] = x;
         }
     }
-    crate::flow::expm::mm(phi.transpose(), wphi.as_ref())
+    crate::linalg::mm(phi.transpose(), wphi.as_ref())
 }
 
 /// The operators of every field of a basis (k x k each), computed in parallel over fields,
