@@ -393,7 +393,7 @@ pub fn run(
     let t = Instant::now();
     let field = fields.combine(&res.x);
     let tracer = Tracer::new(tgt);
-    let (points, stats) = tracer.trace(&field, &t0_points, &TraceOptions::default(), cancel)?;
+    let (mut points, stats) = tracer.trace(&field, &t0_points, &TraceOptions::default(), cancel)?;
     if stats.step_capped > 0 {
         warnings.push(format!(
             "{} flow lines reached the step cap",
@@ -407,6 +407,16 @@ pub fn run(
         ));
     }
     time_stage("flow", t);
+    // Untangle the faces the flowed map folds (mostly T0's folds, which a flow keeps).
+    let t = Instant::now();
+    let untangled = crate::flow::untangle::untangle(
+        src,
+        tgt,
+        tracer.topology(),
+        &mut points,
+        &crate::flow::untangle::UntangleOptions::default(),
+    );
+    time_stage("untangle", t);
     progress(Stage::Flow, 1.0);
 
     // 8. metrics (issue 5) of T_C, T0 and the NN baseline, sharing geodesic solvers.
@@ -414,7 +424,8 @@ pub fn run(
         check_cancel()?;
         progress(Stage::Metrics, 0.0);
         let t = Instant::now();
-        let metrics = compute_metrics(input, &points, &t0_points, &nn, cancel)?;
+        let mut metrics = compute_metrics(input, &points, &t0_points, &nn, cancel)?;
+        metrics["flow"]["untangle"] = serde_json::json!(untangled);
         time_stage("metrics", t);
         metrics
     } else {

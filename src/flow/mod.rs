@@ -10,3 +10,4 @@ pub mod expm;
 pub mod lbfgs;
 pub mod objective;
 pub mod tracer;
+pub mod untangle;

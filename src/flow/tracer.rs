@@ -21,11 +21,26 @@ use crate::mesh::{Mesh, SurfacePoint, Topology, dot, norm, sub};
 use crate::vectorfield::FaceFrames;
 use rayon::prelude::*;
 
+mod interpolated;
+pub use interpolated::vertex_field;
+
+/// How the per-face field is read by the tracer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum FieldInterpolation {
+    /// Vertex vectors interpolated linearly inside each face, integrated exactly
+    /// ([`interpolated`] module doc). Default: the flow of a continuous field does not fold.
+    #[default]
+    Vertex,
+    /// The per-face constant field, straight segments (paper §6).
+    PerFace,
+}
+
 /// Options of the tracer.
 #[derive(Clone, Debug)]
 pub struct TraceOptions {
     /// Integration time.
     pub time: f64,
+    pub interpolation: FieldInterpolation,
     /// Segment cap per point.
     pub max_steps: usize,
     /// Points per parallel chunk (cancellation is polled between chunks).
@@ -36,6 +51,7 @@ impl Default for TraceOptions {
     fn default() -> Self {
         TraceOptions {
             time: 1.0,
+            interpolation: FieldInterpolation::Vertex,
             max_steps: 10_000,
             chunk: 512,
         }
@@ -367,6 +383,10 @@ impl<'a> Tracer<'a> {
         cancel: &CancelToken,
     ) -> Result<(Vec<SurfacePoint>, TraceStats), Canceled> {
         let chunk = opts.chunk.max(1);
+        let w = match opts.interpolation {
+            FieldInterpolation::Vertex => Some(vertex_field(self.mesh, field)),
+            FieldInterpolation::PerFace => None,
+        };
         let parts: Vec<Result<(Vec<SurfacePoint>, TraceStats), Canceled>> = starts
             .par_chunks(chunk)
             .map(|c| {
@@ -374,7 +394,10 @@ impl<'a> Tracer<'a> {
                 let mut st = TraceStats::default();
                 let pts = c
                     .iter()
-                    .map(|&p| self.trace_one(field, p, opts, &mut st))
+                    .map(|&p| match &w {
+                        Some(w) => self.trace_one_interpolated(w, p, opts, &mut st),
+                        None => self.trace_one(field, p, opts, &mut st),
+                    })
                     .collect();
                 Ok((pts, st))
             })
@@ -442,7 +465,7 @@ mod tests {
     }
 
     /// Mean and max angular error of the flow of the rotation field about z for time t.
-    fn rotation_error(sub_: usize, t: f64) -> (f64, f64) {
+    fn rotation_error(sub_: usize, t: f64, how: FieldInterpolation) -> (f64, f64) {
         let m = generate::icosphere(sub_);
         let tr = Tracer::new(&m);
         let axis = [0.3f64, -0.2, 1.0];
@@ -452,6 +475,7 @@ mod tests {
         let starts = vertex_starts(&m, tr.topology());
         let opts = TraceOptions {
             time: t,
+            interpolation: how,
             ..Default::default()
         };
         let (out, st) = tr
@@ -483,12 +507,15 @@ mod tests {
     #[test]
     fn rotation_field_rotates_by_angle_t_with_error_shrinking_under_refinement() {
         let t = 0.8;
-        let (e2, _) = rotation_error(2, t);
-        let (e3, _) = rotation_error(3, t);
-        let (e4, m4) = rotation_error(4, t);
-        assert!(e2 < 0.05, "mean err {e2} at subdivision 2");
-        assert!(e3 < 0.7 * e2 && e4 < 0.7 * e3, "errors {e2} {e3} {e4}");
-        assert!(m4 < 0.03, "max err {m4} at subdivision 4");
+        for how in [FieldInterpolation::Vertex, FieldInterpolation::PerFace] {
+            let (e2, _) = rotation_error(2, t, how);
+            let (e3, _) = rotation_error(3, t, how);
+            let (e4, m4) = rotation_error(4, t, how);
+            eprintln!("{how:?}: mean errors {e2} {e3} {e4}, max {m4}");
+            assert!(e2 < 0.05, "mean err {e2} at subdivision 2");
+            assert!(e3 < 0.7 * e2 && e4 < 0.7 * e3, "errors {e2} {e3} {e4}");
+            assert!(m4 < 0.03, "max err {m4} at subdivision 4");
+        }
     }
 
     #[test]
