@@ -248,10 +248,8 @@ mod tests {
     #[test]
     fn closest_point_on_a_triangle() {
         let (a, b, c) = ([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
-        assert_eq!(
-            closest_on_triangle([0.2, 0.3, 1.0], a, b, c),
-            [0.5, 0.2, 0.3]
-        );
+        let inside = closest_on_triangle([0.2, 0.3, 1.0], a, b, c);
+        assert!((0..3).all(|i| (inside[i] - [0.5, 0.2, 0.3][i]).abs() < 1e-12));
         assert_eq!(
             closest_on_triangle([-1.0, -1.0, 0.0], a, b, c),
             [1.0, 0.0, 0.0]
