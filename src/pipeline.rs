@@ -398,7 +398,7 @@ pub fn run(
     let t = Instant::now();
     let field = fields.combine(&res.x);
     let tracer = Tracer::new(tgt);
-    let (points, stats) = tracer.trace(&field, &t0_points, &TraceOptions::default(), cancel)?;
+    let (mut points, stats) = tracer.trace(&field, &t0_points, &TraceOptions::default(), cancel)?;
     if stats.step_capped > 0 {
         warnings.push(format!(
             "{} flow lines reached the step cap",
@@ -412,6 +412,16 @@ pub fn run(
         ));
     }
     time_stage("flow", t);
+    // Untangle the faces the flowed map folds (mostly T0's folds, which a flow keeps).
+    let t = Instant::now();
+    let untangled = crate::flow::untangle::untangle(
+        src,
+        tgt,
+        tracer.topology(),
+        &mut points,
+        &crate::flow::untangle::UntangleOptions::default(),
+    );
+    time_stage("untangle", t);
     progress(Stage::Flow, 1.0);
 
     // 7. refinement of the flowed map (issue 13): all of C's frequencies, continuity kept
@@ -465,7 +475,8 @@ pub fn run(
         progress(Stage::Metrics, 0.0);
         let t = Instant::now();
         let refined = run_refine.then_some(&points[..]);
-        let metrics = compute_metrics(input, &flowed, refined, &t0_points, &nn, cancel)?;
+        let mut metrics = compute_metrics(input, &flowed, refined, &t0_points, &nn, cancel)?;
+        metrics["flow"]["untangle"] = serde_json::json!(untangled);
         time_stage("metrics", t);
         metrics
     } else {
