@@ -15,7 +15,9 @@
 //! Passes repeat until none is flipped or `passes` is reached. Only vertices of flipped faces
 //! move, so the map elsewhere is bit-identical.
 
-use crate::mesh::{Mesh, SurfacePoint, Topology, add, cross, dot, norm, scale, sub};
+use crate::mesh::{
+    Mesh, SurfacePoint, Topology, add, closest_on_triangle, cross, dot, norm, scale, sub,
+};
 
 /// Parameters of [`untangle`].
 #[derive(Clone, Debug, PartialEq)]
@@ -38,44 +40,6 @@ pub struct UntangleInfo {
     /// Vertex moves accepted (a vertex may move in several passes).
     pub moves: usize,
     pub passes: usize,
-}
-
-/// Closest point to `x` on triangle `abc`, as barycentric weights (Ericson, Real-Time Collision
-/// Detection §5.1.5).
-pub fn closest_on_triangle(x: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> [f64; 3] {
-    let (ab, ac, ap) = (sub(b, a), sub(c, a), sub(x, a));
-    let (d1, d2) = (dot(ab, ap), dot(ac, ap));
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return [1.0, 0.0, 0.0];
-    }
-    let bp = sub(x, b);
-    let (d3, d4) = (dot(ab, bp), dot(ac, bp));
-    if d3 >= 0.0 && d4 <= d3 {
-        return [0.0, 1.0, 0.0];
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        let v = d1 / (d1 - d3);
-        return [1.0 - v, v, 0.0];
-    }
-    let cp = sub(x, c);
-    let (d5, d6) = (dot(ab, cp), dot(ac, cp));
-    if d6 >= 0.0 && d5 <= d6 {
-        return [0.0, 0.0, 1.0];
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        let w = d2 / (d2 - d6);
-        return [1.0 - w, 0.0, w];
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
-        return [0.0, 1.0 - w, w];
-    }
-    let denom = 1.0 / (va + vb + vc);
-    let (v, w) = (vb * denom, vc * denom);
-    [1.0 - v - w, v, w]
 }
 
 struct Ctx<'a> {
