@@ -665,31 +665,16 @@ fn initial_points(
     topo: &crate::mesh::Topology,
     init: &InitialMap,
 ) -> Result<Vec<SurfacePoint>, PipelineError> {
-    match init {
-        InitialMap::Vertex { vertex } => vertex
-            .iter()
-            .enumerate()
-            .map(|(i, &v)| {
-                SurfacePoint::at_vertex(target, &topo.vertex_faces, v).ok_or_else(|| {
-                    PipelineError::InvalidInput(format!(
-                        "initial_map.vertex[{i}] = {v} is a target vertex without faces"
-                    ))
-                })
-            })
-            .collect(),
-        InitialMap::Points { face, bary } => Ok(face
-            .iter()
-            .zip(bary)
-            .map(|(&f, b)| {
-                let c = [b[0].max(0.0), b[1].max(0.0), b[2].max(0.0)];
-                let s = c[0] + c[1] + c[2];
-                SurfacePoint {
-                    face: f,
-                    bary: [c[0] / s, c[1] / s, c[2] / s],
-                }
-            })
-            .collect()),
-    }
+    init.to_points(target, &topo.vertex_faces).map_err(|i| {
+        // Only vertex maps can fail (surface points are always placed).
+        let v = match init {
+            InitialMap::Vertex { vertex } => vertex.get(i).copied().unwrap_or_default(),
+            InitialMap::Points { .. } => 0,
+        };
+        PipelineError::InvalidInput(format!(
+            "initial_map.vertex[{i}] = {v} is a target vertex without faces"
+        ))
+    })
 }
 
 #[cfg(test)]
