@@ -11,6 +11,7 @@ pub mod cancel;
 pub mod cli;
 pub mod correspondence;
 pub mod descriptors;
+pub mod eval;
 pub mod flow;
 pub mod fmap;
 pub mod formats;

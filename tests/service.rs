@@ -591,7 +591,7 @@ fn bad_inputs_get_problem_json_and_the_queue_is_bounded() {
         &json!({"source": aid, "target": bid, "y_basis": [[1.0], [0.0]], "options": opts}),
     );
     let p = problem(&spec, "POST", "/v1/jobs", &r, 422, "invalid_y_basis");
-    assert!(p["detail"].as_str().unwrap().contains("got 2 rows"), "{p}");
+    assert!(p["detail"].as_str().unwrap().contains("shape 2 x 1"), "{p}");
     let r = s.post_json(
         "/v1/jobs",
         &json!({"source": aid, "target": bid, "options": {"k": 1000}}),

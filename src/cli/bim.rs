@@ -12,7 +12,7 @@ use super::CliResult;
 use crate::bim::BimOptions;
 use crate::bim::open::blended_intrinsic_map_open;
 use crate::cancel::CancelToken;
-use crate::cli::matching::{parse_initial_map, remap};
+use crate::eval::{parse_initial_map, remap_initial_map as remap};
 use crate::mesh::io::load_mesh;
 use crate::pipeline::InitialMap;
 use crate::pipeline::MapOutput;
@@ -101,15 +101,18 @@ pub fn guide_map(
                 || compute_eigenbasis(&tgt.mesh, k, &eo, &CancelToken::never()),
             );
             let (bn, bm) = (bn?, bm?);
-            let (c, _) = crate::fmap::descriptor_functional_map(
-                &src.mesh,
-                &bn,
-                &tgt.mesh,
-                &bm,
-                &crate::fmap::FmapOptions::default(),
-                &CancelToken::never(),
+            // The pipeline's own chain: descriptor C, then its NN conversion.
+            let never = CancelToken::never();
+            let mut rec = crate::pipeline::stages::Recorder::new(&|_, _| {}, &never);
+            let c = crate::pipeline::stages::descriptor_functional_map(
+                &src.mesh, &bn, &tgt.mesh, &bm, &mut rec,
             )?;
-            Some(crate::fmap::nn_vertex_map(c.as_ref(), &bn, &bm)?)
+            Some(crate::pipeline::stages::nn_baseline(
+                c.as_ref(),
+                &bn,
+                &bm,
+                &mut rec,
+            )?)
         }
         path => Some(guide_from_file(std::path::Path::new(path), src, tgt)?),
     })

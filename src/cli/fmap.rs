@@ -188,23 +188,6 @@ pub(crate) fn load(
     Ok(clean.mesh)
 }
 
-/// Column weights (length `opts.count()`) from one weight per family, in the column order of
-/// [`crate::descriptors::compute_descriptors`] (HKS, WKS, curvature, log curvature, saliency).
-pub fn family_column_weights(opts: &crate::descriptors::DescriptorOptions, w: &[f64]) -> Vec<f64> {
-    let counts = [
-        opts.hks,
-        opts.wks,
-        opts.curvature,
-        opts.log_curvature,
-        opts.saliency,
-    ];
-    counts
-        .iter()
-        .zip(w)
-        .flat_map(|(&c, &x)| std::iter::repeat_n(x, c))
-        .collect()
-}
-
 fn secs(t: Instant) -> serde_json::Value {
     serde_json::json!(t.elapsed().as_secs_f64())
 }
@@ -267,7 +250,7 @@ pub fn run(args: Args) -> CliResult {
         opts.k_target = Some(kf);
     }
     if let Some(w) = &args.family_weights {
-        opts.estimate.weights = Some(family_column_weights(&opts.descriptors, w));
+        opts.estimate.weights = Some(opts.descriptors.family_column_weights(w));
     }
     let kf = args.k_fit.unwrap_or(args.k);
     let zo_fit_k = args.zo_fit_k.min(args.k);
@@ -387,7 +370,8 @@ mod tests {
     fn family_weights_and_saliency_kernel_parse() {
         let a = args(&["--family-weights", "1,0.5,0,0,2"]).unwrap();
         assert_eq!(a.family_weights, Some(vec![1.0, 0.5, 0.0, 0.0, 2.0]));
-        let w = family_column_weights(&Default::default(), a.family_weights.as_ref().unwrap());
+        let w = crate::descriptors::DescriptorOptions::default()
+            .family_column_weights(a.family_weights.as_ref().unwrap());
         assert_eq!(w.len(), 310);
         assert_eq!((w[0], w[62], w[124], w[309]), (1.0, 0.5, 0.0, 2.0));
         assert!(args(&["--family-weights", "1,2,x,4,5"]).is_err());

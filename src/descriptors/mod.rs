@@ -111,6 +111,23 @@ impl Default for DescriptorOptions {
 }
 
 impl DescriptorOptions {
+    /// Column weights (length `self.count()`) from one weight per family, in the column order
+    /// of [`compute_descriptors`] (HKS, WKS, curvature, log curvature, saliency).
+    pub fn family_column_weights(&self, w: &[f64]) -> Vec<f64> {
+        let counts = [
+            self.hks,
+            self.wks,
+            self.curvature,
+            self.log_curvature,
+            self.saliency,
+        ];
+        counts
+            .iter()
+            .zip(w)
+            .flat_map(|(&c, &x)| std::iter::repeat_n(x, c))
+            .collect()
+    }
+
     /// Total number of columns.
     pub fn count(&self) -> usize {
         self.hks + self.wks + self.curvature + self.log_curvature + self.saliency

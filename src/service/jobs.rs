@@ -295,7 +295,9 @@ impl Executor {
     ) -> Result<(String, usize), Failure> {
         let source = Arc::new(self.load_mesh(src)?);
         let target = Arc::new(self.load_mesh(tgt)?);
-        let input = req.to_input(source, target);
+        let input = req
+            .to_input(source, target)
+            .map_err(|e| Failure::of_pipeline(&PipelineError::InvalidInput(e.detail)))?;
         let bases = JobBases::new(&self.cache, &running.cancel);
         let delay = self.config.debug_stage_delay_ms;
         let stage_start: Mutex<Option<(Stage, Instant)>> = Mutex::new(None);
@@ -334,12 +336,8 @@ impl Executor {
         let mut result = out.map_err(|e| Failure::of_pipeline(&e))?;
         let hits = bases.hits.load(Ordering::Relaxed);
         let misses = bases.misses.load(Ordering::Relaxed);
-        result
-            .timings_s
-            .insert("basis_cache_hits".into(), serde_json::json!(hits));
-        result
-            .timings_s
-            .insert("basis_cache_misses".into(), serde_json::json!(misses));
+        result.timings_s.basis_cache_hits = Some(hits);
+        result.timings_s.basis_cache_misses = Some(misses);
         let bytes = serde_json::to_vec(&result)
             .map_err(|e| Failure::internal(format!("cannot serialise the result: {e}")))?;
         let hash = hash_bytes(&bytes);

@@ -83,24 +83,26 @@ pub struct PairsJson {
 }
 
 /// Vertex and face counts of a stored (cleaned) mesh.
-#[derive(Clone, Copy, Debug)]
-pub struct Counts {
-    pub vertices: usize,
-    pub faces: usize,
+pub type Counts = crate::pipeline::MeshCounts;
+
+/// The typed maps of a request: initial map, C, Y and ground truth.
+struct TypedMaps {
+    initial_map: Option<InitialMap>,
+    functional_map: Option<faer::Mat<f64>>,
+    y_basis: Option<faer::Mat<f64>>,
+    ground_truth: Option<GroundTruth>,
 }
 
-fn bad(code: Code, msg: String) -> ApiError {
-    ApiError::new(code, msg)
-}
-
-fn check_ids(ids: &[u32], bound: usize, what: &str, of: &str, code: Code) -> Result<(), ApiError> {
-    if let Some((i, &v)) = ids.iter().enumerate().find(|(_, v)| **v as usize >= bound) {
-        return Err(bad(
+/// `rows` (a list of rows) as a matrix, or the first row whose length differs from row 0's.
+fn rows_to_mat(rows: &[Vec<f64>], name: &str, code: Code) -> Result<faer::Mat<f64>, ApiError> {
+    let p = rows.first().map_or(0, |r| r.len());
+    if let Some((i, r)) = rows.iter().enumerate().find(|(_, r)| r.len() != p) {
+        return Err(ApiError::new(
             code,
-            format!("{what}[{i}] = {v} is out of range: the {of} has {bound}"),
+            format!("{name}[{i}] has {} entries but {name}[0] has {p}", r.len()),
         ));
     }
-    Ok(())
+    Ok(faer::Mat::from_fn(rows.len(), p, |i, j| rows[i][j]))
 }
 
 impl JobRequest {
@@ -108,207 +110,7 @@ impl JobRequest {
         self.options.clone().unwrap_or_default()
     }
 
-    /// Check sizes and ranges against the meshes.
-    pub fn validate(&self, s: Counts, t: Counts) -> Result<(), ApiError> {
-        let o = self.options();
-        let kmax = s.vertices.min(t.vertices);
-        if o.k < 2 || o.k > kmax {
-            return Err(bad(
-                Code::InvalidOptions,
-                format!(
-                    "options.k = {} must be in [2, {kmax}] (the smaller vertex count)",
-                    o.k
-                ),
-            ));
-        }
-        if o.fields == 0 {
-            return Err(bad(
-                Code::InvalidOptions,
-                "options.fields must be >= 1".into(),
-            ));
-        }
-        if !(o.eps.is_finite() && o.eps > 0.0) {
-            return Err(bad(
-                Code::InvalidOptions,
-                format!("options.eps = {} must be > 0", o.eps),
-            ));
-        }
-        match &self.initial_map {
-            None => {}
-            Some(InitialMapJson::Vertex(m)) => {
-                if m.vertex.len() != s.vertices {
-                    return Err(bad(
-                        Code::InvalidInitialMap,
-                        format!(
-                            "initial_map.vertex has {} entries but the source has {} vertices",
-                            m.vertex.len(),
-                            s.vertices
-                        ),
-                    ));
-                }
-                check_ids(
-                    &m.vertex,
-                    t.vertices,
-                    "initial_map.vertex",
-                    "target vertices: target",
-                    Code::InvalidInitialMap,
-                )?;
-            }
-            Some(InitialMapJson::Points(p)) => {
-                if p.face.len() != s.vertices || p.bary.len() != s.vertices {
-                    return Err(bad(
-                        Code::InvalidInitialMap,
-                        format!(
-                            "initial_map.face has {} and initial_map.bary {} entries but the source has {} vertices",
-                            p.face.len(),
-                            p.bary.len(),
-                            s.vertices
-                        ),
-                    ));
-                }
-                check_ids(
-                    &p.face,
-                    t.faces,
-                    "initial_map.face",
-                    "target faces: target",
-                    Code::InvalidInitialMap,
-                )?;
-                for (i, b) in p.bary.iter().enumerate() {
-                    let sum: f64 = b.iter().sum();
-                    if b.iter().any(|x| !x.is_finite() || *x < -1e-9) || (sum - 1.0).abs() > 1e-6 {
-                        return Err(bad(
-                            Code::InvalidInitialMap,
-                            format!(
-                                "initial_map.bary[{i}] = {b:?} is not a barycentric triple (>= 0, sum 1)"
-                            ),
-                        ));
-                    }
-                }
-            }
-        }
-        if let Some(c) = &self.functional_map {
-            if c.len() != o.k || c.iter().any(|r| r.len() != o.k) {
-                return Err(bad(
-                    Code::InvalidFunctionalMap,
-                    format!(
-                        "functional_map must be {k} x {k} (options.k); got {} rows",
-                        c.len(),
-                        k = o.k
-                    ),
-                ));
-            }
-            if c.iter().flatten().any(|x| !x.is_finite()) {
-                return Err(bad(
-                    Code::InvalidFunctionalMap,
-                    "functional_map has a non-finite entry".into(),
-                ));
-            }
-        }
-        if let Some(y) = &self.y_basis {
-            let p = y.first().map_or(0, |r| r.len());
-            if y.len() != o.k || p == 0 {
-                return Err(bad(
-                    Code::InvalidYBasis,
-                    format!(
-                        "y_basis must have k = {} rows (options.k) of p >= 1 entries; got {} rows of {p}",
-                        o.k,
-                        y.len()
-                    ),
-                ));
-            }
-            if let Some((i, r)) = y.iter().enumerate().find(|(_, r)| r.len() != p) {
-                return Err(bad(
-                    Code::InvalidYBasis,
-                    format!(
-                        "y_basis[{i}] has {} entries but y_basis[0] has {p}",
-                        r.len()
-                    ),
-                ));
-            }
-            for (i, r) in y.iter().enumerate() {
-                if let Some(j) = r.iter().position(|x| !x.is_finite()) {
-                    return Err(bad(
-                        Code::InvalidYBasis,
-                        format!("y_basis[{i}][{j}] is not finite"),
-                    ));
-                }
-            }
-        }
-        match &self.ground_truth {
-            None | Some(GroundTruthJson::Named(_)) => {
-                if matches!(self.ground_truth, Some(GroundTruthJson::Named(_)))
-                    && s.vertices != t.vertices
-                {
-                    return Err(bad(
-                        Code::InvalidGroundTruth,
-                        format!(
-                            "ground_truth \"identity\" needs equal vertex counts (source {}, target {})",
-                            s.vertices, t.vertices
-                        ),
-                    ));
-                }
-            }
-            Some(GroundTruthJson::Vertex(m)) => {
-                if m.vertex.len() != s.vertices {
-                    return Err(bad(
-                        Code::InvalidGroundTruth,
-                        format!(
-                            "ground_truth.vertex has {} entries but the source has {} vertices",
-                            m.vertex.len(),
-                            s.vertices
-                        ),
-                    ));
-                }
-                check_ids(
-                    &m.vertex,
-                    t.vertices,
-                    "ground_truth.vertex",
-                    "target vertices: target",
-                    Code::InvalidGroundTruth,
-                )?;
-            }
-            Some(GroundTruthJson::Pairs(p)) => {
-                if p.source.len() != p.target.len()
-                    || p.target_sym
-                        .as_ref()
-                        .is_some_and(|s| s.len() != p.target.len())
-                {
-                    return Err(bad(
-                        Code::InvalidGroundTruth,
-                        "ground_truth.source, target (and target_sym) must have equal lengths"
-                            .into(),
-                    ));
-                }
-                check_ids(
-                    &p.source,
-                    s.vertices,
-                    "ground_truth.source",
-                    "source vertices: source",
-                    Code::InvalidGroundTruth,
-                )?;
-                check_ids(
-                    &p.target,
-                    t.vertices,
-                    "ground_truth.target",
-                    "target vertices: target",
-                    Code::InvalidGroundTruth,
-                )?;
-                if let Some(ts) = &p.target_sym {
-                    check_ids(
-                        ts,
-                        t.vertices,
-                        "ground_truth.target_sym",
-                        "target vertices: target",
-                        Code::InvalidGroundTruth,
-                    )?;
-                }
-            }
-        }
-        Ok(())
-    }
-
-    /// The pipeline input for the loaded (cleaned) meshes.
-    pub fn to_input(&self, source: Arc<Mesh>, target: Arc<Mesh>) -> PipelineInput {
+    fn typed_maps(&self) -> Result<TypedMaps, ApiError> {
         let initial_map = self.initial_map.as_ref().map(|m| match m {
             InitialMapJson::Vertex(v) => InitialMap::Vertex {
                 vertex: v.vertex.clone(),
@@ -318,12 +120,16 @@ impl JobRequest {
                 bary: p.bary.clone(),
             },
         });
-        let rows = |c: &Vec<Vec<f64>>| {
-            let (r, k) = (c.len(), c.first().map_or(0, |x| x.len()));
-            faer::Mat::from_fn(r, k, |i, j| c[i][j])
-        };
-        let functional_map = self.functional_map.as_ref().map(rows);
-        let y_basis = self.y_basis.as_ref().map(rows);
+        let functional_map = self
+            .functional_map
+            .as_ref()
+            .map(|c| rows_to_mat(c, "functional_map", Code::InvalidFunctionalMap))
+            .transpose()?;
+        let y_basis = self
+            .y_basis
+            .as_ref()
+            .map(|y| rows_to_mat(y, "y_basis", Code::InvalidYBasis))
+            .transpose()?;
         let ground_truth = self.ground_truth.as_ref().map(|g| match g {
             GroundTruthJson::Named(GroundTruthName::Identity) => GroundTruth::Identity,
             GroundTruthJson::Vertex(v) => GroundTruth::VertexMap(v.vertex.clone()),
@@ -333,15 +139,57 @@ impl JobRequest {
                 target_sym: p.target_sym.clone(),
             },
         });
-        PipelineInput {
-            source,
-            target,
+        Ok(TypedMaps {
             initial_map,
             functional_map,
             y_basis,
             ground_truth,
+        })
+    }
+
+    /// Check sizes and ranges against the meshes' counts: the pipeline's own validation
+    /// ([`crate::pipeline::check_parts`]), its field mapped to the error code.
+    pub fn validate(&self, s: Counts, t: Counts) -> Result<(), ApiError> {
+        use crate::pipeline::{InputField, InputParts, check_parts};
+        let maps = self.typed_maps()?;
+        let options = self.options();
+        check_parts(&InputParts {
+            options: &options,
+            source: s,
+            target: t,
+            initial_map: maps.initial_map.as_ref(),
+            functional_map: maps.functional_map.as_ref().map(|c| c.as_ref()),
+            y_basis: maps.y_basis.as_ref().map(|y| y.as_ref()),
+            ground_truth: maps.ground_truth.as_ref(),
+        })
+        .map_err(|e| {
+            let code = match e.field {
+                InputField::Options => Code::InvalidOptions,
+                InputField::InitialMap => Code::InvalidInitialMap,
+                InputField::FunctionalMap => Code::InvalidFunctionalMap,
+                InputField::YBasis => Code::InvalidYBasis,
+                InputField::GroundTruth => Code::InvalidGroundTruth,
+            };
+            ApiError::new(code, e.message)
+        })
+    }
+
+    /// The pipeline input for the loaded (cleaned) meshes; [`JobRequest::validate`] has passed.
+    pub fn to_input(
+        &self,
+        source: Arc<Mesh>,
+        target: Arc<Mesh>,
+    ) -> Result<PipelineInput, ApiError> {
+        let maps = self.typed_maps()?;
+        Ok(PipelineInput {
+            source,
+            target,
+            initial_map: maps.initial_map,
+            functional_map: maps.functional_map,
+            y_basis: maps.y_basis,
+            ground_truth: maps.ground_truth,
             options: self.options(),
-        }
+        })
     }
 }
 
@@ -398,8 +246,8 @@ mod tests {
         let y = req(serde_json::json!({"y_basis": [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]})).unwrap();
         y.validate(S, S).unwrap();
         for (bad_y, needle) in [
-            (serde_json::json!([[1.0], [0.0]]), "got 2 rows"),
-            (serde_json::json!([[], [], []]), "of 0"),
+            (serde_json::json!([[1.0], [0.0]]), "shape 2 x 1"),
+            (serde_json::json!([[], [], []]), "shape 3 x 0"),
             (
                 serde_json::json!([[1.0, 0.0], [0.0], [0.0, 1.0]]),
                 "y_basis[1] has 1",
@@ -416,7 +264,7 @@ mod tests {
     fn y_basis_reaches_the_pipeline_input_as_k_by_p() {
         let r = req(serde_json::json!({"y_basis": [[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]})).unwrap();
         let m = Arc::new(crate::mesh::generate::icosphere(0));
-        let input = r.to_input(m.clone(), m);
+        let input = r.to_input(m.clone(), m).unwrap();
         let y = input.y_basis.unwrap();
         assert_eq!((y.nrows(), y.ncols()), (3, 2));
         assert_eq!(y[(2, 1)], 6.0);

@@ -11,7 +11,7 @@
 
 use crate::cancel::CancelToken;
 use crate::cli::CliResult;
-use crate::cli::eval::read_predictions;
+use crate::eval::read_predictions;
 use crate::formats::vts::read_ground_truth;
 use crate::mesh::SurfacePoint;
 use crate::mesh::io::load_mesh;
@@ -83,12 +83,7 @@ pub fn run(args: Args) -> CliResult {
             let t0 = Instant::now();
             let r = crate::pipeline::run(&input, &DirectBasis, &|_, _| {}, &cancel)?;
             let secs = t0.elapsed().as_secs_f64();
-            let stage = |k: &str| {
-                r.timings_s
-                    .get(k)
-                    .and_then(|v| v.as_f64())
-                    .unwrap_or(f64::NAN)
-            };
+            let stage = |k: &str| r.timings_s.get(k).unwrap_or(f64::NAN);
             println!(
                 "  match (pipeline::run, metrics of flow/T0/NN included): total {:.3} s, metrics stage {:.3} s, metrics / total = {:.3}",
                 stage("total"),
@@ -96,8 +91,7 @@ pub fn run(args: Args) -> CliResult {
                 stage("metrics") / stage("total")
             );
             let flow: Vec<SurfacePoint> = r.map.points();
-            let nn: Vec<u32> = serde_json::from_value(r.baseline["nn"]["vertex"].clone())?;
-            let nn = crate::metrics::vertex_map_points(&tgt.mesh, &nn)?;
+            let nn = crate::metrics::vertex_map_points(&tgt.mesh, &r.baseline.nn.vertex)?;
             // The match time without its own metrics stage, as the denominator below.
             let metrics_stage = stage("metrics");
             (

@@ -1,0 +1,226 @@
+//! One matching job, inputs to result (DESIGN.md §2): the single entry point that the CLI
+//! (`flowmatch match`) and the HTTP service call.
+//!
+//! `run` takes typed inputs and options ([`PipelineInput`], validated once by
+//! [`validate_input`]), a [`BasisProvider`] (the service passes its cache, the CLI computes
+//! directly), a progress callback `(stage, fraction in [0, 1])` and a cooperative cancellation
+//! token checked inside every long stage. The stages are the functions of [`stages`]; the result
+//! is the typed [`MatchResult`].
+
+mod error;
+mod options;
+mod result;
+pub mod stages;
+mod validate;
+
+pub use crate::correspondence::{GroundTruth, InitialMap, MapOutput};
+pub use error::PipelineError;
+pub use options::{FieldBasisKind, PipelineOptions};
+pub use result::{
+    Baseline, FlowMetrics, MatchMetrics, MatchResult, MeshSummary, ObjectiveReport, RefineReport,
+    Timings, VectorFieldReport, VertexBaseline,
+};
+pub use validate::{InputError, InputField, InputParts, MeshCounts, check_parts, validate_input};
+
+use crate::cancel::CancelToken;
+use crate::mesh::Mesh;
+use crate::spectral::{EigenOptions, Eigenbasis, SpectralError, compute_eigenbasis};
+use serde::{Deserialize, Serialize};
+use stages::Recorder;
+use std::sync::Arc;
+
+/// Everything a matching job needs.
+#[derive(Clone, Debug)]
+pub struct PipelineInput {
+    /// Source N (validated and cleaned).
+    pub source: Arc<Mesh>,
+    /// Target M (validated and cleaned).
+    pub target: Arc<Mesh>,
+    /// T0; when absent it is computed (Blended Intrinsic Maps, genus-0 meshes).
+    pub initial_map: Option<InitialMap>,
+    /// Functional map C (k_N x k_M); when absent it is estimated from descriptors.
+    pub functional_map: Option<faer::Mat<f64>>,
+    /// Optional basis Y_p of Eq. (8) (k_M x p).
+    pub y_basis: Option<faer::Mat<f64>>,
+    pub ground_truth: Option<GroundTruth>,
+    pub options: PipelineOptions,
+}
+
+/// Pipeline stages, as reported to the progress callback.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    Basis,
+    Descriptors,
+    FunctionalMap,
+    InitialMap,
+    VectorFieldBasis,
+    Optimisation,
+    Flow,
+    Refine,
+    Metrics,
+}
+
+impl Stage {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Stage::Basis => "basis",
+            Stage::Descriptors => "descriptors",
+            Stage::FunctionalMap => "functional_map",
+            Stage::InitialMap => "initial_map",
+            Stage::VectorFieldBasis => "vector_field_basis",
+            Stage::Optimisation => "optimisation",
+            Stage::Flow => "flow",
+            Stage::Refine => "refine",
+            Stage::Metrics => "metrics",
+        }
+    }
+}
+
+/// Where eigenbases come from. `cache_hit` tells whether the basis was already available.
+pub trait BasisProvider: Sync {
+    fn basis(&self, mesh: &Mesh, k: usize) -> Result<(Arc<Eigenbasis>, bool), SpectralError>;
+}
+
+/// Computes every basis afresh (the CLI).
+pub struct DirectBasis;
+
+impl BasisProvider for DirectBasis {
+    fn basis(&self, mesh: &Mesh, k: usize) -> Result<(Arc<Eigenbasis>, bool), SpectralError> {
+        Ok((
+            Arc::new(compute_eigenbasis(
+                mesh,
+                k,
+                &EigenOptions::default(),
+                &CancelToken::never(),
+            )?),
+            false,
+        ))
+    }
+}
+
+/// Run one matching job (DESIGN.md §2; Algorithm 1 of the paper).
+///
+/// Stages ([`stages`]): `basis` (both eigenbases through `bases`), `functional_map` (C given, or
+/// estimated from descriptors by `crate::fmap`; its NN conversion is the baseline and BIM's
+/// guide), `initial_map` (T0 given, else Blended Intrinsic Maps), `vector_field_basis` (fields +
+/// operators D_i on the target), `optimisation` (Eq. 8 by L-BFGS from a = 0), `flow` (trace
+/// `sum a_i V_i` for time 1 from every T0(p), then untangle), `refine` (`crate::refine`),
+/// `metrics`. `progress(stage, fraction)` is called at the start and end of every stage and
+/// during the long ones; `cancel` is polled between stages and inside the long ones.
+pub fn run(
+    input: &PipelineInput,
+    bases: &dyn BasisProvider,
+    progress: &(dyn Fn(Stage, f64) + Sync),
+    cancel: &CancelToken,
+) -> Result<MatchResult, PipelineError> {
+    let t_start = std::time::Instant::now();
+    let opts = &input.options;
+    let (src, tgt) = (&*input.source, &*input.target);
+    validate_input(input)?;
+    let mut rec = Recorder::new(progress, cancel);
+
+    let (basis_n, basis_m) = stages::eigenbases(src, tgt, opts.k, bases, &mut rec)?;
+
+    rec.at(Stage::FunctionalMap, 0.0)?;
+    let c = match input.functional_map.clone() {
+        Some(c) => c,
+        None => stages::descriptor_functional_map(src, &basis_n, tgt, &basis_m, &mut rec)?,
+    };
+    let nn = stages::nn_baseline(c.as_ref(), &basis_n, &basis_m, &mut rec)?;
+    rec.report(Stage::FunctionalMap, 1.0);
+
+    let t0_points = stages::initial_map(src, tgt, input.initial_map.as_ref(), Some(&nn), &mut rec)?;
+    let (fields, ops) = stages::field_basis(tgt, &basis_m, opts, &mut rec)?;
+    let res = stages::optimise(
+        &t0_points,
+        tgt,
+        &basis_n,
+        &basis_m,
+        &c,
+        input.y_basis.clone(),
+        ops,
+        opts,
+        &mut rec,
+    )?;
+    let (flowed, untangled) = stages::flow(src, tgt, &fields, &res.x, &t0_points, &mut rec)?;
+
+    let (refined, refine_report) = match stages::refine_skipped(opts) {
+        Some(why) => (None, RefineReport::Skipped { skipped: why }),
+        None => {
+            let r = stages::refine(
+                src,
+                &basis_n,
+                tgt,
+                &basis_m,
+                &flowed,
+                c.as_ref(),
+                &opts.refine,
+                &mut rec,
+            )?;
+            let report = RefineReport::Ran {
+                flipped_initial: r.flipped_initial,
+                passes: r.passes,
+                untangle_rounds: r.untangle_rounds,
+                flipped_final: r.flipped_final,
+            };
+            (Some(r.points), report)
+        }
+    };
+
+    let metrics = if opts.metrics {
+        stages::metrics(
+            src,
+            tgt,
+            input.ground_truth.as_ref(),
+            &flowed,
+            untangled,
+            refined.as_deref(),
+            &t0_points,
+            &nn,
+            &mut rec,
+        )?
+    } else {
+        MatchMetrics::default()
+    };
+    rec.report(Stage::Metrics, 1.0);
+    rec.time("total", t_start);
+    let summary = |m: &Mesh| MeshSummary {
+        vertices: m.n_vertices(),
+        faces: m.n_faces(),
+        area: m.area(),
+    };
+    let final_points = refined.as_deref().unwrap_or(&flowed);
+    Ok(MatchResult {
+        source: summary(src),
+        target: summary(tgt),
+        options: opts.clone(),
+        map: MapOutput::from_points(tgt, final_points),
+        baseline: Baseline {
+            nn: VertexBaseline { vertex: nn },
+        },
+        vector_field: VectorFieldReport {
+            basis: opts.field_basis,
+            coefficients: res.x,
+            eigenvalues: fields.eigenvalues,
+        },
+        objective: ObjectiveReport {
+            initial: res.initial_f,
+            final_value: res.f,
+            iterations: res.iterations,
+            evaluations: res.evaluations,
+            stop: res.stop,
+            trace: res.trace,
+            refine: refine_report,
+        },
+        metrics,
+        timings_s: Timings {
+            seconds: rec.seconds,
+            ..Default::default()
+        },
+        warnings: rec.warnings,
+    })
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,50 @@
+//! Options of a matching job (the job's `options` object; every field has a default).
+
+use serde::{Deserialize, Serialize};
+
+/// Which vector-field basis spans the flow's field (issue 4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum FieldBasisKind {
+    /// Eigen-1-forms of the Hodge Laplacian (Fisher et al. 2007).
+    #[default]
+    Hodge,
+    /// `{grad phi_i, J grad phi_i}` from the Laplace-Beltrami eigenfunctions.
+    LaplaceBeltrami,
+}
+
+/// Options of a matching job; every field has a default (serde `default`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PipelineOptions {
+    /// Size of the Laplace-Beltrami basis on both shapes.
+    pub k: usize,
+    /// Number of vector fields n in the flow basis.
+    pub fields: usize,
+    /// Regularisation eps of the nuclear norm, Eq. (9).
+    pub eps: f64,
+    /// Iteration cap of the optimiser.
+    pub max_iters: usize,
+    pub field_basis: FieldBasisKind,
+    /// Refine the descriptor-based functional map with ZoomOut before the flow.
+    pub zoomout: bool,
+    /// Compute the metrics (distortion, area ratios, errors when a ground truth is given).
+    pub metrics: bool,
+    /// Refinement of the flowed map (`crate::refine`); `refine.enabled = false` skips it.
+    pub refine: crate::refine::RefineOptions,
+}
+
+impl Default for PipelineOptions {
+    fn default() -> Self {
+        PipelineOptions {
+            k: 150,
+            fields: 50,
+            eps: 1e-3,
+            max_iters: 200,
+            field_basis: FieldBasisKind::Hodge,
+            zoomout: false,
+            metrics: true,
+            refine: crate::refine::RefineOptions::default(),
+        }
+    }
+}

@@ -1,0 +1,131 @@
+//! The typed result of a job, serialised to the JSON of `flowmatch match` and of
+//! `GET /v1/jobs/{id}/result` (the keys `openapi.yaml` documents).
+
+use super::options::{FieldBasisKind, PipelineOptions};
+use crate::correspondence::MapOutput;
+use crate::flow::lbfgs::StopReason;
+use crate::flow::untangle::UntangleInfo;
+use crate::metrics::MapMetrics;
+use crate::refine::PassStats;
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// Summary of a mesh in a result.
+#[derive(Clone, Debug, Serialize, serde::Deserialize, PartialEq)]
+pub struct MeshSummary {
+    pub vertices: usize,
+    pub faces: usize,
+    pub area: f64,
+}
+
+/// The result of a job.
+#[derive(Clone, Debug, Serialize)]
+pub struct MatchResult {
+    pub source: MeshSummary,
+    pub target: MeshSummary,
+    pub options: PipelineOptions,
+    /// The final map source -> target (refined when the refinement ran).
+    pub map: MapOutput,
+    pub baseline: Baseline,
+    pub vector_field: VectorFieldReport,
+    pub objective: ObjectiveReport,
+    pub metrics: MatchMetrics,
+    pub timings_s: Timings,
+    pub warnings: Vec<String>,
+}
+
+/// The per-point conversion of C, reported for comparison (and BIM's guide).
+#[derive(Clone, Debug, Serialize)]
+pub struct Baseline {
+    pub nn: VertexBaseline,
+}
+
+/// A vertex map source -> target: `vertex[i]` is the target vertex of source vertex i.
+#[derive(Clone, Debug, Serialize)]
+pub struct VertexBaseline {
+    pub vertex: Vec<u32>,
+}
+
+/// The flow's field `sum a_i V_i`.
+#[derive(Clone, Debug, Serialize)]
+pub struct VectorFieldReport {
+    pub basis: FieldBasisKind,
+    /// `a` (one per field).
+    pub coefficients: Vec<f64>,
+    /// Eigenvalues of the fields' operator (ascending).
+    pub eigenvalues: Vec<f64>,
+}
+
+/// The optimisation of Eq. (8) and the refinement after the flow.
+#[derive(Clone, Debug, Serialize)]
+pub struct ObjectiveReport {
+    /// Eq. (8) at a = 0.
+    pub initial: f64,
+    #[serde(rename = "final")]
+    pub final_value: f64,
+    pub iterations: usize,
+    pub evaluations: usize,
+    pub stop: StopReason,
+    /// Objective after each accepted iterate, starting with the initial value.
+    pub trace: Vec<f64>,
+    pub refine: RefineReport,
+}
+
+/// What the refinement stage did, or why it did not run.
+#[derive(Clone, Debug, Serialize)]
+#[serde(untagged)]
+pub enum RefineReport {
+    Ran {
+        /// Flipped source faces of the flowed map.
+        flipped_initial: usize,
+        passes: Vec<PassStats>,
+        untangle_rounds: usize,
+        flipped_final: usize,
+    },
+    Skipped {
+        skipped: String,
+    },
+}
+
+/// `metrics` of a result: one [`MapMetrics`] per map, all absent when metrics are off.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct MatchMetrics {
+    /// The flowed map (before the refinement), with what the untangling did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub flow: Option<FlowMetrics>,
+    /// T0.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub initial: Option<MapMetrics>,
+    /// The NN baseline.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub nn: Option<MapMetrics>,
+    /// The refined (final) map, when the refinement ran.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub refine: Option<MapMetrics>,
+}
+
+/// Metrics of the flowed map.
+#[derive(Clone, Debug, Serialize)]
+pub struct FlowMetrics {
+    #[serde(flatten)]
+    pub map: MapMetrics,
+    pub untangle: UntangleInfo,
+}
+
+/// Seconds per stage (`"total"` included), and the service's basis-cache counts.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Timings {
+    #[serde(flatten)]
+    pub seconds: BTreeMap<String, f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub basis_cache_hits: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub basis_cache_misses: Option<u64>,
+}
+
+impl Timings {
+    /// Seconds of `stage`, if it ran.
+    pub fn get(&self, stage: &str) -> Option<f64> {
+        self.seconds.get(stage).copied()
+    }
+}

@@ -1,0 +1,423 @@
+//! The stages of a job as functions, in the order [`super::run`] calls them. `flowmatch eval`,
+//! `flowmatch bim --guide descriptors` and the service reuse them (through `run` or directly), so
+//! the chain "bases -> descriptor C -> NN guide -> BIM" exists once.
+//!
+//! Every stage takes a [`Recorder`]: it reports progress, polls the cancel token, and collects
+//! the stage's seconds and warnings.
+
+use super::options::FieldBasisKind;
+use super::result::{FlowMetrics, MatchMetrics};
+use super::{BasisProvider, InitialMap, PipelineError, PipelineOptions, Stage};
+use crate::cancel::{CancelToken, Canceled};
+use crate::flow::lbfgs::{LbfgsOptions, LbfgsResult, StopReason, minimize};
+use crate::flow::objective::Objective;
+use crate::flow::tracer::{TraceOptions, Tracer};
+use crate::flow::untangle::{UntangleInfo, UntangleOptions, untangle};
+use crate::mesh::{Mesh, SurfacePoint, Topology};
+use crate::refine::{RefineError, RefineOptions, RefineResult};
+use crate::spectral::Eigenbasis;
+use crate::vectorfield::FieldBasis;
+use faer::{Mat, MatRef};
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+/// Progress, cancellation, seconds and warnings of one job.
+pub struct Recorder<'a> {
+    progress: &'a (dyn Fn(Stage, f64) + Sync),
+    pub cancel: &'a CancelToken,
+    pub seconds: BTreeMap<String, f64>,
+    pub warnings: Vec<String>,
+}
+
+impl<'a> Recorder<'a> {
+    pub fn new(progress: &'a (dyn Fn(Stage, f64) + Sync), cancel: &'a CancelToken) -> Self {
+        Recorder {
+            progress,
+            cancel,
+            seconds: BTreeMap::new(),
+            warnings: Vec::new(),
+        }
+    }
+
+    /// Polls the token, then reports `stage` at `fraction`.
+    pub fn at(&self, stage: Stage, fraction: f64) -> Result<(), Canceled> {
+        self.cancel.check()?;
+        (self.progress)(stage, fraction);
+        Ok(())
+    }
+
+    /// Reports `stage` at `fraction` without polling (inside a stage).
+    pub fn report(&self, stage: Stage, fraction: f64) {
+        (self.progress)(stage, fraction);
+    }
+
+    /// Records the seconds since `t` under `name`.
+    pub fn time(&mut self, name: &str, t: Instant) {
+        self.seconds
+            .insert(name.to_string(), t.elapsed().as_secs_f64());
+    }
+}
+
+/// Both eigenbases (stage `basis`), checked to have `k` functions.
+pub fn eigenbases(
+    source: &Mesh,
+    target: &Mesh,
+    k: usize,
+    bases: &dyn BasisProvider,
+    rec: &mut Recorder<'_>,
+) -> Result<(Arc<Eigenbasis>, Arc<Eigenbasis>), PipelineError> {
+    rec.at(Stage::Basis, 0.0)?;
+    let t = Instant::now();
+    let (basis_n, _) = bases.basis(source, k)?;
+    rec.at(Stage::Basis, 0.5)?;
+    let (basis_m, _) = bases.basis(target, k)?;
+    if basis_n.k() != k || basis_m.k() != k {
+        return Err(PipelineError::numerical(
+            "basis",
+            format!(
+                "basis provider returned k = {} / {} instead of {k}",
+                basis_n.k(),
+                basis_m.k(),
+            ),
+        ));
+    }
+    rec.time("basis", t);
+    rec.report(Stage::Basis, 1.0);
+    Ok((basis_n, basis_m))
+}
+
+/// The descriptor functional map C (k_N x k_M, Eq. 1; `crate::fmap`, default options).
+pub fn descriptor_functional_map(
+    source: &Mesh,
+    basis_n: &Eigenbasis,
+    target: &Mesh,
+    basis_m: &Eigenbasis,
+    rec: &mut Recorder<'_>,
+) -> Result<Mat<f64>, PipelineError> {
+    let t = Instant::now();
+    let (c, _info) = crate::fmap::descriptor_functional_map(
+        source,
+        basis_n,
+        target,
+        basis_m,
+        &crate::fmap::FmapOptions::default(),
+        rec.cancel,
+    )
+    .map_err(|e| match e {
+        e if e.is_canceled() => PipelineError::Canceled(Canceled),
+        e => PipelineError::numerical("functional_map", e),
+    })?;
+    rec.time("functional_map", t);
+    Ok(c)
+}
+
+/// The NN conversion of C (source vertex -> target vertex): the baseline of the result and
+/// BIM's guide.
+pub fn nn_baseline(
+    c: MatRef<'_, f64>,
+    basis_n: &Eigenbasis,
+    basis_m: &Eigenbasis,
+    rec: &mut Recorder<'_>,
+) -> Result<Vec<u32>, PipelineError> {
+    rec.cancel.check()?;
+    let t = Instant::now();
+    let nn = crate::fmap::nn_vertex_map(c, basis_n, basis_m)
+        .map_err(|e| PipelineError::numerical("baseline", e))?;
+    rec.time("baseline_nn", t);
+    Ok(nn)
+}
+
+/// T0 as target surface points: the given map, or Blended Intrinsic Maps guided by `guide`
+/// (genus 0; holes are capped on copies, with a warning).
+pub fn initial_map(
+    source: &Mesh,
+    target: &Mesh,
+    given: Option<&InitialMap>,
+    guide: Option<&[u32]>,
+    rec: &mut Recorder<'_>,
+) -> Result<Vec<SurfacePoint>, PipelineError> {
+    rec.at(Stage::InitialMap, 0.0)?;
+    let points = match given {
+        Some(init) => given_points(target, init)?,
+        None => {
+            let t = Instant::now();
+            let (r, holes) = crate::bim::open::blended_intrinsic_map_open(
+                source,
+                target,
+                &crate::bim::BimOptions::default(),
+                guide,
+                rec.cancel,
+            )
+            .map_err(|e| match e {
+                crate::bim::BimError::Canceled(_) => PipelineError::Canceled(Canceled),
+                crate::bim::BimError::Numerical(m) => PipelineError::Numerical {
+                    stage: "initial_map",
+                    message: format!("Blended Intrinsic Maps: {m}"),
+                },
+                other => PipelineError::InitialMapRequired(format!(
+                    "no initial map given and Blended Intrinsic Maps cannot run: {other}"
+                )),
+            })?;
+            rec.time("initial_map", t);
+            rec.warnings.extend(holes.warning());
+            r.map
+        }
+    };
+    rec.report(Stage::InitialMap, 1.0);
+    Ok(points)
+}
+
+/// A given T0 as surface points (validated by [`super::validate_input`]).
+fn given_points(target: &Mesh, init: &InitialMap) -> Result<Vec<SurfacePoint>, PipelineError> {
+    let topo = Topology::new(target);
+    init.to_points(target, &topo.vertex_faces).map_err(|i| {
+        // Only vertex maps can fail (surface points are always placed).
+        let v = match init {
+            InitialMap::Vertex { vertex } => vertex.get(i).copied().unwrap_or_default(),
+            InitialMap::Points { .. } => 0,
+        };
+        PipelineError::InvalidInput(format!(
+            "initial_map.vertex[{i}] = {v} is a target vertex without faces"
+        ))
+    })
+}
+
+/// The flow's field basis on the target and its operators D_i (stage `vector_field_basis`).
+pub fn field_basis(
+    target: &Mesh,
+    basis_m: &Eigenbasis,
+    opts: &PipelineOptions,
+    rec: &mut Recorder<'_>,
+) -> Result<(FieldBasis, Vec<Mat<f64>>), PipelineError> {
+    rec.at(Stage::VectorFieldBasis, 0.0)?;
+    let t = Instant::now();
+    let fields = match opts.field_basis {
+        FieldBasisKind::LaplaceBeltrami => {
+            crate::vectorfield::lb_field_basis(target, basis_m, opts.fields)
+        }
+        FieldBasisKind::Hodge => {
+            crate::vectorfield::hodge::hodge_field_basis(target, basis_m, opts.fields, rec.cancel)
+                .map_err(|e| match e {
+                crate::vectorfield::hodge::HodgeError::Canceled(_) => {
+                    PipelineError::Canceled(Canceled)
+                }
+                e => PipelineError::numerical("vector_field_basis", e),
+            })?
+        }
+    };
+    if fields.len() < opts.fields {
+        rec.warnings.push(format!(
+            "only {} vector fields available (requested {}): the basis is too small",
+            fields.len(),
+            opts.fields
+        ));
+    }
+    rec.at(Stage::VectorFieldBasis, 0.5)?;
+    let ops = crate::vectorfield::operators(target, basis_m, &fields, rec.cancel)?;
+    rec.time("vector_field_basis", t);
+    rec.report(Stage::VectorFieldBasis, 1.0);
+    Ok((fields, ops))
+}
+
+/// Eq. (8) minimised by L-BFGS from a = 0 (stage `optimisation`). `c_t0` is T0's functional map,
+/// `c` the map the flow should realise, `y_basis` the optional Y_p (k_M x p).
+#[allow(clippy::too_many_arguments)]
+pub fn optimise(
+    t0_points: &[SurfacePoint],
+    target: &Mesh,
+    basis_n: &Eigenbasis,
+    basis_m: &Eigenbasis,
+    c: &Mat<f64>,
+    y_basis: Option<Mat<f64>>,
+    ops: Vec<Mat<f64>>,
+    opts: &PipelineOptions,
+    rec: &mut Recorder<'_>,
+) -> Result<LbfgsResult, PipelineError> {
+    rec.at(Stage::Optimisation, 0.0)?;
+    let t = Instant::now();
+    let c_t0 =
+        crate::fmap::surface_map_to_fmap(t0_points, target, basis_n, basis_m, opts.k, opts.k)
+            .map_err(|e| PipelineError::InvalidInput(format!("initial_map: {e}")))?;
+    let obj = Objective::new(c_t0, c, y_basis, ops, opts.eps);
+    let lopts = LbfgsOptions {
+        max_iters: opts.max_iters,
+        ..Default::default()
+    };
+    let iters_seen = AtomicUsize::new(0);
+    let max_it = opts.max_iters.max(1) as f64;
+    let (progress, cancel) = (rec.progress, rec.cancel);
+    let res = minimize(
+        |a| obj.value_grad(a),
+        &vec![0.0; obj.n_fields()],
+        &lopts,
+        &|| {
+            let i = iters_seen.fetch_add(1, Ordering::Relaxed);
+            progress(Stage::Optimisation, (i as f64 / max_it).min(0.99));
+            cancel.is_canceled()
+        },
+    )
+    .map_err(|e| PipelineError::numerical("optimisation", e))?;
+    match res.stop {
+        StopReason::Canceled => return Err(Canceled.into()),
+        StopReason::MaxIterations => rec.warnings.push(format!(
+            "optimisation stopped at the iteration cap ({})",
+            opts.max_iters
+        )),
+        StopReason::LineSearchFailed => rec
+            .warnings
+            .push("optimisation stopped: the line search found no further decrease".to_string()),
+        _ => {}
+    }
+    rec.time("optimisation", t);
+    rec.report(Stage::Optimisation, 1.0);
+    Ok(res)
+}
+
+/// Traces `sum a_i V_i` for time 1 from every T0(p), then untangles the faces the flowed map
+/// folds (stage `flow`; seconds `flow` and `untangle`).
+pub fn flow(
+    source: &Mesh,
+    target: &Mesh,
+    fields: &FieldBasis,
+    coefficients: &[f64],
+    t0_points: &[SurfacePoint],
+    rec: &mut Recorder<'_>,
+) -> Result<(Vec<SurfacePoint>, UntangleInfo), PipelineError> {
+    rec.at(Stage::Flow, 0.0)?;
+    let t = Instant::now();
+    let field = fields.combine(coefficients);
+    let tracer = Tracer::new(target);
+    let (mut points, stats) =
+        tracer.trace(&field, t0_points, &TraceOptions::default(), rec.cancel)?;
+    if stats.step_capped > 0 {
+        rec.warnings.push(format!(
+            "{} flow lines reached the step cap",
+            stats.step_capped
+        ));
+    }
+    if stats.stopped_at_boundary > 0 {
+        rec.warnings.push(format!(
+            "{} flow lines stopped at a boundary edge",
+            stats.stopped_at_boundary
+        ));
+    }
+    rec.time("flow", t);
+    // Untangle the faces the flowed map folds (mostly T0's folds, which a flow keeps).
+    let t = Instant::now();
+    let untangled = untangle(
+        source,
+        target,
+        tracer.topology(),
+        &mut points,
+        &UntangleOptions::default(),
+    );
+    rec.time("untangle", t);
+    rec.report(Stage::Flow, 1.0);
+    Ok((points, untangled))
+}
+
+/// Whether the refinement runs for these options, and if not, why.
+pub fn refine_skipped(opts: &PipelineOptions) -> Option<String> {
+    let r: &RefineOptions = &opts.refine;
+    if !r.enabled {
+        Some("disabled".to_string())
+    } else if opts.k < r.min_k {
+        Some(format!(
+            "skipped: k = {} < refine.min_k = {}",
+            opts.k, r.min_k
+        ))
+    } else {
+        None
+    }
+}
+
+/// Refinement of the flowed map with all of C's frequencies (stage `refine`, `crate::refine`).
+#[allow(clippy::too_many_arguments)]
+pub fn refine(
+    source: &Mesh,
+    basis_n: &Eigenbasis,
+    target: &Mesh,
+    basis_m: &Eigenbasis,
+    flowed: &[SurfacePoint],
+    c: MatRef<'_, f64>,
+    opts: &RefineOptions,
+    rec: &mut Recorder<'_>,
+) -> Result<RefineResult, PipelineError> {
+    rec.at(Stage::Refine, 0.0)?;
+    let t = Instant::now();
+    let r = crate::refine::refine(
+        source,
+        basis_n,
+        target,
+        basis_m,
+        flowed,
+        Some(c),
+        opts,
+        rec.cancel,
+    )
+    .map_err(|e| match e {
+        RefineError::Canceled(c) => PipelineError::Canceled(c),
+        e => PipelineError::numerical("refine", e),
+    })?;
+    rec.time("refine", t);
+    rec.report(Stage::Refine, 1.0);
+    Ok(r)
+}
+
+/// Metrics (stage `metrics`, `crate::metrics::maps_metrics`) of the flowed map, T0, the NN
+/// baseline and the refined map, sharing one geodesic solver per mesh.
+#[allow(clippy::too_many_arguments)]
+pub fn metrics(
+    source: &Mesh,
+    target: &Mesh,
+    ground_truth: Option<&crate::correspondence::GroundTruth>,
+    flowed: &[SurfacePoint],
+    untangled: UntangleInfo,
+    refined: Option<&[SurfacePoint]>,
+    initial: &[SurfacePoint],
+    nn: &[u32],
+    rec: &mut Recorder<'_>,
+) -> Result<MatchMetrics, PipelineError> {
+    use crate::metrics::{GeodesicCache, MetricsError, MetricsOptions, maps_metrics};
+    rec.at(Stage::Metrics, 0.0)?;
+    let t = Instant::now();
+    let err = |e: MetricsError| match e {
+        MetricsError::Canceled(_) => PipelineError::Canceled(Canceled),
+        MetricsError::InvalidGroundTruth { .. } => PipelineError::InvalidInput(e.to_string()),
+        e => PipelineError::numerical("metrics", e),
+    };
+    let nn_points = crate::metrics::vertex_map_points(target, nn).map_err(err)?;
+    let mut maps = vec![flowed, initial, &nn_points];
+    maps.extend(refined);
+    let mut m = maps_metrics(
+        source,
+        target,
+        &maps,
+        ground_truth,
+        &MetricsOptions::default(),
+        &GeodesicCache::default(),
+        rec.cancel,
+    )
+    .map_err(err)?
+    .into_iter();
+    let mut next = || {
+        m.next()
+            .ok_or_else(|| PipelineError::numerical("metrics", "fewer metrics than maps"))
+    };
+    let out = MatchMetrics {
+        flow: Some(FlowMetrics {
+            map: next()?,
+            untangle: untangled,
+        }),
+        initial: Some(next()?),
+        nn: Some(next()?),
+        refine: match refined {
+            Some(_) => Some(next()?),
+            None => None,
+        },
+    };
+    rec.time("metrics", t);
+    Ok(out)
+}
