@@ -384,7 +384,13 @@ components:
         eps: {type: number, exclusiveMinimum: 0, description: nuclear-norm regularisation (default 1e-3)}
         max_iters: {type: integer, minimum: 0}
         field_basis: {type: string, enum: [hodge, laplace_beltrami]}
-        zoomout: {type: boolean}
+        zoomout:
+          type: boolean
+          description: >-
+            default true: the flow's C is chosen between the oriented descriptor fit refined by
+            ZoomOut and ZoomOut of T0's functional map, by the smaller ZoomOut energy (see the
+            result's functional_map); false: the plain k x k descriptor fit. A given
+            functional_map is used as it is.
         metrics: {type: boolean}
         refine:
           type: object
@@ -524,10 +530,60 @@ components:
               type: array
               items: {type: array, minItems: 3, maxItems: 3, items: {type: number}}
             vertex: {type: array, items: {type: integer, minimum: 0}}
-        baseline: {}
-        vector_field: {}
-        objective: {}
-        metrics: {}
+        functional_map:
+          type: object
+          required: [chosen]
+          description: which functional map C the flow followed, and the candidates compared
+          properties:
+            chosen:
+              type: string
+              enum: [given, descriptor_fit, oriented_zoomout, zoomout_of_initial_map]
+            candidates:
+              type: array
+              items:
+                type: object
+                required: [origin, zoomout_energy]
+                properties:
+                  origin:
+                    type: string
+                    enum: [given, descriptor_fit, oriented_zoomout, zoomout_of_initial_map]
+                  zoomout_energy: {type: number}
+        baseline:
+          type: object
+          required: [nn]
+          description: the point-wise (NN) conversion of the chosen C
+          properties:
+            nn:
+              type: object
+              required: [vertex]
+              properties:
+                vertex: {type: array, items: {type: integer, minimum: 0}}
+        vector_field:
+          type: object
+          required: [basis, coefficients, eigenvalues]
+          properties:
+            basis: {type: string, enum: [hodge, laplace_beltrami]}
+            coefficients: {type: array, items: {type: number}}
+            eigenvalues: {type: array, items: {type: number}}
+        objective:
+          type: object
+          required: [initial, final, iterations, evaluations, stop, trace, refine]
+          properties:
+            initial: {type: number}
+            final: {type: number}
+            iterations: {type: integer, minimum: 0}
+            evaluations: {type: integer, minimum: 0}
+            stop:
+              type: string
+              enum: [gradient_tolerance, function_tolerance, max_iterations, line_search_failed,
+                     canceled]
+            trace: {type: array, items: {type: number}}
+            refine: {type: object, description: the refinement's passes, or why it was skipped}
+        metrics:
+          type: object
+          description: >-
+            per map (flow, initial, nn, refine), geodesic error (with a ground truth), distortion,
+            area ratios and edge stretch; empty when options.metrics is false
         timings_s:
           type: object
           properties:

@@ -85,6 +85,11 @@ pub struct Args {
     /// (`fmap::OrientedZoomOutOptions`; chosen on TOSCA-5k, docs/results/orient_weight.md).
     #[arg(long, default_value_t = OrientedZoomOutOptions::default().orient_weight)]
     pub orient_weight: f64,
+    /// Run ZoomOut on this many farthest-point samples per mesh (`fmap::zoomout_sampled`, as
+    /// `flowmatch match` does); the last map is still computed for every vertex. Default: all
+    /// vertices.
+    #[arg(long)]
+    pub zo_samples: Option<usize>,
     /// Commutativity weight alpha of Eq. (1) (eigenvalues divided by the largest one).
     #[arg(long, default_value_t = crate::fmap::EstimateOptions::default().alpha)]
     pub alpha: f64,
@@ -303,6 +308,7 @@ pub fn run(args: Args) -> CliResult {
                 fit_k: zo_fit_k,
                 orient_weight: args.orient_weight,
                 zoomout: zo.clone(),
+                samples: args.zo_samples,
             };
             oriented_zoomout(
                 &source,
@@ -316,6 +322,9 @@ pub fn run(args: Args) -> CliResult {
                 &oz,
             )?
             .refined
+        } else if let Some(count) = args.zo_samples {
+            let samples = crate::fmap::ZoomOutSamples::farthest(&source, &target, count);
+            crate::fmap::zoomout_sampled(c.as_ref(), &bn, &bm, &samples, &zo)?
         } else {
             zoomout(c.as_ref(), &bn, &bm, &zo)?
         };
@@ -325,7 +334,7 @@ pub fn run(args: Args) -> CliResult {
         write_map(&args.out_dir.join("map_zoomout.txt"), &z.map)?;
         write_s += t.elapsed().as_secs_f64();
         zo_json = serde_json::json!({
-            "options": zo, "init_fit_k": zo_fit_k, "orient_weight": args.orient_weight, "iterations": z.iterations, "k_final": [z.c.nrows(), z.c.ncols()],
+            "options": zo, "init_fit_k": zo_fit_k, "orient_weight": args.orient_weight, "samples": args.zo_samples, "iterations": z.iterations, "k_final": [z.c.nrows(), z.c.ncols()],
         });
     }
     timings.insert("write".into(), serde_json::json!(write_s));

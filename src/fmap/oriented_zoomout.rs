@@ -14,7 +14,8 @@
 
 use super::orient::{estimate_oriented, orientation_operators};
 use super::{
-    EstimateOptions, FmapError, ZoomOutOptions, ZoomOutResult, estimate, project, zoomout,
+    EstimateOptions, FmapError, ZoomOutOptions, ZoomOutResult, ZoomOutSamples, estimate, project,
+    zoomout, zoomout_sampled,
 };
 use crate::descriptors::{DescriptorOptions, Descriptors};
 use crate::mesh::Mesh;
@@ -32,6 +33,9 @@ pub struct OrientedZoomOutOptions {
     pub orient_weight: f64,
     /// ZoomOut from the K x K fit (its `k0` is capped at K).
     pub zoomout: ZoomOutOptions,
+    /// Run ZoomOut on this many farthest-point samples per mesh (`zoomout_sampled`); `None` =
+    /// on every vertex.
+    pub samples: Option<usize>,
 }
 
 impl Default for OrientedZoomOutOptions {
@@ -40,6 +44,7 @@ impl Default for OrientedZoomOutOptions {
             fit_k: 30,
             orient_weight: 0.1,
             zoomout: ZoomOutOptions::default(),
+            samples: None,
         }
     }
 }
@@ -128,7 +133,13 @@ pub fn oriented_zoomout(
         k0: opts.zoomout.k0.min(kz),
         ..opts.zoomout.clone()
     };
-    let refined = zoomout(initial.as_ref(), source_basis, target_basis, &zo)?;
+    let refined = match opts.samples {
+        Some(count) => {
+            let samples = ZoomOutSamples::farthest(source, target, count);
+            zoomout_sampled(initial.as_ref(), source_basis, target_basis, &samples, &zo)?
+        }
+        None => zoomout(initial.as_ref(), source_basis, target_basis, &zo)?,
+    };
     Ok(OrientedZoomOut { initial, refined })
 }
 

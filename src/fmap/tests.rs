@@ -285,6 +285,83 @@ fn zoomout_recovers_a_permutation_from_a_noisy_small_block() {
 }
 
 #[test]
+fn sampled_zoomout_on_half_the_vertices_recovers_the_permutation_as_the_full_one() {
+    let n_mesh = lumpy(3);
+    let mut stretched = n_mesh.clone();
+    for p in &mut stretched.vertices {
+        p[0] *= 1.1;
+    }
+    let perm = permutation(n_mesh.n_vertices(), 5);
+    let m_mesh = permuted(&stretched, &perm);
+    let (bn, bm) = (basis(&n_mesh, 41), basis(&m_mesh, 41));
+    let k = k_at_gap(&bn.evals, 40);
+    let c = pointmap_to_fmap(&perm, &bn, &bm, k, k).unwrap();
+    let k0 = 10;
+    let c0 = c.submatrix(0, 0, k0, k0).to_owned()
+        + Mat::from_fn(k0, k0, |i, j| 0.05 * (((7 * i + 3 * j) % 5) as f64 - 2.0));
+    let opts = ZoomOutOptions {
+        k0,
+        k_final: Some((k, k)),
+        step: 2,
+    };
+    let n = perm.len();
+    // Half the vertices: 8 samples per basis function (the pipeline uses 3000 for k = 150).
+    let samples = ZoomOutSamples::farthest(&n_mesh, &m_mesh, n / 2);
+    assert_eq!(samples.source.len(), n / 2);
+    let z = zoomout_sampled(c0.as_ref(), &bn, &bm, &samples, &opts).unwrap();
+    assert_eq!(z.map.len(), n);
+    // Against the full ZoomOut from the same block: mean distance on the target of each map's
+    // image to the true one.
+    let full = zoomout(c0.as_ref(), &bn, &bm, &opts).unwrap();
+    let err = |map: &[u32]| {
+        map.iter()
+            .zip(&perm)
+            .map(|(&a, &b)| {
+                let (p, q) = (m_mesh.vertices[a as usize], m_mesh.vertices[b as usize]);
+                crate::mesh::norm(crate::mesh::sub(p, q))
+            })
+            .sum::<f64>()
+            / n as f64
+    };
+    let right = z.map.iter().zip(&perm).filter(|(a, b)| a == b).count();
+    let (e_s, e_f) = (err(&z.map), err(&full.map));
+    eprintln!("sampled: exact {right}/{n}, mean error {e_s:.4}; full: {e_f:.4}");
+    assert_eq!(e_f, 0.0);
+    assert!(
+        right == n,
+        "sampled ZoomOut exact on {right}/{n}, mean error {e_s}"
+    );
+    // Too few samples for the final size is an error, not a singular solve.
+    let few = ZoomOutSamples::farthest(&n_mesh, &m_mesh, k / 2);
+    assert!(zoomout_sampled(c0.as_ref(), &bn, &bm, &few, &opts).is_err());
+}
+
+#[test]
+fn farthest_point_samples_are_distinct_and_spread() {
+    let m = generate::icosphere(3);
+    let s = m.farthest_point_samples(40);
+    let mut u = s.clone();
+    u.sort();
+    u.dedup();
+    assert_eq!(u.len(), 40);
+    // Independent check of the spread: every vertex is within the covering radius, and that
+    // radius is below twice the mean spacing of 40 points on the unit sphere.
+    let d = |a: [f64; 3], b: [f64; 3]| crate::mesh::norm(crate::mesh::sub(a, b));
+    let cover = m
+        .vertices
+        .iter()
+        .map(|&v| {
+            s.iter()
+                .map(|&i| d(v, m.vertices[i as usize]))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .fold(0.0, f64::max);
+    let spacing = (4.0 * std::f64::consts::PI / 40.0).sqrt();
+    assert!(cover < 2.0 * spacing, "cover {cover} spacing {spacing}");
+    assert_eq!(m.farthest_point_samples(10_000).len(), m.n_vertices());
+}
+
+#[test]
 fn conversions_refuse_bad_maps() {
     let m = generate::icosphere(1);
     let b = basis(&m, 5);

@@ -210,6 +210,37 @@ impl Mesh {
     }
 
     /// Apply `x -> s * R x + t` to every vertex (`r` row-major 3x3).
+    /// `count` vertices by farthest-point sampling in R^3 (Euclidean), starting from the vertex
+    /// farthest from vertex 0: deterministic, O(n count). All vertices when `count >= n`.
+    pub fn farthest_point_samples(&self, count: usize) -> Vec<u32> {
+        let n = self.n_vertices();
+        if count >= n {
+            return (0..n as u32).collect();
+        }
+        let d2 = |a: [f64; 3], b: [f64; 3]| dot(sub(a, b), sub(a, b));
+        let mut dist: Vec<f64> = self
+            .vertices
+            .iter()
+            .map(|&v| d2(v, self.vertices[0]))
+            .collect();
+        let mut out = Vec::with_capacity(count);
+        while out.len() < count {
+            let (far, _) = dist
+                .iter()
+                .enumerate()
+                .fold(
+                    (0, f64::NEG_INFINITY),
+                    |b, (i, &d)| if d > b.1 { (i, d) } else { b },
+                );
+            out.push(far as u32);
+            let p = self.vertices[far];
+            for (d, &v) in dist.iter_mut().zip(&self.vertices) {
+                *d = d.min(d2(v, p));
+            }
+        }
+        out
+    }
+
     pub fn transformed(&self, r: [[f64; 3]; 3], s: f64, t: [f64; 3]) -> Mesh {
         let vertices = self
             .vertices

@@ -8,6 +8,7 @@
 //! is the typed [`MatchResult`].
 
 mod error;
+pub mod functional_map;
 mod options;
 mod result;
 pub mod stages;
@@ -15,6 +16,7 @@ mod validate;
 
 pub use crate::correspondence::{GroundTruth, InitialMap, MapOutput};
 pub use error::PipelineError;
+pub use functional_map::{FmapCandidate, FmapOrigin, FunctionalMapReport};
 pub use options::{FieldBasisKind, PipelineOptions};
 pub use result::{
     Baseline, FlowMetrics, MatchMetrics, MatchResult, MeshSummary, ObjectiveReport, RefineReport,
@@ -122,27 +124,48 @@ pub fn run(
 
     let (basis_n, basis_m) = stages::eigenbases(src, tgt, opts.k, bases, &mut rec)?;
 
-    rec.at(Stage::FunctionalMap, 0.0)?;
-    let c = match input.functional_map.clone() {
-        Some(c) => c,
-        None => stages::descriptor_functional_map(src, &basis_n, tgt, &basis_m, &mut rec)?,
+    // C from the descriptors (or the given C), whose point map guides BIM.
+    let first = match input.functional_map.clone() {
+        Some(c) => {
+            rec.at(Stage::FunctionalMap, 0.0)?;
+            let map = stages::nn_baseline(c.as_ref(), &basis_n, &basis_m, &mut rec)?;
+            functional_map::Estimate {
+                origin: FmapOrigin::Given,
+                c,
+                map,
+            }
+        }
+        None => functional_map::descriptor_estimate(
+            src,
+            &basis_n,
+            tgt,
+            &basis_m,
+            opts.zoomout,
+            &mut rec,
+        )?,
     };
-    let nn = stages::nn_baseline(c.as_ref(), &basis_n, &basis_m, &mut rec)?;
-    rec.report(Stage::FunctionalMap, 1.0);
-
-    let t0_points = stages::initial_map(src, tgt, input.initial_map.as_ref(), Some(&nn), &mut rec)?;
-    let (fields, ops) = stages::field_basis(tgt, &basis_m, opts, &mut rec)?;
-    let res = stages::optimise(
-        &t0_points,
+    let t0_points = stages::initial_map(
+        src,
         tgt,
-        &basis_n,
-        &basis_m,
-        &c,
-        input.y_basis.clone(),
-        ops,
-        opts,
+        input.initial_map.as_ref(),
+        Some(&first.map),
         &mut rec,
     )?;
+    // The C the flow follows: chosen between the descriptor C and ZoomOut of C_T0.
+    let c_t0 = functional_map::initial_map_fmap(&t0_points, tgt, &basis_n, &basis_m, opts.k)?;
+    let (chosen, fmap_report) = functional_map::choose(
+        src,
+        tgt,
+        first,
+        c_t0.as_ref(),
+        &basis_n,
+        &basis_m,
+        opts.zoomout,
+        &mut rec,
+    )?;
+    let (c, nn) = (chosen.c, chosen.map);
+    let (fields, ops) = stages::field_basis(tgt, &basis_m, opts, &mut rec)?;
+    let res = stages::optimise(c_t0, &c, input.y_basis.clone(), ops, opts, &mut rec)?;
     let (flowed, untangled) = stages::flow(src, tgt, &fields, &res.x, &t0_points, &mut rec)?;
 
     let (refined, refine_report) = match stages::refine_skipped(opts) {
@@ -196,6 +219,7 @@ pub fn run(
         target: summary(tgt),
         options: opts.clone(),
         map: MapOutput::from_points(tgt, final_points),
+        functional_map: fmap_report,
         baseline: Baseline {
             nn: VertexBaseline { vertex: nn },
         },

@@ -26,7 +26,10 @@ pub struct PipelineOptions {
     /// Iteration cap of the optimiser.
     pub max_iters: usize,
     pub field_basis: FieldBasisKind,
-    /// Refine the descriptor-based functional map with ZoomOut before the flow.
+    /// ZoomOut for the flow's C (`pipeline::functional_map`): the descriptor C is the oriented
+    /// 30 x 30 fit refined by ZoomOut, and ZoomOut also runs from C_T0; the candidate with the
+    /// smaller ZoomOut energy is used. `false`: the plain k x k fit of Eq. (1). A given C is used
+    /// as it is either way.
     pub zoomout: bool,
     /// Compute the metrics (distortion, area ratios, errors when a ground truth is given).
     pub metrics: bool,
@@ -42,7 +45,7 @@ impl Default for PipelineOptions {
             eps: 1e-3,
             max_iters: 200,
             field_basis: FieldBasisKind::Hodge,
-            zoomout: false,
+            zoomout: true,
             metrics: true,
             refine: crate::refine::RefineOptions::default(),
         }

@@ -26,6 +26,9 @@ pub struct MatchResult {
     pub options: PipelineOptions,
     /// The final map source -> target (refined when the refinement ran).
     pub map: MapOutput,
+    /// Which functional map C the flow followed.
+    pub functional_map: super::FunctionalMapReport,
+    /// The per-point (NN) conversion of that C.
     pub baseline: Baseline,
     pub vector_field: VectorFieldReport,
     pub objective: ObjectiveReport,

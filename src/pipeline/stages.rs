@@ -223,12 +223,8 @@ pub fn field_basis(
 
 /// Eq. (8) minimised by L-BFGS from a = 0 (stage `optimisation`). `c_t0` is T0's functional map,
 /// `c` the map the flow should realise, `y_basis` the optional Y_p (k_M x p).
-#[allow(clippy::too_many_arguments)]
 pub fn optimise(
-    t0_points: &[SurfacePoint],
-    target: &Mesh,
-    basis_n: &Eigenbasis,
-    basis_m: &Eigenbasis,
+    c_t0: Mat<f64>,
     c: &Mat<f64>,
     y_basis: Option<Mat<f64>>,
     ops: Vec<Mat<f64>>,
@@ -237,9 +233,6 @@ pub fn optimise(
 ) -> Result<LbfgsResult, PipelineError> {
     rec.at(Stage::Optimisation, 0.0)?;
     let t = Instant::now();
-    let c_t0 =
-        crate::fmap::surface_map_to_fmap(t0_points, target, basis_n, basis_m, opts.k, opts.k)
-            .map_err(|e| PipelineError::InvalidInput(format!("initial_map: {e}")))?;
     let obj = Objective::new(c_t0, c, y_basis, ops, opts.eps);
     let lopts = LbfgsOptions {
         max_iters: opts.max_iters,

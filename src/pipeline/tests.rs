@@ -298,5 +298,49 @@ fn a_cancel_during_the_descriptor_functional_map_stops_inside_the_stage() {
         8,
     );
     inp.functional_map = None;
-    assert_cancel_stops_inside(&inp, Stage::FunctionalMap);
+    for zoomout in [false, true] {
+        inp.options.zoomout = zoomout;
+        assert_cancel_stops_inside(&inp, Stage::Descriptors);
+    }
+}
+
+#[test]
+fn the_flow_follows_the_chosen_functional_map_and_says_which() {
+    let m = Arc::new(ellipsoid(3));
+    let t0 = identity_points(&m);
+    let k = 30;
+    let mut inp = input(
+        &m,
+        &t0,
+        Mat::identity(k, k),
+        FieldBasisKind::LaplaceBeltrami,
+        k,
+        8,
+    );
+    // A given C is used as it is.
+    let r = run(&inp, &DirectBasis, &|_, _| {}, &CancelToken::never()).unwrap();
+    assert_eq!(r.functional_map.chosen, FmapOrigin::Given);
+    assert!(r.functional_map.candidates.is_empty());
+    // Estimated with ZoomOut: two candidates compared by their ZoomOut energy; T0 is exact on
+    // this self pair, so ZoomOut of C_T0 keeps the identity and its energy is the smaller.
+    inp.functional_map = None;
+    let r = run(&inp, &DirectBasis, &|_, _| {}, &CancelToken::never()).unwrap();
+    let c = &r.functional_map.candidates;
+    assert_eq!(c.len(), 2);
+    assert_eq!(c[0].origin, FmapOrigin::OrientedZoomout);
+    assert_eq!(c[1].origin, FmapOrigin::ZoomoutOfInitialMap);
+    let best = if c[1].zoomout_energy < c[0].zoomout_energy {
+        1
+    } else {
+        0
+    };
+    assert_eq!(r.functional_map.chosen, c[best].origin);
+    assert!(c[1].zoomout_energy < 1e-6, "{c:?}");
+    // The baseline is the chosen C's point map: here the identity.
+    let id = (0..m.n_vertices() as u32).filter(|&v| r.baseline.nn.vertex[v as usize] == v);
+    assert!(id.count() as f64 > 0.95 * m.n_vertices() as f64);
+    // Without ZoomOut: the plain fit.
+    inp.options.zoomout = false;
+    let r = run(&inp, &DirectBasis, &|_, _| {}, &CancelToken::never()).unwrap();
+    assert_eq!(r.functional_map.chosen, FmapOrigin::DescriptorFit);
 }
