@@ -813,15 +813,12 @@ fn perturbed_ground_truth_fmap(src: &Mesh, tgt: &Mesh, k: usize) -> Vec<Vec<f64>
     let bn = compute_eigenbasis(src, k, &EigenOptions::default(), &CancelToken::never()).unwrap();
     let bm = compute_eigenbasis(tgt, k, &EigenOptions::default(), &CancelToken::never()).unwrap();
     let c = flowmatch::fmap::pointmap_to_fmap(&identity(src.n_vertices()), &bn, &bm, k, k).unwrap();
-    let mut state = 7u64;
+    let mut rng = flowmatch::linalg::Rng::lcg(7);
     (0..k)
         .map(|i| {
             (0..k)
                 .map(|j| {
-                    state = state
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
-                    let u = (state >> 11) as f64 / (1u64 << 53) as f64;
+                    let u = rng.uniform();
                     c[(i, j)] + 0.05 * (2.0 * u - 1.0)
                 })
                 .collect()

@@ -32,25 +32,6 @@ pub struct Evaluated {
     pub mean_conf: f64,
 }
 
-/// Small deterministic generator (xorshift64*), for reproducible pruning.
-pub struct Rng(u64);
-impl Rng {
-    pub fn new(seed: u64) -> Rng {
-        Rng(seed.max(1))
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        let mut x = self.0;
-        x ^= x >> 12;
-        x ^= x << 25;
-        x ^= x >> 27;
-        self.0 = x;
-        x.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-    pub fn below(&mut self, n: usize) -> usize {
-        (self.next_u64() % n as u64) as usize
-    }
-}
-
 /// All candidates (unordered source triplets x ordered target triplets), pruned to the
 /// `max_count` whose triplets are closest to isometric: sum over the three feature pairs of
 /// `|d_1(p_a, p_b) - d_2(q_a, q_b)|` plus over the three points of `|AGD_1(p) - AGD_2(q)|`

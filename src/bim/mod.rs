@@ -820,7 +820,7 @@ mod tests {
         let sa = target.area().sqrt();
         let identity: Vec<u32> = (0..n as u32).collect();
         for (name, truth) in [("identity", &identity), ("half turn", &turn)] {
-            let mut rng = candidates::Rng::new(7);
+            let mut rng = crate::linalg::Rng::new(7);
             let guide: Vec<u32> = truth
                 .iter()
                 .map(|&t| {

@@ -521,13 +521,8 @@ mod tests {
     #[test]
     fn grid_finds_exactly_the_points_within_radius() {
         // Pseudo-random points; compare the grid's candidate set with brute force.
-        let mut s = 12345u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = crate::linalg::Rng::lcg(12345);
+        let mut rnd = || rng.uniform();
         let pts: Vec<[f64; 3]> = (0..500)
             .map(|_| [rnd(), 2.0 * rnd(), 0.5 * rnd()])
             .collect();

@@ -165,13 +165,8 @@ mod tests {
     use super::*;
 
     fn rand_mat(m: usize, seed: u64, scale: f64) -> Mat<f64> {
-        let mut s = seed;
-        Mat::from_fn(m, m, |_, _| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            scale * (((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5)
-        })
+        let mut rng = crate::linalg::Rng::lcg(seed);
+        Mat::from_fn(m, m, |_, _| scale * (rng.uniform() - 0.5))
     }
 
     fn taylor_exp(a: &Mat<f64>, terms: usize) -> Mat<f64> {

@@ -179,13 +179,8 @@ mod tests {
     use super::*;
 
     fn rand_mat(r: usize, c: usize, seed: u64, scale: f64) -> Mat<f64> {
-        let mut s = seed;
-        Mat::from_fn(r, c, |_, _| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            scale * (((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5)
-        })
+        let mut rng = crate::linalg::Rng::lcg(seed);
+        Mat::from_fn(r, c, |_, _| scale * (rng.uniform() - 0.5))
     }
 
     fn problem(with_y: bool) -> (Objective, Vec<f64>) {

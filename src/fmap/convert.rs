@@ -370,13 +370,8 @@ mod tests {
 
     #[test]
     fn f32_screening_returns_the_f64_result_including_ties() {
-        let mut s = 7u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut rng = crate::linalg::Rng::lcg(7);
+        let mut rnd = || rng.uniform() - 0.5;
         let (nq, nd, d) = (700, 2300, 40);
         let q = Mat::from_fn(nq, d, |_, _| rnd());
         let mut data = Mat::from_fn(nd, d, |_, _| rnd());
@@ -401,13 +396,8 @@ mod tests {
 
     #[test]
     fn nearest_rows_matches_brute_force_across_tiles() {
-        let mut s = 99u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = crate::linalg::Rng::lcg(99);
+        let mut rnd = || rng.uniform();
         let q = Mat::from_fn(600, 7, |_, _| rnd());
         let d = Mat::from_fn(2500, 7, |_, _| rnd());
         let got = nearest_rows(q.as_ref(), d.as_ref());

@@ -235,13 +235,8 @@ mod tests {
     use super::*;
 
     fn lcg(seed: u64) -> impl FnMut() -> f64 {
-        let mut s = seed;
-        move || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        }
+        let mut rng = crate::linalg::Rng::lcg(seed);
+        move || rng.uniform() - 0.5
     }
 
     /// The row-decoupled solution equals the direct least-squares solution of the full problem

@@ -325,13 +325,8 @@ mod tests {
 
     /// Pseudo-random matrix with entries in [-1, 1].
     fn rnd(r: usize, c: usize, seed: u64) -> Mat<f64> {
-        let mut s = seed;
-        Mat::from_fn(r, c, |_, _| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        })
+        let mut rng = crate::linalg::Rng::lcg(seed);
+        Mat::from_fn(r, c, |_, _| rng.uniform() * 2.0 - 1.0)
     }
 
     #[test]

@@ -18,12 +18,9 @@ pub(crate) fn bent_capsule() -> Mesh {
 /// Deterministic pseudo-random permutation of 0..n.
 pub(crate) fn permutation(n: usize, seed: u64) -> Vec<u32> {
     let mut p: Vec<u32> = (0..n as u32).collect();
-    let mut s = seed;
+    let mut rng = crate::linalg::Rng::lcg(seed);
     for i in (1..n).rev() {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        let j = ((s >> 33) as usize) % (i + 1);
+        let j = ((rng.next_u64() >> 33) as usize) % (i + 1);
         p.swap(i, j);
     }
     p
@@ -256,13 +253,8 @@ fn zoomout_recovers_a_permutation_from_a_noisy_small_block() {
     let c = pointmap_to_fmap(&perm, &bn, &bm, k, k).unwrap();
     let count = |map: &[u32]| map.iter().zip(&perm).filter(|(a, b)| a == b).count();
     let k0 = 10;
-    let mut s = 1u64;
-    let c0 = Mat::from_fn(k0, k0, |i, j| {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        c[(i, j)] + 0.2 * ((s >> 11) as f64 / (1u64 << 53) as f64 - 0.5)
-    });
+    let mut rng = crate::linalg::Rng::lcg(1);
+    let c0 = Mat::from_fn(k0, k0, |i, j| c[(i, j)] + 0.2 * (rng.uniform() - 0.5));
     let before = count(&nn_vertex_map(c0.as_ref(), &bn, &bm).unwrap());
     let opts = ZoomOutOptions {
         k0,

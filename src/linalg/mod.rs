@@ -1,12 +1,17 @@
-//! The shared numerical floor, below every numerical module: the one sparse `LL^T`
-//! factorisation ([`SparseLlt`], explicit `Par::Seq` kernels, typed [`FactorError`]) and the
-//! one component search ([`UnionFind`], [`vertex_components`]) and dense helpers ([`mm`]).
-//! Knows nothing of meshes.
+//! The shared numerical floor, below every numerical module and knowing nothing of meshes:
+//! - [`sparse_llt`]: the one sparse `LL^T` factorisation ([`SparseLlt`], explicit `Par::Seq`
+//!   kernels, typed [`FactorError`]) and [`combine`] (`s L + t A`);
+//! - [`dense`]: products ([`mm`], [`dot`]), small Cholesky and Cholesky-QR ([`cholesky_upper`],
+//!   [`upper_inverse`], [`cholqr_pass`]), the symmetric eigensolver ([`symmetric_evd`]);
+//! - [`rng`]: the one seeded generator ([`Rng`]) and the SplitMix64 hash ([`hash_uniform`]);
+//! - [`components`]: the one component search ([`UnionFind`], [`vertex_components`]).
 
 pub mod components;
 pub mod dense;
+pub mod rng;
 pub mod sparse_llt;
 
 pub use components::{UnionFind, vertex_component_roots, vertex_components};
-pub use dense::mm;
+pub use dense::{cholesky_upper, cholqr_pass, dot, mm, symmetric_evd, upper_inverse};
+pub use rng::{Rng, hash_uniform, splitmix64};
 pub use sparse_llt::{FactorError, SparseLlt, combine};

@@ -257,33 +257,13 @@ pub fn maps_metrics(
     Ok(out)
 }
 
-/// SplitMix64: a small seeded generator for reproducible sampling.
-pub(crate) struct SplitMix(u64);
-
-impl SplitMix {
-    pub fn new(seed: u64) -> SplitMix {
-        SplitMix(seed)
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-    /// Uniform in `0..n` (n > 0).
-    pub fn below(&mut self, n: usize) -> usize {
-        ((self.next_u64() as u128 * n as u128) >> 64) as usize
-    }
-}
-
 /// `k` distinct indices of `0..n`, sorted (all of them when `k == 0` or `k >= n`).
 pub(crate) fn sample_indices(n: usize, k: usize, seed: u64) -> Vec<usize> {
     let mut idx: Vec<usize> = (0..n).collect();
     if k == 0 || k >= n {
         return idx;
     }
-    let mut rng = SplitMix::new(seed);
+    let mut rng = crate::linalg::Rng::new(seed);
     for i in 0..k {
         let j = i + rng.below(n - i);
         idx.swap(i, j);

@@ -24,8 +24,7 @@
 
 use super::{FaceField, FaceFrames, FieldBasis, face_gradient};
 use crate::cancel::CancelToken;
-use crate::linalg::SparseLlt;
-use crate::linalg::mm;
+use crate::linalg::{Rng, SparseLlt, mm};
 use crate::mesh::{Mesh, Topology};
 use crate::spectral::Eigenbasis;
 use faer::sparse::{SparseColMat, Triplet};
@@ -242,13 +241,8 @@ pub fn coexact_eigenforms(
     };
     let p = (2 * q).max(q + 10).min(nf.saturating_sub(1)).max(q);
     // deterministic start: smooth-ish pseudo-random block
-    let mut seed = 0x9E3779B97F4A7C15u64;
-    let mut x = Mat::from_fn(nf, p, |_, _| {
-        seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-    });
+    let mut rng = Rng::lcg(0x9E3779B97F4A7C15);
+    let mut x = Mat::from_fn(nf, p, |_, _| rng.uniform() - 0.5);
     deflate(&mut x);
     x = orth(&x)?;
     let tol = 1e-9;

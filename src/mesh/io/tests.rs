@@ -28,17 +28,10 @@ fn ply(b: &[u8]) -> Result<ReadMesh, MeshIoError> {
     read_mesh_bytes(b, MeshFormat::Ply, "t.ply")
 }
 
-/// Deterministic pseudo-random bytes (LCG).
+/// Deterministic pseudo-random bytes (the top byte of each LCG output).
 fn garbage(n: usize, seed: u64) -> Vec<u8> {
-    let mut x = seed;
-    (0..n)
-        .map(|_| {
-            x = x
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (x >> 56) as u8
-        })
-        .collect()
+    let mut rng = crate::linalg::Rng::lcg(seed);
+    (0..n).map(|_| (rng.next_u64() >> 56) as u8).collect()
 }
 
 /// A binary PLY with `double x y z` vertices and `uchar int` faces, little or big endian.

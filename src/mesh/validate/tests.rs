@@ -513,13 +513,8 @@ fn load_combines_reader_and_validation() {
 /// the extra fans of kept bow-tie vertices.
 #[test]
 fn random_soups_accepted_only_when_consistent() {
-    let mut x = 12345u64;
-    let mut rnd = |n: u64| {
-        x = x
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (x >> 33) % n
-    };
+    let mut rng = crate::linalg::Rng::lcg(12345);
+    let mut rnd = |n: u64| (rng.next_u64() >> 33) % n;
     let mut accepted = 0;
     for trial in 0..400 {
         let nv = 4 + rnd(6) as usize;
