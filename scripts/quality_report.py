@@ -15,8 +15,7 @@ SETS (pairs in this order; `--pairs N` keeps the first N of each set)
                Ground truth corres/A.vts, corres/B.vts, symmetric corres/B.sym.vts.
   faust5       FAUST-5k, the first 5 pairs of test_pairs.txt with both shapes in 080-089.
   scape_cgt10  the first 10 SCAPE pairs with C = C_gt (scripts/cgt_distorted_t0.py) and BIM's T0
-               (`flowmatch bim S T`), as scripts/refine_cgt_eval.py makes them; the identity map is
-               evaluated too (the ground truth's own stretch and flip level).
+               (`flowmatch bim S T`), as scripts/refine_cgt_eval.py makes them.
   holes        TOSCA-5k victoria0 -> victoria10 (3 boundary loops) and a generated ellipsoid with
                two holes (scripts/icosphere.py level 4, faces deleted) matched to a rescaled copy:
                only flowmatch; the check is that it runs and its map is valid (the evaluator's
@@ -29,7 +28,7 @@ sha256, peer script sha256, arguments, evaluator options)
   3. one `PEERS/eval_map.py` call on all maps of the pair (same evaluation points and options):
      flowmatch's final `map` (face/bary), its T0 and flow-only maps when the match JSON carries
      them (`maps.initial` / `maps.flow`, or `map_initial` / `map_flow`), pyFM's `map_zoomout`
-     and, for scape_cgt10, the identity.
+     and, with an identity ground truth, the identity (the ground truth's own stretch and flips).
   When the stage maps are absent, the page still shows flowmatch's own per-stage figures
   (`metrics.initial`, `metrics.flow`, `metrics.refine`: its heat-method evaluator, not eval_map).
 
@@ -240,15 +239,11 @@ def surface_map(m):
 def check_map(res, n_src, n_tgt_faces):
     """Validity of the final map: one point per source vertex, faces in range, barycentric
     weights finite, >= -1e-9 and summing to 1 within 1e-6. -> (ok, message)."""
-    m = res.get("map") or {}
-    face, bary = m.get("face"), m.get("bary")
-    if face is None or bary is None:
-        return False, "no map.face / map.bary"
+    face, bary = dig(res, ("map", "face")) or [], dig(res, ("map", "bary")) or []
     if len(face) != n_src or len(bary) != n_src:
-        return False, f"{len(face)} points for {n_src} source vertices"
-    bad_f = sum(1 for f in face if not (0 <= f < n_tgt_faces))
-    bad_b = sum(1 for b in bary if len(b) != 3 or not all(x == x and abs(x) != float("inf") and x >= -1e-9
-                                                         for x in b) or abs(sum(b) - 1) > 1e-6)
+        return False, f"{len(face)} faces / {len(bary)} barycentric triples for {n_src} source vertices"
+    bad_f = sum(1 for f in face if not 0 <= f < n_tgt_faces)
+    bad_b = sum(1 for b in bary if len(b) != 3 or abs(sum(b) - 1) > 1e-6 or not all(-1e-9 <= x <= 1 + 1e-9 for x in b))
     if bad_f or bad_b:
         return False, f"{bad_f} faces out of range, {bad_b} invalid barycentric triples"
     return True, f"{n_src} points, faces in range, barycentric weights valid"
@@ -293,6 +288,8 @@ def flowmatch_step(p, w, ctx, rec, maps):
         rec["prep_seconds"] = m["seconds"]
         extra = ["--init", bim, "--fmap", c_gt]
     out = os.path.join(w, "match.json")
+    opts = a.cgt_options if p["kind"] == "cgt" and a.cgt_options else a.match_options
+    extra += ["--options", opts] if opts else []
     cmd = [fm, "match", S, T, "--k", str(a.k)] + extra + ["--ground-truth", gt, "--out", out]
     m = cached_step(w, "match", key_of([ctx["flowmatch_sha"], cmd[1:]]), [out],
                     lambda: run(cmd, os.path.join(w, "match.log"), a.timeout))
@@ -320,7 +317,7 @@ def flowmatch_step(p, w, ctx, rec, maps):
             if sm is not None and pick(sm) is not None:
                 maps["map_" + label] = pick(sm)
                 break
-    if p["kind"] == "cgt":
+    if "identity" in p["gt"]:  # the ground truth's own stretch and flip level
         maps["map_gt"] = list(range(n_src))
 
 
@@ -421,20 +418,15 @@ def fmt(v, nd=4):
     return f"{v:.{nd}f}" if abs(v) < 1000 else f"{v:.0f}"
 
 
-def fmt_load(l):
-    return " / ".join(f"{x:.2f}" for x in l)
-
-
 def mean(xs):
     xs = [x for x in xs if x is not None]
     return sum(xs) / len(xs) if xs else None
 
 
 def value(r, method, col):
-    if col == "seconds":
-        return dig(r, ("pyfm" if method == "zoomout" else "flowmatch", "seconds")) \
-            if method in ("final", "zoomout") else None
-    return dig(r, ("eval", method, col))
+    if col != "seconds":
+        return dig(r, ("eval", method, col))
+    return dig(r, ({"final": "flowmatch", "zoomout": "pyfm"}.get(method), "seconds"))
 
 
 def set_section(d):
@@ -446,15 +438,17 @@ def set_section(d):
     py_ran = sum(1 for r in recs if "pyfm" in r)
     cached = sum(1 for r in recs if dig(r, ("flowmatch", "cached")))
     ev = d["evaluator"]
+    load = lambda l: " / ".join(f"{x:.2f}" for x in l)
     L = [f"## {s}: {SET_TITLES[s]}", "",
          f"- Command: `{d['command']}`",
          f"- flowmatch commit `{d['commit']}`{' (uncommitted changes)' if d['dirty'] else ''}, binary "
-         f"`{d['flowmatch']}` sha256 `{d['flowmatch_sha256'][:12]}`; k = {d['k']}; jobs = {d['jobs']}",
+         f"`{d['flowmatch']}` sha256 `{d['flowmatch_sha256'][:12]}`; k = {d['k']}; `--options` "
+         + (f"`{d['match_options']}`" if d.get("match_options") else "none (defaults)") + f"; jobs = {d['jobs']}",
          f"- Evaluator: `{os.path.basename(ev['script'])} --geodesic {ev['geodesic']} --max-points "
          f"{ev['max_points']}`, one call per pair on all of its maps; pyFM: `pyfm_baseline.py S T "
          f"{d['pyfm']['args']}`",
-         f"- Run {d['started']} – {d['finished']}, load average (1/5/15 min) {fmt_load(d['load_start'])} at "
-         f"start, {fmt_load(d['load_end'])} at end; {cached} of {len(recs)} flowmatch runs from the cache (their own "
+         f"- Run {d['started']} – {d['finished']}, load average (1/5/15 min) {load(d['load_start'])} at start, "
+         f"{load(d['load_end'])} at end; {cached} of {len(recs)} flowmatch runs from the cache (their own "
          "time and load are in the per-pair table and SET.json)",
          f"- Pairs: {len(recs)} of {d['pairs_in_set']} in the set; flowmatch ran {fm_ran}, failed "
          f"{len(recs) - fm_ran}" + (f"; pyFM ran {py_ran}, failed {len(recs) - py_ran}"
@@ -483,12 +477,10 @@ def set_section(d):
                    else None for c, _ in cols]
             L.append("| ratio final / ZoomOut | " + " | ".join(fmt(x, 2) for x in rat) + " |")
         if tg and "final" in avg:
-            L.append("| issue 13 target (final map) | " + " | ".join(tg[c][0] if c in tg else "" for c, _ in cols) + " |")
-            met = []
-            for c, _ in cols:
-                v = avg["final"][c]
-                met.append(fmt(tg[c][1](v, dig(avg, ("zoomout", c)), dig(avg, ("gt", c))))
-                           if c in tg and v is not None else "")
+            L.append("| issue 13 target (final map) | "
+                     + " | ".join(tg[c][0] if c in tg else "" for c, _ in cols) + " |")
+            met = [fmt(tg[c][1](avg["final"][c], dig(avg, ("zoomout", c)), dig(avg, ("gt", c))))
+                   if c in tg and avg["final"][c] is not None else "" for c, _ in cols]
             L.append("| target met | " + " | ".join(met) + " |")
         stages = [("initial", "T0"), ("flow", "flow"), ("refine", "refined (final)")]
         own = [r for r in recs if "flowmatch" in r]
@@ -566,11 +558,11 @@ def check_tools(a, sets):
         r = subprocess.run([sys.executable, "-c", f"import {mod}"], capture_output=True)
         if r.returncode != 0:
             missing.append(f"python module {mod} ({TOOL_HINT})")
-    need = {"scape71": "scape", "scape_cgt10": "scape", "tosca16": "tosca-5k", "faust5": "faust-5k",
-            "holes": "tosca-5k"}
     for s in sets:
-        if not os.path.isdir(os.path.join(a.data, need[s])):
-            missing.append(f"data folder {os.path.join(a.data, need[s])} (--data DIR)")
+        sub = {"faust5": "faust-5k", "tosca16": "tosca-5k", "holes": "tosca-5k"}.get(s, "scape")
+        folder = os.path.join(a.data, sub)
+        if not os.path.isdir(folder):
+            missing.append(f"data folder {folder} (--data DIR)")
     if missing:
         sys.exit("quality_report.py: missing:\n  " + "\n  ".join(sorted(set(missing))))
 
@@ -593,6 +585,10 @@ def main():
     ap.add_argument("--max-points", type=int, default=1000)
     ap.add_argument("--eval-jobs", type=int, default=1, help="eval_map --jobs (exact geodesics only)")
     ap.add_argument("--k", type=int, default=150)
+    ap.add_argument("--match-options", default=None, help="JSON for `flowmatch match --options` (every set)")
+    ap.add_argument("--cgt-options", default=None,
+                    help="JSON for `match --options` in scape_cgt10 instead of --match-options, e.g. "
+                         "'{\"refine\": {\"fixed_c\": true}}' (C is exact there)")
     ap.add_argument("--timeout", type=int, default=3600, help="seconds per tool call")
     ap.add_argument("--workdir", default="/tmp/quality")
     ap.add_argument("--out-dir", default=os.path.join(REPO, "docs", "results"))
@@ -627,6 +623,7 @@ def main():
                   "flowmatch": a.flowmatch, "flowmatch_sha256": ctx["flowmatch_sha"],
                   "evaluator": {"script": ctx["eval"], "geodesic": a.geodesic, "max_points": a.max_points},
                   "pyfm": {"script": ctx["pyfm"], "args": f"--k {a.k} --zoomout"}, "k": a.k,
+                  "match_options": a.cgt_options if s == "scape_cgt10" and a.cgt_options else a.match_options,
                   "jobs": a.jobs, "pairs_in_set": len(all_pairs[s]), "pairs_run": len(pairs),
                   "started": now(), "load_start": loadavg()}
         print(f"[{s}] {len(pairs)} of {len(all_pairs[s])} pairs, load {header['load_start']}", flush=True)
