@@ -450,7 +450,8 @@ def set_section(d):
          f"- Run {d['started']} – {d['finished']}, load average (1/5/15 min) {load(d['load_start'])} at start, "
          f"{load(d['load_end'])} at end; {cached} of {len(recs)} flowmatch runs from the cache (their own "
          "time and load are in the per-pair table and SET.json)",
-         f"- Pairs: {len(recs)} of {d['pairs_in_set']} in the set; flowmatch ran {fm_ran}, failed "
+         ("- **Partial run**, pairs: " if len(recs) < d["pairs_in_set"] else "- Pairs: ")
+         + f"{len(recs)} of {d['pairs_in_set']} in the set; flowmatch ran {fm_ran}, failed "
          f"{len(recs) - fm_ran}" + (f"; pyFM ran {py_ran}, failed {len(recs) - py_ran}"
                                      if s != "holes" else "") + f"; fully evaluated {len(ok)}", ""]
     if s == "holes":
