@@ -119,14 +119,15 @@ def cached_step(workdir, name, key, outputs, fn):
     return meta
 
 
-def run(cmd, log, timeout):
+def run(cmd, log, timeout, env=None):
     """Run cmd, stdout+stderr to log; StepError with the last stderr line on failure."""
     tool = os.path.basename(cmd[1] if cmd[0] == sys.executable else cmd[0])
     with open(log, "w") as lf:
         lf.write("$ " + shlex.join(cmd) + "\n")
         lf.flush()
         try:
-            r = subprocess.run(cmd, stdout=lf, stderr=subprocess.PIPE, text=True, timeout=timeout)
+            r = subprocess.run(cmd, stdout=lf, stderr=subprocess.PIPE, text=True, timeout=timeout,
+                               env=dict(os.environ, **env) if env else None)
         except subprocess.TimeoutExpired:
             raise StepError(f"{tool}: timed out after {timeout} s")
         lf.write(r.stderr)
@@ -243,7 +244,8 @@ def check_map(res, n_src, n_tgt_faces):
     if len(face) != n_src or len(bary) != n_src:
         return False, f"{len(face)} faces / {len(bary)} barycentric triples for {n_src} source vertices"
     bad_f = sum(1 for f in face if not 0 <= f < n_tgt_faces)
-    bad_b = sum(1 for b in bary if len(b) != 3 or abs(sum(b) - 1) > 1e-6 or not all(-1e-9 <= x <= 1 + 1e-9 for x in b))
+    bad_b = sum(1 for b in bary if len(b) != 3 or abs(sum(b) - 1) > 1e-6
+                or not all(-1e-9 <= x <= 1 + 1e-9 for x in b))
     if bad_f or bad_b:
         return False, f"{bad_f} faces out of range, {bad_b} invalid barycentric triples"
     return True, f"{n_src} points, faces in range, barycentric weights valid"
@@ -330,8 +332,9 @@ def pyfm_step(p, ctx, rec, maps):
         key_of([p["source"], p["target"]])[:6]
     out = os.path.join(pw, stem + ".json")
     cmd = [sys.executable, ctx["pyfm"], p["source"], p["target"], "--k", str(a.k), "--zoomout", "--out", out]
-    m = cached_step(pw, stem, key_of([ctx["pyfm_sha"], cmd[2:]]), [out],
-                    lambda: run(cmd, os.path.join(pw, stem + ".log"), a.timeout))
+    key = key_of([ctx["pyfm_sha"], cmd[2:]] + ([a.peer_threads] if a.peer_threads else []))
+    m = cached_step(pw, stem, key, [out],
+                    lambda: run(cmd, os.path.join(pw, stem + ".log"), a.timeout, ctx["peer_env"]))
     with open(out) as f:
         pr = json.load(f)
     rec["pyfm"] = {"seconds": m["seconds"], "cached": m["cached"], "when": m["when"],
@@ -436,7 +439,8 @@ def set_section(d):
     ok = [r for r in recs if r["status"] == "ok"]
     fm_ran = sum(1 for r in recs if "flowmatch" in r)
     py_ran = sum(1 for r in recs if "pyfm" in r)
-    cached = sum(1 for r in recs if dig(r, ("flowmatch", "cached")))
+    cached = [sum(1 for r in recs if dig(r, (t, "cached"))) for t in ("flowmatch", "pyfm")]
+    made = [dig(r, (t, "when")) for r in recs for t in ("flowmatch", "pyfm") if dig(r, (t, "when"))]
     ev = d["evaluator"]
     load = lambda l: " / ".join(f"{x:.2f}" for x in l)
     L = [f"## {s}: {SET_TITLES[s]}", "",
@@ -446,10 +450,12 @@ def set_section(d):
          + (f"`{d['match_options']}`" if d.get("match_options") else "none (defaults)") + f"; jobs = {d['jobs']}",
          f"- Evaluator: `{os.path.basename(ev['script'])} --geodesic {ev['geodesic']} --max-points "
          f"{ev['max_points']}`, one call per pair on all of its maps; pyFM: `pyfm_baseline.py S T "
-         f"{d['pyfm']['args']}`",
+         f"{d['pyfm']['args']}`" + (f" with {d['pyfm']['blas_threads']} BLAS thread(s)"
+                                    if dig(d, ("pyfm", "blas_threads")) else ""),
          f"- Run {d['started']} – {d['finished']}, load average (1/5/15 min) {load(d['load_start'])} at start, "
-         f"{load(d['load_end'])} at end; {cached} of {len(recs)} flowmatch runs from the cache (their own "
-         "time and load are in the per-pair table and SET.json)",
+         f"{load(d['load_end'])} at end; from the cache: {cached[0]} flowmatch and {cached[1]} pyFM runs (their "
+         "own time and load are in the per-pair table and SET.json)"
+         + (f"; flowmatch/pyFM runs started {min(made)} – {max(made)}" if made else ""),
          ("- **Partial run**, pairs: " if len(recs) < d["pairs_in_set"] else "- Pairs: ")
          + f"{len(recs)} of {d['pairs_in_set']} in the set; flowmatch ran {fm_ran}, failed "
          f"{len(recs) - fm_ran}" + (f"; pyFM ran {py_ran}, failed {len(recs) - py_ran}"
@@ -497,7 +503,7 @@ def set_section(d):
         L += ["", "Per pair (eval_map; T0 / flow columns only when the match JSON carries those maps):", "",
               "| pair | final mean | ZoomOut mean | " + ("final / ZO sym. | " if sym else "")
               + "".join(f"{m} mean | " for m in extra) + "stretch>5 final / ZO | flipped final / ZO | "
-              "flowmatch s | pyFM s | load | status |", "|---|" + "---|" * (8 + sym + len(extra))]
+              "flowmatch s | pyFM s | load fm / pyFM | status |", "|---|" + "---|" * (8 + sym + len(extra))]
         for r in recs:
             g = lambda m, c: dig(r, ("eval", m, c))
             L.append(f"| {r['pair']} | {fmt(g('final', 'mean'))} | {fmt(g('zoomout', 'mean'))} | "
@@ -506,7 +512,8 @@ def set_section(d):
                      + f"{fmt(g('final', 'stretch5'))} / {fmt(g('zoomout', 'stretch5'))} | "
                      f"{fmt(g('final', 'flipped'))} / {fmt(g('zoomout', 'flipped'))} | "
                      f"{fmt(dig(r, ('flowmatch', 'seconds')), 1)} | {fmt(dig(r, ('pyfm', 'seconds')), 1)} | "
-                     f"{fmt(dig(r, ('flowmatch', 'load', 0)), 1)} | {r['status']} |")
+                     f"{fmt(dig(r, ('flowmatch', 'load', 0)), 1)} / {fmt(dig(r, ('pyfm', 'load', 0)), 1)} | "
+                     f"{r['status']} |")
     fails = [r for r in recs if r["errors"]]
     if fails:
         L += ["", "Failures:", ""] + [f"- {r['pair']}: {'; '.join(r['errors'])}" for r in fails]
@@ -590,6 +597,8 @@ def main():
     ap.add_argument("--cgt-options", default=None,
                     help="JSON for `match --options` in scape_cgt10 instead of --match-options, e.g. "
                          "'{\"refine\": {\"fixed_c\": true}}' (C is exact there)")
+    ap.add_argument("--peer-threads", type=int, default=None,
+                    help="BLAS threads of pyFM (OMP/OPENBLAS/MKL_NUM_THREADS; default: the library's)")
     ap.add_argument("--timeout", type=int, default=3600, help="seconds per tool call")
     ap.add_argument("--workdir", default="/tmp/quality")
     ap.add_argument("--out-dir", default=os.path.join(REPO, "docs", "results"))
@@ -614,6 +623,9 @@ def main():
     ctx = {"args": a, "flowmatch_sha": sha256(a.flowmatch),
            "pyfm": os.path.join(a.peers, "pyfm_baseline.py"), "eval": os.path.join(a.peers, "eval_map.py")}
     ctx["pyfm_sha"], ctx["eval_sha"] = sha256(ctx["pyfm"]), sha256(ctx["eval"])
+    n = a.peer_threads
+    ctx["peer_env"] = {v: str(n) for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")} \
+        if n else None
     all_pairs = make_sets(a, sets)
     os.makedirs(os.path.join(a.out_dir, "quality"), exist_ok=True)
     command = "python3 " + shlex.join([os.path.relpath(os.path.abspath(sys.argv[0]), REPO)] + sys.argv[1:])
@@ -623,7 +635,8 @@ def main():
                   "dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
                   "flowmatch": a.flowmatch, "flowmatch_sha256": ctx["flowmatch_sha"],
                   "evaluator": {"script": ctx["eval"], "geodesic": a.geodesic, "max_points": a.max_points},
-                  "pyfm": {"script": ctx["pyfm"], "args": f"--k {a.k} --zoomout"}, "k": a.k,
+                  "pyfm": {"script": ctx["pyfm"], "args": f"--k {a.k} --zoomout", "blas_threads": a.peer_threads},
+                  "k": a.k,
                   "match_options": a.cgt_options if s == "scape_cgt10" and a.cgt_options else a.match_options,
                   "jobs": a.jobs, "pairs_in_set": len(all_pairs[s]), "pairs_run": len(pairs),
                   "started": now(), "load_start": loadavg()}
