@@ -1,12 +1,14 @@
-//! Flow tracer of paper §6: integrates `d/dt p = V(p)` for time `t_end` (1 for the map T_C) on a
-//! triangle mesh with a per-face constant field V.
+//! Flow tracer (paper §6, issue 13 item 4): integrates `d/dt p = V(p)` for time `t_end` (1 for
+//! the map T_C) on a triangle mesh, from a per-face field V made continuous by interpolating
+//! vertex vectors ([`interpolated`]: the field, the exact per-face integrator with its step
+//! control, the edge crossings).
 //!
 //! A point is inside a face, on an edge, or at a vertex:
-//! - **face**: follow V_f in a straight line (barycentric velocity `<grad lambda_c, V_f>`) to the
-//!   face's border or until the time runs out;
-//! - **edge**: move into whichever incident face carries the point (the one that goes furthest,
-//!   which is the face we did not come from when the field crosses the edge); if neither does, slide
-//!   along the edge with the average of the two faces' fields projected on the edge, up to a vertex;
+//! - **face**: integrate the linear in-face ODE until the time runs out or the point reaches the
+//!   face's border (the crossing is located by bisection; the point lands on the edge);
+//! - **edge**: move into whichever incident face carries the point furthest (linearised), which
+//!   is the face we did not come from when the field crosses the edge; if neither does, slide
+//!   along the edge with the interpolated field projected on the edge;
 //! - **vertex**: try every incident face and take the one that goes furthest; if none moves the
 //!   point, slide along the incident interior edge with the largest interpolated speed.
 //!
@@ -14,9 +16,12 @@
 //! it meets a boundary edge it cannot leave through a face (no sliding along boundaries), or after
 //! `max_steps` segments (counted in [`TraceStats`]). Every source point is traced independently, in
 //! parallel (rayon), in chunks that poll a cancellation flag.
+//!
+//! The paper's tracer (straight segments through the per-face constant field) was the
+//! alternative until issue 13; it folded 2.8% of the SCAPE faces against 1.2% for this one and
+//! was removed with its copy of the edge and vertex handling.
 
 use crate::cancel::{CancelToken, Canceled};
-use crate::mesh::topology::NO_FACE;
 use crate::mesh::{Mesh, SurfacePoint, Topology, dot, norm, sub};
 use crate::vectorfield::FaceFrames;
 use rayon::prelude::*;
@@ -24,23 +29,14 @@ use rayon::prelude::*;
 mod interpolated;
 pub use interpolated::vertex_field;
 
-/// How the per-face field is read by the tracer.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub enum FieldInterpolation {
-    /// Vertex vectors interpolated linearly inside each face, integrated exactly
-    /// ([`interpolated`] module doc). Default: the flow of a continuous field does not fold.
-    #[default]
-    Vertex,
-    /// The per-face constant field, straight segments (paper §6).
-    PerFace,
-}
-
 /// Options of the tracer.
 #[derive(Clone, Debug)]
 pub struct TraceOptions {
     /// Integration time.
     pub time: f64,
-    pub interpolation: FieldInterpolation,
+    /// Local error bound per integration step, in barycentric units (module doc of
+    /// [`interpolated`]): the step length adapts to the field's variation in each face.
+    pub tolerance: f64,
     /// Segment cap per point.
     pub max_steps: usize,
     /// Points per parallel chunk (cancellation is polled between chunks).
@@ -51,7 +47,7 @@ impl Default for TraceOptions {
     fn default() -> Self {
         TraceOptions {
             time: 1.0,
-            interpolation: FieldInterpolation::Vertex,
+            tolerance: 1e-9,
             max_steps: 10_000,
             chunk: 512,
         }
@@ -81,9 +77,6 @@ enum Loc {
 }
 
 const BTOL: f64 = 1e-12;
-
-/// A candidate straight move: face, start barycentrics, barycentric velocity, exit time, distance.
-type FaceMove = (usize, [f64; 3], [f64; 3], f64, f64);
 
 /// Precomputed geometry of the target mesh for tracing.
 pub struct Tracer<'a> {
@@ -208,171 +201,6 @@ impl<'a> Tracer<'a> {
         t
     }
 
-    /// Trace one point for time `opts.time`; returns the end point and its outcome.
-    fn trace_one(
-        &self,
-        field: &[[f64; 3]],
-        start: SurfacePoint,
-        opts: &TraceOptions,
-        stats: &mut TraceStats,
-    ) -> SurfacePoint {
-        let mut loc = self.classify(start);
-        let mut tau = opts.time;
-        let mut steps = 0;
-        let outcome = loop {
-            if tau <= 0.0 {
-                break Outcome::Done;
-            }
-            if steps >= opts.max_steps {
-                stats.step_capped += 1;
-                break Outcome::Done;
-            }
-            steps += 1;
-            // candidate faces
-            let faces: &[u32] = match &loc {
-                Loc::Face(f, _) => std::slice::from_ref(f),
-                Loc::Edge(e, _) => {
-                    let ef = &self.topo.edge_faces[*e as usize];
-                    if ef[1] == NO_FACE { &ef[..1] } else { &ef[..] }
-                }
-                Loc::Vertex(v) => &self.topo.vertex_faces[*v as usize],
-            };
-            let mut best: Option<FaceMove> = None;
-            for &f in faces {
-                let f = f as usize;
-                let v = field[f];
-                let speed = norm(v);
-                if speed == 0.0 || !speed.is_finite() {
-                    continue;
-                }
-                let g = &self.frames.hat_grads[f];
-                let db = [dot(g[0], v), dot(g[1], v), dot(g[2], v)];
-                let b = self.bary_in(loc, f);
-                let t = Self::exit_time(&b, &db);
-                if t <= 1e-14 * tau.max(1e-300) {
-                    continue;
-                }
-                let dist = t.min(tau) * speed;
-                if best.as_ref().is_none_or(|x| dist > x.4) {
-                    best = Some((f, b, db, t, dist));
-                }
-            }
-            if let Some((f, b, db, t, _)) = best {
-                stats.segments += 1;
-                let dt = t.min(tau);
-                let mut nb = [b[0] + dt * db[0], b[1] + dt * db[1], b[2] + dt * db[2]];
-                if t <= tau {
-                    // exit: snap the components that reached zero
-                    for c in 0..3 {
-                        if db[c] < 0.0 && (b[c] / -db[c] - t).abs() <= 1e-12 * t.max(1.0) {
-                            nb[c] = 0.0;
-                        }
-                    }
-                }
-                for x in &mut nb {
-                    if *x < BTOL {
-                        *x = 0.0;
-                    }
-                }
-                let s: f64 = nb.iter().sum();
-                for x in &mut nb {
-                    *x /= s;
-                }
-                tau -= dt;
-                loc = self.loc_from_bary(f, nb);
-                continue;
-            }
-            // no face carries the point: slide along an edge
-            let mut best_edge: Option<(u32, u32, f64, f64)> = None; // edge, from-vertex end s0, speed, length
-            let cands: Vec<(u32, f64)> = match &loc {
-                Loc::Face(..) => break Outcome::Stationary,
-                Loc::Edge(e, s) => vec![(*e, *s)],
-                Loc::Vertex(v) => self.vertex_edges[*v as usize]
-                    .iter()
-                    .map(|&e| {
-                        let s = if self.topo.edges[e as usize][0] == *v {
-                            0.0
-                        } else {
-                            1.0
-                        };
-                        (e, s)
-                    })
-                    .collect(),
-            };
-            let mut boundary_blocked = false;
-            for (e, s) in cands {
-                let eu = e as usize;
-                if self.topo.is_boundary_edge(eu) {
-                    boundary_blocked = true;
-                    continue;
-                }
-                let [i, j] = self.topo.edges[eu];
-                let d = sub(
-                    self.mesh.vertices[j as usize],
-                    self.mesh.vertices[i as usize],
-                );
-                let len = norm(d);
-                if len == 0.0 {
-                    continue;
-                }
-                let [f0, f1] = self.topo.edge_faces[eu];
-                let (v0, v1) = (field[f0 as usize], field[f1 as usize]);
-                let sp = 0.5 * (dot(v0, d) + dot(v1, d)) / len; // speed towards j
-                if !sp.is_finite() {
-                    continue;
-                }
-                // moving towards j needs s < 1, towards i needs s > 0
-                let (speed, dir) = if sp > 0.0 && s < 1.0 {
-                    (sp, 1.0)
-                } else if sp < 0.0 && s > 0.0 {
-                    (-sp, -1.0)
-                } else {
-                    continue;
-                };
-                if best_edge.as_ref().is_none_or(|x| speed > x.2) {
-                    best_edge = Some((e, if dir > 0.0 { 1 } else { 0 }, speed, len));
-                }
-                let _ = s;
-            }
-            let Some((e, towards, speed, len)) = best_edge else {
-                break if boundary_blocked {
-                    Outcome::Boundary
-                } else {
-                    Outcome::Stationary
-                };
-            };
-            stats.segments += 1;
-            let s0 = match loc {
-                Loc::Edge(_, s) => s,
-                Loc::Vertex(v) => {
-                    if self.topo.edges[e as usize][0] == v {
-                        0.0
-                    } else {
-                        1.0
-                    }
-                }
-                Loc::Face(..) => unreachable!("faces break out above"),
-            };
-            let remaining = if towards == 1 { 1.0 - s0 } else { s0 } * len;
-            let t = remaining / speed;
-            if t <= tau {
-                tau -= t;
-                loc = Loc::Vertex(self.topo.edges[e as usize][towards as usize]);
-            } else {
-                let ds = tau * speed / len;
-                let s = if towards == 1 { s0 + ds } else { s0 - ds };
-                tau = 0.0;
-                loc = Loc::Edge(e, s.clamp(0.0, 1.0));
-            }
-        };
-        match outcome {
-            Outcome::Done => {}
-            Outcome::Boundary => stats.stopped_at_boundary += 1,
-            Outcome::Stationary => stats.stopped_stationary += 1,
-        }
-        self.to_point(loc)
-    }
-
     /// Trace every start point along `field` (one vector per face of the mesh) for `opts.time`.
     /// `Err(Canceled)` if `cancel` was raised.
     pub fn trace(
@@ -383,10 +211,7 @@ impl<'a> Tracer<'a> {
         cancel: &CancelToken,
     ) -> Result<(Vec<SurfacePoint>, TraceStats), Canceled> {
         let chunk = opts.chunk.max(1);
-        let w = match opts.interpolation {
-            FieldInterpolation::Vertex => Some(vertex_field(self.mesh, field)),
-            FieldInterpolation::PerFace => None,
-        };
+        let w = vertex_field(self.mesh, field);
         let parts: Vec<Result<(Vec<SurfacePoint>, TraceStats), Canceled>> = starts
             .par_chunks(chunk)
             .map(|c| {
@@ -394,10 +219,7 @@ impl<'a> Tracer<'a> {
                 let mut st = TraceStats::default();
                 let pts = c
                     .iter()
-                    .map(|&p| match &w {
-                        Some(w) => self.trace_one_interpolated(w, p, opts, &mut st),
-                        None => self.trace_one(field, p, opts, &mut st),
-                    })
+                    .map(|&p| self.trace_one(&w, p, opts, &mut st))
                     .collect();
                 Ok((pts, st))
             })
@@ -465,7 +287,7 @@ mod tests {
     }
 
     /// Mean and max angular error of the flow of the rotation field about z for time t.
-    fn rotation_error(sub_: usize, t: f64, how: FieldInterpolation) -> (f64, f64) {
+    fn rotation_error(sub_: usize, t: f64, tolerance: f64) -> (f64, f64, usize) {
         let m = generate::icosphere(sub_);
         let tr = Tracer::new(&m);
         let axis = [0.3f64, -0.2, 1.0];
@@ -475,7 +297,7 @@ mod tests {
         let starts = vertex_starts(&m, tr.topology());
         let opts = TraceOptions {
             time: t,
-            interpolation: how,
+            tolerance,
             ..Default::default()
         };
         let (out, st) = tr
@@ -501,21 +323,31 @@ mod tests {
             mx = mx.max(err);
             cnt += 1;
         }
-        (sum / cnt as f64, mx)
+        (sum / cnt as f64, mx, st.segments)
     }
 
     #[test]
     fn rotation_field_rotates_by_angle_t_with_error_shrinking_under_refinement() {
         let t = 0.8;
-        for how in [FieldInterpolation::Vertex, FieldInterpolation::PerFace] {
-            let (e2, _) = rotation_error(2, t, how);
-            let (e3, _) = rotation_error(3, t, how);
-            let (e4, m4) = rotation_error(4, t, how);
-            eprintln!("{how:?}: mean errors {e2} {e3} {e4}, max {m4}");
-            assert!(e2 < 0.05, "mean err {e2} at subdivision 2");
-            assert!(e3 < 0.7 * e2 && e4 < 0.7 * e3, "errors {e2} {e3} {e4}");
-            assert!(m4 < 0.03, "max err {m4} at subdivision 4");
-        }
+        let tol = TraceOptions::default().tolerance;
+        let (e2, _, _) = rotation_error(2, t, tol);
+        let (e3, _, _) = rotation_error(3, t, tol);
+        let (e4, m4, _) = rotation_error(4, t, tol);
+        eprintln!("mean errors {e2} {e3} {e4}, max {m4}");
+        assert!(e2 < 0.05, "mean err {e2} at subdivision 2");
+        assert!(e3 < 0.7 * e2 && e4 < 0.7 * e3, "errors {e2} {e3} {e4}");
+        assert!(m4 < 0.03, "max err {m4} at subdivision 4");
+    }
+
+    /// The step adapts to the tolerance: a tighter one takes more steps for the same flow (the
+    /// error left is the field's discretisation, far above both tolerances).
+    #[test]
+    fn step_length_follows_the_tolerance() {
+        let (e_tight, _, n_tight) = rotation_error(3, 0.8, 1e-13);
+        let (e_loose, _, n_loose) = rotation_error(3, 0.8, 1e-4);
+        eprintln!("tolerance 1e-13: {n_tight} segments, error {e_tight}; 1e-4: {n_loose}, {e_loose}");
+        assert!(n_tight > n_loose + n_loose / 2, "{n_tight} vs {n_loose}");
+        assert!((e_tight - e_loose).abs() < 0.05 * e_tight, "{e_tight} vs {e_loose}");
     }
 
     #[test]

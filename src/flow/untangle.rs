@@ -1,34 +1,57 @@
-//! Local untangling of a surface map `T : N -> M` (issue 13, item 4): a flow that does not fold
-//! keeps the folds of its start map T0 (BIM's 2-3% of the faces), and a chordal image triangle
-//! can still point against the target where the flowed points sit on curved parts.
+//! Local untangling of a surface map `T : N -> M` (issue 13, item 4): a barrier-type,
+//! injectivity-restoring optimisation per source one-ring, on the target surface.
 //!
-//! A source face `(i, j, k)` is **flipped** when `<(P_j - P_i) x (P_k - P_i), n> < 0`, with `P`
-//! the 3-D images and `n` the sum of the unit target face normals at the three images (the test
-//! of `crate::metrics::quality`; collapsed images are not flipped).
+//! A source face is **flipped** by the test of [`crate::metrics::quality::orientation`] (image
+//! normal against the sum of the target normals at its corners' images). Its **area ratio**
+//! is `h_f = <(P_j - P_i) x (P_k - P_i), n> / (2 S_f)` with `P` the 3-D images, `n` the unit
+//! reference normal and `S_f = area_f(N) area(M) / area(N)` (1 for an area-preserving map,
+//! negative when flipped).
 //!
-//! One pass visits the vertices of the flipped faces (Gauss-Seidel, ascending ids); for vertex v
-//! with images `P_u` of its source one-ring neighbours u it tries the positions
-//! `x = (1 - alpha) P_v + alpha mean_u(P_u)`, alpha = 1, 1/2, 1/4, each projected on the target
-//! surface (the closest point over the target faces around the images of v and its neighbours:
-//! a local barycentric/Laplacian smoothing step restricted to the surface), and keeps the first
-//! that strictly lowers the number of flipped faces around v without collapsing one.
-//! Passes repeat until none is flipped or `passes` is reached. Only vertices of flipped faces
-//! move, so the map elsewhere is bit-identical.
+//! **One vertex step.** For source vertex v with the images of its one-ring neighbours fixed,
+//! the images are projected on the plane through `P_v` normal to the mean target normal at v's
+//! and its neighbours' images; there each incident face's ratio is *linear* in the position x
+//! of v's image (`h_f(x) = alpha_f + beta_f . x`, the fan's areas sum to a constant). The
+//! position maximising the smallest ratio,
+//! ```text
+//! x* = argmax_x min_f h_f(x)      (|x_1|, |x_2| <= 2 max_u |P_u - P_v| keeps it bounded),
+//! ```
+//! is a 3-variable linear programme, solved exactly by enumerating the vertices of its feasible
+//! polyhedron (triples of active constraints). v then moves from x = 0 towards x* only as far as
+//! needed: the smallest `s in [0, 1]` with `min_f h_f(s x*) >= margin * t*` (`t* = min_f
+//! h_f(x*)`; each `h_f` is linear in s), or all the way when the planar margin is already met
+//! but the 3-D test still fails. The point is projected on the target surface (closest point on
+//! the target faces around the images of v and its neighbours) and the move is **kept only if**,
+//! over v's incident faces, no face collapses that was not collapsed and either fewer faces are
+//! flipped, or as many and the smallest ratio grew. A rejected step tries the older smoothing
+//! candidates `(1 - a) P_v + a mean_u P_u`, a = 1, 1/2, 1/4, under the same rule. Moving v changes
+//! only its incident faces, so **the number of flipped faces never increases**.
+//!
+//! **Passes.** Gauss-Seidel over the corners of the flipped faces in ascending order, dilated by
+//! `min(pass - 1, 2)` source rings from the second pass on (a fold whose centre cannot be fixed
+//! alone is widened to its neighbours, which move only when one of their faces is below the
+//! margin). Passes repeat until none is flipped, a pass moves nothing, or `passes` is reached.
+//! Vertices away from the folds keep their points bit for bit.
 
 use crate::mesh::{
     Mesh, SurfacePoint, Topology, add, closest_on_triangle, cross, dot, norm, scale, sub,
 };
+use crate::metrics::quality::{Orientation, orientation, reference_normal};
 
 /// Parameters of [`untangle`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct UntangleOptions {
-    /// Gauss-Seidel passes over the vertices of flipped faces.
+    /// Gauss-Seidel passes over the vertices around flipped faces.
     pub passes: usize,
+    /// A vertex moves until its smallest planar area ratio is this fraction of the best one.
+    pub margin: f64,
 }
 
 impl Default for UntangleOptions {
     fn default() -> Self {
-        UntangleOptions { passes: 8 }
+        UntangleOptions {
+            passes: 20,
+            margin: 0.5,
+        }
     }
 }
 
@@ -42,40 +65,92 @@ pub struct UntangleInfo {
     pub passes: usize,
 }
 
+/// The incident faces of one source vertex: flipped and collapsed counts, smallest ratio.
+#[derive(Clone, Copy, Debug)]
+struct Ring {
+    flipped: usize,
+    collapsed: usize,
+    min_ratio: f64,
+}
+
+impl Ring {
+    /// The acceptance rule of the module doc.
+    fn improved_by(&self, new: &Ring) -> bool {
+        new.collapsed <= self.collapsed
+            && (new.flipped < self.flipped
+                || (new.flipped == self.flipped && new.min_ratio > self.min_ratio))
+    }
+}
+
 struct Ctx<'a> {
     source: &'a Mesh,
     src_topo: Topology,
     target: &'a Mesh,
     tgt_topo: &'a Topology,
     normals: Vec<[f64; 3]>,
+    /// `S_f` of the module doc, per source face.
+    ref_area: Vec<f64>,
+    /// Source one-ring neighbours.
+    nbrs: Vec<Vec<u32>>,
 }
 
-impl Ctx<'_> {
-    /// +1 flipped, 0 fine, -1 collapsed (for face `f` with images `pos`).
-    fn state(&self, map: &[SurfacePoint], pos: &[[f64; 3]], f: usize) -> i8 {
-        let t = self.source.faces[f];
-        let p = t.map(|v| pos[v as usize]);
-        let n = cross(sub(p[1], p[0]), sub(p[2], p[0]));
-        if norm(n) == 0.0 {
-            return -1;
+impl<'a> Ctx<'a> {
+    fn new(source: &'a Mesh, target: &'a Mesh, tgt_topo: &'a Topology) -> Ctx<'a> {
+        let src_topo = Topology::new(source);
+        let s = target.area() / source.area().max(f64::MIN_POSITIVE);
+        let ref_area = source
+            .face_areas()
+            .iter()
+            .map(|a| (a * s).max(f64::MIN_POSITIVE))
+            .collect();
+        let mut nbrs: Vec<Vec<u32>> = vec![Vec::new(); source.n_vertices()];
+        for [i, j] in &src_topo.edges {
+            nbrs[*i as usize].push(*j);
+            nbrs[*j as usize].push(*i);
         }
-        let nt = t.iter().fold([0.0; 3], |s, &v| {
-            add(s, self.normals[map[v as usize].face as usize])
-        });
-        i8::from(dot(n, nt) < 0.0)
+        Ctx {
+            source,
+            src_topo,
+            target,
+            tgt_topo,
+            normals: target.face_normals(),
+            ref_area,
+            nbrs,
+        }
     }
 
-    /// Flipped and collapsed counts around source vertex v.
-    fn around(&self, map: &[SurfacePoint], pos: &[[f64; 3]], v: usize) -> (usize, usize) {
-        let mut r = (0, 0);
+    /// Orientation and area ratio of source face `f`.
+    fn face(&self, map: &[SurfacePoint], pos: &[[f64; 3]], f: usize) -> (Orientation, f64) {
+        let tri = self.source.faces[f];
+        let n = reference_normal(tri, map, &self.normals);
+        let (o, c) = orientation(tri.map(|v| pos[v as usize]), n);
+        let l = norm(n);
+        let h = if l > 0.0 { dot(c, n) / l } else { 0.0 };
+        (o, 0.5 * h / self.ref_area[f])
+    }
+
+    fn ring(&self, map: &[SurfacePoint], pos: &[[f64; 3]], v: usize) -> Ring {
+        let mut r = Ring {
+            flipped: 0,
+            collapsed: 0,
+            min_ratio: f64::INFINITY,
+        };
         for &f in &self.src_topo.vertex_faces[v] {
-            match self.state(map, pos, f as usize) {
-                1 => r.0 += 1,
-                -1 => r.1 += 1,
-                _ => {}
+            let (o, h) = self.face(map, pos, f as usize);
+            match o {
+                Orientation::Flipped => r.flipped += 1,
+                Orientation::Collapsed => r.collapsed += 1,
+                Orientation::Fine => {}
             }
+            r.min_ratio = r.min_ratio.min(h);
         }
         r
+    }
+
+    fn flipped(&self, map: &[SurfacePoint], pos: &[[f64; 3]]) -> Vec<usize> {
+        (0..self.source.n_faces())
+            .filter(|&f| self.face(map, pos, f).0 == Orientation::Flipped)
+            .collect()
     }
 
     /// Closest point to `x` on the target faces incident to the corners of `faces`.
@@ -104,21 +179,150 @@ impl Ctx<'_> {
         }
         best.map(|b| b.1)
     }
+
+    /// The planar max-min step of the module doc for vertex v (a 3-D point, before projection);
+    /// `None` when the plane is degenerate or no position raises the smallest ratio.
+    fn barrier_step(
+        &self,
+        map: &[SurfacePoint],
+        pos: &[[f64; 3]],
+        v: usize,
+        flipped: bool,
+        margin: f64,
+    ) -> Option<[f64; 3]> {
+        let n = self.nbrs[v]
+            .iter()
+            .chain(std::iter::once(&(v as u32)))
+            .fold([0.0; 3], |s, &u| {
+                add(s, self.normals[map[u as usize].face as usize])
+            });
+        let ln = norm(n);
+        if ln == 0.0 {
+            return None;
+        }
+        let n = scale(n, 1.0 / ln);
+        let e1 = {
+            let a = if n[0].abs() < 0.9 {
+                [1.0, 0.0, 0.0]
+            } else {
+                [0.0, 1.0, 0.0]
+            };
+            let t = sub(a, scale(n, dot(a, n)));
+            scale(t, 1.0 / norm(t))
+        };
+        let e2 = cross(n, e1);
+        let o = pos[v];
+        let plane = |p: [f64; 3]| {
+            let d = sub(p, o);
+            [dot(d, e1), dot(d, e2)]
+        };
+        // rows (b0, b1, g, a): b . x - g t + a >= 0
+        let mut rows: Vec<[f64; 4]> = Vec::new();
+        let mut reach: f64 = 0.0;
+        for &f in &self.src_topo.vertex_faces[v] {
+            let tri = self.source.faces[f as usize];
+            let c = tri.iter().position(|&w| w as usize == v)?;
+            let qa = plane(pos[tri[(c + 1) % 3] as usize]);
+            let qb = plane(pos[tri[(c + 2) % 3] as usize]);
+            reach = reach.max(qa[0].hypot(qa[1])).max(qb[0].hypot(qb[1]));
+            // doubled area of (x, qa, qb) = cross2(qa, qb) + cross2(x, qa - qb)
+            let d = [qa[0] - qb[0], qa[1] - qb[1]];
+            let w = 0.5 / self.ref_area[f as usize];
+            rows.push([
+                w * d[1],
+                -w * d[0],
+                1.0,
+                w * (qa[0] * qb[1] - qa[1] * qb[0]),
+            ]);
+        }
+        let n_area = rows.len();
+        if n_area == 0 || reach == 0.0 {
+            return None;
+        }
+        let r = 2.0 * reach;
+        rows.extend([
+            [1.0, 0.0, 0.0, r],
+            [-1.0, 0.0, 0.0, r],
+            [0.0, 1.0, 0.0, r],
+            [0.0, -1.0, 0.0, r],
+        ]);
+        let (xs, ts) = max_min(&rows)?;
+        let h = |x: [f64; 2], row: &[f64; 4]| row[0] * x[0] + row[1] * x[1] + row[3];
+        let h0: Vec<f64> = rows[..n_area].iter().map(|row| row[3]).collect();
+        let cur = h0.iter().copied().fold(f64::INFINITY, f64::min);
+        if ts <= cur {
+            return None;
+        }
+        let mut tau = if ts > 0.0 { margin * ts } else { ts };
+        if tau <= cur {
+            if !flipped {
+                return None;
+            }
+            tau = ts;
+        }
+        let mut s: f64 = 0.0;
+        for (row, &a0) in rows[..n_area].iter().zip(&h0) {
+            let a1 = h(xs, row);
+            if a0 < tau && a1 > a0 {
+                s = s.max((tau - a0) / (a1 - a0));
+            }
+        }
+        let s = s.clamp(0.0, 1.0);
+        Some(add(o, add(scale(e1, s * xs[0]), scale(e2, s * xs[1]))))
+    }
+}
+
+/// `max_x min` of the linear programme `maximise t s.t. b . x - g t + a >= 0` over the rows
+/// `(b0, b1, g, a)` (bounded: the caller includes a box), by enumerating the vertices of the
+/// feasible set in `(x, t)`. Returns `(x*, t*)`, `None` if no vertex is found.
+fn max_min(rows: &[[f64; 4]]) -> Option<([f64; 2], f64)> {
+    let mut best: Option<([f64; 2], f64)> = None;
+    let m = rows.len();
+    for i in 0..m {
+        for j in i + 1..m {
+            for k in j + 1..m {
+                let a = [rows[i], rows[j], rows[k]].map(|r| [r[0], r[1], -r[2]]);
+                let rhs = [-rows[i][3], -rows[j][3], -rows[k][3]];
+                let det = dot(a[0], cross(a[1], a[2]));
+                let scale_ = norm(a[0]) * norm(a[1]) * norm(a[2]);
+                if det.abs() <= 1e-12 * scale_ {
+                    continue;
+                }
+                // Cramer's rule on the columns of a
+                let col = |c: usize| [a[0][c], a[1][c], a[2][c]];
+                let (c0, c1, c2) = (col(0), col(1), col(2));
+                let z = [
+                    dot(rhs, cross(c1, c2)) / det,
+                    dot(c0, cross(rhs, c2)) / det,
+                    dot(c0, cross(c1, rhs)) / det,
+                ];
+                if !z.iter().all(|x| x.is_finite()) {
+                    continue;
+                }
+                if best.is_some_and(|b| z[2] <= b.1) {
+                    continue;
+                }
+                let feasible = rows.iter().all(|r| {
+                    let terms = [r[0] * z[0], r[1] * z[1], -r[2] * z[2], r[3]];
+                    let sum: f64 = terms.iter().sum();
+                    let mag: f64 = terms.iter().map(|t| t.abs()).sum();
+                    sum >= -1e-9 * mag
+                });
+                if feasible {
+                    best = Some(([z[0], z[1]], z[2]));
+                }
+            }
+        }
+    }
+    best
 }
 
 /// The source faces whose image is flipped (module doc), ascending.
 pub fn flipped_faces(source: &Mesh, target: &Mesh, map: &[SurfacePoint]) -> Vec<usize> {
-    let ctx = Ctx {
-        source,
-        src_topo: Topology::new(source),
-        target,
-        tgt_topo: &Topology::new(target),
-        normals: target.face_normals(),
-    };
+    let topo = Topology::new(target);
+    let ctx = Ctx::new(source, target, &topo);
     let pos: Vec<[f64; 3]> = map.iter().map(|p| p.position(target)).collect();
-    (0..source.n_faces())
-        .filter(|&f| ctx.state(map, &pos, f) == 1)
-        .collect()
+    ctx.flipped(map, &pos)
 }
 
 /// Untangle `map` in place (module doc). `target_topo` is `Topology::new(target)`.
@@ -129,133 +333,90 @@ pub fn untangle(
     map: &mut [SurfacePoint],
     opts: &UntangleOptions,
 ) -> UntangleInfo {
-    let ctx = Ctx {
-        source,
-        src_topo: Topology::new(source),
-        target,
-        tgt_topo: target_topo,
-        normals: target.face_normals(),
-    };
+    let ctx = Ctx::new(source, target, target_topo);
     let mut pos: Vec<[f64; 3]> = map.iter().map(|p| p.position(target)).collect();
-    let flipped = |map: &[SurfacePoint], pos: &[[f64; 3]]| -> Vec<usize> {
-        (0..source.n_faces())
-            .filter(|&f| ctx.state(map, pos, f) == 1)
-            .collect()
-    };
-    let mut bad = flipped(map, &pos);
+    let mut bad = ctx.flipped(map, &pos);
     let mut info = UntangleInfo {
         flipped_before: bad.len(),
         ..Default::default()
     };
-    // source one-ring neighbours
-    let mut nbrs: Vec<Vec<u32>> = vec![Vec::new(); source.n_vertices()];
-    for [i, j] in &ctx.src_topo.edges {
-        nbrs[*i as usize].push(*j);
-        nbrs[*j as usize].push(*i);
-    }
+    let nv = source.n_vertices();
+    let mut stamp = vec![0usize; nv];
     while !bad.is_empty() && info.passes < opts.passes {
         info.passes += 1;
         let mut verts: Vec<usize> = bad
             .iter()
             .flat_map(|&f| source.faces[f].iter().map(|&v| v as usize))
             .collect();
+        for &v in &verts {
+            stamp[v] = info.passes;
+        }
+        for _ in 0..(info.passes - 1).min(2) {
+            let mut grown = Vec::new();
+            for &v in &verts {
+                for &u in &ctx.nbrs[v] {
+                    if stamp[u as usize] != info.passes {
+                        stamp[u as usize] = info.passes;
+                        grown.push(u as usize);
+                    }
+                }
+            }
+            verts.extend(grown);
+        }
         verts.sort_unstable();
         verts.dedup();
+        let moves_before = info.moves;
         for v in verts {
-            let (f0, c0) = ctx.around(map, &pos, v);
-            if f0 == 0 || nbrs[v].is_empty() {
+            if ctx.nbrs[v].is_empty() {
                 continue;
             }
-            let mean = scale(
-                nbrs[v]
-                    .iter()
-                    .fold([0.0; 3], |s, &u| add(s, pos[u as usize])),
-                1.0 / nbrs[v].len() as f64,
-            );
-            let mut faces: Vec<u32> = nbrs[v].iter().map(|&u| map[u as usize].face).collect();
+            let old = ctx.ring(map, &pos, v);
+            let mut faces: Vec<u32> = ctx.nbrs[v].iter().map(|&u| map[u as usize].face).collect();
             faces.push(map[v].face);
             let (old_p, old_x) = (map[v], pos[v]);
-            for alpha in [1.0, 0.5, 0.25] {
-                let x = add(scale(old_x, 1.0 - alpha), scale(mean, alpha));
+            let try_at = |x: [f64; 3], map: &mut [SurfacePoint], pos: &mut [[f64; 3]]| {
                 let Some(q) = ctx.project(x, &faces) else {
-                    break;
+                    return false;
                 };
                 map[v] = q;
                 pos[v] = q.position(target);
-                let (f1, c1) = ctx.around(map, &pos, v);
-                if f1 < f0 && c1 <= c0 {
-                    info.moves += 1;
-                    break;
+                if old.improved_by(&ctx.ring(map, pos, v)) {
+                    return true;
                 }
                 map[v] = old_p;
                 pos[v] = old_x;
+                false
+            };
+            let flipped = old.flipped > 0;
+            let mut done = ctx
+                .barrier_step(map, &pos, v, flipped, opts.margin)
+                .is_some_and(|x| try_at(x, map, &mut pos));
+            if !done && flipped {
+                let mean = scale(
+                    ctx.nbrs[v]
+                        .iter()
+                        .fold([0.0; 3], |s, &u| add(s, pos[u as usize])),
+                    1.0 / ctx.nbrs[v].len() as f64,
+                );
+                for a in [1.0, 0.5, 0.25] {
+                    if try_at(add(scale(old_x, 1.0 - a), scale(mean, a)), map, &mut pos) {
+                        done = true;
+                        break;
+                    }
+                }
+            }
+            if done {
+                info.moves += 1;
             }
         }
-        bad = flipped(map, &pos);
+        bad = ctx.flipped(map, &pos);
+        if info.moves == moves_before {
+            break;
+        }
     }
     info.flipped_after = bad.len();
     info
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::mesh::generate;
-
-    fn identity(m: &Mesh) -> Vec<SurfacePoint> {
-        let t = Topology::new(m);
-        (0..m.n_vertices() as u32)
-            .map(|v| SurfacePoint::at_vertex(m, &t.vertex_faces, v).unwrap())
-            .collect()
-    }
-
-    #[test]
-    fn closest_point_on_a_triangle() {
-        let (a, b, c) = ([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
-        let inside = closest_on_triangle([0.2, 0.3, 1.0], a, b, c);
-        assert!((0..3).all(|i| (inside[i] - [0.5, 0.2, 0.3][i]).abs() < 1e-12));
-        assert_eq!(
-            closest_on_triangle([-1.0, -1.0, 0.0], a, b, c),
-            [1.0, 0.0, 0.0]
-        );
-        let e = closest_on_triangle([1.0, 1.0, 0.0], a, b, c);
-        assert!((e[1] - 0.5).abs() < 1e-12 && (e[2] - 0.5).abs() < 1e-12);
-    }
-
-    /// The identity of a sphere with a few vertices' images swapped with a neighbour (local
-    /// folds): untangling removes every flipped face and leaves the other vertices alone.
-    #[test]
-    fn local_folds_are_removed_and_the_rest_is_untouched() {
-        let m = generate::icosphere(3);
-        let topo = Topology::new(&m);
-        let mut map = identity(&m);
-        // move a few vertices' images past a neighbour
-        for &v in &[10usize, 200, 400] {
-            let u = topo.edges.iter().find(|e| e[0] as usize == v).unwrap()[1] as usize;
-            let (pv, pu) = (m.vertices[v], m.vertices[u]);
-            let x = add(pu, scale(sub(pu, pv), 0.6));
-            let faces: Vec<u32> = topo.vertex_faces[u].clone();
-            let ctx = Ctx {
-                source: &m,
-                src_topo: Topology::new(&m),
-                target: &m,
-                tgt_topo: &topo,
-                normals: m.face_normals(),
-            };
-            map[v] = ctx.project(x, &faces).unwrap();
-        }
-        let before = map.clone();
-        let info = untangle(&m, &m, &topo, &mut map, &UntangleOptions::default());
-        assert!(info.flipped_before > 0);
-        assert_eq!(info.flipped_after, 0, "{info:?}");
-        let moved: Vec<usize> = (0..m.n_vertices())
-            .filter(|&v| map[v] != before[v])
-            .collect();
-        assert!(!moved.is_empty() && moved.len() <= 30, "{moved:?}");
-        // an unfolded map is left as it is
-        let mut id = identity(&m);
-        let info = untangle(&m, &m, &topo, &mut id, &UntangleOptions::default());
-        assert_eq!((info.flipped_before, info.moves), (0, 0));
-        assert_eq!(id, identity(&m));
-    }
-}
+mod tests;

@@ -51,6 +51,61 @@ pub struct EdgeStretch {
     pub frac_above_5: f64,
 }
 
+/// Orientation of one image triangle `p` (the 3-D images of a source face's corners, in the
+/// source face's order) against the reference normal `n_ref` (the sum of the target face normals
+/// at the three image points): `Collapsed` for a zero cross product, else `Flipped` when
+/// `<(p1 - p0) x (p2 - p0), n_ref> < 0`. The one flip test of the crate (metrics, untangling,
+/// refinement).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Orientation {
+    Fine,
+    Flipped,
+    Collapsed,
+}
+
+/// [`Orientation`] of the image triangle `p` against `n_ref`, with the triangle's doubled-area
+/// normal `(p1 - p0) x (p2 - p0)`.
+pub fn orientation(p: [[f64; 3]; 3], n_ref: [f64; 3]) -> (Orientation, [f64; 3]) {
+    let c = cross(sub(p[1], p[0]), sub(p[2], p[0]));
+    let o = if norm(c) == 0.0 {
+        Orientation::Collapsed
+    } else if dot(c, n_ref) < 0.0 {
+        Orientation::Flipped
+    } else {
+        Orientation::Fine
+    };
+    (o, c)
+}
+
+/// The reference normal of [`orientation`] for the source face `tri`: the sum of the unit target
+/// normals `target_normals` of the faces holding its corners' images.
+pub fn reference_normal(
+    tri: [u32; 3],
+    map: &[SurfacePoint],
+    target_normals: &[[f64; 3]],
+) -> [f64; 3] {
+    tri.iter().fold([0.0; 3], |s, &v| {
+        add(s, target_normals[map[v as usize].face as usize])
+    })
+}
+
+/// Per source face: is its image flipped ([`orientation`])? `pos` are the 3-D images of `map`.
+pub fn flipped_faces(
+    source: &Mesh,
+    target_normals: &[[f64; 3]],
+    map: &[SurfacePoint],
+    pos: &[[f64; 3]],
+) -> Vec<bool> {
+    source
+        .faces
+        .iter()
+        .map(|&tri| {
+            let p = tri.map(|v| pos[v as usize]);
+            orientation(p, reference_normal(tri, map, target_normals)).0 == Orientation::Flipped
+        })
+        .collect()
+}
+
 /// Per-face area ratios and flip flags.
 pub fn face_area_ratios(
     source: &Mesh,
@@ -63,17 +118,13 @@ pub fn face_area_ratios(
     let pos: Vec<[f64; 3]> = map.iter().map(|p| p.position(target)).collect();
     let mut rho = Vec::with_capacity(source.n_faces());
     let mut flip = Vec::with_capacity(source.n_faces());
-    for (f, tri) in source.faces.iter().enumerate() {
-        let [i, j, k] = tri.map(|v| v as usize);
-        let c = cross(sub(pos[j], pos[i]), sub(pos[k], pos[i]));
+    for (f, &tri) in source.faces.iter().enumerate() {
+        let p = tri.map(|v| pos[v as usize]);
+        let (o, c) = orientation(p, reference_normal(tri, map, &tn));
         let mapped = 0.5 * norm(c) / am;
         let src = 0.5 * norm(source.face_normal_scaled(f)) / an;
         rho.push(if src > 0.0 { mapped / src } else { f64::NAN });
-        let nt = add(
-            add(tn[map[i].face as usize], tn[map[j].face as usize]),
-            tn[map[k].face as usize],
-        );
-        flip.push(mapped > 0.0 && dot(c, nt) < 0.0);
+        flip.push(o == Orientation::Flipped);
     }
     (rho, flip)
 }

@@ -23,14 +23,14 @@
 //! spectral part by about `h^2 sum lambda_i / (2 area)` (since `∫|grad phi_i|^2 = lambda_i`), so
 //! `mu = 1` weighs both parts alike. `tau = smoothing * hbar^2` with `hbar` the mean source edge.
 //!
-//! Untangling after the passes: the corners of every flipped source face move to the target point
-//! closest (in R^3, local search) to the mean image of their source neighbours (one Jacobi round
-//! of Laplacian smoothing projected on the target); a round is kept only when it lowers the
-//! number of flipped faces, and rounds stop at the first that does not. The flip test is the
-//! one of `metrics::quality::face_area_ratios` (image normal against the sum of the target
-//! normals of the corners' faces). A hard barrier during the passes (undo the moves that flip a
-//! face) was tried and rejected: undoing one corner while its neighbours moved flips the next
-//! face, and on SCAPE it cascaded to a third of the vertices and froze the map.
+//! Untangling after the passes: the barrier untangler of `crate::flow::untangle` (per source
+//! one-ring, the image of the centre moves on the target towards the position maximising the
+//! smallest signed area ratio of its faces; a move is kept only if it does not add a flipped or
+//! collapsed face), for at most `untangle` passes. The flip test is the one of
+//! `metrics::quality::orientation`. A hard barrier *during* the passes (undo the moves that flip
+//! a face) was tried and rejected: undoing one corner while its neighbours moved flips the next
+//! face, and on SCAPE it cascaded to a third of the vertices and froze the map. After the last
+//! pass no point moves any more, so the untangler's local moves cannot cascade.
 //!
 //! Schedule: ZoomOut sizes `k0, k0 + step, ..., k_final`, then `final_iterations` more passes at
 //! `k_final`; with a fixed C, `final_iterations` passes at C's size.
@@ -39,7 +39,8 @@ pub mod project;
 
 use crate::cancel::{CancelToken, Canceled};
 use crate::linalg::{SparseLlt, combine};
-use crate::mesh::{Mesh, SurfacePoint, add, cross, dot, norm, sub};
+use crate::flow::untangle::UntangleOptions;
+use crate::mesh::{Mesh, SurfacePoint, Topology, norm, sub};
 use crate::spectral::{Eigenbasis, cotangent_stiffness};
 use faer::{Accum, Mat, MatRef, Par};
 use project::{LocalSearch, Scratch, vertex_adjacency};
@@ -72,7 +73,7 @@ pub struct RefineOptions {
     pub dirichlet: f64,
     /// tau in squared mean source edge lengths.
     pub smoothing: f64,
-    /// Maximum number of untangling rounds (module doc); 0 = none.
+    /// Maximum number of untangling passes (module doc, `flow::untangle`); 0 = none.
     pub untangle: usize,
 }
 
@@ -130,7 +131,7 @@ pub struct RefineResult {
     /// Flipped source faces of the input map.
     pub flipped_initial: usize,
     pub passes: Vec<PassStats>,
-    /// Untangling rounds kept, and the flipped faces after them.
+    /// Untangling passes run, and the flipped faces after them.
     pub untangle_rounds: usize,
     pub flipped_final: usize,
 }
@@ -307,24 +308,17 @@ pub fn refine(
         c_last = c;
     }
     cancel.check()?;
-    let coords: Vec<f64> = target.vertices.iter().flatten().copied().collect();
-    let search = LocalSearch {
-        emb: &coords,
-        d: 3,
-        faces: &target.faces,
-        adj_offsets: &adj_offsets,
-        adj: &adj,
-        vertex_faces: &vertex_faces,
-    };
-    let (untangle_rounds, flipped_final) = untangle(
+    let info = crate::flow::untangle::untangle(
         source,
         target,
-        &target_normals,
-        &search,
+        &Topology::new(target),
         &mut points,
-        opts.untangle,
-        opts.rings,
+        &UntangleOptions {
+            passes: opts.untangle,
+            ..Default::default()
+        },
     );
+    let (untangle_rounds, flipped_final) = (info.passes, info.flipped_after);
     Ok(RefineResult {
         points,
         c: c_last,
@@ -335,97 +329,15 @@ pub fn refine(
     })
 }
 
-/// Untangling rounds of the module doc over `search` (the target in R^3). Returns the rounds
-/// kept and the flipped faces at the end.
-fn untangle(
-    source: &Mesh,
-    target: &Mesh,
-    target_normals: &[[f64; 3]],
-    search: &LocalSearch<'_>,
-    points: &mut Vec<SurfacePoint>,
-    rounds: usize,
-    rings: usize,
-) -> (usize, usize) {
-    let count = |p: &[SurfacePoint]| -> (Vec<bool>, usize) {
-        let f = flipped_faces(source, target, target_normals, p);
-        let c = f.iter().filter(|&&x| x).count();
-        (f, c)
-    };
-    let (mut flipped, mut n_flipped) = count(points);
-    if rounds == 0 || n_flipped == 0 {
-        return (0, n_flipped);
-    }
-    let (offsets, adj) = vertex_adjacency(source.n_vertices(), &source.faces);
-    let mut kept = 0;
-    for _ in 0..rounds {
-        let mut active = vec![false; points.len()];
-        for (f, tri) in source.faces.iter().enumerate() {
-            if flipped[f] {
-                tri.iter().for_each(|&v| active[v as usize] = true);
-            }
-        }
-        let pos: Vec<[f64; 3]> = points.iter().map(|p| p.position(target)).collect();
-        let nt = search.emb.len() / 3;
-        let next: Vec<SurfacePoint> = (0..points.len())
-            .into_par_iter()
-            .map_init(
-                || Scratch::new(nt),
-                |scratch, v| {
-                    let nb = &adj[offsets[v]..offsets[v + 1]];
-                    if !active[v] || nb.is_empty() {
-                        return points[v];
-                    }
-                    let mut x = [0.0; 3];
-                    for &w in nb {
-                        x = add(x, pos[w as usize]);
-                    }
-                    let x = x.map(|c| c / nb.len() as f64);
-                    let (face, bary, _) = search.best_point(&x, points[v].face, rings, scratch);
-                    SurfacePoint { face, bary }
-                },
-            )
-            .collect();
-        let (f2, n2) = count(&next);
-        if n2 >= n_flipped {
-            break;
-        }
-        *points = next;
-        flipped = f2;
-        n_flipped = n2;
-        kept += 1;
-    }
-    (kept, n_flipped)
-}
-
-/// Per source face: its image under `pts` is non-degenerate and faces against the target
-/// (the sum of the normals of the corners' target faces).
+/// Per source face: its image under `pts` is flipped (`metrics::quality::orientation`).
 pub fn flipped_faces(
     source: &Mesh,
     target: &Mesh,
     target_normals: &[[f64; 3]],
     pts: &[SurfacePoint],
 ) -> Vec<bool> {
-    source
-        .faces
-        .par_iter()
-        .map(|tri| {
-            let [i, j, k] = tri.map(|v| v as usize);
-            let (a, b, c) = (
-                pts[i].position(target),
-                pts[j].position(target),
-                pts[k].position(target),
-            );
-            let n = cross(sub(b, a), sub(c, a));
-            let nt = add(
-                add(
-                    target_normals[pts[i].face as usize],
-                    target_normals[pts[j].face as usize],
-                ),
-                target_normals[pts[k].face as usize],
-            );
-            norm(n) > 0.0 && dot(n, nt) < 0.0
-        })
-        .collect()
+    let pos: Vec<[f64; 3]> = pts.iter().map(|p| p.position(target)).collect();
+    crate::metrics::quality::flipped_faces(source, target_normals, pts, &pos)
 }
 
 /// Area-weighted mean over source vertices of the spectral residual `|E(T(p)) - Phi_N[p, :k]|^2`.

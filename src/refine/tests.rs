@@ -2,7 +2,7 @@ use super::project::closest_on_triangle;
 use super::*;
 use crate::cancel::CancelToken;
 use crate::flow::tracer::{TraceOptions, Tracer};
-use crate::mesh::{generate, scale};
+use crate::mesh::{cross, dot, generate, scale};
 use crate::spectral::{EigenOptions, compute_eigenbasis};
 
 #[test]

@@ -9,15 +9,19 @@
 //! **Integration.** With `grad lambda_c` in the face plane, the barycentric velocity is linear:
 //! `db/dt = M_f b`, `(M_f)_{ck} = <grad lambda_c, W_{f_k}>` (rows sum to zero, so `sum b = 1`
 //! is kept). Its solution `b(t) = exp(t M_f) b0` is evaluated by the Taylor polynomial of degree
-//! 8 with step control `h ||M_f||_inf <= 1/2` (truncation below `2^-9 / 9! ~ 5e-9` of a face
-//! per step). A step that leaves the face is cut exactly where the first barycentric weight
-//! reaches zero (the first sign change on 16 sub-steps, then bisection to 1e-13 of the step):
-//! the point lands on the edge and continues in the face across it. Edges and vertices are
-//! handled as in the per-face tracer (the face that carries the point furthest; sliding along an
-//! edge with the interpolated field, in steps of at most a quarter of the edge, when no face
-//! does).
+//! 8. **Step control** (adaptive, no rejected steps since the ODE is linear in each face): with
+//! `r = h ||M_f||_inf` the remainder is at most `r^9 / 9! / (1 - r / 10)` of `|b0|_inf`, so the
+//! step is `h = r_tol / ||M_f||_inf` with `r_tol = min(1, (tolerance 9!)^(1/9))` (0.41 for the
+//! default tolerance 1e-9): short steps where the field turns or shrinks quickly across the
+//! face, one step where it is nearly constant. A step that leaves the face is cut exactly where
+//! the first barycentric weight reaches zero (the first sign change on 16 sub-steps, then
+//! bisection to 1e-13 of the step): the point lands on the edge and continues in the face
+//! across it. On an edge or at a vertex the point enters the incident face that carries it
+//! furthest, or slides along an edge with the interpolated field, in steps of at most a
+//! quarter of the edge, when no face does (module doc of [`super`]).
 
 use super::{Loc, Outcome, TraceOptions, TraceStats, Tracer};
+use crate::mesh::topology::NO_FACE;
 use crate::mesh::{Mesh, SurfacePoint, add, dot, norm, scale, sub};
 
 /// Per-vertex vectors of a per-face field (module doc), one per vertex of `mesh`.
@@ -76,6 +80,20 @@ fn eval(u: &[[f64; 3]; TAYLOR + 1], t: f64) -> [f64; 3] {
     b
 }
 
+/// `r_tol` of the module doc: the largest `r <= 1` with `r^9 / 9! / (1 - r / 10) <= tolerance`
+/// (by the closed form of the leading term, then shrunk until the bound holds).
+fn step_radius(tolerance: f64) -> f64 {
+    const FACT9: f64 = 362_880.0;
+    if tolerance.is_nan() || tolerance <= 0.0 {
+        return 1e-3;
+    }
+    let mut r = (tolerance * FACT9).powf(1.0 / 9.0).min(1.0);
+    while r > 1e-3 && r.powi(9) / FACT9 / (1.0 - r / 10.0) > tolerance {
+        r *= 0.99;
+    }
+    r
+}
+
 fn min3(b: [f64; 3]) -> f64 {
     b[0].min(b[1]).min(b[2])
 }
@@ -129,7 +147,7 @@ impl Tracer<'_> {
     }
 
     /// Trace one point along the vertex field `w` (see the module doc).
-    pub(super) fn trace_one_interpolated(
+    pub(super) fn trace_one(
         &self,
         w: &[[f64; 3]],
         start: SurfacePoint,
@@ -152,7 +170,7 @@ impl Tracer<'_> {
                 Loc::Face(f, _) => std::slice::from_ref(f),
                 Loc::Edge(e, _) => {
                     let ef = &self.topo.edge_faces[*e as usize];
-                    if ef[1] == crate::mesh::topology::NO_FACE {
+                    if ef[1] == NO_FACE {
                         &ef[..1]
                     } else {
                         &ef[..]
@@ -160,7 +178,7 @@ impl Tracer<'_> {
                 }
                 Loc::Vertex(v) => &self.topo.vertex_faces[*v as usize],
             };
-            // the face that carries the point furthest (linearised), as in the per-face tracer
+            // the face that carries the point furthest (linearised)
             let mut best: Option<FaceStep> = None;
             for &f in faces {
                 let f = f as usize;
@@ -192,7 +210,7 @@ impl Tracer<'_> {
                     .map(|r| r[0].abs() + r[1].abs() + r[2].abs())
                     .fold(0.0, f64::max);
                 let hmax = if mnorm > 0.0 {
-                    0.5 / mnorm
+                    step_radius(opts.tolerance) / mnorm
                 } else {
                     f64::INFINITY
                 };
@@ -322,7 +340,6 @@ impl Tracer<'_> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::FieldInterpolation;
     use super::*;
     use crate::cancel::CancelToken;
     use crate::flow::untangle::flipped_faces;
@@ -347,35 +364,25 @@ mod tests {
             .collect()
     }
 
-    fn trace_all(m: &Mesh, field: &[[f64; 3]], how: FieldInterpolation) -> Vec<SurfacePoint> {
+    fn trace_all(m: &Mesh, field: &[[f64; 3]]) -> Vec<SurfacePoint> {
         let tr = Tracer::new(m);
         let topo = Topology::new(m);
         let starts: Vec<SurfacePoint> = (0..m.n_vertices() as u32)
             .map(|v| SurfacePoint::at_vertex(m, &topo.vertex_faces, v).unwrap())
             .collect();
-        let opts = TraceOptions {
-            interpolation: how,
-            ..Default::default()
-        };
-        tr.trace(field, &starts, &opts, &CancelToken::never())
+        tr.trace(field, &starts, &TraceOptions::default(), &CancelToken::never())
             .unwrap()
             .0
     }
 
     /// The flow of a smooth field maps the sphere's vertices without folding a face, at
-    /// displacements of about ten edge lengths; the per-face field folds some.
+    /// displacements of about ten edge lengths.
     #[test]
     fn the_interpolated_flow_does_not_fold() {
         let m = generate::icosphere(3);
         for amp in [0.5, 1.0] {
             let field = swirl(&m, amp);
-            let lin = flipped_faces(&m, &m, &trace_all(&m, &field, FieldInterpolation::Vertex));
-            let per = flipped_faces(&m, &m, &trace_all(&m, &field, FieldInterpolation::PerFace));
-            eprintln!(
-                "amp {amp}: flipped vertex-interpolated {}, per-face {}",
-                lin.len(),
-                per.len()
-            );
+            let lin = flipped_faces(&m, &m, &trace_all(&m, &field));
             assert!(lin.is_empty(), "amp {amp}: {} faces flipped", lin.len());
         }
     }
@@ -395,6 +402,19 @@ mod tests {
             worst = worst.max(norm(sub(w[v], exact)));
         }
         assert!(worst < 0.02, "worst vertex-field error {worst}");
+    }
+
+    #[test]
+    fn step_radius_meets_its_bound() {
+        for tol in [1e-15, 1e-12, 1e-9, 1e-6, 1e-3, 1.0] {
+            let r = step_radius(tol);
+            assert!(r > 0.0 && r <= 1.0);
+            assert!(r.powi(9) / 362_880.0 / (1.0 - r / 10.0) <= tol, "tol {tol}: r {r}");
+            // and is not needlessly small: 10% more would break it unless capped at 1
+            let r2 = 1.1 * r;
+            assert!(r == 1.0 || r2.powi(9) / 362_880.0 / (1.0 - r2 / 10.0) > tol);
+        }
+        assert!((step_radius(1e-9) - 0.41).abs() < 0.01);
     }
 
     #[test]
