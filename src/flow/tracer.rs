@@ -22,7 +22,7 @@
 //! was removed with its copy of the edge and vertex handling.
 
 use crate::cancel::{CancelToken, Canceled};
-use crate::mesh::{Mesh, SurfacePoint, Topology, dot, norm, sub};
+use crate::mesh::{Mesh, SurfacePoint, Topology};
 use crate::vectorfield::FaceFrames;
 use rayon::prelude::*;
 
@@ -241,7 +241,7 @@ impl<'a> Tracer<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::{cross, generate, scale};
+    use crate::mesh::{cross, dot, generate, norm, scale, sub};
 
     fn rotation_field(m: &Mesh, axis: [f64; 3]) -> Vec<[f64; 3]> {
         let fr = FaceFrames::new(m);

@@ -44,6 +44,8 @@ pub struct UntangleOptions {
     pub passes: usize,
     /// A vertex moves until its smallest planar area ratio is this fraction of the best one.
     pub margin: f64,
+    /// Region re-embeddings after the passes stall (module doc); 0 = none.
+    pub rounds: usize,
 }
 
 impl Default for UntangleOptions {
@@ -51,6 +53,7 @@ impl Default for UntangleOptions {
         UntangleOptions {
             passes: 20,
             margin: 0.5,
+            rounds: 3,
         }
     }
 }
@@ -63,6 +66,8 @@ pub struct UntangleInfo {
     /// Vertex moves accepted (a vertex may move in several passes).
     pub moves: usize,
     pub passes: usize,
+    /// Regions re-embedded (and kept).
+    pub regions: usize,
 }
 
 /// The incident faces of one source vertex: flipped and collapsed counts, smallest ratio.
@@ -153,31 +158,36 @@ impl<'a> Ctx<'a> {
             .collect()
     }
 
-    /// Closest point to `x` on the target faces incident to the corners of `faces`.
-    fn project(&self, x: [f64; 3], faces: &[u32]) -> Option<SurfacePoint> {
+    /// The target faces incident to the corners of `faces`, ascending.
+    fn expand(&self, faces: impl IntoIterator<Item = u32>) -> Vec<u32> {
+        let mut out: Vec<u32> = faces
+            .into_iter()
+            .flat_map(|f| self.target.faces[f as usize])
+            .flat_map(|c| self.tgt_topo.vertex_faces[c as usize].iter().copied())
+            .collect();
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+
+    /// Closest point to `x` on the target faces `faces`.
+    fn closest(&self, x: [f64; 3], faces: &[u32]) -> Option<SurfacePoint> {
         let mut best: Option<(f64, SurfacePoint)> = None;
-        let mut seen: Vec<u32> = Vec::new();
-        for &f in faces {
-            for &c in &self.target.faces[f as usize] {
-                for &g in &self.tgt_topo.vertex_faces[c as usize] {
-                    if seen.contains(&g) {
-                        continue;
-                    }
-                    seen.push(g);
-                    let [a, b, cc] = self.target.face_points(g as usize);
-                    let bary = closest_on_triangle(x, a, b, cc);
-                    let q = add(
-                        add(scale(a, bary[0]), scale(b, bary[1])),
-                        scale(cc, bary[2]),
-                    );
-                    let d = norm(sub(q, x));
-                    if best.as_ref().is_none_or(|(bd, _)| d < *bd) {
-                        best = Some((d, SurfacePoint { face: g, bary }));
-                    }
-                }
+        for &g in faces {
+            let [a, b, c] = self.target.face_points(g as usize);
+            let bary = closest_on_triangle(x, a, b, c);
+            let q = add(add(scale(a, bary[0]), scale(b, bary[1])), scale(c, bary[2]));
+            let d = norm(sub(q, x));
+            if best.as_ref().is_none_or(|(bd, _)| d < *bd) {
+                best = Some((d, SurfacePoint { face: g, bary }));
             }
         }
         best.map(|b| b.1)
+    }
+
+    /// Closest point to `x` on the target faces incident to the corners of `faces`.
+    fn project(&self, x: [f64; 3], faces: &[u32]) -> Option<SurfacePoint> {
+        self.closest(x, &self.expand(faces.iter().copied()))
     }
 
     /// The planar max-min step of the module doc for vertex v (a 3-D point, before projection);
@@ -272,6 +282,159 @@ impl<'a> Ctx<'a> {
     }
 }
 
+impl Ctx<'_> {
+    /// Region re-embedding of the module doc around the faces `bad`, dilated by `rings`
+    /// source rings. Returns the number of regions kept.
+    fn reembed(
+        &self,
+        map: &mut [SurfacePoint],
+        pos: &mut [[f64; 3]],
+        bad: &[usize],
+        rings: usize,
+    ) -> usize {
+        let nv = self.source.n_vertices();
+        let mut inside = vec![false; nv];
+        let mut set: Vec<usize> = bad
+            .iter()
+            .flat_map(|&f| self.source.faces[f].iter().map(|&v| v as usize))
+            .collect();
+        set.iter().for_each(|&v| inside[v] = true);
+        for _ in 0..rings {
+            let mut grown = Vec::new();
+            for &v in &set {
+                for &u in &self.nbrs[v] {
+                    if !inside[u as usize] {
+                        inside[u as usize] = true;
+                        grown.push(u as usize);
+                    }
+                }
+            }
+            set.extend(grown);
+        }
+        let mut seen = vec![false; nv];
+        let mut kept = 0;
+        for &v0 in &set {
+            if seen[v0] {
+                continue;
+            }
+            // the connected component of v0 in the dilated set
+            let mut comp = vec![v0];
+            seen[v0] = true;
+            let mut i = 0;
+            while i < comp.len() {
+                for &u in &self.nbrs[comp[i]] {
+                    let u = u as usize;
+                    if inside[u] && !seen[u] {
+                        seen[u] = true;
+                        comp.push(u);
+                    }
+                }
+                i += 1;
+            }
+            if comp.len() <= MAX_REGION && self.reembed_region(map, pos, &comp, &inside) {
+                kept += 1;
+            }
+        }
+        kept
+    }
+
+    /// Re-embed one region (its vertices `comp`, `inside` marks every dilated vertex): positions
+    /// by Gauss-Seidel on the mean-value Laplacian with the region's border fixed, projected on
+    /// the target; kept when fewer faces around it are flipped and none more collapsed.
+    fn reembed_region(
+        &self,
+        map: &mut [SurfacePoint],
+        pos: &mut [[f64; 3]],
+        comp: &[usize],
+        inside: &[bool],
+    ) -> bool {
+        let mut faces: Vec<usize> = comp
+            .iter()
+            .flat_map(|&v| self.src_topo.vertex_faces[v].iter().map(|&f| f as usize))
+            .collect();
+        faces.sort_unstable();
+        faces.dedup();
+        let count = |map: &[SurfacePoint], pos: &[[f64; 3]]| {
+            faces.iter().fold((0, 0), |(fl, co), &f| match self.face(map, pos, f).0 {
+                Orientation::Flipped => (fl + 1, co),
+                Orientation::Collapsed => (fl, co + 1),
+                Orientation::Fine => (fl, co),
+            })
+        };
+        let before = count(map, pos);
+        if !comp
+            .iter()
+            .any(|&v| self.nbrs[v].iter().any(|&u| !inside[u as usize]))
+        {
+            return false; // no border to interpolate from
+        }
+        // Floater's mean-value weights of the source: tan(theta/2) / |x_u - x_v| per face corner
+        let local: std::collections::HashMap<usize, usize> =
+            comp.iter().enumerate().map(|(i, &v)| (v, i)).collect();
+        let mut weights: Vec<Vec<(usize, f64)>> = vec![Vec::new(); comp.len()];
+        for (i, &v) in comp.iter().enumerate() {
+            for &f in &self.src_topo.vertex_faces[v] {
+                let tri = self.source.faces[f as usize];
+                let Some(c) = tri.iter().position(|&w| w as usize == v) else {
+                    continue;
+                };
+                let (a, b) = (tri[(c + 1) % 3] as usize, tri[(c + 2) % 3] as usize);
+                let x = self.source.vertices[v];
+                let (da, db) = (
+                    sub(self.source.vertices[a], x),
+                    sub(self.source.vertices[b], x),
+                );
+                let (la, lb) = (norm(da), norm(db));
+                if la == 0.0 || lb == 0.0 {
+                    continue;
+                }
+                let cos = (dot(da, db) / (la * lb)).clamp(-1.0, 1.0);
+                let t = (0.5 * cos.acos()).tan();
+                weights[i].push((a, t / la));
+                weights[i].push((b, t / lb));
+            }
+        }
+        let old: Vec<(SurfacePoint, [f64; 3])> = comp.iter().map(|&v| (map[v], pos[v])).collect();
+        let mut x: Vec<[f64; 3]> = comp.iter().map(|&v| pos[v]).collect();
+        for _ in 0..GS_ITERATIONS {
+            for i in 0..comp.len() {
+                let (mut s, mut ws) = ([0.0; 3], 0.0);
+                for &(u, w) in &weights[i] {
+                    let p = local.get(&u).map_or(pos[u], |&j| x[j]);
+                    s = add(s, scale(p, w));
+                    ws += w;
+                }
+                if ws > 0.0 {
+                    x[i] = scale(s, 1.0 / ws);
+                }
+            }
+        }
+        // candidate target faces: around the current images of the region and its border
+        let cand = self.expand(comp.iter().flat_map(|&v| {
+            std::iter::once(map[v].face).chain(self.nbrs[v].iter().map(|&u| map[u as usize].face))
+        }));
+        for (i, &v) in comp.iter().enumerate() {
+            if let Some(q) = self.closest(x[i], &cand) {
+                map[v] = q;
+                pos[v] = q.position(self.target);
+            }
+        }
+        let after = count(map, pos);
+        if after.1 <= before.1 && after.0 < before.0 {
+            return true;
+        }
+        for (&v, &(p, x)) in comp.iter().zip(&old) {
+            map[v] = p;
+            pos[v] = x;
+        }
+        false
+    }
+}
+
+/// Largest region (vertices) the re-embedding treats, and its Gauss-Seidel sweeps.
+const MAX_REGION: usize = 400;
+const GS_ITERATIONS: usize = 200;
+
 /// `max_x min` of the linear programme `maximise t s.t. b . x - g t + a >= 0` over the rows
 /// `(b0, b1, g, a)` (bounded: the caller includes a box), by enumerating the vertices of the
 /// feasible set in `(x, t)`. Returns `(x*, t*)`, `None` if no vertex is found.
@@ -342,80 +505,108 @@ pub fn untangle(
     };
     let nv = source.n_vertices();
     let mut stamp = vec![0usize; nv];
-    while !bad.is_empty() && info.passes < opts.passes {
-        info.passes += 1;
-        let mut verts: Vec<usize> = bad
-            .iter()
-            .flat_map(|&f| source.faces[f].iter().map(|&v| v as usize))
-            .collect();
-        for &v in &verts {
-            stamp[v] = info.passes;
-        }
-        for _ in 0..(info.passes - 1).min(2) {
-            let mut grown = Vec::new();
-            for &v in &verts {
-                for &u in &ctx.nbrs[v] {
-                    if stamp[u as usize] != info.passes {
-                        stamp[u as usize] = info.passes;
-                        grown.push(u as usize);
-                    }
-                }
-            }
-            verts.extend(grown);
-        }
-        verts.sort_unstable();
-        verts.dedup();
-        let moves_before = info.moves;
-        for v in verts {
-            if ctx.nbrs[v].is_empty() {
-                continue;
-            }
-            let old = ctx.ring(map, &pos, v);
-            let mut faces: Vec<u32> = ctx.nbrs[v].iter().map(|&u| map[u as usize].face).collect();
-            faces.push(map[v].face);
-            let (old_p, old_x) = (map[v], pos[v]);
-            let try_at = |x: [f64; 3], map: &mut [SurfacePoint], pos: &mut [[f64; 3]]| {
-                let Some(q) = ctx.project(x, &faces) else {
-                    return false;
-                };
-                map[v] = q;
-                pos[v] = q.position(target);
-                if old.improved_by(&ctx.ring(map, pos, v)) {
-                    return true;
-                }
-                map[v] = old_p;
-                pos[v] = old_x;
-                false
-            };
-            let flipped = old.flipped > 0;
-            let mut done = ctx
-                .barrier_step(map, &pos, v, flipped, opts.margin)
-                .is_some_and(|x| try_at(x, map, &mut pos));
-            if !done && flipped {
-                let mean = scale(
-                    ctx.nbrs[v]
-                        .iter()
-                        .fold([0.0; 3], |s, &u| add(s, pos[u as usize])),
-                    1.0 / ctx.nbrs[v].len() as f64,
-                );
-                for a in [1.0, 0.5, 0.25] {
-                    if try_at(add(scale(old_x, 1.0 - a), scale(mean, a)), map, &mut pos) {
-                        done = true;
-                        break;
-                    }
-                }
-            }
-            if done {
-                info.moves += 1;
+    let mut round = 0;
+    loop {
+        let mut pass = 0;
+        while !bad.is_empty() && pass < opts.passes {
+            pass += 1;
+            info.passes += 1;
+            let moves_before = info.moves;
+            barrier_pass(&ctx, map, &mut pos, &bad, pass, &mut stamp, opts, &mut info);
+            bad = ctx.flipped(map, &pos);
+            if info.moves == moves_before {
+                break;
             }
         }
-        bad = ctx.flipped(map, &pos);
-        if info.moves == moves_before {
+        if bad.is_empty() || round >= opts.rounds {
             break;
         }
+        round += 1;
+        info.regions += ctx.reembed(map, &mut pos, &bad, round);
+        bad = ctx.flipped(map, &pos);
     }
     info.flipped_after = bad.len();
     info
+}
+
+/// One Gauss-Seidel pass of the module doc over the corners of `bad`, dilated by
+/// `min(pass - 1, 2)` rings (`stamp`: scratch marks, one per source vertex).
+#[allow(clippy::too_many_arguments)]
+fn barrier_pass(
+    ctx: &Ctx<'_>,
+    map: &mut [SurfacePoint],
+    pos: &mut [[f64; 3]],
+    bad: &[usize],
+    pass: usize,
+    stamp: &mut [usize],
+    opts: &UntangleOptions,
+    info: &mut UntangleInfo,
+) {
+    let mark = info.passes;
+    let mut verts: Vec<usize> = bad
+        .iter()
+        .flat_map(|&f| ctx.source.faces[f].iter().map(|&v| v as usize))
+        .collect();
+    for &v in &verts {
+        stamp[v] = mark;
+    }
+    for _ in 0..(pass - 1).min(2) {
+        let mut grown = Vec::new();
+        for &v in &verts {
+            for &u in &ctx.nbrs[v] {
+                if stamp[u as usize] != mark {
+                    stamp[u as usize] = mark;
+                    grown.push(u as usize);
+                }
+            }
+        }
+        verts.extend(grown);
+    }
+    verts.sort_unstable();
+    verts.dedup();
+    for v in verts {
+        if ctx.nbrs[v].is_empty() {
+            continue;
+        }
+        let old = ctx.ring(map, pos, v);
+        let mut faces: Vec<u32> = ctx.nbrs[v].iter().map(|&u| map[u as usize].face).collect();
+        faces.push(map[v].face);
+        let (old_p, old_x) = (map[v], pos[v]);
+        let try_at = |x: [f64; 3], map: &mut [SurfacePoint], pos: &mut [[f64; 3]]| {
+            let Some(q) = ctx.project(x, &faces) else {
+                return false;
+            };
+            map[v] = q;
+            pos[v] = q.position(ctx.target);
+            if old.improved_by(&ctx.ring(map, pos, v)) {
+                return true;
+            }
+            map[v] = old_p;
+            pos[v] = old_x;
+            false
+        };
+        let flipped = old.flipped > 0;
+        let mut done = ctx
+            .barrier_step(map, pos, v, flipped, opts.margin)
+            .is_some_and(|x| try_at(x, map, pos));
+        if !done && flipped {
+            let mean = scale(
+                ctx.nbrs[v]
+                    .iter()
+                    .fold([0.0; 3], |s, &u| add(s, pos[u as usize])),
+                1.0 / ctx.nbrs[v].len() as f64,
+            );
+            for a in [1.0, 0.5, 0.25] {
+                if try_at(add(scale(old_x, 1.0 - a), scale(mean, a)), map, pos) {
+                    done = true;
+                    break;
+                }
+            }
+        }
+        if done {
+            info.moves += 1;
+        }
+    }
 }
 
 #[cfg(test)]
