@@ -29,8 +29,19 @@
 //! **Passes.** Gauss-Seidel over the corners of the flipped faces in ascending order, dilated by
 //! `min(pass - 1, 2)` source rings from the second pass on (a fold whose centre cannot be fixed
 //! alone is widened to its neighbours, which move only when one of their faces is below the
-//! margin). Passes repeat until none is flipped, a pass moves nothing, or `passes` is reached.
-//! Vertices away from the folds keep their points bit for bit.
+//! margin), until none is flipped, a pass moves nothing, or `passes` is reached.
+//!
+//! **Regions.** When the passes stall (a crumpled patch: every one-ring kernel is empty), the
+//! corners of the flipped faces dilated by `round` rings split into connected regions (at most
+//! 2000 vertices); each region's images are replaced by the solution of the mean-value Laplacian
+//! (Floater's weights `tan(theta/2) / |x_u - x_v|` of the source, positive, so injective on a
+//! convex planar border: Tutte/Floater) with its border images fixed, in R^3 (200 Gauss-Seidel
+//! sweeps from the current images), then projected on the target near the region's images. A
+//! region is kept only if fewer of its faces are flipped and none more collapsed (with a
+//! reference map, [`untangle_with_reference`], its points plus the same harmonic blend of the
+//! border's offsets from it are tried too, and the better kept); then the
+//! passes resume. At most `rounds` rounds. Vertices away from the folds keep their points bit
+//! for bit.
 
 use crate::mesh::{
     Mesh, SurfacePoint, Topology, add, closest_on_triangle, cross, dot, norm, scale, sub,
@@ -97,6 +108,8 @@ struct Ctx<'a> {
     ref_area: Vec<f64>,
     /// Source one-ring neighbours.
     nbrs: Vec<Vec<u32>>,
+    /// The map a region may fall back to ([`untangle_with_reference`]).
+    reference: Option<&'a [SurfacePoint]>,
 }
 
 impl<'a> Ctx<'a> {
@@ -121,6 +134,7 @@ impl<'a> Ctx<'a> {
             normals: target.face_normals(),
             ref_area,
             nbrs,
+            reference: None,
         }
     }
 
@@ -282,159 +296,6 @@ impl<'a> Ctx<'a> {
     }
 }
 
-impl Ctx<'_> {
-    /// Region re-embedding of the module doc around the faces `bad`, dilated by `rings`
-    /// source rings. Returns the number of regions kept.
-    fn reembed(
-        &self,
-        map: &mut [SurfacePoint],
-        pos: &mut [[f64; 3]],
-        bad: &[usize],
-        rings: usize,
-    ) -> usize {
-        let nv = self.source.n_vertices();
-        let mut inside = vec![false; nv];
-        let mut set: Vec<usize> = bad
-            .iter()
-            .flat_map(|&f| self.source.faces[f].iter().map(|&v| v as usize))
-            .collect();
-        set.iter().for_each(|&v| inside[v] = true);
-        for _ in 0..rings {
-            let mut grown = Vec::new();
-            for &v in &set {
-                for &u in &self.nbrs[v] {
-                    if !inside[u as usize] {
-                        inside[u as usize] = true;
-                        grown.push(u as usize);
-                    }
-                }
-            }
-            set.extend(grown);
-        }
-        let mut seen = vec![false; nv];
-        let mut kept = 0;
-        for &v0 in &set {
-            if seen[v0] {
-                continue;
-            }
-            // the connected component of v0 in the dilated set
-            let mut comp = vec![v0];
-            seen[v0] = true;
-            let mut i = 0;
-            while i < comp.len() {
-                for &u in &self.nbrs[comp[i]] {
-                    let u = u as usize;
-                    if inside[u] && !seen[u] {
-                        seen[u] = true;
-                        comp.push(u);
-                    }
-                }
-                i += 1;
-            }
-            if comp.len() <= MAX_REGION && self.reembed_region(map, pos, &comp, &inside) {
-                kept += 1;
-            }
-        }
-        kept
-    }
-
-    /// Re-embed one region (its vertices `comp`, `inside` marks every dilated vertex): positions
-    /// by Gauss-Seidel on the mean-value Laplacian with the region's border fixed, projected on
-    /// the target; kept when fewer faces around it are flipped and none more collapsed.
-    fn reembed_region(
-        &self,
-        map: &mut [SurfacePoint],
-        pos: &mut [[f64; 3]],
-        comp: &[usize],
-        inside: &[bool],
-    ) -> bool {
-        let mut faces: Vec<usize> = comp
-            .iter()
-            .flat_map(|&v| self.src_topo.vertex_faces[v].iter().map(|&f| f as usize))
-            .collect();
-        faces.sort_unstable();
-        faces.dedup();
-        let count = |map: &[SurfacePoint], pos: &[[f64; 3]]| {
-            faces.iter().fold((0, 0), |(fl, co), &f| match self.face(map, pos, f).0 {
-                Orientation::Flipped => (fl + 1, co),
-                Orientation::Collapsed => (fl, co + 1),
-                Orientation::Fine => (fl, co),
-            })
-        };
-        let before = count(map, pos);
-        if !comp
-            .iter()
-            .any(|&v| self.nbrs[v].iter().any(|&u| !inside[u as usize]))
-        {
-            return false; // no border to interpolate from
-        }
-        // Floater's mean-value weights of the source: tan(theta/2) / |x_u - x_v| per face corner
-        let local: std::collections::HashMap<usize, usize> =
-            comp.iter().enumerate().map(|(i, &v)| (v, i)).collect();
-        let mut weights: Vec<Vec<(usize, f64)>> = vec![Vec::new(); comp.len()];
-        for (i, &v) in comp.iter().enumerate() {
-            for &f in &self.src_topo.vertex_faces[v] {
-                let tri = self.source.faces[f as usize];
-                let Some(c) = tri.iter().position(|&w| w as usize == v) else {
-                    continue;
-                };
-                let (a, b) = (tri[(c + 1) % 3] as usize, tri[(c + 2) % 3] as usize);
-                let x = self.source.vertices[v];
-                let (da, db) = (
-                    sub(self.source.vertices[a], x),
-                    sub(self.source.vertices[b], x),
-                );
-                let (la, lb) = (norm(da), norm(db));
-                if la == 0.0 || lb == 0.0 {
-                    continue;
-                }
-                let cos = (dot(da, db) / (la * lb)).clamp(-1.0, 1.0);
-                let t = (0.5 * cos.acos()).tan();
-                weights[i].push((a, t / la));
-                weights[i].push((b, t / lb));
-            }
-        }
-        let old: Vec<(SurfacePoint, [f64; 3])> = comp.iter().map(|&v| (map[v], pos[v])).collect();
-        let mut x: Vec<[f64; 3]> = comp.iter().map(|&v| pos[v]).collect();
-        for _ in 0..GS_ITERATIONS {
-            for i in 0..comp.len() {
-                let (mut s, mut ws) = ([0.0; 3], 0.0);
-                for &(u, w) in &weights[i] {
-                    let p = local.get(&u).map_or(pos[u], |&j| x[j]);
-                    s = add(s, scale(p, w));
-                    ws += w;
-                }
-                if ws > 0.0 {
-                    x[i] = scale(s, 1.0 / ws);
-                }
-            }
-        }
-        // candidate target faces: around the current images of the region and its border
-        let cand = self.expand(comp.iter().flat_map(|&v| {
-            std::iter::once(map[v].face).chain(self.nbrs[v].iter().map(|&u| map[u as usize].face))
-        }));
-        for (i, &v) in comp.iter().enumerate() {
-            if let Some(q) = self.closest(x[i], &cand) {
-                map[v] = q;
-                pos[v] = q.position(self.target);
-            }
-        }
-        let after = count(map, pos);
-        if after.1 <= before.1 && after.0 < before.0 {
-            return true;
-        }
-        for (&v, &(p, x)) in comp.iter().zip(&old) {
-            map[v] = p;
-            pos[v] = x;
-        }
-        false
-    }
-}
-
-/// Largest region (vertices) the re-embedding treats, and its Gauss-Seidel sweeps.
-const MAX_REGION: usize = 400;
-const GS_ITERATIONS: usize = 200;
-
 /// `max_x min` of the linear programme `maximise t s.t. b . x - g t + a >= 0` over the rows
 /// `(b0, b1, g, a)` (bounded: the caller includes a box), by enumerating the vertices of the
 /// feasible set in `(x, t)`. Returns `(x*, t*)`, `None` if no vertex is found.
@@ -496,7 +357,21 @@ pub fn untangle(
     map: &mut [SurfacePoint],
     opts: &UntangleOptions,
 ) -> UntangleInfo {
-    let ctx = Ctx::new(source, target, target_topo);
+    untangle_with_reference(source, target, target_topo, map, None, opts)
+}
+
+/// [`untangle`], where a region may also fall back to the points of `reference` (one per source
+/// vertex, e.g. the map before a refinement) when that flips fewer of its faces.
+pub fn untangle_with_reference(
+    source: &Mesh,
+    target: &Mesh,
+    target_topo: &Topology,
+    map: &mut [SurfacePoint],
+    reference: Option<&[SurfacePoint]>,
+    opts: &UntangleOptions,
+) -> UntangleInfo {
+    let mut ctx = Ctx::new(source, target, target_topo);
+    ctx.reference = reference.filter(|r| r.len() == map.len());
     let mut pos: Vec<[f64; 3]> = map.iter().map(|p| p.position(target)).collect();
     let mut bad = ctx.flipped(map, &pos);
     let mut info = UntangleInfo {
@@ -609,5 +484,6 @@ fn barrier_pass(
     }
 }
 
+mod region;
 #[cfg(test)]
 mod tests;

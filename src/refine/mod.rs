@@ -26,7 +26,8 @@
 //! Untangling after the passes: the barrier untangler of `crate::flow::untangle` (per source
 //! one-ring, the image of the centre moves on the target towards the position maximising the
 //! smallest signed area ratio of its faces; a move is kept only if it does not add a flipped or
-//! collapsed face), for at most `untangle` passes. The flip test is the one of
+//! collapsed face; a crumpled region may fall back to the refinement's input map there), for at
+//! most `untangle` passes per round. The flip test is the one of
 //! `metrics::quality::orientation`. A hard barrier *during* the passes (undo the moves that flip
 //! a face) was tried and rejected: undoing one corner while its neighbours moved flips the next
 //! face, and on SCAPE it cascaded to a third of the vertices and froze the map. After the last
@@ -308,11 +309,12 @@ pub fn refine(
         c_last = c;
     }
     cancel.check()?;
-    let info = crate::flow::untangle::untangle(
+    let info = crate::flow::untangle::untangle_with_reference(
         source,
         target,
         &Topology::new(target),
         &mut points,
+        Some(init),
         &UntangleOptions {
             passes: opts.untangle,
             ..Default::default()

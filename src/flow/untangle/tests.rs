@@ -168,3 +168,49 @@ fn untangling_never_increases_flips() {
         assert!(valid(&m, &map));
     }
 }
+
+/// A mirrored cap (x -> -x for z > 0.8, the identity elsewhere) is flipped as a whole: the
+/// widening passes and the region rounds unfold it, and with the identity as reference map
+/// nothing is left flipped either. Points far from the cap are untouched.
+#[test]
+fn a_mirrored_cap_is_re_embedded() {
+    let m = generate::icosphere(3);
+    let topo = Topology::new(&m);
+    let ctx = Ctx::new(&m, &m, &topo);
+    let id = identity(&m);
+    let cap = |v: usize| m.vertices[v][2] > 0.8;
+    let mirrored: Vec<SurfacePoint> = (0..m.n_vertices())
+        .map(|v| {
+            if !cap(v) {
+                return id[v];
+            }
+            let [x, y, z] = m.vertices[v];
+            let q = [-x, y, z];
+            let w = (0..m.n_vertices())
+                .min_by(|&a, &b| norm(sub(m.vertices[a], q)).total_cmp(&norm(sub(m.vertices[b], q))))
+                .unwrap();
+            ctx.project(q, &topo.vertex_faces[w]).unwrap()
+        })
+        .collect();
+    let before = flipped_faces(&m, &m, &mirrored).len();
+    assert!(before > 30, "{before}");
+    let no_regions = UntangleOptions {
+        rounds: 0,
+        ..Default::default()
+    };
+    let mut a = mirrored.clone();
+    let local = untangle(&m, &m, &topo, &mut a, &no_regions);
+    let mut b = mirrored.clone();
+    let full = untangle(&m, &m, &topo, &mut b, &UntangleOptions::default());
+    eprintln!("passes only: {local:?}; with regions: {full:?}");
+    assert!(full.flipped_after <= local.flipped_after && local.flipped_after < before / 10);
+    assert_eq!(full.flipped_after, 0, "{full:?}");
+    assert!(valid(&m, &b));
+    assert!((0..m.n_vertices()).all(|v| m.vertices[v][2] > 0.5 || b[v] == id[v]));
+    let mut c = mirrored.clone();
+    let with_ref =
+        untangle_with_reference(&m, &m, &topo, &mut c, Some(&id), &UntangleOptions::default());
+    eprintln!("with the identity as reference: {with_ref:?}");
+    assert_eq!(with_ref.flipped_after, 0, "{with_ref:?}");
+    assert!(valid(&m, &c));
+}
