@@ -345,9 +345,14 @@ mod tests {
     fn step_length_follows_the_tolerance() {
         let (e_tight, _, n_tight) = rotation_error(3, 0.8, 1e-13);
         let (e_loose, _, n_loose) = rotation_error(3, 0.8, 1e-4);
-        eprintln!("tolerance 1e-13: {n_tight} segments, error {e_tight}; 1e-4: {n_loose}, {e_loose}");
+        eprintln!(
+            "tolerance 1e-13: {n_tight} segments, error {e_tight}; 1e-4: {n_loose}, {e_loose}"
+        );
         assert!(n_tight > n_loose + n_loose / 2, "{n_tight} vs {n_loose}");
-        assert!((e_tight - e_loose).abs() < 0.05 * e_tight, "{e_tight} vs {e_loose}");
+        assert!(
+            (e_tight - e_loose).abs() < 0.05 * e_tight,
+            "{e_tight} vs {e_loose}"
+        );
     }
 
     #[test]

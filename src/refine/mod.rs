@@ -39,8 +39,8 @@
 pub mod project;
 
 use crate::cancel::{CancelToken, Canceled};
-use crate::linalg::{SparseLlt, combine};
 use crate::flow::untangle::UntangleOptions;
+use crate::linalg::{SparseLlt, combine};
 use crate::mesh::{Mesh, SurfacePoint, Topology, norm, sub};
 use crate::spectral::{Eigenbasis, cotangent_stiffness};
 use faer::{Accum, Mat, MatRef, Par};

@@ -170,11 +170,7 @@ impl Tracer<'_> {
                 Loc::Face(f, _) => std::slice::from_ref(f),
                 Loc::Edge(e, _) => {
                     let ef = &self.topo.edge_faces[*e as usize];
-                    if ef[1] == NO_FACE {
-                        &ef[..1]
-                    } else {
-                        &ef[..]
-                    }
+                    if ef[1] == NO_FACE { &ef[..1] } else { &ef[..] }
                 }
                 Loc::Vertex(v) => &self.topo.vertex_faces[*v as usize],
             };
@@ -370,9 +366,14 @@ mod tests {
         let starts: Vec<SurfacePoint> = (0..m.n_vertices() as u32)
             .map(|v| SurfacePoint::at_vertex(m, &topo.vertex_faces, v).unwrap())
             .collect();
-        tr.trace(field, &starts, &TraceOptions::default(), &CancelToken::never())
-            .unwrap()
-            .0
+        tr.trace(
+            field,
+            &starts,
+            &TraceOptions::default(),
+            &CancelToken::never(),
+        )
+        .unwrap()
+        .0
     }
 
     /// The flow of a smooth field maps the sphere's vertices without folding a face, at
@@ -409,7 +410,10 @@ mod tests {
         for tol in [1e-15, 1e-12, 1e-9, 1e-6, 1e-3, 1.0] {
             let r = step_radius(tol);
             assert!(r > 0.0 && r <= 1.0);
-            assert!(r.powi(9) / 362_880.0 / (1.0 - r / 10.0) <= tol, "tol {tol}: r {r}");
+            assert!(
+                r.powi(9) / 362_880.0 / (1.0 - r / 10.0) <= tol,
+                "tol {tol}: r {r}"
+            );
             // and is not needlessly small: 10% more would break it unless capped at 1
             let r2 = 1.1 * r;
             assert!(r == 1.0 || r2.powi(9) / 362_880.0 / (1.0 - r2 / 10.0) > tol);

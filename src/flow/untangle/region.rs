@@ -76,11 +76,13 @@ impl Ctx<'_> {
         faces.sort_unstable();
         faces.dedup();
         let count = |map: &[SurfacePoint], pos: &[[f64; 3]]| {
-            faces.iter().fold((0, 0), |(fl, co), &f| match self.face(map, pos, f).0 {
-                Orientation::Flipped => (fl + 1, co),
-                Orientation::Collapsed => (fl, co + 1),
-                Orientation::Fine => (fl, co),
-            })
+            faces
+                .iter()
+                .fold((0, 0), |(fl, co), &f| match self.face(map, pos, f).0 {
+                    Orientation::Flipped => (fl + 1, co),
+                    Orientation::Collapsed => (fl, co + 1),
+                    Orientation::Fine => (fl, co),
+                })
         };
         let before = count(map, pos);
         if !comp
@@ -142,12 +144,13 @@ impl Ctx<'_> {
         }
         let after = count(map, pos);
         let harmonic_kept = after.1 <= before.1 && after.0 < before.0;
-        let restore = |map: &mut [SurfacePoint], pos: &mut [[f64; 3]], pts: &[(SurfacePoint, [f64; 3])]| {
-            for (&v, &(p, x)) in comp.iter().zip(pts) {
-                map[v] = p;
-                pos[v] = x;
-            }
-        };
+        let restore =
+            |map: &mut [SurfacePoint], pos: &mut [[f64; 3]], pts: &[(SurfacePoint, [f64; 3])]| {
+                for (&v, &(p, x)) in comp.iter().zip(pts) {
+                    map[v] = p;
+                    pos[v] = x;
+                }
+            };
         if let Some(r) = self.reference {
             // the reference's points plus the harmonic blend of the border's offsets from it
             let harmonic: Vec<(SurfacePoint, [f64; 3])> =
@@ -192,4 +195,3 @@ impl Ctx<'_> {
 /// Largest region (vertices) the re-embedding treats, and its Gauss-Seidel sweeps.
 const MAX_REGION: usize = 2000;
 const GS_ITERATIONS: usize = 200;
-

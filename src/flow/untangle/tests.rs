@@ -145,7 +145,10 @@ fn a_jittered_map_onto_an_ellipsoid_is_unfolded() {
         let info = untangle(&source, &target, &topo, &mut map, &opts);
         eprintln!("passes {passes}: {info:?}");
         assert_eq!(info.flipped_before, before);
-        assert_eq!(info.flipped_after, flipped_faces(&source, &target, &map).len());
+        assert_eq!(
+            info.flipped_after,
+            flipped_faces(&source, &target, &map).len()
+        );
         assert!(info.flipped_after <= last, "{info:?} after {last}");
         assert!(valid(&target, &map));
         last = info.flipped_after;
@@ -187,7 +190,9 @@ fn a_mirrored_cap_is_re_embedded() {
             let [x, y, z] = m.vertices[v];
             let q = [-x, y, z];
             let w = (0..m.n_vertices())
-                .min_by(|&a, &b| norm(sub(m.vertices[a], q)).total_cmp(&norm(sub(m.vertices[b], q))))
+                .min_by(|&a, &b| {
+                    norm(sub(m.vertices[a], q)).total_cmp(&norm(sub(m.vertices[b], q)))
+                })
                 .unwrap();
             ctx.project(q, &topo.vertex_faces[w]).unwrap()
         })
@@ -208,8 +213,14 @@ fn a_mirrored_cap_is_re_embedded() {
     assert!(valid(&m, &b));
     assert!((0..m.n_vertices()).all(|v| m.vertices[v][2] > 0.5 || b[v] == id[v]));
     let mut c = mirrored.clone();
-    let with_ref =
-        untangle_with_reference(&m, &m, &topo, &mut c, Some(&id), &UntangleOptions::default());
+    let with_ref = untangle_with_reference(
+        &m,
+        &m,
+        &topo,
+        &mut c,
+        Some(&id),
+        &UntangleOptions::default(),
+    );
     eprintln!("with the identity as reference: {with_ref:?}");
     assert_eq!(with_ref.flipped_after, 0, "{with_ref:?}");
     assert!(valid(&m, &c));
