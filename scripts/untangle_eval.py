@@ -11,7 +11,7 @@ USAGE
 
 Pairs (constants of `flow::untangle` and `refine` were chosen on the tuning set only):
   tuning:   SCAPE pairs 1-5 of pairs_BIM71.txt, TOSCA-5k cat0 -> cat1;
-  checking: SCAPE pairs 6-15 of pairs_BIM71.txt, TOSCA-5k dog0 -> dog1 and horse0 -> horse1.
+  checking: SCAPE pairs 6-15 of pairs_BIM71.txt, TOSCA-5k dog0 -> dog1 and horse0 -> horse10.
 Per pair and binary: `match S T --ground-truth GT --out W/NAME/S_T.json` (wall time, `uptime`
 load before the run), then eval_map.py on its final map (`--key map`, `--geodesic`,
 `--max-points`; stretch>5 and flipped faces are over all edges / faces). From our result:
@@ -24,7 +24,7 @@ import argparse, json, os, subprocess, sys, time
 SETS = {
     "tuning": [("scape", i) for i in range(0, 5)] + [("tosca-5k", ("cat0", "cat1"))],
     "checking": [("scape", i) for i in range(5, 15)]
-    + [("tosca-5k", ("dog0", "dog1")), ("tosca-5k", ("horse0", "horse1"))],
+    + [("tosca-5k", ("dog0", "dog1")), ("tosca-5k", ("horse0", "horse10"))],
 }
 
 
@@ -194,7 +194,7 @@ refinement `src/refine/` with the same untangler as its last step). "flipped" is
 **Tuning / checking split.** The untangler's constants (margin 0.5, passes, dilation schedule)
 and the refine stage's untangling budget were chosen on the tuning set only (SCAPE pairs 1-5 of
 pairs_BIM71.txt, TOSCA-5k cat0 -> cat1); the checking set (SCAPE pairs 6-15, TOSCA-5k
-dog0 -> dog1, horse0 -> horse1) was run once with those constants.
+dog0 -> dog1, horse0 -> horse10) was run once with those constants.
 
 """
     with open(a.md, "w") as f:
