@@ -413,7 +413,7 @@ components:
             rings: {type: integer, minimum: 0, description: search radius in target vertex rings (default 2)}
             dirichlet: {type: number, minimum: 0, description: weight mu of the smoothed-coordinate channel (default 1)}
             smoothing: {type: number, minimum: 0, description: smoothing time in squared mean edge lengths (default 1)}
-            untangle: {type: integer, minimum: 0, description: maximum untangling rounds (default 10)}
+            untangle: {type: integer, minimum: 0, description: maximum passes of the barrier untangler after the refinement (default 10; 0 = none)}
     JobRequest:
       type: object
       additionalProperties: false

@@ -36,7 +36,7 @@ OUTPUT
   OUT_DIR/quality/SET.json (run header + per-pair records) and OUT_DIR/quality.md (rendered from
   every SET.json present, so sets run separately end up on one page).
 """
-import argparse
+import argparse, re
 import concurrent.futures as cf
 import datetime as dt
 import hashlib
@@ -60,6 +60,12 @@ class StepError(Exception):
 
 
 # ----------------------------------------------------------------------------- small helpers
+
+def repo_relative(text):
+    """Absolute paths in `text` rewritten relative to the repository, so that the page names no
+    machine's folders (the data and binaries are arguments)."""
+    return re.sub(r"(?<![\w.])/[^\s`'\"]+", lambda m: os.path.relpath(m.group(0), REPO), text)
+
 def sha256(path):
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -444,9 +450,9 @@ def set_section(d):
     ev = d["evaluator"]
     load = lambda l: " / ".join(f"{x:.2f}" for x in l)
     L = [f"## {s}: {SET_TITLES[s]}", "",
-         f"- Command: `{d['command']}`",
+         f"- Command: `{repo_relative(d['command'])}`",
          f"- flowmatch commit `{d['commit']}`{' (uncommitted changes)' if d['dirty'] else ''}, binary "
-         f"`{d['flowmatch']}` sha256 `{d['flowmatch_sha256'][:12]}`; k = {d['k']}; `--options` "
+         f"`{repo_relative(d['flowmatch'])}` sha256 `{d['flowmatch_sha256'][:12]}`; k = {d['k']}; `--options` "
          + (f"`{d['match_options']}`" if d.get("match_options") else "none (defaults)") + f"; jobs = {d['jobs']}",
          f"- Evaluator: `{os.path.basename(ev['script'])} --geodesic {ev['geodesic']} --max-points "
          f"{ev['max_points']}`, one call per pair on all of its maps; pyFM: `pyfm_baseline.py S T "
@@ -656,7 +662,7 @@ def main():
         header["finished"], header["load_end"] = now(), loadavg()
         header["records"] = [f.result() for f in futs]
         with open(os.path.join(a.out_dir, "quality", s + ".json"), "w") as f:
-            json.dump(header, f, indent=1)
+            f.write(repo_relative(json.dumps(header, indent=1)))
         write_page(a.out_dir, page)
     print(page)
 
