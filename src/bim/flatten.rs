@@ -21,7 +21,7 @@ use super::BimError;
 use super::mobius::C64;
 use crate::mesh::{Mesh, Topology, add, cross, dot, norm, scale, sub};
 use crate::spectral::operators::cotangent_stiffness_triplets;
-use faer::sparse::{SparseColMat, Triplet};
+use sprs::TriMat;
 use std::collections::VecDeque;
 
 /// Kind of a flat triangle of the 1-to-4 subdivision: corner at local vertex 0, 1, 2, or the
@@ -139,21 +139,19 @@ pub fn flatten(
             m += 1;
         }
     }
-    let mut trip = Vec::new();
+    let mut trip = TriMat::new((m, m));
     let mut rhs = faer::Mat::<f64>::zeros(m, 1);
-    for t in cotangent_stiffness_triplets(mesh) {
-        let (i, j) = (t.row, t.col);
+    for (&val, (i, j)) in cotangent_stiffness_triplets(mesh).triplet_iter() {
         if index[i] == usize::MAX {
             continue;
         }
         if index[j] == usize::MAX {
-            rhs[(index[i], 0)] -= t.val * u[j];
+            rhs[(index[i], 0)] -= val * u[j];
         } else {
-            trip.push(Triplet::new(index[i], index[j], t.val));
+            trip.add_triplet(index[i], index[j], val);
         }
     }
-    let lap = SparseColMat::<usize, f64>::try_new_from_triplets(m, m, &trip)
-        .map_err(|e| BimError::Numerical(format!("Laplacian assembly: {e:?}")))?;
+    let lap = crate::linalg::assemble(&trip);
     let llt = crate::linalg::SparseLlt::new(&lap).map_err(|e| {
         BimError::Numerical(format!(
             "Cholesky of the Dirichlet Laplacian failed ({e}); is the mesh connected?"

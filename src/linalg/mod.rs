@@ -1,4 +1,6 @@
 //! The shared numerical floor, below every numerical module and knowing nothing of meshes:
+//! - [`sparse`]: the operator type, `sprs::CsMat<f64>` (CSC), assembled from `sprs::TriMat`
+//!   triplets ([`assemble`]) and viewed by faer without a copy ([`csc_view`]);
 //! - [`sparse_llt`]: the one sparse `LL^T` factorisation ([`SparseLlt`], explicit `Par::Seq`
 //!   kernels, typed [`FactorError`]) and [`combine`] (`s L + t A`);
 //! - [`dense`]: products ([`mm`], [`dot`]), small Cholesky and Cholesky-QR ([`cholesky_upper`],
@@ -9,9 +11,11 @@
 pub mod components;
 pub mod dense;
 pub mod rng;
+pub mod sparse;
 pub mod sparse_llt;
 
 pub use components::{UnionFind, vertex_component_roots, vertex_components};
 pub use dense::{cholesky_upper, cholqr_pass, dot, mm, symmetric_evd, upper_inverse};
 pub use rng::{Rng, hash_uniform, splitmix64};
+pub use sparse::{assemble, csc_view};
 pub use sparse_llt::{FactorError, SparseLlt, combine};

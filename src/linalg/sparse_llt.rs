@@ -2,7 +2,8 @@
 //! as `L - sigma A` (shift-invert eigensolver, `sigma < 0`) or `A + t L` (heat method, implicit
 //! Euler step of the heat equation).
 //!
-//! [`SparseLlt`] holds faer's symbolic analysis (AMD ordering + supernodal/simplicial structure,
+//! The matrix is a `sprs::CsMat<f64>` in CSC storage; faer reads its index and value slices
+//! through [`csc_view`] (no copy). [`SparseLlt`] holds faer's symbolic analysis (AMD ordering + supernodal/simplicial structure,
 //! shared through an `Arc`) and the numeric factor. Every kernel runs with `Par::Seq` (see
 //! NOTES-numerics: sparse triangular solves are much slower with faer's global rayon setting);
 //! parallelise at the outer level instead. A `SparseLlt` is `Send + Sync`: several threads may
@@ -27,13 +28,15 @@
 //! assert_eq!(llt2.n(), m.n_vertices());
 //! ```
 
+use super::csc_view;
 use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::SparseColMatRef;
 use faer::sparse::linalg::cholesky::{
     CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering,
     factorize_symbolic_cholesky,
 };
-use faer::sparse::{SparseColMat, SparseColMatRef};
 use faer::{Conj, MatMut, Par, Side};
+use sprs::CsMat;
 use std::sync::Arc;
 
 /// Why a factorisation failed.
@@ -53,6 +56,8 @@ pub enum FactorError {
     NonFinite { row: usize, col: usize, value: f64 },
     #[error("missing diagonal entry in column {0}")]
     MissingDiagonal(usize),
+    #[error("matrix is stored by rows (CSR); the operators are CSC")]
+    NotCsc,
 }
 
 /// Sparse Cholesky factor `P K P^T = R R^T` of an SPD matrix `K` (n x n), with fill-reducing
@@ -67,8 +72,9 @@ pub struct SparseLlt {
 
 impl SparseLlt {
     /// Symbolic analysis + numeric factorisation of `k` (square, symmetric positive definite).
-    pub fn new(k: &SparseColMat<usize, f64>) -> Result<SparseLlt, FactorError> {
-        check_matrix(k.as_ref())?;
+    pub fn new(k: &CsMat<f64>) -> Result<SparseLlt, FactorError> {
+        let k = csc_view(k)?;
+        check_matrix(k)?;
         let symbolic = factorize_symbolic_cholesky(
             k.symbolic(),
             Side::Lower,
@@ -80,19 +86,20 @@ impl SparseLlt {
             k.symbolic().col_ptr().to_vec(),
             k.symbolic().row_idx().to_vec(),
         ));
-        Self::numeric(Arc::new(symbolic), pattern, k.as_ref())
+        Self::numeric(Arc::new(symbolic), pattern, k)
     }
 
     /// Factorise a new matrix with the same sparsity pattern, reusing the symbolic analysis
     /// (e.g. a new shift `sigma` or time step `t`).
-    pub fn refactor(&self, k: &SparseColMat<usize, f64>) -> Result<SparseLlt, FactorError> {
-        check_matrix(k.as_ref())?;
+    pub fn refactor(&self, k: &CsMat<f64>) -> Result<SparseLlt, FactorError> {
+        let k = csc_view(k)?;
+        check_matrix(k)?;
         if k.symbolic().col_ptr() != self.pattern.0.as_slice()
             || k.symbolic().row_idx() != self.pattern.1.as_slice()
         {
             return Err(FactorError::PatternMismatch);
         }
-        Self::numeric(self.symbolic.clone(), self.pattern.clone(), k.as_ref())
+        Self::numeric(self.symbolic.clone(), self.pattern.clone(), k)
     }
 
     fn numeric(
@@ -184,23 +191,25 @@ fn check_matrix(k: SparseColMatRef<'_, usize, f64>) -> Result<(), FactorError> {
 /// diagonal entry, as [`crate::spectral::cotangent_stiffness`] does). Examples: `L - sigma A` is
 /// `combine(l, 1.0, mass, -sigma)`; `A + t L` is `combine(l, t, mass, 1.0)`.
 pub fn combine(
-    l: &SparseColMat<usize, f64>,
+    l: &CsMat<f64>,
     l_scale: f64,
     mass: &[f64],
     a_scale: f64,
-) -> Result<SparseColMat<usize, f64>, FactorError> {
-    let n = l.ncols();
-    if l.nrows() != n || mass.len() != n {
+) -> Result<CsMat<f64>, FactorError> {
+    let n = l.cols();
+    if l.rows() != n || mass.len() != n {
         return Err(FactorError::NotSquare {
-            nrows: l.nrows(),
+            nrows: l.rows(),
             ncols: n,
         });
     }
+    if !l.is_csc() {
+        return Err(FactorError::NotCsc);
+    }
     let mut out = l.clone();
-    let sym = l.symbolic();
-    let col_ptr = sym.col_ptr().to_vec();
-    let row_idx = sym.row_idx().to_vec();
-    let vals = out.val_mut();
+    let col_ptr = l.indptr().into_raw_storage();
+    let row_idx = l.indices();
+    let vals = out.data_mut();
     for j in 0..n {
         let mut found = false;
         for p in col_ptr[j]..col_ptr[j + 1] {
@@ -237,7 +246,7 @@ mod tests {
             faer::sparse::linalg::matmul::sparse_dense_matmul(
                 b.as_mut(),
                 faer::Accum::Replace,
-                k.as_ref(),
+                csc_view(&k).unwrap(),
                 x.as_ref(),
                 1.0,
                 Par::Seq,
@@ -262,5 +271,17 @@ mod tests {
             SparseLlt::new(&neg),
             Err(FactorError::NotPositiveDefinite(_))
         ));
+        // another pattern is refused by refactor, a CSR matrix by both
+        let k = combine(&l, 1.0, &a, 1.0).unwrap();
+        let llt = SparseLlt::new(&k).unwrap();
+        let diag = sprs::CsMat::<f64>::eye_csc(n);
+        assert_eq!(
+            llt.refactor(&diag).unwrap_err(),
+            FactorError::PatternMismatch
+        );
+        assert_eq!(
+            SparseLlt::new(&k.to_csr()).unwrap_err(),
+            FactorError::NotCsc
+        );
     }
 }

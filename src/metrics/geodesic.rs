@@ -27,13 +27,13 @@
 
 use super::MetricsError;
 use crate::cancel::CancelToken;
-use crate::linalg::SparseLlt;
+use crate::linalg::{SparseLlt, assemble};
 use crate::mesh::{Mesh, SurfacePoint, add, cross, dot, norm, scale, sub};
 use crate::spectral::lumped_mass;
 use crate::spectral::operators::cotangent_stiffness_triplets;
-use faer::sparse::{SparseColMat, Triplet};
 use faer::{Mat, MatRef};
 use rayon::prelude::*;
+use sprs::TriMat;
 
 /// Options of the heat method.
 #[derive(Clone, Debug, PartialEq)]
@@ -150,23 +150,21 @@ impl HeatGeodesics {
         let eps = 1e-6 / area;
         let stiff = cotangent_stiffness_triplets(mesh);
         let mass = lumped_mass(mesh);
-        let build = |a: f64, b: f64| -> Result<SparseColMat<usize, f64>, MetricsError> {
+        let build = |a: f64, b: f64| {
             // a * A + b * L, lower triangle only.
-            let mut trip: Vec<Triplet<usize, usize, f64>> = stiff
-                .iter()
-                .filter(|x| x.row >= x.col)
-                .map(|x| Triplet::new(x.row, x.col, b * x.val))
-                .collect();
-            trip.extend(
-                mass.iter()
-                    .enumerate()
-                    .map(|(i, &m)| Triplet::new(i, i, a * m)),
-            );
-            SparseColMat::try_new_from_triplets(n, n, &trip)
-                .map_err(|e| MetricsError::InvalidMesh(format!("sparse assembly: {e:?}")))
+            let mut tri = TriMat::with_capacity((n, n), stiff.nnz() / 2 + n);
+            for (&v, (i, j)) in stiff.triplet_iter() {
+                if i >= j {
+                    tri.add_triplet(i, j, b * v);
+                }
+            }
+            for (i, &m) in mass.iter().enumerate() {
+                tri.add_triplet(i, i, a * m);
+            }
+            assemble(&tri)
         };
-        let heat_m = build(1.0, t)?;
-        let poisson_m = build(eps, 1.0)?;
+        let heat_m = build(1.0, t);
+        let poisson_m = build(eps, 1.0);
         let heat = SparseLlt::new(&heat_m).map_err(|e| MetricsError::Factorisation {
             matrix: "A + t L",
             reason: e.to_string(),

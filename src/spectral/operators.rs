@@ -1,7 +1,8 @@
 //! Cotangent stiffness and lumped mass matrices (PSD convention, see [`crate::spectral`]).
 
+use crate::linalg::assemble;
 use crate::mesh::{Mesh, cross, dot, norm, sub};
-use faer::sparse::{SparseColMat, Triplet};
+use sprs::{CsMat, TriMat};
 
 /// Cotangent of the angle at `o` in the triangle (o, a, b).
 #[inline]
@@ -14,8 +15,9 @@ pub fn cot_at(o: [f64; 3], a: [f64; 3], b: [f64; 3]) -> f64 {
 
 /// Triplets of the cotangent stiffness `L` (n x n, symmetric PSD, `L 1 = 0`); duplicates are to
 /// be summed.
-pub fn cotangent_stiffness_triplets(mesh: &Mesh) -> Vec<Triplet<usize, usize, f64>> {
-    let mut t = Vec::with_capacity(12 * mesh.n_faces());
+pub fn cotangent_stiffness_triplets(mesh: &Mesh) -> TriMat<f64> {
+    let n = mesh.n_vertices();
+    let mut t = TriMat::with_capacity((n, n), 12 * mesh.n_faces());
     for f in 0..mesh.n_faces() {
         let idx = mesh.faces[f];
         let p = mesh.face_points(f);
@@ -23,20 +25,19 @@ pub fn cotangent_stiffness_triplets(mesh: &Mesh) -> Vec<Triplet<usize, usize, f6
             let (i, j) = ((c + 1) % 3, (c + 2) % 3);
             let w = 0.5 * cot_at(p[c], p[i], p[j]);
             let (vi, vj) = (idx[i] as usize, idx[j] as usize);
-            t.push(Triplet::new(vi, vj, -w));
-            t.push(Triplet::new(vj, vi, -w));
-            t.push(Triplet::new(vi, vi, w));
-            t.push(Triplet::new(vj, vj, w));
+            t.add_triplet(vi, vj, -w);
+            t.add_triplet(vj, vi, -w);
+            t.add_triplet(vi, vi, w);
+            t.add_triplet(vj, vj, w);
         }
     }
     t
 }
 
-/// Cotangent stiffness `L` (n x n, CSC, symmetric PSD, `L 1 = 0`, Neumann on boundaries).
-pub fn cotangent_stiffness(mesh: &Mesh) -> SparseColMat<usize, f64> {
-    let n = mesh.n_vertices();
-    SparseColMat::try_new_from_triplets(n, n, &cotangent_stiffness_triplets(mesh))
-        .expect("cotangent stiffness: indices are in range by construction")
+/// Cotangent stiffness `L` (n x n, CSC, symmetric PSD, `L 1 = 0`, Neumann on boundaries; every
+/// diagonal entry stored).
+pub fn cotangent_stiffness(mesh: &Mesh) -> CsMat<f64> {
+    assemble(&cotangent_stiffness_triplets(mesh))
 }
 
 /// Lumped barycentric mass: one third of the incident face areas per vertex (length n,
@@ -61,7 +62,7 @@ mod tests {
         for m in [generate::icosphere(2), generate::rectangle(2.0, 1.0, 6, 4)] {
             let l = cotangent_stiffness(&m);
             let n = m.n_vertices();
-            let d = l.to_dense();
+            let d = crate::linalg::csc_view(&l).unwrap().to_dense();
             for i in 0..n {
                 let s: f64 = (0..n).map(|j| d[(i, j)]).sum();
                 assert!(s.abs() < 1e-12, "row {i} sums to {s}");

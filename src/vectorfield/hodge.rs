@@ -24,11 +24,11 @@
 
 use super::{FaceField, FaceFrames, FieldBasis, face_gradient};
 use crate::cancel::CancelToken;
-use crate::linalg::{Rng, SparseLlt, mm};
+use crate::linalg::{Rng, SparseLlt, assemble, mm};
 use crate::mesh::{Mesh, Topology};
 use crate::spectral::Eigenbasis;
-use faer::sparse::{SparseColMat, Triplet};
 use faer::{Mat, MatRef, Side};
+use sprs::TriMat;
 
 /// Failures of the Hodge basis.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
@@ -51,12 +51,9 @@ pub enum HodgeError {
 /// Whitney mass matrix `M1` (|E| x |E|, SPD) as triplets: per face,
 /// `∫ W_pq . W_rs = G_qs m_pr - G_qr m_ps - G_ps m_qr + G_pr m_qs` with `G_ab = grad l_a . grad l_b`,
 /// `m_ab = A (1 + delta_ab) / 12`, signed by the edge orientation.
-pub fn whitney_mass_triplets(
-    mesh: &Mesh,
-    topo: &Topology,
-    frames: &FaceFrames,
-) -> Vec<Triplet<usize, usize, f64>> {
-    let mut t = Vec::with_capacity(9 * mesh.n_faces());
+pub fn whitney_mass_triplets(mesh: &Mesh, topo: &Topology, frames: &FaceFrames) -> TriMat<f64> {
+    let ne = topo.n_edges();
+    let mut t = TriMat::with_capacity((ne, ne), 9 * mesh.n_faces());
     for f in 0..mesh.n_faces() {
         let a = frames.areas[f];
         let g = &frames.hat_grads[f];
@@ -69,11 +66,11 @@ pub fn whitney_mass_triplets(
                 let val = gg(q, s) * m(p, r) - gg(q, r) * m(p, s) - gg(p, s) * m(q, r)
                     + gg(p, r) * m(q, s);
                 let sign = (topo.face_edge_signs[f][c] * topo.face_edge_signs[f][c2]) as f64;
-                t.push(Triplet::new(
+                t.add_triplet(
                     topo.face_edges[f][c] as usize,
                     topo.face_edges[f][c2] as usize,
                     sign * val,
-                ));
+                );
             }
         }
     }
@@ -167,28 +164,25 @@ pub fn coexact_eigenforms(
     }
     let sigma = 1.0 / area;
     let m1_trip = whitney_mass_triplets(mesh, topo, frames);
-    let mut k_trip = m1_trip.clone();
+    let mut k_trip = TriMat::with_capacity((ne, ne), 2 * m1_trip.nnz());
+    for (&v, (i, j)) in m1_trip.triplet_iter() {
+        k_trip.add_triplet(i, j, v);
+    }
     for f in 0..nf {
         let w = 1.0 / (sigma * frames.areas[f]);
         for c in 0..3 {
             for c2 in 0..3 {
                 let s = (topo.face_edge_signs[f][c] * topo.face_edge_signs[f][c2]) as f64;
-                k_trip.push(Triplet::new(
+                k_trip.add_triplet(
                     topo.face_edges[f][c] as usize,
                     topo.face_edges[f][c2] as usize,
                     s * w,
-                ));
+                );
             }
         }
     }
-    let fact = |trip: &[Triplet<usize, usize, f64>], which: &'static str| {
-        let k = SparseColMat::<usize, f64>::try_new_from_triplets(ne, ne, trip).map_err(|e| {
-            HodgeError::Factorization {
-                which,
-                message: format!("{e:?}"),
-            }
-        })?;
-        SparseLlt::new(&k).map_err(|e| HodgeError::Factorization {
+    let fact = |trip: &TriMat<f64>, which: &'static str| {
+        SparseLlt::new(&assemble(trip)).map_err(|e| HodgeError::Factorization {
             which,
             message: e.to_string(),
         })
@@ -366,8 +360,8 @@ mod tests {
     fn dense_m1(m: &Mesh, topo: &Topology, fr: &FaceFrames) -> Mat<f64> {
         let ne = topo.n_edges();
         let mut d = Mat::<f64>::zeros(ne, ne);
-        for t in whitney_mass_triplets(m, topo, fr) {
-            d[(t.row, t.col)] += t.val;
+        for (&v, (i, j)) in whitney_mass_triplets(m, topo, fr).triplet_iter() {
+            d[(i, j)] += v;
         }
         d
     }
@@ -388,7 +382,9 @@ mod tests {
         let fr = FaceFrames::new(&m);
         let m1 = dense_m1(&m, &topo, &fr);
         let d0 = dense_d0(&m, &topo);
-        let l = cotangent_stiffness(&m).to_dense();
+        let l = crate::linalg::csc_view(&cotangent_stiffness(&m))
+            .unwrap()
+            .to_dense();
         let err = (d0.transpose() * &m1 * &d0 - &l).norm_l2() / l.norm_l2();
         assert!(err < 1e-13, "d0^T M1 d0 - L: {err}");
         // d1 d0 = 0

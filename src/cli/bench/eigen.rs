@@ -1,7 +1,8 @@
 //! `flowmatch bench eigen MESH [--k 150] [--subdivide N] [--repeats R]`: times the eigenbasis
 //! (assemble + factor + solve) and, in the same run, `scipy.sparse.linalg.eigsh` in
 //! shift-invert mode on the **same** matrices (`benches/eigsh_peer.py`; L written as
-//! MatrixMarket with 17 significant digits, the mass as `.npy`, the same shift sigma).
+//! MatrixMarket by `sprs::io` (shortest round-trip digits: the exact values), the mass as
+//! `.npy`, the same shift sigma).
 //! The peer runs with one BLAS thread (`OPENBLAS_NUM_THREADS=1` etc., unless already set), as our
 //! solver runs its kernels with `Par::Seq`.
 //! Prints one JSON object: both wall times (min and max over the repeats), their ratio, the
@@ -13,9 +14,7 @@ use crate::formats::npy::write_npy;
 use crate::mesh::generate::subdivide_midpoint;
 use crate::mesh::io::{MeshFormat, load_mesh};
 use crate::spectral::{EigenOptions, compute_eigenbasis_stats, cotangent_stiffness, lumped_mass};
-use faer::sparse::SparseColMat;
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
@@ -65,21 +64,6 @@ pub fn peak_rss_bytes() -> Option<u64> {
     Some(kb * 1024)
 }
 
-/// Write a sparse matrix as MatrixMarket `coordinate real general` (1-based, 17 digits).
-pub fn write_matrix_market(path: &Path, m: &SparseColMat<usize, f64>) -> std::io::Result<()> {
-    let f = std::fs::File::create(path)?;
-    let mut w = std::io::BufWriter::new(f);
-    let nnz = m.compute_nnz();
-    writeln!(w, "%%MatrixMarket matrix coordinate real general")?;
-    writeln!(w, "{} {} {}", m.nrows(), m.ncols(), nnz)?;
-    for j in 0..m.ncols() {
-        for (i, v) in m.row_idx_of_col(j).zip(m.val_of_col(j)) {
-            writeln!(w, "{} {} {:.17e}", i + 1, j + 1, v)?;
-        }
-    }
-    w.flush()
-}
-
 pub fn run(args: Args) -> CliResult {
     let format = match &args.format {
         Some(f) => Some(MeshFormat::from_name(f).ok_or(format!("unknown format {f:?}"))?),
@@ -124,7 +108,8 @@ pub fn run(args: Args) -> CliResult {
     std::fs::create_dir_all(&work).map_err(|e| format!("{}: {e}", work.display()))?;
     let l = cotangent_stiffness(&mesh);
     let mass = lumped_mass(&mesh);
-    write_matrix_market(&work.join("L.mtx"), &l).map_err(|e| format!("{}: {e}", work.display()))?;
+    sprs::io::write_matrix_market(work.join("L.mtx"), &l)
+        .map_err(|e| format!("{}: {e}", work.display()))?;
     write_npy(&work.join("mass.npy"), &[n], &mass)?;
     write_npy(
         &work.join("evals_flowmatch.npy"),
@@ -250,4 +235,25 @@ pub fn run(args: Args) -> CliResult {
     }
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::mesh::generate;
+    use crate::spectral::cotangent_stiffness;
+
+    #[test]
+    fn matrix_market_file_gives_the_peer_the_exact_matrix() {
+        let l = cotangent_stiffness(&generate::torus(2.0, 0.7, 12, 8));
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("L.mtx");
+        sprs::io::write_matrix_market(&path, &l).unwrap();
+        let back: sprs::CsMat<f64> = sprs::io::read_matrix_market::<f64, usize, _>(&path)
+            .unwrap()
+            .to_csc();
+        assert_eq!(back.indptr().raw_storage(), l.indptr().raw_storage());
+        assert_eq!(back.indices(), l.indices());
+        let bits = |m: &sprs::CsMat<f64>| m.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&back), bits(&l));
+    }
 }

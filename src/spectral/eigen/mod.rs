@@ -49,13 +49,14 @@
 use super::basis::{Eigenbasis, EigenbasisKey};
 use super::operators::{cotangent_stiffness, lumped_mass};
 use crate::cancel::{CancelToken, Canceled};
-use crate::linalg::{SparseLlt, combine, symmetric_evd};
+use crate::linalg::{SparseLlt, combine, csc_view, symmetric_evd};
 use crate::mesh::Mesh;
 use canonical::canonicalize;
 use faer::linalg::matmul::matmul;
-use faer::sparse::SparseColMat;
+use faer::sparse::SparseColMatRef;
 use faer::{Accum, Mat, MatRef, Par};
 use lanczos::{LanczosSetup, block_lanczos};
+use sprs::CsMat;
 use std::time::Instant;
 
 mod canonical;
@@ -248,7 +249,7 @@ pub fn components(mesh: &Mesh) -> (Vec<usize>, usize) {
 /// ascending, eigenvectors (n x k) A-orthonormal, in the convention of the module doc.
 #[allow(clippy::too_many_arguments)]
 pub fn solve_generalized(
-    l: &SparseColMat<usize, f64>,
+    l: &CsMat<f64>,
     mass: &[f64],
     comp: &[usize],
     c: usize,
@@ -317,7 +318,8 @@ pub fn solve_generalized(
         if use_dense {
             stats.method = "dense".into();
             let t = Instant::now();
-            let r = dense_complement(l, &sqrt_a, z.as_ref(), nw)?;
+            let lv = csc_view(l).map_err(|e| SpectralError::Factorization(e.to_string()))?;
+            let r = dense_complement(lv, &sqrt_a, z.as_ref(), nw)?;
             stats.solve_s = t.elapsed().as_secs_f64();
             r
         } else {
@@ -376,6 +378,7 @@ pub fn solve_generalized(
     canonicalize(&mut evecs, &evals, mass, nk, opts.cluster_tol);
     stats.orthonormality_error = orthonormality_error(evecs.as_ref(), mass);
     stats.max_residual = residuals(l, mass, &evals, evecs.as_ref())
+        .map_err(|e| SpectralError::Factorization(e.to_string()))?
         .into_iter()
         .fold(0.0, f64::max);
     stats.postprocess_s = t.elapsed().as_secs_f64();
@@ -405,24 +408,25 @@ pub fn orthonormality_error(phi: MatRef<'_, f64>, mass: &[f64]) -> f64 {
     e
 }
 
-/// Relative residuals `||L x_j - lambda_j A x_j|| / ||A x_j||` (Euclidean norms), one per pair.
+/// Relative residuals `||L x_j - lambda_j A x_j|| / ||A x_j||` (Euclidean norms), one per pair
+/// (`L` in CSC storage).
 pub fn residuals(
-    l: &SparseColMat<usize, f64>,
+    l: &CsMat<f64>,
     mass: &[f64],
     evals: &[f64],
     phi: MatRef<'_, f64>,
-) -> Vec<f64> {
+) -> Result<Vec<f64>, crate::linalg::FactorError> {
     let (n, k) = (phi.nrows(), phi.ncols());
     let mut lx = Mat::<f64>::zeros(n, k);
     faer::sparse::linalg::matmul::sparse_dense_matmul(
         lx.as_mut(),
         Accum::Replace,
-        l.as_ref(),
+        csc_view(l)?,
         phi,
         1.0,
         Par::Seq,
     );
-    (0..k)
+    Ok((0..k)
         .map(|j| {
             let (mut r2, mut a2) = (0.0, 0.0);
             for i in 0..n {
@@ -437,13 +441,13 @@ pub fn residuals(
                 f64::INFINITY
             }
         })
-        .collect()
+        .collect())
 }
 
 /// Dense reference on the complement of the kernel: the `nw` pairs after the `c` zero ones of
 /// `S^{-1} L S^{-1}` (`S = A^{1/2}`), as (lambda ascending, u vectors n x nw).
 fn dense_complement(
-    l: &SparseColMat<usize, f64>,
+    l: SparseColMatRef<'_, usize, f64>,
     sqrt_a: &[f64],
     z: MatRef<'_, f64>,
     nw: usize,
