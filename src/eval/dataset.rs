@@ -167,13 +167,7 @@ mod tests {
     use super::*;
 
     fn ellipsoid() -> Mesh {
-        let m = crate::mesh::generate::icosphere(3);
-        let v = m
-            .vertices
-            .iter()
-            .map(|p| [1.2 * p[0], 0.8 * p[1], 0.6 * p[2]])
-            .collect();
-        Mesh::new(v, m.faces)
+        crate::mesh::generate::ellipsoid(3, [1.2, 0.8, 0.6])
     }
 
     #[test]
