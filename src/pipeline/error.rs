@@ -34,7 +34,7 @@ impl PipelineError {
         }
     }
 
-    /// A numerical failure of `stage`, or `Canceled` when `canceled` says the error is one.
+    /// A numerical failure of `stage` with `e` as its message.
     pub(crate) fn numerical(stage: &'static str, e: impl std::fmt::Display) -> PipelineError {
         PipelineError::Numerical {
             stage,

@@ -208,13 +208,11 @@ pub fn choose(
         descriptor
     };
     rec.report(Stage::FunctionalMap, 1.0);
-    Ok((
-        chosen.clone(),
-        FunctionalMapReport {
-            chosen: chosen.origin,
-            candidates,
-        },
-    ))
+    let report = FunctionalMapReport {
+        chosen: chosen.origin,
+        candidates,
+    };
+    Ok((chosen, report))
 }
 
 /// T0's functional map C_T0 = Phi_N^+ P_T0 Phi_M (k x k).
