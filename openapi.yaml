@@ -387,10 +387,10 @@ components:
         zoomout:
           type: boolean
           description: >-
-            default true: the flow's C is chosen between the oriented descriptor fit refined by
-            ZoomOut and ZoomOut of T0's functional map, by the smaller ZoomOut energy (see the
-            result's functional_map); false: the plain k x k descriptor fit. A given
-            functional_map is used as it is.
+            default true: the flow's C is chosen among the oriented descriptor fits (orientation
+            weights 0.1 and 1) refined by ZoomOut and ZoomOut of T0's functional map, by the
+            smallest ZoomOut energy (see the result's functional_map); false: the plain k x k
+            descriptor fit. A given functional_map is used as it is.
         metrics: {type: boolean}
         refine:
           type: object
@@ -414,6 +414,14 @@ components:
             dirichlet: {type: number, minimum: 0, description: weight mu of the smoothed-coordinate channel (default 1)}
             smoothing: {type: number, minimum: 0, description: smoothing time in squared mean edge lengths (default 1)}
             untangle: {type: integer, minimum: 0, description: maximum passes of the barrier untangler after the refinement (default 10; 0 = none)}
+            start:
+              type: string
+              enum: [flow, nn, best]
+              description: >-
+                the map the refinement starts from: the flowed map, the point map of the chosen
+                C, or (default best) the flowed map and the point map of every functional-map
+                candidate, keeping the result of least spectral energy under the chosen C
+                (objective.refine.candidates)
     JobRequest:
       type: object
       additionalProperties: false
@@ -547,6 +555,7 @@ components:
                   origin:
                     type: string
                     enum: [given, descriptor_fit, oriented_zoomout, zoomout_of_initial_map]
+                  orient_weight: {type: number, description: orientation weight of an oriented descriptor fit}
                   zoomout_energy: {type: number}
         baseline:
           type: object
@@ -578,7 +587,13 @@ components:
               enum: [gradient_tolerance, function_tolerance, max_iterations, line_search_failed,
                      canceled]
             trace: {type: array, items: {type: number}}
-            refine: {type: object, description: the refinement's passes, or why it was skipped}
+            refine:
+              type: object
+              description: >-
+                the refinement's runs (candidates: start flow or nn, fmap_candidate = index into
+                functional_map.candidates, energy under the chosen C, energy_self under the run's
+                own last C, flipped faces; the run of least energy is the map), the kept run's
+                passes, or why it was skipped
         metrics:
           type: object
           description: >-

@@ -1,12 +1,19 @@
 //! The functional map the flow follows (issue 13, item 2), in two stages around T0:
 //!
-//! - `descriptors` ([`descriptor_estimate`]): with `options.zoomout` (the default), the
-//!   oriented K x K descriptor fit refined by ZoomOut to the full bases
-//!   (`fmap::oriented_zoomout`, K = 30, orientation weight 0.1); without it, the plain k x k fit
-//!   of Eq. (1). Its point map is BIM's guide.
+//! - `descriptors` ([`descriptor_estimate`]): with `options.zoomout` (the default), one oriented
+//!   K x K descriptor fit per orientation weight of [`ORIENT_WEIGHTS`], each refined by ZoomOut
+//!   to the full bases (`fmap::oriented_zoomout`, K = 30); without it, the plain k x k fit of
+//!   Eq. (1). The point map of the one of least ZoomOut energy is BIM's guide.
 //! - `functional_map` ([`choose`]): with `options.zoomout`, ZoomOut also runs from C_T0 (the
-//!   functional map of T0, which carries T0's orientation), and the candidate with the smaller
-//!   ZoomOut energy is handed to the flow. A given C is used as it is.
+//!   functional map of T0, which carries T0's orientation), and the candidate with the smallest
+//!   ZoomOut energy is handed to the flow. A given C is used as it is. Every candidate's point
+//!   map is also a start of the refinement (`refine.start = best`, `stages::refine`).
+//!
+//! Why several weights: which orientation weight gets ZoomOut into the right basin depends on
+//! the pair (docs/results/orient_weight/: 0.1 is best on average on TOSCA, 1 rescues FAUST
+//! tr_reg_088 -> tr_reg_089, 0.104 -> 0.019), and ZoomOut is as sensitive to its vertex sample
+//! (the same pair: 0.019 on all 5000 vertices, 0.087 on 3000 samples), hence
+//! [`ZOOMOUT_SAMPLES`] covers the 5k benchmark meshes whole.
 //!
 //! The ZoomOut energy of `(C, T)` is the area-weighted mean over source vertices p of
 //! `|Phi_N[p, :k_N] - Phi_M[T(p), :k_M] C^T|^2` (the quantity ZoomOut's point step minimises;
@@ -27,7 +34,11 @@ use std::time::Instant;
 
 /// Farthest-point samples per mesh on which both ZoomOuts run (`fmap::zoomout_sampled`); the
 /// last point map is computed for every vertex.
-pub const ZOOMOUT_SAMPLES: usize = 3000;
+pub const ZOOMOUT_SAMPLES: usize = 5000;
+
+/// Orientation weights of the oriented descriptor fits (`fmap::OrientedZoomOutOptions`), one
+/// ZoomOut candidate each: which one is right depends on the pair (docs/results/orient_weight/).
+pub const ORIENT_WEIGHTS: [f64; 2] = [0.1, 1.0];
 
 /// Where the flow's C comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -47,6 +58,9 @@ pub enum FmapOrigin {
 #[derive(Clone, Debug, Serialize)]
 pub struct FmapCandidate {
     pub origin: FmapOrigin,
+    /// Orientation weight of the descriptor fit ([`ORIENT_WEIGHTS`]), for descriptor candidates.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub orient_weight: Option<f64>,
     pub zoomout_energy: f64,
 }
 
@@ -62,6 +76,7 @@ pub struct FunctionalMapReport {
 #[derive(Clone, Debug)]
 pub struct Estimate {
     pub origin: FmapOrigin,
+    pub orient_weight: Option<f64>,
     pub c: Mat<f64>,
     pub map: Vec<u32>,
 }
@@ -82,7 +97,7 @@ pub fn descriptor_estimate(
     basis_m: &Eigenbasis,
     zoomout: bool,
     rec: &mut Recorder<'_>,
-) -> Result<Estimate, PipelineError> {
+) -> Result<Vec<Estimate>, PipelineError> {
     rec.at(Stage::Descriptors, 0.0)?;
     let est = if zoomout {
         let t = Instant::now();
@@ -99,35 +114,43 @@ pub fn descriptor_estimate(
         rec.time("descriptors", t);
         rec.at(Stage::Descriptors, 0.5)?;
         let t = Instant::now();
-        let oz = oriented_zoomout(
-            source,
-            basis_n,
-            &dn,
-            target,
-            basis_m,
-            &dm,
-            &fo.descriptors,
-            &fo.estimate,
-            &OrientedZoomOutOptions {
-                samples: Some(ZOOMOUT_SAMPLES),
-                ..OrientedZoomOutOptions::default()
-            },
-        )
-        .map_err(fmap_error)?;
-        rec.time("zoomout", t);
-        Estimate {
-            origin: FmapOrigin::OrientedZoomout,
-            c: oz.refined.c,
-            map: oz.refined.map,
+        let mut est = Vec::with_capacity(ORIENT_WEIGHTS.len());
+        for &w in &ORIENT_WEIGHTS {
+            rec.cancel.check()?;
+            let oz = oriented_zoomout(
+                source,
+                basis_n,
+                &dn,
+                target,
+                basis_m,
+                &dm,
+                &fo.descriptors,
+                &fo.estimate,
+                &OrientedZoomOutOptions {
+                    samples: Some(ZOOMOUT_SAMPLES),
+                    orient_weight: w,
+                    ..OrientedZoomOutOptions::default()
+                },
+            )
+            .map_err(fmap_error)?;
+            est.push(Estimate {
+                origin: FmapOrigin::OrientedZoomout,
+                orient_weight: Some(w),
+                c: oz.refined.c,
+                map: oz.refined.map,
+            });
         }
+        rec.time("zoomout", t);
+        est
     } else {
         let c = super::stages::descriptor_functional_map(source, basis_n, target, basis_m, rec)?;
         let map = super::stages::nn_baseline(c.as_ref(), basis_n, basis_m, rec)?;
-        Estimate {
+        vec![Estimate {
             origin: FmapOrigin::DescriptorFit,
+            orient_weight: None,
             c,
             map,
-        }
+        }]
     };
     rec.report(Stage::Descriptors, 1.0);
     Ok(est)
@@ -161,58 +184,126 @@ pub fn zoomout_energy(
     if area > 0.0 { total / area } else { f64::NAN }
 }
 
-/// Stage `functional_map`: the C the flow follows (module doc). `c_t0` is T0's functional map
-/// (k x k). Returns the chosen estimate and the report.
+/// [`zoomout_energy`] of a map given as surface points: the target row of `p` is the barycentric
+/// combination of `Phi_M` at the corners of its face.
+pub fn surface_zoomout_energy(
+    c: MatRef<'_, f64>,
+    points: &[SurfacePoint],
+    target: &Mesh,
+    basis_n: &Eigenbasis,
+    basis_m: &Eigenbasis,
+) -> f64 {
+    let (kn, km) = (c.nrows(), c.ncols());
+    let (phi_n, phi_m) = (basis_n.evecs.as_ref(), basis_m.evecs.as_ref());
+    let mut total = 0.0;
+    let mut area = 0.0;
+    let mut phi = vec![0.0; km];
+    let mut row = vec![0.0; kn];
+    for (p, sp) in points.iter().enumerate() {
+        let f = target.faces[sp.face as usize];
+        for (j, x) in phi.iter_mut().enumerate() {
+            *x = (0..3).map(|c| sp.bary[c] * phi_m[(f[c] as usize, j)]).sum();
+        }
+        for (i, r) in row.iter_mut().enumerate() {
+            *r = (0..km).map(|j| c[(i, j)] * phi[j]).sum();
+        }
+        let d: f64 = (0..kn).map(|i| (phi_n[(p, i)] - row[i]).powi(2)).sum();
+        total += basis_n.mass[p] * d;
+        area += basis_n.mass[p];
+    }
+    if area > 0.0 { total / area } else { f64::NAN }
+}
+
+/// The candidate of smallest ZoomOut energy (ties and NaN keep the earlier one).
+pub fn least_energy(
+    estimates: &[Estimate],
+    basis_n: &Eigenbasis,
+    basis_m: &Eigenbasis,
+) -> (usize, Vec<f64>) {
+    let energies: Vec<f64> = estimates
+        .iter()
+        .map(|e| zoomout_energy(e.c.as_ref(), &e.map, basis_n, basis_m))
+        .collect();
+    let mut best = 0;
+    for (i, &e) in energies.iter().enumerate() {
+        if e < energies[best] {
+            best = i;
+        }
+    }
+    (best, energies)
+}
+
+/// The functional maps of stage `functional_map` and the one the flow follows.
+pub struct Chosen {
+    /// Every candidate, in the report's order.
+    pub estimates: Vec<Estimate>,
+    /// Index of the C the flow follows.
+    pub chosen: usize,
+}
+
+/// Stage `functional_map`: the C the flow follows (module doc). `descriptor` holds the
+/// descriptor estimates; `c_t0` is T0's functional map (k x k).
 #[allow(clippy::too_many_arguments)]
 pub fn choose(
     source: &Mesh,
     target: &Mesh,
-    descriptor: Estimate,
+    mut descriptor: Vec<Estimate>,
     c_t0: MatRef<'_, f64>,
     basis_n: &Eigenbasis,
     basis_m: &Eigenbasis,
     zoomout_enabled: bool,
     rec: &mut Recorder<'_>,
-) -> Result<(Estimate, FunctionalMapReport), PipelineError> {
+) -> Result<(Chosen, FunctionalMapReport), PipelineError> {
     rec.at(Stage::FunctionalMap, 0.0)?;
-    if !zoomout_enabled || descriptor.origin == FmapOrigin::Given {
+    let given = descriptor.iter().any(|e| e.origin == FmapOrigin::Given);
+    if !zoomout_enabled || given {
         let report = FunctionalMapReport {
-            chosen: descriptor.origin,
+            chosen: descriptor[0].origin,
             candidates: Vec::new(),
         };
         rec.report(Stage::FunctionalMap, 1.0);
-        return Ok((descriptor, report));
+        return Ok((
+            Chosen {
+                estimates: descriptor,
+                chosen: 0,
+            },
+            report,
+        ));
     }
     let t = Instant::now();
     let samples = ZoomOutSamples::farthest(source, target, ZOOMOUT_SAMPLES);
     let z = zoomout_sampled(c_t0, basis_n, basis_m, &samples, &ZoomOutOptions::default())
         .map_err(fmap_error)?;
     rec.time("zoomout_t0", t);
-    let from_t0 = Estimate {
+    descriptor.push(Estimate {
         origin: FmapOrigin::ZoomoutOfInitialMap,
+        orient_weight: None,
         c: z.c,
         map: z.map,
-    };
+    });
     rec.cancel.check()?;
-    let candidates: Vec<FmapCandidate> = [&descriptor, &from_t0]
+    let (chosen, energies) = least_energy(&descriptor, basis_n, basis_m);
+    let candidates = descriptor
         .iter()
-        .map(|e| FmapCandidate {
+        .zip(&energies)
+        .map(|(e, &zoomout_energy)| FmapCandidate {
             origin: e.origin,
-            zoomout_energy: zoomout_energy(e.c.as_ref(), &e.map, basis_n, basis_m),
+            orient_weight: e.orient_weight,
+            zoomout_energy,
         })
         .collect();
-    // Ties (and NaN) keep the descriptor estimate.
-    let chosen = if candidates[1].zoomout_energy < candidates[0].zoomout_energy {
-        from_t0
-    } else {
-        descriptor
-    };
     rec.report(Stage::FunctionalMap, 1.0);
     let report = FunctionalMapReport {
-        chosen: chosen.origin,
+        chosen: descriptor[chosen].origin,
         candidates,
     };
-    Ok((chosen, report))
+    Ok((
+        Chosen {
+            estimates: descriptor,
+            chosen,
+        },
+        report,
+    ))
 }
 
 /// T0's functional map C_T0 = Phi_N^+ P_T0 Phi_M (k x k).
@@ -232,6 +323,61 @@ mod tests {
     use super::*;
     use crate::cancel::CancelToken;
     use crate::spectral::{EigenOptions, compute_eigenbasis};
+
+    #[test]
+    fn surface_energy_of_one_hot_points_is_the_vertex_energy_and_least_energy_picks_the_first_minimum()
+     {
+        let m = crate::mesh::generate::ellipsoid(2, [1.2, 0.8, 0.6]);
+        let b =
+            compute_eigenbasis(&m, 10, &EigenOptions::default(), &CancelToken::never()).unwrap();
+        let n = m.n_vertices() as u32;
+        let shifted: Vec<u32> = (0..n).map(|v| (v * 7 + 3) % n).collect();
+        let c = Mat::<f64>::from_fn(10, 10, |i, j| if i == j { 1.0 } else { 0.05 });
+        let pts = crate::correspondence::vertex_map_points(&m, &shifted).unwrap();
+        let e_vertex = zoomout_energy(c.as_ref(), &shifted, &b, &b);
+        let e_surface = surface_zoomout_energy(c.as_ref(), &pts, &m, &b, &b);
+        assert!(
+            (e_vertex - e_surface).abs() <= 1e-12 * e_vertex,
+            "{e_vertex} {e_surface}"
+        );
+        // A point halfway along an edge: its row is the mean of the corners' rows.
+        let f = m.faces[0];
+        let mid = [SurfacePoint {
+            face: 0,
+            bary: [0.5, 0.5, 0.0],
+        }];
+        let one = |p: &[SurfacePoint]| {
+            let mut bb = b.clone();
+            bb.evecs = Mat::from_fn(1, 10, |_, j| b.evecs[(0, j)]);
+            bb.mass = vec![1.0];
+            surface_zoomout_energy(c.as_ref(), p, &m, &bb, &b)
+        };
+        let expect: f64 = (0..10)
+            .map(|i| {
+                let row: f64 = (0..10)
+                    .map(|j| {
+                        c[(i, j)]
+                            * 0.5
+                            * (b.evecs[(f[0] as usize, j)] + b.evecs[(f[1] as usize, j)])
+                    })
+                    .sum();
+                (b.evecs[(0, i)] - row).powi(2)
+            })
+            .sum();
+        assert!((one(&mid) - expect).abs() <= 1e-12 * expect.max(1e-300));
+        // least_energy: the identity wins; among equal energies the earlier one.
+        let id: Vec<u32> = (0..n).collect();
+        let est = |map: &Vec<u32>| Estimate {
+            origin: FmapOrigin::Given,
+            orient_weight: None,
+            c: Mat::identity(10, 10),
+            map: map.clone(),
+        };
+        let (i, e) = least_energy(&[est(&shifted), est(&id), est(&id)], &b, &b);
+        assert_eq!(i, 1);
+        assert_eq!(e.len(), 3);
+        assert!(e[1] < e[0] && e[1] == e[2]);
+    }
 
     #[test]
     fn zoomout_energy_is_zero_for_the_identity_and_grows_with_a_wrong_map() {

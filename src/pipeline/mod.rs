@@ -129,11 +129,12 @@ pub fn run(
         Some(c) => {
             rec.at(Stage::FunctionalMap, 0.0)?;
             let map = stages::nn_baseline(c.as_ref(), &basis_n, &basis_m, &mut rec)?;
-            functional_map::Estimate {
+            vec![functional_map::Estimate {
                 origin: FmapOrigin::Given,
+                orient_weight: None,
                 c,
                 map,
-            }
+            }]
         }
         None => functional_map::descriptor_estimate(
             src,
@@ -148,7 +149,7 @@ pub fn run(
         src,
         tgt,
         input.initial_map.as_ref(),
-        Some(&first.map),
+        Some(&first[functional_map::least_energy(&first, &basis_n, &basis_m).0].map),
         &mut rec,
     )?;
     // The C the flow follows: chosen between the descriptor C and ZoomOut of C_T0.
@@ -163,25 +164,27 @@ pub fn run(
         opts.zoomout,
         &mut rec,
     )?;
-    let (c, nn) = (chosen.c, chosen.map);
+    let estimate = &chosen.estimates[chosen.chosen];
+    let (c, nn) = (&estimate.c, &estimate.map);
     let (fields, ops) = stages::field_basis(tgt, &basis_m, opts, &mut rec)?;
-    let res = stages::optimise(c_t0, &c, input.y_basis.clone(), ops, opts, &mut rec)?;
+    let res = stages::optimise(c_t0, c, input.y_basis.clone(), ops, opts, &mut rec)?;
     let (flowed, untangled) = stages::flow(src, tgt, &fields, &res.x, &t0_points, &mut rec)?;
 
     let (refined, refine_report) = match stages::refine_skipped(opts) {
         Some(why) => (None, RefineReport::Skipped { skipped: why }),
         None => {
-            let r = stages::refine(
+            let (r, candidates) = stages::refine(
                 src,
                 &basis_n,
                 tgt,
                 &basis_m,
                 &flowed,
-                c.as_ref(),
+                &chosen,
                 &opts.refine,
                 &mut rec,
             )?;
             let report = RefineReport::Ran {
+                candidates,
                 flipped_initial: r.flipped_initial,
                 passes: r.passes,
                 untangle_rounds: r.untangle_rounds,
@@ -200,7 +203,7 @@ pub fn run(
             untangled,
             refined.as_deref(),
             &t0_points,
-            &nn,
+            nn,
             &mut rec,
         )?
     } else {
@@ -221,7 +224,7 @@ pub fn run(
         map: MapOutput::from_points(tgt, final_points),
         functional_map: fmap_report,
         baseline: Baseline {
-            nn: VertexBaseline { vertex: nn },
+            nn: VertexBaseline { vertex: nn.clone() },
         },
         vector_field: VectorFieldReport {
             basis: opts.field_basis,

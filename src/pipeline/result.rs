@@ -79,7 +79,10 @@ pub struct ObjectiveReport {
 #[serde(untagged)]
 pub enum RefineReport {
     Ran {
-        /// Flipped source faces of the flowed map.
+        /// The refinement runs (`refine.start`) and their spectral energies under the chosen C;
+        /// the one of smallest energy is the final map.
+        candidates: Vec<super::stages::RefineCandidate>,
+        /// Flipped source faces of the kept run's input map.
         flipped_initial: usize,
         passes: Vec<PassStats>,
         untangle_rounds: usize,

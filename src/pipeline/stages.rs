@@ -14,7 +14,7 @@ use crate::flow::objective::Objective;
 use crate::flow::tracer::{TraceOptions, Tracer};
 use crate::flow::untangle::{UntangleInfo, UntangleOptions, untangle};
 use crate::mesh::{Mesh, SurfacePoint, Topology};
-use crate::refine::{RefineError, RefineOptions, RefineResult};
+use crate::refine::{RefineError, RefineOptions, RefineResult, RefineStart};
 use crate::spectral::Eigenbasis;
 use crate::vectorfield::FieldBasis;
 use faer::{Mat, MatRef};
@@ -326,7 +326,36 @@ pub fn refine_skipped(opts: &PipelineOptions) -> Option<String> {
     }
 }
 
-/// Refinement of the flowed map with all of C's frequencies (stage `refine`, `crate::refine`).
+/// Two candidates' point maps that agree on at least this fraction of the source vertices start
+/// one refinement run, not two (`refine.start = best`).
+pub const SAME_POINT_MAP: f64 = 0.9;
+
+/// Fraction of source vertices on which two vertex maps agree.
+fn agreement(a: &[u32], b: &[u32]) -> f64 {
+    let same = a.iter().zip(b).filter(|(x, y)| x == y).count();
+    same as f64 / a.len().max(1) as f64
+}
+
+/// One refinement run of [`refine`]: where it started and the energies that choose between runs.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct RefineCandidate {
+    /// `flow`, or `nn` (the point map of a functional-map candidate).
+    pub start: RefineStart,
+    /// For `nn`: the functional-map candidate (`functional_map.candidates` order).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fmap_candidate: Option<usize>,
+    /// Spectral energy of the result under the chosen C (`functional_map::surface_zoomout_energy`).
+    pub energy: f64,
+    /// Spectral energy of the result's last pass under its own C_k (self-consistency).
+    pub energy_self: f64,
+    /// Flipped faces of the result.
+    pub flipped: usize,
+}
+
+/// Refinement with all of C's frequencies (stage `refine`, `crate::refine`), from the flowed map,
+/// from the NN map of the chosen C, or from the flowed map and every distinct candidate's NN map
+/// ([`SAME_POINT_MAP`]) keeping the result of smallest energy under the chosen C (`opts.start`). Returns the kept result and
+/// the candidates in the order they ran.
 #[allow(clippy::too_many_arguments)]
 pub fn refine(
     source: &Mesh,
@@ -334,29 +363,92 @@ pub fn refine(
     target: &Mesh,
     basis_m: &Eigenbasis,
     flowed: &[SurfacePoint],
-    c: MatRef<'_, f64>,
+    fmaps: &super::functional_map::Chosen,
     opts: &RefineOptions,
     rec: &mut Recorder<'_>,
-) -> Result<RefineResult, PipelineError> {
+) -> Result<(RefineResult, Vec<RefineCandidate>), PipelineError> {
     rec.at(Stage::Refine, 0.0)?;
     let t = Instant::now();
-    let r = crate::refine::refine(
-        source,
-        basis_n,
-        target,
-        basis_m,
-        flowed,
-        Some(c),
-        opts,
-        rec.cancel,
-    )
-    .map_err(|e| match e {
-        RefineError::Canceled(c) => PipelineError::Canceled(c),
-        e => PipelineError::numerical("refine", e),
-    })?;
+    let c = fmaps.estimates[fmaps.chosen].c.as_ref();
+    let starts: Vec<Option<usize>> = match opts.start {
+        RefineStart::Flow => vec![None],
+        RefineStart::Nn => vec![Some(fmaps.chosen)],
+        RefineStart::Best => {
+            // the chosen C's point map first, then the other candidates' that differ from
+            // every point map already kept
+            let mut kept: Vec<usize> = vec![fmaps.chosen];
+            for j in 0..fmaps.estimates.len() {
+                let distinct = kept.iter().all(|&i| {
+                    agreement(&fmaps.estimates[i].map, &fmaps.estimates[j].map) < SAME_POINT_MAP
+                });
+                if distinct {
+                    kept.push(j);
+                }
+            }
+            std::iter::once(None)
+                .chain(kept.into_iter().map(Some))
+                .collect()
+        }
+    };
+    let mut best: Option<(RefineResult, f64)> = None;
+    let mut flow_result: Option<Vec<SurfacePoint>> = None;
+    let mut candidates = Vec::with_capacity(starts.len());
+    for (i, &start) in starts.iter().enumerate() {
+        let nn_points;
+        let init = match start {
+            Some(j) => {
+                nn_points =
+                    crate::correspondence::vertex_map_points(target, &fmaps.estimates[j].map)
+                        .map_err(|e| PipelineError::numerical("refine", e))?;
+                &nn_points[..]
+            }
+            None => flowed,
+        };
+        // a point-map start's crumpled regions fall back to the flow run's result (continuous)
+        let fallback = match (start, &flow_result) {
+            (Some(_), Some(f)) => Some(&f[..]),
+            _ => None,
+        };
+        let r = crate::refine::refine(
+            source,
+            basis_n,
+            target,
+            basis_m,
+            init,
+            Some(c),
+            fallback,
+            opts,
+            rec.cancel,
+        )
+        .map_err(|e| match e {
+            RefineError::Canceled(c) => PipelineError::Canceled(c),
+            e => PipelineError::numerical("refine", e),
+        })?;
+        let energy =
+            super::functional_map::surface_zoomout_energy(c, &r.points, target, basis_n, basis_m);
+        if start.is_none() {
+            flow_result = Some(r.points.clone());
+        }
+        candidates.push(RefineCandidate {
+            start: if start.is_some() {
+                RefineStart::Nn
+            } else {
+                RefineStart::Flow
+            },
+            fmap_candidate: start,
+            energy,
+            energy_self: r.passes.last().map_or(f64::NAN, |p| p.energy),
+            flipped: r.flipped_final,
+        });
+        // ties (and NaN) keep the earlier run
+        if best.as_ref().is_none_or(|(_, e)| energy < *e) {
+            best = Some((r, energy));
+        }
+        rec.report(Stage::Refine, (i + 1) as f64 / starts.len() as f64);
+    }
     rec.time("refine", t);
-    rec.report(Stage::Refine, 1.0);
-    Ok(r)
+    let (r, _) = best.ok_or_else(|| PipelineError::numerical("refine", "no start"))?;
+    Ok((r, candidates))
 }
 
 /// Metrics (stage `metrics`, `crate::metrics::maps_metrics`) of the flowed map, T0, the NN

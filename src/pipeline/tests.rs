@@ -321,21 +321,45 @@ fn the_flow_follows_the_chosen_functional_map_and_says_which() {
     let r = run(&inp, &DirectBasis, &|_, _| {}, &CancelToken::never()).unwrap();
     assert_eq!(r.functional_map.chosen, FmapOrigin::Given);
     assert!(r.functional_map.candidates.is_empty());
-    // Estimated with ZoomOut: two candidates compared by their ZoomOut energy; T0 is exact on
-    // this self pair, so ZoomOut of C_T0 keeps the identity and its energy is the smaller.
+    // Estimated with ZoomOut: one oriented fit per weight and ZoomOut of C_T0, compared by
+    // their ZoomOut energy; T0 is exact on this self pair, so ZoomOut of C_T0 keeps the
+    // identity and its energy is the smallest.
     inp.functional_map = None;
+    inp.options.refine.min_k = 0;
     let r = run(&inp, &DirectBasis, &|_, _| {}, &CancelToken::never()).unwrap();
     let c = &r.functional_map.candidates;
-    assert_eq!(c.len(), 2);
-    assert_eq!(c[0].origin, FmapOrigin::OrientedZoomout);
-    assert_eq!(c[1].origin, FmapOrigin::ZoomoutOfInitialMap);
-    let best = if c[1].zoomout_energy < c[0].zoomout_energy {
-        1
-    } else {
-        0
-    };
+    let n = super::functional_map::ORIENT_WEIGHTS.len();
+    assert_eq!(c.len(), n + 1);
+    for (i, w) in super::functional_map::ORIENT_WEIGHTS.iter().enumerate() {
+        assert_eq!(c[i].origin, FmapOrigin::OrientedZoomout);
+        assert_eq!(c[i].orient_weight, Some(*w));
+    }
+    assert_eq!(c[n].origin, FmapOrigin::ZoomoutOfInitialMap);
+    let best = (0..c.len())
+        .min_by(|&a, &b| c[a].zoomout_energy.total_cmp(&c[b].zoomout_energy))
+        .unwrap();
     assert_eq!(r.functional_map.chosen, c[best].origin);
-    assert!(c[1].zoomout_energy < 1e-6, "{c:?}");
+    assert!(c[n].zoomout_energy < 1e-6, "{c:?}");
+    // The refinement ran from the flowed map, from the chosen C's point map, and from the
+    // other candidates' point maps that differ from those.
+    let RefineReport::Ran { candidates, .. } = &r.objective.refine else {
+        panic!("refinement skipped: {:?}", r.objective.refine)
+    };
+    assert!((2..=n + 2).contains(&candidates.len()), "{candidates:?}");
+    assert_eq!(candidates[0].start, crate::refine::RefineStart::Flow);
+    assert_eq!(candidates[1].fmap_candidate, Some(best));
+    assert!(
+        candidates[1..]
+            .iter()
+            .all(|c| c.start == crate::refine::RefineStart::Nn)
+    );
+    let mut seen: Vec<usize> = candidates[1..]
+        .iter()
+        .filter_map(|c| c.fmap_candidate)
+        .collect();
+    seen.sort_unstable();
+    seen.dedup();
+    assert_eq!(seen.len(), candidates.len() - 1, "a candidate ran twice");
     // The baseline is the chosen C's point map: here the identity.
     let id = (0..m.n_vertices() as u32).filter(|&v| r.baseline.nn.vertex[v as usize] == v);
     assert!(id.count() as f64 > 0.95 * m.n_vertices() as f64);

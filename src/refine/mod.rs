@@ -33,6 +33,12 @@
 //! face, and on SCAPE it cascaded to a third of the vertices and froze the map. After the last
 //! pass no point moves any more, so the untangler's local moves cannot cascade.
 //!
+//! Start (`start`, chosen by the pipeline, `pipeline::stages::refine`): the flowed map (it is
+//! continuous but keeps the flow's residual error where T0 was far off, and the local search
+//! moves a point at most `rings` rings per pass), the nearest-neighbour map of the chosen C
+//! (globally right where ZoomOut is, but noisy: the passes smooth it and the untangler unfolds
+//! it), or all of them, keeping the result of least spectral energy under the chosen C.
+//!
 //! Schedule: ZoomOut sizes `k0, k0 + step, ..., k_final`, then `final_iterations` more passes at
 //! `k_final`; with a fixed C, `final_iterations` passes at C's size.
 
@@ -76,6 +82,21 @@ pub struct RefineOptions {
     pub smoothing: f64,
     /// Maximum number of untangling passes (module doc, `flow::untangle`); 0 = none.
     pub untangle: usize,
+    /// The map the refinement starts from (the pipeline's choice; [`RefineStart`]).
+    pub start: RefineStart,
+}
+
+/// Which map the pipeline's refinement starts from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RefineStart {
+    /// The flowed map (continuous, as far from the truth as the flow left it).
+    Flow,
+    /// The point map of the chosen functional map (ZoomOut's nearest neighbours: accurate but
+    /// not continuous; the passes and the untangler make it so).
+    Nn,
+    /// Both, keeping the result of smaller spectral energy under the chosen C.
+    Best,
 }
 
 impl Default for RefineOptions {
@@ -92,6 +113,7 @@ impl Default for RefineOptions {
             dirichlet: 1.0,
             smoothing: 1.0,
             untangle: 10,
+            start: RefineStart::Best,
         }
     }
 }
@@ -138,7 +160,9 @@ pub struct RefineResult {
 }
 
 /// Refine `init` (one target surface point per source vertex). `fixed_c` (k_N x k_M, at least
-/// the final size square) is used when `opts.fixed_c`. `cancel` is polled between passes.
+/// the final size square) is used when `opts.fixed_c`. `fallback` is the map a crumpled region
+/// may fall back to in the untangling (`flow::untangle::untangle_with_reference`; `None` =
+/// `init`). `cancel` is polled between passes.
 #[allow(clippy::too_many_arguments)]
 pub fn refine(
     source: &Mesh,
@@ -147,6 +171,7 @@ pub fn refine(
     basis_m: &Eigenbasis,
     init: &[SurfacePoint],
     fixed_c: Option<MatRef<'_, f64>>,
+    fallback: Option<&[SurfacePoint]>,
     opts: &RefineOptions,
     cancel: &CancelToken,
 ) -> Result<RefineResult, RefineError> {
@@ -314,7 +339,7 @@ pub fn refine(
         target,
         &Topology::new(target),
         &mut points,
-        Some(init),
+        Some(fallback.unwrap_or(init)),
         &UntangleOptions {
             passes: opts.untangle,
             ..Default::default()

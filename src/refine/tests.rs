@@ -105,7 +105,18 @@ fn refinement_recovers_the_identity_with_the_true_c_and_by_zoomout() {
         final_iterations: 12,
         ..Default::default()
     };
-    let r = refine(&n, &bn, &m, &bm, &t0, Some(c_gt.as_ref()), &fixed, &cancel).unwrap();
+    let r = refine(
+        &n,
+        &bn,
+        &m,
+        &bm,
+        &t0,
+        Some(c_gt.as_ref()),
+        None,
+        &fixed,
+        &cancel,
+    )
+    .unwrap();
     let e1 = mean_err(&m, &r.points);
     eprintln!(
         "fixed C_gt: {e0:.4} -> {e1:.4}, flips {flips0} -> {:?}",
@@ -122,7 +133,7 @@ fn refinement_recovers_the_identity_with_the_true_c_and_by_zoomout() {
         final_iterations: 4,
         ..Default::default()
     };
-    let r = refine(&n, &bn, &m, &bm, &t0, None, &zo, &cancel).unwrap();
+    let r = refine(&n, &bn, &m, &bm, &t0, None, None, &zo, &cancel).unwrap();
     let e2 = mean_err(&m, &r.points);
     eprintln!("zoomout: {e0:.4} -> {e2:.4}, {:?}", r.passes);
     // It lowers the alignment energy it minimises; on this coarse pair (642 vertices, k = 40)
@@ -135,7 +146,7 @@ fn refinement_recovers_the_identity_with_the_true_c_and_by_zoomout() {
 
     cancel.cancel();
     assert_eq!(
-        refine(&n, &bn, &m, &bm, &t0, None, &zo, &cancel).unwrap_err(),
+        refine(&n, &bn, &m, &bm, &t0, None, None, &zo, &cancel).unwrap_err(),
         RefineError::Canceled(Canceled)
     );
 }
@@ -146,7 +157,7 @@ fn invalid_refine_inputs_are_named() {
     let bn = compute_eigenbasis(&n, 10, &EigenOptions::default(), &CancelToken::never()).unwrap();
     let bm = compute_eigenbasis(&m, 10, &EigenOptions::default(), &CancelToken::never()).unwrap();
     let c = CancelToken::never();
-    let bad = |o: RefineOptions| refine(&n, &bn, &m, &bm, &t0, None, &o, &c).unwrap_err();
+    let bad = |o: RefineOptions| refine(&n, &bn, &m, &bm, &t0, None, None, &o, &c).unwrap_err();
     assert!(matches!(
         bad(RefineOptions {
             step: 0,
@@ -170,7 +181,17 @@ fn invalid_refine_inputs_are_named() {
     ));
     let short = &t0[..10];
     assert!(matches!(
-        refine(&n, &bn, &m, &bm, short, None, &RefineOptions::default(), &c),
+        refine(
+            &n,
+            &bn,
+            &m,
+            &bm,
+            short,
+            None,
+            None,
+            &RefineOptions::default(),
+            &c
+        ),
         Err(RefineError::Shape(_))
     ));
 }
