@@ -1,7 +1,7 @@
 //! The functional map the flow follows (issue 13, item 2), in two stages around T0:
 //!
 //! - `descriptors` ([`descriptor_estimate`]): with `options.zoomout` (the default), one oriented
-//!   K x K descriptor fit per orientation weight of [`ORIENT_WEIGHTS`], each refined by ZoomOut
+//!   K x K descriptor fit per entry of [`DESCRIPTOR_CANDIDATES`], each refined by ZoomOut
 //!   to the full bases (`fmap::oriented_zoomout`, K = 30); without it, the plain k x k fit of
 //!   Eq. (1). The point map of the one of least ZoomOut energy is BIM's guide.
 //! - `functional_map` ([`choose`]): with `options.zoomout`, ZoomOut also runs from C_T0 (the
@@ -9,9 +9,11 @@
 //!   ZoomOut energy is handed to the flow. A given C is used as it is. Every candidate's point
 //!   map is also a start of the refinement (`refine.start = best`, `stages::refine`).
 //!
-//! Why several weights: which orientation weight gets ZoomOut into the right basin depends on
-//! the pair (docs/results/orient_weight/: 0.1 is best on average on TOSCA, 1 rescues FAUST
-//! tr_reg_088 -> tr_reg_089, 0.104 -> 0.019), and ZoomOut is as sensitive to its vertex sample
+//! Why several fits: which one gets ZoomOut into the right basin depends on the pair
+//! (docs/results/descriptor_candidates.md): all families at orientation weight 0.1 is best on
+//! TOSCA cat0 -> cat1 (0.022 vs 0.048 with HKS and WKS alone); weight 1 rescues FAUST
+//! tr_reg_088 -> tr_reg_089 (0.089 -> 0.015); HKS and WKS alone rescue TOSCA victoria0 ->
+//! victoria10 (holes: 0.18 -> 0.014). ZoomOut is as sensitive to its vertex sample
 //! (the same pair: 0.019 on all 5000 vertices, 0.087 on 3000 samples), hence
 //! [`ZOOMOUT_SAMPLES`] covers the 5k benchmark meshes whole.
 //!
@@ -36,9 +38,11 @@ use std::time::Instant;
 /// last point map is computed for every vertex.
 pub const ZOOMOUT_SAMPLES: usize = 5000;
 
-/// Orientation weights of the oriented descriptor fits (`fmap::OrientedZoomOutOptions`), one
-/// ZoomOut candidate each: which one is right depends on the pair (docs/results/orient_weight/).
-pub const ORIENT_WEIGHTS: [f64; 2] = [0.1, 1.0];
+/// The oriented descriptor fits, one ZoomOut candidate each: (orientation weight of
+/// `fmap::OrientedZoomOutOptions`, per-family weights in the order hks, wks, curvature,
+/// log_curvature, saliency; `None` = all 1). Module doc: which one is right depends on the pair.
+pub const DESCRIPTOR_CANDIDATES: [(f64, Option<[f64; 5]>); 2] =
+    [(0.1, None), (1.0, Some([1.0, 1.0, 0.0, 0.0, 0.0]))];
 
 /// Where the flow's C comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -58,9 +62,14 @@ pub enum FmapOrigin {
 #[derive(Clone, Debug, Serialize)]
 pub struct FmapCandidate {
     pub origin: FmapOrigin,
-    /// Orientation weight of the descriptor fit ([`ORIENT_WEIGHTS`]), for descriptor candidates.
+    /// Orientation weight of the descriptor fit ([`DESCRIPTOR_CANDIDATES`]), for descriptor
+    /// candidates.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub orient_weight: Option<f64>,
+    /// Per-family descriptor weights of the fit (hks, wks, curvature, log_curvature,
+    /// saliency), when not all 1.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub family_weights: Option<[f64; 5]>,
     pub zoomout_energy: f64,
 }
 
@@ -77,6 +86,7 @@ pub struct FunctionalMapReport {
 pub struct Estimate {
     pub origin: FmapOrigin,
     pub orient_weight: Option<f64>,
+    pub family_weights: Option<[f64; 5]>,
     pub c: Mat<f64>,
     pub map: Vec<u32>,
 }
@@ -114,9 +124,13 @@ pub fn descriptor_estimate(
         rec.time("descriptors", t);
         rec.at(Stage::Descriptors, 0.5)?;
         let t = Instant::now();
-        let mut est = Vec::with_capacity(ORIENT_WEIGHTS.len());
-        for &w in &ORIENT_WEIGHTS {
+        let mut est = Vec::with_capacity(DESCRIPTOR_CANDIDATES.len());
+        for &(w, families) in &DESCRIPTOR_CANDIDATES {
             rec.cancel.check()?;
+            let mut estimate = fo.estimate.clone();
+            if let Some(f) = families {
+                estimate.weights = Some(fo.descriptors.family_column_weights(&f));
+            }
             let oz = oriented_zoomout(
                 source,
                 basis_n,
@@ -125,7 +139,7 @@ pub fn descriptor_estimate(
                 basis_m,
                 &dm,
                 &fo.descriptors,
-                &fo.estimate,
+                &estimate,
                 &OrientedZoomOutOptions {
                     samples: Some(ZOOMOUT_SAMPLES),
                     orient_weight: w,
@@ -136,6 +150,7 @@ pub fn descriptor_estimate(
             est.push(Estimate {
                 origin: FmapOrigin::OrientedZoomout,
                 orient_weight: Some(w),
+                family_weights: families,
                 c: oz.refined.c,
                 map: oz.refined.map,
             });
@@ -148,6 +163,7 @@ pub fn descriptor_estimate(
         vec![Estimate {
             origin: FmapOrigin::DescriptorFit,
             orient_weight: None,
+            family_weights: None,
             c,
             map,
         }]
@@ -278,6 +294,7 @@ pub fn choose(
     descriptor.push(Estimate {
         origin: FmapOrigin::ZoomoutOfInitialMap,
         orient_weight: None,
+        family_weights: None,
         c: z.c,
         map: z.map,
     });
@@ -289,6 +306,7 @@ pub fn choose(
         .map(|(e, &zoomout_energy)| FmapCandidate {
             origin: e.origin,
             orient_weight: e.orient_weight,
+            family_weights: e.family_weights,
             zoomout_energy,
         })
         .collect();
@@ -370,6 +388,7 @@ mod tests {
         let est = |map: &Vec<u32>| Estimate {
             origin: FmapOrigin::Given,
             orient_weight: None,
+            family_weights: None,
             c: Mat::identity(10, 10),
             map: map.clone(),
         };

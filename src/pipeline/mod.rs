@@ -132,6 +132,7 @@ pub fn run(
             vec![functional_map::Estimate {
                 origin: FmapOrigin::Given,
                 orient_weight: None,
+                family_weights: None,
                 c,
                 map,
             }]

@@ -328,11 +328,15 @@ fn the_flow_follows_the_chosen_functional_map_and_says_which() {
     inp.options.refine.min_k = 0;
     let r = run(&inp, &DirectBasis, &|_, _| {}, &CancelToken::never()).unwrap();
     let c = &r.functional_map.candidates;
-    let n = super::functional_map::ORIENT_WEIGHTS.len();
+    let n = super::functional_map::DESCRIPTOR_CANDIDATES.len();
     assert_eq!(c.len(), n + 1);
-    for (i, w) in super::functional_map::ORIENT_WEIGHTS.iter().enumerate() {
+    for (i, (w, f)) in super::functional_map::DESCRIPTOR_CANDIDATES
+        .iter()
+        .enumerate()
+    {
         assert_eq!(c[i].origin, FmapOrigin::OrientedZoomout);
         assert_eq!(c[i].orient_weight, Some(*w));
+        assert_eq!(c[i].family_weights, *f);
     }
     assert_eq!(c[n].origin, FmapOrigin::ZoomoutOfInitialMap);
     let best = (0..c.len())
