@@ -387,8 +387,9 @@ components:
         zoomout:
           type: boolean
           description: >-
-            default true: the flow's C is chosen among the oriented descriptor fits (orientation
-            weights 0.1 and 1) refined by ZoomOut and ZoomOut of T0's functional map, by the
+            default true: the flow's C is chosen among the oriented descriptor fits (all
+            descriptor families at orientation weight 0.1; HKS and WKS alone at weight 1) refined
+            by ZoomOut and ZoomOut of T0's functional map, by the
             smallest ZoomOut energy (see the result's functional_map); false: the plain k x k
             descriptor fit. A given functional_map is used as it is.
         metrics: {type: boolean}
@@ -556,6 +557,12 @@ components:
                     type: string
                     enum: [given, descriptor_fit, oriented_zoomout, zoomout_of_initial_map]
                   orient_weight: {type: number, description: orientation weight of an oriented descriptor fit}
+                  family_weights:
+                    type: array
+                    minItems: 5
+                    maxItems: 5
+                    items: {type: number}
+                    description: per-family descriptor weights of the fit (hks, wks, curvature, log_curvature, saliency), when not all 1
                   zoomout_energy: {type: number}
         baseline:
           type: object

@@ -8,6 +8,8 @@ USAGE
       --data ../shared/data --evaluator ../shared/peers/eval_map.py \
       --set tosca --pairs "cat0 cat1" "centaur0 centaur1" --weights 0 0.01 0.1 1 \
       [--geodesic exact|heat] [--max-points 500] --work /tmp/ow --out docs/results/orient_weight.md
+  python3 scripts/orient_weight_study.py ... --configs 'all0.1=--orient-weight 0.1' \
+      'hw1=--orient-weight 1 --family-weights 1,1,0,0,0' ...   # named fmap argument sets instead
 
 Bases (k = 150) are computed once per mesh by `flowmatch basis`; the fit and ZoomOut use the
 fmap defaults otherwise. The report (markdown) gets one row per (pair, weight) with the evaluator's
@@ -22,7 +24,9 @@ ap.add_argument("--data", required=True)
 ap.add_argument("--evaluator", required=True)
 ap.add_argument("--set", choices=["tosca", "faust", "scape"], required=True)
 ap.add_argument("--pairs", nargs="+", required=True, help='"SRC TGT" strings')
-ap.add_argument("--weights", nargs="+", type=float, required=True)
+ap.add_argument("--weights", nargs="+", type=float, default=[])
+ap.add_argument("--configs", nargs="+", default=[],
+                help="'LABEL=fmap arguments' per configuration (instead of --weights)")
 ap.add_argument("--geodesic", choices=["exact", "heat"], default="exact")
 ap.add_argument("--max-points", type=int, default=500)
 ap.add_argument("--extra", default="", help="extra fmap arguments, e.g. '--zo-fit-k 30'")
@@ -30,6 +34,10 @@ ap.add_argument("--work", required=True)
 ap.add_argument("--out", required=True)
 args = ap.parse_args()
 os.makedirs(args.work, exist_ok=True)
+CONFIGS = [(f"{w:g}", ["--orient-weight", str(w)]) for w in args.weights] + \
+    [(c.split("=", 1)[0], shlex.split(c.split("=", 1)[1])) for c in args.configs]
+if not CONFIGS:
+    sys.exit("give --weights or --configs")
 
 
 def mesh_path(name):
@@ -70,11 +78,11 @@ rows = []
 for pair in args.pairs:
     src, tgt = pair.split()
     bs, bt = basis(src), basis(tgt)
-    for w in args.weights:
-        d = os.path.join(args.work, f"{src}_{tgt}_w{w:g}")
+    for w, cargs in CONFIGS:
+        d = os.path.join(args.work, f"{src}_{tgt}_w{w}")
         os.makedirs(d, exist_ok=True)
         run([args.flowmatch, "fmap", mesh_path(src), mesh_path(tgt), "--k", "150", "--zoomout",
-             "--source-basis", bs, "--target-basis", bt, "--orient-weight", str(w), "--out-dir", d]
+             "--source-basis", bs, "--target-basis", bt, "--out-dir", d] + cargs
             + shlex.split(args.extra))
         pred = os.path.join(d, "pred.json")
         json.dump({"map_nn": read_map(os.path.join(d, "map_nn.txt")),
@@ -95,17 +103,30 @@ for pair in args.pairs:
 cmd = " ".join(shlex.quote(a) for a in sys.argv)
 parent = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))) + "/"
 with open(args.out, "w") as f:
-    f.write(f"# Orientation term of the ZoomOut initial fit: {args.set}\n\n")
+    title = "Orientation term of the ZoomOut initial fit" if not args.configs else \
+        "Descriptor fits of the ZoomOut candidates"
+    f.write(f"# {title}: {args.set}\n\n")
+    if args.configs:
+        f.write("Configurations (`flowmatch fmap --zoomout` arguments): " +
+                "; ".join(f"`{c}`" for c in args.configs) + ".\n\n")
     f.write(f"Written by `python3 {cmd.replace(parent, '../')}`.\n\n")
     f.write(f"Evaluator: `peers/eval_map.py --geodesic {args.geodesic} --max-points {args.max_points}`; "
             "errors normalised by sqrt(target area).\n\n")
     f.write("| pair | orient weight | ZoomOut mean | ZoomOut sym-tol mean | ZoomOut stretch>5 | ZoomOut flipped | NN mean |\n|---|---|---|---|---|---|---|\n")
     for r in rows:
         z, n = r["map_zoomout"], r["map_nn"]
-        f.write(f"| {r['pair']} | {r['w']:g} | {z[0]:.4f} | {z[1]:.4f} | {z[2]:.4f} | {z[3]:.4f} | {n[0]:.4f} |\n")
+        f.write(f"| {r['pair']} | {r['w']} | {z[0]:.4f} | {z[1]:.4f} | {z[2]:.4f} | {z[3]:.4f} | {n[0]:.4f} |\n")
     f.write("\n| orient weight | pairs | mean ZoomOut error | mean stretch>5 |\n|---|---|---|---|\n")
-    for w in args.weights:
+    for w, _ in CONFIGS:
         sel = [r for r in rows if r["w"] == w]
-        f.write(f"| {w:g} | {len(sel)} | {sum(r['map_zoomout'][0] for r in sel) / len(sel):.4f} | "
+        f.write(f"| {w} | {len(sel)} | {sum(r['map_zoomout'][0] for r in sel) / len(sel):.4f} | "
                 f"{sum(r['map_zoomout'][2] for r in sel) / len(sel):.4f} |\n")
+    if len(CONFIGS) > 1:
+        best = {}
+        for r in rows:
+            if r["pair"] not in best or r["map_zoomout"][0] < best[r["pair"]][0]:
+                best[r["pair"]] = (r["map_zoomout"][0], r["w"])
+        f.write("\nBest configuration per pair (by ground truth, for reading only): " +
+                ", ".join(f"{p} {w} ({e:.4f})" for p, (e, w) in best.items()) +
+                f"; mean of the per-pair best {sum(e for e, _ in best.values()) / len(best):.4f}.\n")
 print(args.out)

@@ -409,6 +409,18 @@ pub fn refine(
             (Some(_), Some(f)) => Some(&f[..]),
             _ => None,
         };
+        let point_map_opts;
+        let run_opts = match start {
+            Some(_) => {
+                let kf = opts.k_final.unwrap_or_else(|| basis_n.k().min(basis_m.k()));
+                point_map_opts = RefineOptions {
+                    k0: opts.point_map_k0.unwrap_or(kf),
+                    ..opts.clone()
+                };
+                &point_map_opts
+            }
+            None => opts,
+        };
         let r = crate::refine::refine(
             source,
             basis_n,
@@ -417,7 +429,7 @@ pub fn refine(
             init,
             Some(c),
             fallback,
-            opts,
+            run_opts,
             rec.cancel,
         )
         .map_err(|e| match e {

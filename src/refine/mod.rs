@@ -84,6 +84,10 @@ pub struct RefineOptions {
     pub untangle: usize,
     /// The map the refinement starts from (the pipeline's choice; [`RefineStart`]).
     pub start: RefineStart,
+    /// First ZoomOut size of a run that starts from a point map (`start` = `nn` or `best`);
+    /// `None` = the final size: such a map is already ZoomOut's fixed point at full size, and
+    /// the passes only project it on the target's faces and smooth it.
+    pub point_map_k0: Option<usize>,
 }
 
 /// Which map the pipeline's refinement starts from.
@@ -114,6 +118,7 @@ impl Default for RefineOptions {
             smoothing: 1.0,
             untangle: 10,
             start: RefineStart::Best,
+            point_map_k0: None,
         }
     }
 }
