@@ -423,6 +423,10 @@ components:
                 C, or (default best) the flowed map and the point map of every functional-map
                 candidate, keeping the result of least spectral energy under the chosen C
                 (objective.refine.candidates)
+            point_map_k0:
+              type: [integer, "null"]
+              minimum: 1
+              description: first ZoomOut size of a run that starts from a point map (default null = the final size)
     JobRequest:
       type: object
       additionalProperties: false
