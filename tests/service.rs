@@ -6,14 +6,68 @@ use flowmatch::cancel::CancelToken;
 use flowmatch::mesh::Mesh;
 use flowmatch::mesh::generate::{bend_along_x, capsule, icosphere};
 use flowmatch::mesh::io::{MeshFormat, write_mesh_bytes};
+use flowmatch::service::store::testdb::TestDb;
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
-use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 // ---------------- server as a child process ----------------
+
+/// Where a test's server keeps its state: a temporary data directory, and either the default
+/// SQLite file in it or a scratch PostgreSQL database (`FLOWMATCH_TEST_DATABASE_URL`).
+struct Env {
+    dir: tempfile::TempDir,
+    db: Option<TestDb>,
+}
+
+impl Env {
+    fn sqlite() -> Env {
+        Env {
+            dir: tempfile::tempdir().unwrap(),
+            db: None,
+        }
+    }
+
+    /// `None` (the test prints that it was skipped) without `FLOWMATCH_TEST_DATABASE_URL`.
+    fn postgres(test: &str) -> Option<Env> {
+        Some(Env {
+            dir: tempfile::tempdir().unwrap(),
+            db: Some(TestDb::create(test)?),
+        })
+    }
+
+    /// `--data-dir` and, on PostgreSQL, `--database-url`.
+    fn args(&self) -> Vec<String> {
+        let mut a = vec![
+            "--data-dir".to_string(),
+            self.dir.path().display().to_string(),
+        ];
+        if let Some(db) = &self.db {
+            a.extend(["--database-url".to_string(), db.url.clone()]);
+        }
+        a
+    }
+}
+
+/// `both_stores!(f)`: tests `f::sqlite` and `f::postgres` running `f(&Env)` on each store.
+macro_rules! both_stores {
+    ($name:ident) => {
+        mod $name {
+            #[test]
+            fn sqlite() {
+                super::$name(&super::Env::sqlite());
+            }
+            #[test]
+            fn postgres() {
+                if let Some(env) = super::Env::postgres(stringify!($name)) {
+                    super::$name(&env);
+                }
+            }
+        }
+    };
+}
 
 struct Server {
     child: Child,
@@ -21,10 +75,10 @@ struct Server {
 }
 
 impl Server {
-    fn start(dir: &Path, extra: &[&str]) -> Server {
+    fn start(env: &Env, extra: &[&str]) -> Server {
         let mut child = Command::new(env!("CARGO_BIN_EXE_flowmatch"))
-            .args(["serve", "--addr", "127.0.0.1:0", "--data-dir"])
-            .arg(dir)
+            .args(["serve", "--addr", "127.0.0.1:0"])
+            .args(env.args())
             .args(extra)
             .env("FLOWMATCH_LOG", "warn")
             .stdout(Stdio::piped())
@@ -431,14 +485,13 @@ fn router_routes_equal_the_openapi_paths() {
     assert_eq!(job_codes, known);
 }
 
+both_stores!(bad_inputs_get_problem_json_and_the_queue_is_bounded);
 /// Every bad input gets its 4xx problem+json; the server stays healthy. Jobs are queued but not
 /// run (`--max-concurrent-jobs 0`), which also makes the queue bound and cancel deterministic.
-#[test]
-fn bad_inputs_get_problem_json_and_the_queue_is_bounded() {
+fn bad_inputs_get_problem_json_and_the_queue_is_bounded(env: &Env) {
     let spec = spec();
-    let dir = tempfile::tempdir().unwrap();
     let s = Server::start(
-        dir.path(),
+        env,
         &[
             "--max-concurrent-jobs",
             "0",
@@ -832,15 +885,11 @@ fn metric(text: &str, name: &str) -> f64 {
         .unwrap_or_else(|| panic!("metric {name} missing in\n{text}"))
 }
 
+both_stores!(walkthrough_and_concurrent_jobs_share_bases);
 /// The walk-through of docs/service.md, and two concurrent jobs on the same meshes computing each basis once.
-#[test]
-fn walkthrough_and_concurrent_jobs_share_bases() {
+fn walkthrough_and_concurrent_jobs_share_bases(env: &Env) {
     let spec = spec();
-    let dir = tempfile::tempdir().unwrap();
-    let s = Server::start(
-        dir.path(),
-        &["--max-concurrent-jobs", "2", "--workers", "2"],
-    );
+    let s = Server::start(env, &["--max-concurrent-jobs", "2", "--workers", "2"]);
     let (src, tgt) = pair();
     let a = s.upload(&src);
     let b = s.upload(&tgt);
@@ -972,11 +1021,10 @@ fn walkthrough_and_concurrent_jobs_share_bases() {
     );
 }
 
+both_stores!(cancel_a_running_job);
 /// A processing job is canceled through the API (the stage delay keeps it processing).
-#[test]
-fn cancel_a_running_job() {
-    let dir = tempfile::tempdir().unwrap();
-    let s = Server::start(dir.path(), &["--debug-stage-delay-ms", "20000"]);
+fn cancel_a_running_job(env: &Env) {
+    let s = Server::start(env, &["--debug-stage-delay-ms", "20000"]);
     let (src, tgt) = pair();
     let a = s.upload(&src);
     let b = s.upload(&tgt);
@@ -1007,13 +1055,12 @@ fn cancel_a_running_job() {
     assert_eq!(r.status, 409);
 }
 
+both_stores!(kill_and_restart_finishes_the_running_job);
 /// Kill -9 the server while a job runs: after a restart the job is re-enqueued and finishes,
 /// the earlier result is intact, and the persisted bases are not recomputed.
-#[test]
-fn kill_and_restart_finishes_the_running_job() {
-    let dir = tempfile::tempdir().unwrap();
+fn kill_and_restart_finishes_the_running_job(env: &Env) {
     let (src, tgt) = pair();
-    let mut s = Server::start(dir.path(), &[]);
+    let mut s = Server::start(env, &[]);
     let a = s.upload(&src);
     let b = s.upload(&tgt);
     let body = job_body(
@@ -1033,7 +1080,7 @@ fn kill_and_restart_finishes_the_running_job() {
     let etag1 = r1.header("etag").unwrap().to_string();
     s.kill();
 
-    let mut s = Server::start(dir.path(), &["--debug-stage-delay-ms", "60000"]);
+    let mut s = Server::start(env, &["--debug-stage-delay-ms", "60000"]);
     let second = s.post_json("/v1/jobs", &body).json()["id"]
         .as_str()
         .unwrap()
@@ -1041,7 +1088,7 @@ fn kill_and_restart_finishes_the_running_job() {
     s.wait_status(&second, "processing", Duration::from_secs(30));
     s.kill(); // SIGKILL while processing
 
-    let s = Server::start(dir.path(), &[]);
+    let s = Server::start(env, &[]);
     let j = s.wait_job(&second, Duration::from_secs(240));
     assert_eq!(j["status"], "succeeded", "{j}");
     assert_eq!(j["attempts"], 2);

@@ -264,7 +264,7 @@ pub async fn serve(config: Config) -> Result<(), ServeError> {
     };
     tokio::join!(drain, app.executor.shutdown(grace));
     dispatcher.abort();
-    app.store.pool.close().await;
+    app.store.close().await;
     tracing::info!("stopped");
     Ok(())
 }

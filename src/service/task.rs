@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 /// The status of a job.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, sqlx::Type)]
 #[serde(rename_all = "lowercase")]
-#[sqlx(rename_all = "lowercase")]
+#[sqlx(rename_all = "lowercase", type_name = "text")]
 pub enum JobStatus {
     Enqueued,
     Processing,
@@ -21,7 +21,7 @@ pub enum JobStatus {
 /// is then re-enqueued, not recorded as canceled).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, sqlx::Type)]
 #[serde(rename_all = "lowercase")]
-#[sqlx(rename_all = "lowercase")]
+#[sqlx(rename_all = "lowercase", type_name = "text")]
 pub enum CanceledBy {
     Api,
     Shutdown,

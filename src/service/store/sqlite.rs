@@ -1,13 +1,16 @@
-//! The SQLite store (sqlx): meshes and jobs. Migrations in `migrations/` are applied at start-up.
+//! The SQLite store (sqlx), the default: meshes and jobs in one file. Migrations in
+//! `migrations/sqlite/` are applied at start-up.
 //!
 //! The jobs table is the durable queue: a job is claimed atomically with
-//! `UPDATE ... WHERE seq = (SELECT ... LIMIT 1) RETURNING`, and jobs left `processing` by a crash
-//! are put back to `enqueued` by [`Store::requeue_processing`] at start-up.
+//! `UPDATE ... WHERE seq = (SELECT ... LIMIT 1) RETURNING` (SQLite serialises writers), and jobs
+//! left `processing` by a crash are put back to `enqueued` by
+//! [`SqliteStore::requeue_processing`] at start-up.
 
-use super::errors::Code;
-use super::task::{CanceledBy, JobStatus};
+use super::{DEFAULT_KEY_TTL_S, Inserted, JobRow, MeshRow};
+use crate::service::errors::Code;
+use crate::service::task::{CanceledBy, JobStatus};
+use sqlx::SqlitePool;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
-use sqlx::{FromRow, SqlitePool};
 use std::str::FromStr;
 use std::time::Duration;
 
@@ -22,48 +25,10 @@ macro_rules! sql {
 const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";
 
 #[derive(Clone, Debug)]
-pub struct Store {
+pub struct SqliteStore {
     pub pool: SqlitePool,
     /// Seconds an Idempotency-Key is remembered after its job was enqueued (0: forever).
     key_ttl_s: f64,
-}
-
-/// Default Idempotency-Key lifetime: 24 hours.
-pub const DEFAULT_KEY_TTL_S: u64 = 24 * 3600;
-
-#[derive(Clone, Debug, FromRow)]
-pub struct MeshRow {
-    pub id: String,
-    pub created_at: String,
-    pub format: String,
-    pub file_hash: String,
-    pub file_size: i64,
-    pub content_hash: String,
-    pub vertices: i64,
-    pub faces: i64,
-    pub report: String,
-}
-
-#[derive(Clone, Debug, FromRow)]
-pub struct JobRow {
-    pub seq: i64,
-    pub id: String,
-    pub status: JobStatus,
-    pub source_id: String,
-    pub target_id: String,
-    pub request: String,
-    pub request_hash: String,
-    pub idempotency_key: Option<String>,
-    pub enqueued_at: String,
-    pub started_at: Option<String>,
-    pub finished_at: Option<String>,
-    pub attempts: i64,
-    pub error_code: Option<String>,
-    pub error_message: Option<String>,
-    pub canceled_by: Option<CanceledBy>,
-    pub result_hash: Option<String>,
-    pub result_size: Option<i64>,
-    pub duration_s: Option<f64>,
 }
 
 const JOB_COLS: &str = "seq, id, status, source_id, target_id, request, request_hash, \
@@ -71,16 +36,9 @@ const JOB_COLS: &str = "seq, id, status, source_id, target_id, request, request_
     canceled_by, result_hash, result_size, \
     (julianday(finished_at) - julianday(started_at)) * 86400.0 AS duration_s";
 
-/// Outcome of [`Store::insert_job`].
-pub enum Inserted {
-    New(JobRow),
-    /// A job with the same Idempotency-Key already exists.
-    Existing(JobRow),
-}
-
-impl Store {
+impl SqliteStore {
     /// Connect (creating the SQLite file if needed) and apply the migrations.
-    pub async fn open(url: &str) -> Result<Store, sqlx::Error> {
+    pub async fn open(url: &str) -> Result<SqliteStore, sqlx::Error> {
         let opts = SqliteConnectOptions::from_str(url)?
             .create_if_missing(true)
             .journal_mode(SqliteJournalMode::Wal)
@@ -91,15 +49,15 @@ impl Store {
             .max_connections(8)
             .connect_with(opts)
             .await?;
-        sqlx::migrate!("./migrations").run(&pool).await?;
-        Ok(Store {
+        sqlx::migrate!("./migrations/sqlite").run(&pool).await?;
+        Ok(SqliteStore {
             pool,
             key_ttl_s: DEFAULT_KEY_TTL_S as f64,
         })
     }
 
     /// Remember Idempotency-Keys for `seconds` after their job was enqueued (0: forever).
-    pub fn with_key_ttl(mut self, seconds: f64) -> Store {
+    pub fn with_key_ttl(mut self, seconds: f64) -> SqliteStore {
         self.key_ttl_s = seconds;
         self
     }
@@ -417,110 +375,5 @@ impl Store {
             .execute(&self.pool)
             .await?;
         Ok(r.rows_affected())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[tokio::test]
-    async fn queue_claims_in_order_and_requeues_after_crash() {
-        let dir = tempfile::tempdir().unwrap();
-        let url = format!("sqlite://{}", dir.path().join("t.db").display());
-        let store = Store::open(&url).await.unwrap();
-        for i in 0..3 {
-            let r = store
-                .insert_job(&format!("j{i}"), "s", "t", "{}", "h", None)
-                .await
-                .unwrap();
-            assert!(matches!(r, Inserted::New(_)));
-        }
-        // Idempotency: the same key returns the same job.
-        let a = store
-            .insert_job("k1", "s", "t", "{}", "h", Some("key"))
-            .await
-            .unwrap();
-        let b = store
-            .insert_job("k2", "s", "t", "{}", "h", Some("key"))
-            .await
-            .unwrap();
-        match (a, b) {
-            (Inserted::New(a), Inserted::Existing(b)) => assert_eq!(a.id, b.id),
-            _ => panic!("idempotency key not honoured"),
-        }
-        let first = store.claim_next().await.unwrap().unwrap();
-        assert_eq!(first.id, "j0");
-        assert_eq!(first.status, JobStatus::Processing);
-        let j1 = store.get_job("j1").await.unwrap().unwrap();
-        assert_eq!(store.queue_position(j1.seq).await.unwrap(), 0);
-        let j2 = store.get_job("j2").await.unwrap().unwrap();
-        assert_eq!(store.queue_position(j2.seq).await.unwrap(), 1);
-        // A "crash": reopen the database; the processing job is enqueued again, first in line.
-        drop(store);
-        let store = Store::open(&url).await.unwrap();
-        assert_eq!(store.requeue_processing().await.unwrap(), 1);
-        let again = store.claim_next().await.unwrap().unwrap();
-        assert_eq!(again.id, "j0");
-        assert_eq!(again.attempts, 2);
-        store.finish_succeeded("j0", "abc", 3).await.unwrap();
-        let done = store.get_job("j0").await.unwrap().unwrap();
-        assert_eq!(done.status, JobStatus::Succeeded);
-        assert!(done.duration_s.unwrap() >= 0.0);
-        // Finishing twice does not overwrite.
-        store
-            .finish_error("j0", JobStatus::Failed, Code::Internal, "x", None)
-            .await
-            .unwrap();
-        assert_eq!(
-            store.get_job("j0").await.unwrap().unwrap().status,
-            JobStatus::Succeeded
-        );
-        assert!(store.cancel_enqueued("j1").await.unwrap());
-        assert!(!store.cancel_enqueued("j1").await.unwrap());
-        assert_eq!(store.count_status(JobStatus::Enqueued).await.unwrap(), 2);
-    }
-
-    #[tokio::test]
-    async fn idempotency_keys_expire_after_their_ttl() {
-        let dir = tempfile::tempdir().unwrap();
-        let url = format!("sqlite://{}", dir.path().join("t.db").display());
-        let store = Store::open(&url).await.unwrap().with_key_ttl(0.3);
-        let new_id = |r: Inserted| match r {
-            Inserted::New(j) => Ok(j.id),
-            Inserted::Existing(j) => Err(j.id),
-        };
-        let a = store
-            .insert_job("a", "s", "t", "{}", "h", Some("k"))
-            .await
-            .unwrap();
-        assert_eq!(new_id(a), Ok("a".to_string()));
-        // Within the TTL: the same key finds job a.
-        let b = store
-            .insert_job("b", "s", "t", "{}", "h", Some("k"))
-            .await
-            .unwrap();
-        assert_eq!(new_id(b), Err("a".to_string()));
-        tokio::time::sleep(Duration::from_millis(400)).await;
-        // Expired: not found, and the same key now makes a new job; job a keeps its data.
-        assert!(store.job_by_key("k").await.unwrap().is_none());
-        let c = store
-            .insert_job("c", "s", "t", "{}", "other", Some("k"))
-            .await
-            .unwrap();
-        assert_eq!(new_id(c), Ok("c".to_string()));
-        assert_eq!(store.job_by_key("k").await.unwrap().unwrap().id, "c");
-        assert!(
-            store
-                .get_job("a")
-                .await
-                .unwrap()
-                .unwrap()
-                .idempotency_key
-                .is_none()
-        );
-        // TTL 0: remembered forever.
-        let forever = store.with_key_ttl(0.0);
-        assert_eq!(forever.job_by_key("k").await.unwrap().unwrap().id, "c");
     }
 }

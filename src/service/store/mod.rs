@@ -1,0 +1,225 @@
+//! The store: meshes and jobs in SQLite (the default, [`sqlite`]) or PostgreSQL ([`postgres`],
+//! selected by a `postgres://` or `postgresql://` database URL). Both apply their own migrations
+//! (`migrations/sqlite/`, `migrations/postgres/`) at start-up and give the API the same rows:
+//! times are RFC 3339 UTC strings with milliseconds, durations seconds.
+//!
+//! The jobs table is the durable queue. [`Store`] dispatches every call to its backend; the
+//! methods are documented on the backends, which keep the same names and meanings.
+
+pub mod postgres;
+pub mod sqlite;
+pub mod testdb;
+
+use crate::service::errors::Code;
+use crate::service::task::{CanceledBy, JobStatus};
+use sqlx::FromRow;
+
+/// Default Idempotency-Key lifetime: 24 hours.
+pub const DEFAULT_KEY_TTL_S: u64 = 24 * 3600;
+
+#[derive(Clone, Debug, FromRow)]
+pub struct MeshRow {
+    pub id: String,
+    pub created_at: String,
+    pub format: String,
+    pub file_hash: String,
+    pub file_size: i64,
+    pub content_hash: String,
+    pub vertices: i64,
+    pub faces: i64,
+    pub report: String,
+}
+
+#[derive(Clone, Debug, FromRow)]
+pub struct JobRow {
+    pub seq: i64,
+    pub id: String,
+    pub status: JobStatus,
+    pub source_id: String,
+    pub target_id: String,
+    pub request: String,
+    pub request_hash: String,
+    pub idempotency_key: Option<String>,
+    pub enqueued_at: String,
+    pub started_at: Option<String>,
+    pub finished_at: Option<String>,
+    pub attempts: i64,
+    pub error_code: Option<String>,
+    pub error_message: Option<String>,
+    pub canceled_by: Option<CanceledBy>,
+    pub result_hash: Option<String>,
+    pub result_size: Option<i64>,
+    pub duration_s: Option<f64>,
+}
+
+/// Outcome of [`Store::insert_job`].
+pub enum Inserted {
+    New(JobRow),
+    /// A job with the same Idempotency-Key already exists.
+    Existing(JobRow),
+}
+
+/// Which database a URL names.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    Sqlite,
+    Postgres,
+}
+
+impl Backend {
+    /// `postgres://` and `postgresql://` are PostgreSQL; everything else is given to SQLite
+    /// (which refuses what it cannot open).
+    pub fn of_url(url: &str) -> Backend {
+        if url.starts_with("postgres://") || url.starts_with("postgresql://") {
+            Backend::Postgres
+        } else {
+            Backend::Sqlite
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub enum Store {
+    Sqlite(sqlite::SqliteStore),
+    Postgres(postgres::PgStore),
+}
+
+/// `each!(self, s => expr)`: evaluate `expr` with `s` bound to the backend.
+macro_rules! each {
+    ($self:expr, $s:ident => $e:expr) => {
+        match $self {
+            Store::Sqlite($s) => $e,
+            Store::Postgres($s) => $e,
+        }
+    };
+}
+
+type R<T> = Result<T, sqlx::Error>;
+
+impl Store {
+    /// Connect to the database of `url` ([`Backend::of_url`]) and apply its migrations.
+    pub async fn open(url: &str) -> R<Store> {
+        Ok(match Backend::of_url(url) {
+            Backend::Sqlite => Store::Sqlite(sqlite::SqliteStore::open(url).await?),
+            Backend::Postgres => Store::Postgres(postgres::PgStore::open(url).await?),
+        })
+    }
+
+    pub fn backend(&self) -> Backend {
+        match self {
+            Store::Sqlite(_) => Backend::Sqlite,
+            Store::Postgres(_) => Backend::Postgres,
+        }
+    }
+
+    /// Remember Idempotency-Keys for `seconds` after their job was enqueued (0: forever).
+    pub fn with_key_ttl(self, seconds: f64) -> Store {
+        match self {
+            Store::Sqlite(s) => Store::Sqlite(s.with_key_ttl(seconds)),
+            Store::Postgres(s) => Store::Postgres(s.with_key_ttl(seconds)),
+        }
+    }
+
+    /// Close the connection pool (waits for connections in use to be returned).
+    pub async fn close(&self) {
+        each!(self, s => s.pool.close().await)
+    }
+
+    pub async fn ping(&self) -> R<()> {
+        each!(self, s => s.ping().await)
+    }
+
+    pub async fn insert_mesh(&self, m: &MeshRow) -> R<MeshRow> {
+        each!(self, s => s.insert_mesh(m).await)
+    }
+
+    pub async fn get_mesh(&self, id: &str) -> R<Option<MeshRow>> {
+        each!(self, s => s.get_mesh(id).await)
+    }
+
+    pub async fn list_meshes(&self, limit: i64, offset: i64) -> R<(Vec<MeshRow>, i64)> {
+        each!(self, s => s.list_meshes(limit, offset).await)
+    }
+
+    /// See [`sqlite::SqliteStore::delete_mesh`].
+    pub async fn delete_mesh(&self, id: &str) -> R<Result<Option<Option<String>>, ()>> {
+        each!(self, s => s.delete_mesh(id).await)
+    }
+
+    pub async fn insert_job(
+        &self,
+        id: &str,
+        source_id: &str,
+        target_id: &str,
+        request: &str,
+        request_hash: &str,
+        idempotency_key: Option<&str>,
+    ) -> R<Inserted> {
+        each!(self, s => s
+            .insert_job(id, source_id, target_id, request, request_hash, idempotency_key)
+            .await)
+    }
+
+    pub async fn job_by_key(&self, key: &str) -> R<Option<JobRow>> {
+        each!(self, s => s.job_by_key(key).await)
+    }
+
+    pub async fn get_job(&self, id: &str) -> R<Option<JobRow>> {
+        each!(self, s => s.get_job(id).await)
+    }
+
+    pub async fn list_jobs(
+        &self,
+        status: Option<JobStatus>,
+        limit: i64,
+        offset: i64,
+    ) -> R<(Vec<JobRow>, i64)> {
+        each!(self, s => s.list_jobs(status, limit, offset).await)
+    }
+
+    pub async fn queue_position(&self, seq: i64) -> R<i64> {
+        each!(self, s => s.queue_position(seq).await)
+    }
+
+    pub async fn count_status(&self, status: JobStatus) -> R<i64> {
+        each!(self, s => s.count_status(status).await)
+    }
+
+    pub async fn counts_by_status(&self) -> R<Vec<(JobStatus, i64)>> {
+        each!(self, s => s.counts_by_status().await)
+    }
+
+    pub async fn claim_next(&self) -> R<Option<JobRow>> {
+        each!(self, s => s.claim_next().await)
+    }
+
+    pub async fn finish_succeeded(&self, id: &str, result_hash: &str, result_size: i64) -> R<()> {
+        each!(self, s => s.finish_succeeded(id, result_hash, result_size).await)
+    }
+
+    pub async fn finish_error(
+        &self,
+        id: &str,
+        status: JobStatus,
+        code: Code,
+        message: &str,
+        canceled_by: Option<CanceledBy>,
+    ) -> R<()> {
+        each!(self, s => s.finish_error(id, status, code, message, canceled_by).await)
+    }
+
+    pub async fn cancel_enqueued(&self, id: &str) -> R<bool> {
+        each!(self, s => s.cancel_enqueued(id).await)
+    }
+
+    pub async fn requeue(&self, id: &str) -> R<()> {
+        each!(self, s => s.requeue(id).await)
+    }
+
+    pub async fn requeue_processing(&self) -> R<u64> {
+        each!(self, s => s.requeue_processing().await)
+    }
+}
+
+#[cfg(test)]
+mod tests;

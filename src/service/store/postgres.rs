@@ -1,0 +1,381 @@
+//! The PostgreSQL store (sqlx), selected by a `postgres://` database URL: the same meshes and jobs
+//! as [`super::sqlite`], shared by every process of a deployment. Migrations in
+//! `migrations/postgres/` are applied at start-up (sqlx takes an advisory lock, so processes
+//! starting together apply them once).
+//!
+//! The jobs table is the queue: a job is claimed with
+//! `UPDATE ... WHERE seq = (SELECT seq ... ORDER BY seq LIMIT 1 FOR UPDATE SKIP LOCKED)`, so
+//! concurrent claimers never wait for each other and never take the same job. Times are
+//! `timestamptz` and leave the database as RFC 3339 UTC strings with milliseconds (`fm_ts`).
+
+use super::{DEFAULT_KEY_TTL_S, Inserted, JobRow, MeshRow};
+use crate::service::errors::Code;
+use crate::service::task::{CanceledBy, JobStatus};
+use sqlx::PgPool;
+use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
+use std::str::FromStr;
+use std::time::Duration;
+
+/// SQL assembled only from the constants of this module (never from input): audited as safe.
+macro_rules! sql {
+    ($($t:tt)*) => {
+        sqlx::AssertSqlSafe(format!($($t)*))
+    };
+}
+
+#[derive(Clone, Debug)]
+pub struct PgStore {
+    pub pool: PgPool,
+    /// Seconds an Idempotency-Key is remembered after its job was enqueued (0: forever).
+    key_ttl_s: f64,
+}
+
+const MESH_COLS: &str = "id, fm_ts(created_at) AS created_at, format, file_hash, file_size, \
+    content_hash, vertices, faces, report";
+
+const JOB_COLS: &str = "seq, id, status, source_id, target_id, request, request_hash, \
+    idempotency_key, fm_ts(enqueued_at) AS enqueued_at, fm_ts(started_at) AS started_at, \
+    fm_ts(finished_at) AS finished_at, attempts, error_code, error_message, canceled_by, \
+    result_hash, result_size, EXTRACT(EPOCH FROM finished_at - started_at)::float8 AS duration_s";
+
+/// Connections per process: the API's handlers and a worker's heartbeats share them.
+const MAX_CONNECTIONS: u32 = 16;
+
+impl PgStore {
+    /// Connect and apply the migrations. The database must exist.
+    pub async fn open(url: &str) -> Result<PgStore, sqlx::Error> {
+        let opts = PgConnectOptions::from_str(url)?;
+        let pool = PgPoolOptions::new()
+            .max_connections(MAX_CONNECTIONS)
+            .acquire_timeout(Duration::from_secs(10))
+            .connect_with(opts)
+            .await?;
+        sqlx::migrate!("./migrations/postgres").run(&pool).await?;
+        Ok(PgStore {
+            pool,
+            key_ttl_s: DEFAULT_KEY_TTL_S as f64,
+        })
+    }
+
+    /// Remember Idempotency-Keys for `seconds` after their job was enqueued (0: forever).
+    pub fn with_key_ttl(mut self, seconds: f64) -> PgStore {
+        self.key_ttl_s = seconds;
+        self
+    }
+
+    /// The key lifetime in seconds, `None` for forever (bound as `$n::float8`).
+    fn key_ttl(&self) -> Option<f64> {
+        (self.key_ttl_s > 0.0).then_some(self.key_ttl_s)
+    }
+
+    pub async fn ping(&self) -> Result<(), sqlx::Error> {
+        sqlx::query_scalar::<_, i32>("SELECT 1")
+            .fetch_one(&self.pool)
+            .await
+            .map(|_| ())
+    }
+
+    // ---- meshes ----
+
+    pub async fn insert_mesh(&self, m: &MeshRow) -> Result<MeshRow, sqlx::Error> {
+        sqlx::query_as::<_, MeshRow>(sql!(
+            "INSERT INTO meshes (id, format, file_hash, file_size, content_hash, vertices, \
+             faces, report) VALUES ($1, $2, $3, $4, $5, $6, $7, $8) RETURNING {MESH_COLS}"
+        ))
+        .bind(&m.id)
+        .bind(&m.format)
+        .bind(&m.file_hash)
+        .bind(m.file_size)
+        .bind(&m.content_hash)
+        .bind(m.vertices)
+        .bind(m.faces)
+        .bind(&m.report)
+        .fetch_one(&self.pool)
+        .await
+    }
+
+    pub async fn get_mesh(&self, id: &str) -> Result<Option<MeshRow>, sqlx::Error> {
+        sqlx::query_as::<_, MeshRow>(sql!("SELECT {MESH_COLS} FROM meshes WHERE id = $1"))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await
+    }
+
+    /// A page of meshes, oldest first, and the total count.
+    pub async fn list_meshes(
+        &self,
+        limit: i64,
+        offset: i64,
+    ) -> Result<(Vec<MeshRow>, i64), sqlx::Error> {
+        let rows = sqlx::query_as::<_, MeshRow>(sql!(
+            "SELECT {MESH_COLS} FROM meshes ORDER BY meshes.created_at, id LIMIT $1 OFFSET $2"
+        ))
+        .bind(limit)
+        .bind(offset)
+        .fetch_all(&self.pool)
+        .await?;
+        let total = sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM meshes")
+            .fetch_one(&self.pool)
+            .await?;
+        Ok((rows, total))
+    }
+
+    /// Delete a mesh unless an unfinished job uses it. `Ok(Err(()))` = in use;
+    /// `Ok(Ok(Some(file_hash)))` = deleted and its file is no longer referenced. The mesh row is
+    /// locked first, so a concurrent delete of the same mesh waits and then finds nothing.
+    pub async fn delete_mesh(
+        &self,
+        id: &str,
+    ) -> Result<Result<Option<Option<String>>, ()>, sqlx::Error> {
+        let mut tx = self.pool.begin().await?;
+        let hash = sqlx::query_scalar::<_, String>(
+            "SELECT file_hash FROM meshes WHERE id = $1 FOR UPDATE",
+        )
+        .bind(id)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(hash) = hash else {
+            return Ok(Ok(None));
+        };
+        let in_use = sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM jobs WHERE status IN ($2, $3) \
+             AND (source_id = $1 OR target_id = $1)",
+        )
+        .bind(id)
+        .bind(JobStatus::Enqueued)
+        .bind(JobStatus::Processing)
+        .fetch_one(&mut *tx)
+        .await?;
+        if in_use > 0 {
+            return Ok(Err(()));
+        }
+        sqlx::query("DELETE FROM meshes WHERE id = $1")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        let others =
+            sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM meshes WHERE file_hash = $1")
+                .bind(&hash)
+                .fetch_one(&mut *tx)
+                .await?;
+        tx.commit().await?;
+        Ok(Ok(Some(if others == 0 { Some(hash) } else { None })))
+    }
+
+    // ---- jobs ----
+
+    /// Insert an enqueued job, or return the job that already has this Idempotency-Key.
+    pub async fn insert_job(
+        &self,
+        id: &str,
+        source_id: &str,
+        target_id: &str,
+        request: &str,
+        request_hash: &str,
+        idempotency_key: Option<&str>,
+    ) -> Result<Inserted, sqlx::Error> {
+        if let Some(key) = idempotency_key {
+            // An expired key is forgotten: the request makes a new job.
+            sqlx::query(
+                "UPDATE jobs SET idempotency_key = NULL WHERE idempotency_key = $1 \
+                 AND $2::float8 IS NOT NULL AND enqueued_at < now() - make_interval(secs => $2)",
+            )
+            .bind(key)
+            .bind(self.key_ttl())
+            .execute(&self.pool)
+            .await?;
+            if let Some(j) = self.job_by_key(key).await? {
+                return Ok(Inserted::Existing(j));
+            }
+        }
+        let res = sqlx::query_as::<_, JobRow>(sql!(
+            "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
+             idempotency_key) VALUES ($1, $2, $3, $4, $5, $6, $7) RETURNING {JOB_COLS}"
+        ))
+        .bind(id)
+        .bind(JobStatus::Enqueued)
+        .bind(source_id)
+        .bind(target_id)
+        .bind(request)
+        .bind(request_hash)
+        .bind(idempotency_key)
+        .fetch_one(&self.pool)
+        .await;
+        match res {
+            Ok(j) => Ok(Inserted::New(j)),
+            // Two requests with the same key raced: the other one won.
+            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => match idempotency_key {
+                Some(key) => match self.job_by_key(key).await? {
+                    Some(j) => Ok(Inserted::Existing(j)),
+                    None => Err(sqlx::Error::Database(e)),
+                },
+                None => Err(sqlx::Error::Database(e)),
+            },
+            Err(e) => Err(e),
+        }
+    }
+
+    /// The job of an unexpired Idempotency-Key.
+    pub async fn job_by_key(&self, key: &str) -> Result<Option<JobRow>, sqlx::Error> {
+        sqlx::query_as::<_, JobRow>(sql!(
+            "SELECT {JOB_COLS} FROM jobs WHERE idempotency_key = $1 \
+             AND ($2::float8 IS NULL OR jobs.enqueued_at >= now() - make_interval(secs => $2))"
+        ))
+        .bind(key)
+        .bind(self.key_ttl())
+        .fetch_optional(&self.pool)
+        .await
+    }
+
+    pub async fn get_job(&self, id: &str) -> Result<Option<JobRow>, sqlx::Error> {
+        sqlx::query_as::<_, JobRow>(sql!("SELECT {JOB_COLS} FROM jobs WHERE id = $1"))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await
+    }
+
+    /// A page of jobs in queue order (optionally of one status) and the total count.
+    pub async fn list_jobs(
+        &self,
+        status: Option<JobStatus>,
+        limit: i64,
+        offset: i64,
+    ) -> Result<(Vec<JobRow>, i64), sqlx::Error> {
+        let rows = sqlx::query_as::<_, JobRow>(sql!(
+            "SELECT {JOB_COLS} FROM jobs WHERE ($1::text IS NULL OR status = $1) \
+             ORDER BY seq LIMIT $2 OFFSET $3"
+        ))
+        .bind(status)
+        .bind(limit)
+        .bind(offset)
+        .fetch_all(&self.pool)
+        .await?;
+        let total = sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM jobs WHERE ($1::text IS NULL OR status = $1)",
+        )
+        .bind(status)
+        .fetch_one(&self.pool)
+        .await?;
+        Ok((rows, total))
+    }
+
+    /// Number of enqueued jobs ahead of the job with queue number `seq`.
+    pub async fn queue_position(&self, seq: i64) -> Result<i64, sqlx::Error> {
+        sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM jobs WHERE status = $1 AND seq < $2")
+            .bind(JobStatus::Enqueued)
+            .bind(seq)
+            .fetch_one(&self.pool)
+            .await
+    }
+
+    pub async fn count_status(&self, status: JobStatus) -> Result<i64, sqlx::Error> {
+        sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM jobs WHERE status = $1")
+            .bind(status)
+            .fetch_one(&self.pool)
+            .await
+    }
+
+    /// `(status, count)` for every status present.
+    pub async fn counts_by_status(&self) -> Result<Vec<(JobStatus, i64)>, sqlx::Error> {
+        sqlx::query_as::<_, (JobStatus, i64)>("SELECT status, COUNT(*) FROM jobs GROUP BY status")
+            .fetch_all(&self.pool)
+            .await
+    }
+
+    /// Claim the oldest enqueued job (it becomes `processing`); rows locked by another claimer
+    /// are skipped, not waited for.
+    pub async fn claim_next(&self) -> Result<Option<JobRow>, sqlx::Error> {
+        sqlx::query_as::<_, JobRow>(sql!(
+            "UPDATE jobs SET status = $1, started_at = now(), attempts = attempts + 1 \
+             WHERE seq = (SELECT seq FROM jobs WHERE status = $2 ORDER BY seq LIMIT 1 \
+             FOR UPDATE SKIP LOCKED) RETURNING {JOB_COLS}"
+        ))
+        .bind(JobStatus::Processing)
+        .bind(JobStatus::Enqueued)
+        .fetch_optional(&self.pool)
+        .await
+    }
+
+    /// Mark a processing job succeeded with its (already written) result file.
+    pub async fn finish_succeeded(
+        &self,
+        id: &str,
+        result_hash: &str,
+        result_size: i64,
+    ) -> Result<(), sqlx::Error> {
+        sqlx::query(
+            "UPDATE jobs SET status = $1, finished_at = now(), result_hash = $2, \
+             result_size = $3 WHERE id = $4 AND status = $5",
+        )
+        .bind(JobStatus::Succeeded)
+        .bind(result_hash)
+        .bind(result_size)
+        .bind(id)
+        .bind(JobStatus::Processing)
+        .execute(&self.pool)
+        .await
+        .map(|_| ())
+    }
+
+    /// Mark a processing job `failed` or `canceled` (`status`) with an error of [`Code::JOB`].
+    pub async fn finish_error(
+        &self,
+        id: &str,
+        status: JobStatus,
+        code: Code,
+        message: &str,
+        canceled_by: Option<CanceledBy>,
+    ) -> Result<(), sqlx::Error> {
+        sqlx::query(
+            "UPDATE jobs SET status = $1, finished_at = now(), error_code = $2, \
+             error_message = $3, canceled_by = $4 WHERE id = $5 AND status = $6",
+        )
+        .bind(status)
+        .bind(code.as_str())
+        .bind(message)
+        .bind(canceled_by)
+        .bind(id)
+        .bind(JobStatus::Processing)
+        .execute(&self.pool)
+        .await
+        .map(|_| ())
+    }
+
+    /// Cancel a job that is still enqueued; `true` when it was.
+    pub async fn cancel_enqueued(&self, id: &str) -> Result<bool, sqlx::Error> {
+        let r = sqlx::query(
+            "UPDATE jobs SET status = $1, finished_at = now(), error_code = $2, \
+             error_message = 'canceled before it started', canceled_by = $3 \
+             WHERE id = $4 AND status = $5",
+        )
+        .bind(JobStatus::Canceled)
+        .bind(Code::Canceled.as_str())
+        .bind(CanceledBy::Api)
+        .bind(id)
+        .bind(JobStatus::Enqueued)
+        .execute(&self.pool)
+        .await?;
+        Ok(r.rows_affected() == 1)
+    }
+
+    /// Put one processing job back in the queue (graceful shutdown).
+    pub async fn requeue(&self, id: &str) -> Result<(), sqlx::Error> {
+        sqlx::query("UPDATE jobs SET status = $1, started_at = NULL WHERE id = $2 AND status = $3")
+            .bind(JobStatus::Enqueued)
+            .bind(id)
+            .bind(JobStatus::Processing)
+            .execute(&self.pool)
+            .await
+            .map(|_| ())
+    }
+
+    /// Start-up: every job left `processing` goes back to `enqueued`. Returns how many.
+    pub async fn requeue_processing(&self) -> Result<u64, sqlx::Error> {
+        let r = sqlx::query("UPDATE jobs SET status = $1, started_at = NULL WHERE status = $2")
+            .bind(JobStatus::Enqueued)
+            .bind(JobStatus::Processing)
+            .execute(&self.pool)
+            .await?;
+        Ok(r.rows_affected())
+    }
+}
