@@ -40,6 +40,10 @@ paths:
     get:
       operationId: metrics
       summary: Prometheus metrics (text format 0.0.4), names prefixed `flowmatch_`.
+      description: >-
+        Queue depth and jobs by status come from the store. On PostgreSQL also, over all
+        processes: flowmatch_queue_oldest_enqueued_seconds, flowmatch_worker_jobs_running{worker}
+        (jobs under each worker's lease) and flowmatch_lease_expiries_total.
       responses:
         "200":
           description: Metrics.
@@ -474,11 +478,20 @@ components:
         started_at: {type: [string, "null"]}
         finished_at: {type: [string, "null"]}
         duration_s: {type: [number, "null"]}
-        attempts: {type: integer, minimum: 0}
+        attempts:
+          type: integer
+          minimum: 0
+          description: >-
+            Times the job was started. More than 1 after a restart or, with worker processes on
+            PostgreSQL, after a worker stopped holding it (its lease expired); a job whose lease
+            expired after its --max-attempts-th start fails with code too_many_attempts.
         stage:
           type: [string, "null"]
+          description: >-
+            Current stage of a processing job. With worker processes it is read from the store,
+            where the worker's heartbeat writes it every second.
           enum: [basis, descriptors, functional_map, initial_map, vector_field_basis,
-                 optimisation, flow, metrics, null]
+                 optimisation, flow, refine, metrics, null]
         progress: {type: [number, "null"], minimum: 0, maximum: 1}
         error:
           oneOf:
@@ -489,7 +502,7 @@ components:
                 code:
                   type: string
                   enum: [invalid_input, initial_map_required, numerical_failure, canceled,
-                         mesh_unavailable, internal]
+                         mesh_unavailable, too_many_attempts, internal]
                 message: {type: string}
         canceled_by: {type: [string, "null"], enum: [api, shutdown, null]}
         options:

@@ -1105,3 +1105,212 @@ fn kill_and_restart_finishes_the_running_job(env: &Env) {
     assert_eq!(r1b.header("etag").unwrap(), etag1);
     assert_eq!(r1b.body, r1.body, "the earlier result is intact");
 }
+
+// ---------------- worker processes (PostgreSQL) ----------------
+
+/// A `flowmatch worker` child process.
+struct Worker {
+    child: Child,
+    id: String,
+}
+
+impl Worker {
+    fn start(env: &Env, extra: &[&str]) -> Worker {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_flowmatch"))
+            .arg("worker")
+            .args(env.args())
+            .args(extra)
+            .env("FLOWMATCH_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn flowmatch worker");
+        let stdout = child.stdout.take().unwrap();
+        let mut line = String::new();
+        BufReader::new(stdout).read_line(&mut line).unwrap();
+        let id = line
+            .trim()
+            .strip_prefix("flowmatch worker ")
+            .and_then(|r| r.strip_suffix(" started"))
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .to_string();
+        Worker { child, id }
+    }
+
+    /// SIGTERM, then wait for the exit (at most `timeout`).
+    fn terminate(&mut self, timeout: Duration) -> std::process::ExitStatus {
+        let pid = self.child.id().to_string();
+        let st = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+        assert!(st.success());
+        let t0 = Instant::now();
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s;
+            }
+            assert!(
+                t0.elapsed() < timeout,
+                "worker still running {timeout:?} after SIGTERM"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// An API-only server, the two meshes and a job body on them.
+fn api_only(env: &Env) -> (Server, Value) {
+    let s = Server::start(env, &["--compute", "off"]);
+    let (src, tgt) = pair();
+    let a = s.upload(&src);
+    let b = s.upload(&tgt);
+    let body = job_body(
+        a["id"].as_str().unwrap(),
+        b["id"].as_str().unwrap(),
+        src.n_vertices(),
+    );
+    (s, body)
+}
+
+fn post_job(s: &Server, body: &Value) -> String {
+    let r = s.post_json("/v1/jobs", body);
+    assert_eq!(r.status, 202, "{}", r.text());
+    r.json()["id"].as_str().unwrap().to_string()
+}
+
+/// Without PostgreSQL, `serve --compute off` and `worker` refuse to start (exit status 2).
+#[test]
+fn compute_off_and_worker_need_postgres() {
+    let dir = tempfile::tempdir().unwrap();
+    for args in [
+        vec!["serve", "--compute", "off", "--addr", "127.0.0.1:0"],
+        vec!["worker"],
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_flowmatch"))
+            .args(&args)
+            .arg("--data-dir")
+            .arg(dir.path())
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("postgres://"), "{args:?}: {err}");
+    }
+}
+
+/// A job running in a worker process: the API (`--compute off`) serves its stage from the
+/// store, `/metrics` counts it under the worker, a cancel reaches it within 2 s, and SIGTERM
+/// stops the idle worker.
+#[test]
+fn worker_reports_progress_and_obeys_cancel_through_the_store() {
+    let Some(env) = Env::postgres("worker_progress_cancel") else {
+        return;
+    };
+    let (s, body) = api_only(&env);
+    let mut w = Worker::start(&env, &["--debug-stage-delay-ms", "20000"]);
+    let id = post_job(&s, &body);
+    let j = s.wait_status(&id, "processing", Duration::from_secs(30));
+    assert_eq!(j["attempts"], 1);
+    // The stage comes from the worker's heartbeat (at most a second old).
+    let t0 = Instant::now();
+    let stage = loop {
+        let j = s.get(&format!("/v1/jobs/{id}")).json();
+        if let Some(st) = j["stage"].as_str() {
+            break st.to_string();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(5), "no stage: {j}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert_eq!(stage, "basis");
+    let m = s.get("/metrics").text();
+    assert_eq!(
+        metric(
+            &m,
+            &format!("flowmatch_worker_jobs_running{{worker=\"{}\"}}", w.id)
+        ),
+        1.0
+    );
+    assert_eq!(
+        metric(&m, "flowmatch_jobs_running"),
+        0.0,
+        "not in the API process"
+    );
+    let t0 = Instant::now();
+    let r = s.req("POST", &format!("/v1/jobs/{id}/cancel"), &[], b"");
+    assert_eq!(r.status, 202, "{}", r.text());
+    let j = s.wait_status(&id, "canceled", Duration::from_secs(10));
+    let took = t0.elapsed();
+    assert!(took < Duration::from_secs(2), "cancel took {took:?}");
+    assert_eq!(j["canceled_by"], "api");
+    assert_eq!(j["error"]["code"], "canceled");
+    let st = w.terminate(Duration::from_secs(10));
+    assert!(st.success(), "{st:?}");
+}
+
+/// `kill -9` of a worker in the middle of a job: its lease (2 s here) expires, another worker
+/// takes the job back and runs it to success (attempts 2); a SIGTERM hands a running job back
+/// (`--shutdown-grace-s 0`); after `--max-attempts` starts whose workers died, the job fails
+/// with `too_many_attempts`.
+#[test]
+fn killed_worker_job_is_rerun_and_attempts_are_bounded() {
+    let Some(env) = Env::postgres("worker_kill_rerun") else {
+        return;
+    };
+    let (s, body) = api_only(&env);
+    let slow = [
+        "--debug-stage-delay-ms",
+        "60000",
+        "--lease-s",
+        "2",
+        "--shutdown-grace-s",
+        "0",
+    ];
+    let mut a = Worker::start(&env, &slow);
+    let id = post_job(&s, &body);
+    s.wait_status(&id, "processing", Duration::from_secs(30));
+    let _ = a.child.kill(); // SIGKILL
+    let _ = a.child.wait();
+    let killed = Instant::now();
+    let b = Worker::start(&env, &["--lease-s", "2"]);
+    let j = s.wait_job(&id, Duration::from_secs(240));
+    assert_eq!(j["status"], "succeeded", "{j}");
+    assert_eq!(j["attempts"], 2);
+    eprintln!(
+        "re-run after kill -9: succeeded {:?} after the kill",
+        killed.elapsed()
+    );
+    let r = s.get(&format!("/v1/jobs/{id}/result"));
+    assert_eq!(r.status, 200);
+    assert!(mean_identity_error(&r.json(), &pair().1).is_finite());
+    let m = s.get("/metrics").text();
+    assert_eq!(metric(&m, "flowmatch_lease_expiries_total"), 1.0);
+    drop(b);
+
+    // SIGTERM with no grace: the running job goes back to the queue, the worker exits.
+    let mut c = Worker::start(&env, &slow);
+    let id2 = post_job(&s, &body);
+    s.wait_status(&id2, "processing", Duration::from_secs(30));
+    assert!(c.terminate(Duration::from_secs(15)).success());
+    let j = s.get(&format!("/v1/jobs/{id2}")).json();
+    assert_eq!(
+        (&j["status"], &j["attempts"]),
+        (&json!("enqueued"), &json!(1)),
+        "{j}"
+    );
+    // Two more starts whose workers are killed: with --max-attempts 2 the job fails.
+    let bounded = [slow.as_slice(), &["--max-attempts", "2"]].concat();
+    let mut d = Worker::start(&env, &bounded);
+    let j = s.wait_status(&id2, "processing", Duration::from_secs(30));
+    assert_eq!(j["attempts"], 2);
+    let _ = d.child.kill();
+    let _ = d.child.wait();
+    let _e = Worker::start(&env, &bounded);
+    let j = s.wait_job(&id2, Duration::from_secs(30));
+    assert_eq!(j["status"], "failed", "{j}");
+    assert_eq!(j["error"]["code"], "too_many_attempts");
+}

@@ -10,6 +10,7 @@ pub mod matching;
 pub mod mesh_info;
 pub mod plot;
 pub mod serve;
+pub mod worker;
 
 use clap::{Parser, Subcommand};
 
@@ -31,6 +32,8 @@ pub struct Cli {
 pub enum Command {
     /// Run the HTTP matching service.
     Serve(serve::Args),
+    /// Compute jobs from a PostgreSQL queue shared with `serve --compute off` (no HTTP API).
+    Worker(worker::Args),
     /// Print the validation report of a mesh as JSON.
     MeshInfo(mesh_info::Args),
     /// Compute the Laplace-Beltrami eigenbasis of a mesh.
@@ -50,6 +53,7 @@ pub enum Command {
 pub fn run(cli: Cli) -> CliResult {
     match cli.command {
         Command::Serve(a) => serve::run(a),
+        Command::Worker(a) => worker::run(a),
         Command::MeshInfo(a) => mesh_info::run(a),
         Command::Basis(a) => basis::run(a),
         Command::Fmap(a) => fmap::run(a),

@@ -11,19 +11,24 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> CliResult {
-    let filter = tracing_subscriber::EnvFilter::try_from_env("FLOWMATCH_LOG")
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn"));
-    let fmt = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr);
-    if args.config.log_format == "json" {
-        fmt.json().with_current_span(true).try_init().ok();
-    } else {
-        fmt.try_init().ok();
-    }
+    init_logging(&args.config.worker.log_format);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
     rt.block_on(crate::service::serve(args.config))?;
     Ok(())
+}
+
+/// Logs to stderr: `FLOWMATCH_LOG` filter (default `info,sqlx=warn`), `text` or `json`.
+pub fn init_logging(format: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("FLOWMATCH_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn"));
+    let fmt = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    if format == "json" {
+        fmt.json().with_current_span(true).try_init().ok();
+    } else {
+        fmt.try_init().ok();
+    }
 }

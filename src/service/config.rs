@@ -1,18 +1,19 @@
-//! Service configuration: one struct, read from flags and `FLOWMATCH_*` environment variables.
-//! Every field has a default so `flowmatch serve` works with no configuration.
+//! Service configuration: one struct per process kind, read from flags and `FLOWMATCH_*`
+//! environment variables. Every field has a default so `flowmatch serve` works with no
+//! configuration. [`WorkerConfig`] is what computes jobs: all of `flowmatch worker`'s settings,
+//! and the part of `flowmatch serve`'s ([`Config::worker`]) its in-process executor uses.
 
 use std::path::PathBuf;
 
-/// Configuration of `flowmatch serve`.
+/// Configuration of the computing side: `flowmatch worker`, and `flowmatch serve`'s executor.
 #[derive(clap::Args, Debug, Clone)]
-pub struct Config {
-    /// Address to listen on (`127.0.0.1:0` picks a free port; the bound address is printed).
-    #[arg(long, env = "FLOWMATCH_ADDR", default_value = "127.0.0.1:8080")]
-    pub addr: String,
-    /// Data directory: meshes, results and eigenbases as content-addressed files.
+pub struct WorkerConfig {
+    /// Data directory: meshes, results and eigenbases as content-addressed files. API and
+    /// worker processes of one deployment must share it (one machine, or a shared volume).
     #[arg(long, env = "FLOWMATCH_DATA_DIR", default_value = "flowmatch-data")]
     pub data_dir: PathBuf,
-    /// Database URL (default: `sqlite://<data-dir>/flowmatch.db`).
+    /// Database URL: `sqlite://FILE` or `postgres://USER@HOST:PORT/DB` (default:
+    /// `sqlite://<data-dir>/flowmatch.db`). Worker processes need PostgreSQL.
     #[arg(long, env = "FLOWMATCH_DATABASE_URL")]
     pub database_url: Option<String>,
     /// Total rayon threads for job computation (default: available cores).
@@ -22,12 +23,56 @@ pub struct Config {
     /// 0 accepts and queues jobs without running them.
     #[arg(long, env = "FLOWMATCH_MAX_CONCURRENT_JOBS", default_value_t = 1)]
     pub max_concurrent_jobs: usize,
-    /// Maximum number of enqueued jobs; beyond it `POST /v1/jobs` answers 503 + Retry-After.
-    #[arg(long, env = "FLOWMATCH_QUEUE_BOUND", default_value_t = 1000)]
-    pub queue_bound: usize,
     /// In-memory eigenbasis cache budget in bytes (LRU).
     #[arg(long, env = "FLOWMATCH_CACHE_BYTES", default_value_t = 1 << 30)]
     pub cache_bytes: u64,
+    /// On shutdown, seconds to let running jobs finish before they are re-enqueued.
+    #[arg(long, env = "FLOWMATCH_SHUTDOWN_GRACE_S", default_value_t = 10)]
+    pub shutdown_grace_s: u64,
+    /// PostgreSQL: seconds a claimed job's lease lasts without a heartbeat (renewed every
+    /// second while it runs). A job whose lease expired (its process was killed) is put back in
+    /// the queue by the next worker that looks.
+    #[arg(long, env = "FLOWMATCH_LEASE_S", default_value_t = 10.0)]
+    pub lease_s: f64,
+    /// PostgreSQL: a job whose lease expired after this many attempts is failed with code
+    /// `too_many_attempts` instead of re-enqueued.
+    #[arg(long, env = "FLOWMATCH_MAX_ATTEMPTS", default_value_t = 3)]
+    pub max_attempts: i64,
+    /// Log format: `text` or `json` (one JSON object per line, with the request id).
+    #[arg(long, env = "FLOWMATCH_LOG_FORMAT", default_value = "text", value_parser = ["text", "json"])]
+    pub log_format: String,
+    /// Test aid: sleep this many milliseconds at every stage change of a job (0 = off). Used by
+    /// the integration tests and scripts/ to keep a job `processing` long enough to cancel or
+    /// kill it, and to measure the queue with jobs that wait rather than compute.
+    #[arg(
+        long,
+        env = "FLOWMATCH_DEBUG_STAGE_DELAY_MS",
+        default_value_t = 0,
+        hide = true
+    )]
+    pub debug_stage_delay_ms: u64,
+}
+
+/// `serve --compute`: run jobs in this process, or leave them to `flowmatch worker` processes.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Compute {
+    On,
+    Off,
+}
+
+/// Configuration of `flowmatch serve`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Config {
+    /// Address to listen on (`127.0.0.1:0` picks a free port; the bound address is printed).
+    #[arg(long, env = "FLOWMATCH_ADDR", default_value = "127.0.0.1:8080")]
+    pub addr: String,
+    /// `off`: the API alone, jobs are computed by `flowmatch worker` processes on the same
+    /// PostgreSQL database (refused with SQLite).
+    #[arg(long, env = "FLOWMATCH_COMPUTE", value_enum, default_value_t = Compute::On)]
+    pub compute: Compute,
+    /// Maximum number of enqueued jobs; beyond it `POST /v1/jobs` answers 503 + Retry-After.
+    #[arg(long, env = "FLOWMATCH_QUEUE_BOUND", default_value_t = 1000)]
+    pub queue_bound: usize,
     /// Maximum size of a mesh upload in bytes (default 512 MiB).
     #[arg(long, env = "FLOWMATCH_MAX_UPLOAD_BYTES", default_value_t = 512 << 20)]
     pub max_upload_bytes: u64,
@@ -43,45 +88,26 @@ pub struct Config {
     /// Seconds a non-upload request may take in total.
     #[arg(long, env = "FLOWMATCH_REQUEST_TIMEOUT_S", default_value_t = 60)]
     pub request_timeout_s: u64,
-    /// On shutdown, seconds to let running jobs finish before they are re-enqueued.
-    #[arg(long, env = "FLOWMATCH_SHUTDOWN_GRACE_S", default_value_t = 10)]
-    pub shutdown_grace_s: u64,
     /// Seconds an `Idempotency-Key` is remembered after its job was enqueued (default 24 h;
     /// 0 = forever). After that the same key makes a new job.
     #[arg(long, env = "FLOWMATCH_IDEMPOTENCY_TTL_S", default_value_t = 86_400)]
     pub idempotency_ttl_s: u64,
-    /// Log format: `text` or `json` (one JSON object per line, with the request id).
-    #[arg(long, env = "FLOWMATCH_LOG_FORMAT", default_value = "text", value_parser = ["text", "json"])]
-    pub log_format: String,
-    /// Test aid: sleep this many milliseconds at every stage change of a job (0 = off). Used by
-    /// the integration tests to keep a job `processing` long enough to cancel or kill it.
-    #[arg(
-        long,
-        env = "FLOWMATCH_DEBUG_STAGE_DELAY_MS",
-        default_value_t = 0,
-        hide = true
-    )]
-    pub debug_stage_delay_ms: u64,
+    #[command(flatten)]
+    pub worker: WorkerConfig,
 }
 
-impl Config {
-    /// Defaults, as `flowmatch serve` with no flags and no environment.
-    pub fn with_data_dir(data_dir: PathBuf) -> Config {
-        Config {
-            addr: "127.0.0.1:0".into(),
+impl WorkerConfig {
+    /// Defaults, as `flowmatch worker` with no flags and no environment.
+    pub fn with_data_dir(data_dir: PathBuf) -> WorkerConfig {
+        WorkerConfig {
             data_dir,
             database_url: None,
             workers: None,
             max_concurrent_jobs: 1,
-            queue_bound: 1000,
             cache_bytes: 1 << 30,
-            max_upload_bytes: 512 << 20,
-            max_json_bytes: 64 << 20,
-            max_vertices: 500_000,
-            read_timeout_s: 30,
-            request_timeout_s: 60,
             shutdown_grace_s: 10,
-            idempotency_ttl_s: 86_400,
+            lease_s: 10.0,
+            max_attempts: 3,
             log_format: "text".into(),
             debug_stage_delay_ms: 0,
         }
@@ -104,5 +130,23 @@ impl Config {
     /// Rayon threads given to each concurrently running job.
     pub fn threads_per_job(&self) -> usize {
         (self.workers() / self.max_concurrent_jobs.max(1)).max(1)
+    }
+}
+
+impl Config {
+    /// Defaults, as `flowmatch serve` with no flags and no environment (but a free port).
+    pub fn with_data_dir(data_dir: PathBuf) -> Config {
+        Config {
+            addr: "127.0.0.1:0".into(),
+            compute: Compute::On,
+            queue_bound: 1000,
+            max_upload_bytes: 512 << 20,
+            max_json_bytes: 64 << 20,
+            max_vertices: 500_000,
+            read_timeout_s: 30,
+            request_timeout_s: 60,
+            idempotency_ttl_s: 86_400,
+            worker: WorkerConfig::with_data_dir(data_dir),
+        }
     }
 }

@@ -7,7 +7,8 @@
 //!
 //! The catalogue also holds the codes of a failed or canceled job (`job.error.code`): the
 //! pipeline's (`invalid_input`, `initial_map_required`, `numerical_failure`, `canceled`), plus
-//! `mesh_unavailable` and `internal` (a panic in a job). [`Code::PROBLEM`] lists the codes answered
+//! `mesh_unavailable`, `too_many_attempts` (PostgreSQL: the job's lease expired after its
+//! `--max-attempts`-th start) and `internal` (a panic in a job). [`Code::PROBLEM`] lists the codes answered
 //! as problem+json (the `Problem` schema of `openapi.yaml`), [`Code::JOB`] those of a job (its
 //! `Job.error` schema); `internal` is in both. A job code's status is the one a synchronous answer
 //! would have; jobs report it in their view, never as a response status.
@@ -53,6 +54,7 @@ pub enum Code {
     NumericalFailure,
     Canceled,
     MeshUnavailable,
+    TooManyAttempts,
 }
 
 impl Code {
@@ -91,6 +93,7 @@ impl Code {
         Code::NumericalFailure,
         Code::Canceled,
         Code::MeshUnavailable,
+        Code::TooManyAttempts,
     ];
 
     /// The codes a response can carry (`Problem.code` of `openapi.yaml`).
@@ -132,6 +135,7 @@ impl Code {
         Code::NumericalFailure,
         Code::Canceled,
         Code::MeshUnavailable,
+        Code::TooManyAttempts,
         Code::Internal,
     ];
 
@@ -259,6 +263,11 @@ impl Code {
                 S::CONFLICT,
                 "mesh_unavailable",
                 "A mesh of the job is no longer available",
+            ),
+            Code::TooManyAttempts => (
+                S::INTERNAL_SERVER_ERROR,
+                "too_many_attempts",
+                "The job's worker stopped during each of its attempts",
             ),
         }
     }

@@ -1,7 +1,12 @@
-//! Job execution: the SQLite queue feeding rayon worker pools, bridged to tokio.
+//! Job execution: the queue ([`super::queue`]: SQLite, or PostgreSQL with leases) feeding rayon
+//! worker pools, bridged to tokio. The same executor runs inside `flowmatch serve` and is the
+//! whole of `flowmatch worker`.
 //!
 //! A dispatcher task claims the oldest enqueued job when one of `max_concurrent_jobs` slots is
-//! free (woken by an in-process notification, polling every second as a fallback). Each slot owns
+//! free (woken by an in-process notification or, on PostgreSQL, `LISTEN`; polling every second
+//! as a fallback). On PostgreSQL a heartbeat task per running job renews its lease every second,
+//! writes its stage and progress to the store (the API serves them from there) and reads cancel
+//! requests; a job whose lease was lost is stopped and its outcome not recorded. Each slot owns
 //! a rayon pool of `threads_per_job` threads; the job runs there (`ThreadPool::spawn`) and reports
 //! back on a oneshot channel, so no compute runs on the async runtime and no job can be stolen
 //! into another job's stack. The job is wrapped in `catch_unwind` (a panic fails that job with
@@ -9,10 +14,11 @@
 //! the job is marked `succeeded`, so a result is never half-written or lost.
 
 use super::cache::{BasisCache, JobBases};
-use super::config::Config;
+use super::config::WorkerConfig;
 use super::errors::Code;
 use super::files::{Files, hash_bytes};
 use super::ingest::read_clean;
+use super::queue::{Beat, Queue};
 use super::request::JobRequest;
 use super::store::{JobRow, MeshRow, Store};
 use super::task::{CanceledBy, JobStatus};
@@ -33,6 +39,8 @@ pub struct Running {
     pub canceled_by: Mutex<Option<CanceledBy>>,
     /// Current stage and fraction in [0, 1].
     pub progress: Mutex<Option<(Stage, f64)>>,
+    /// The lease was lost (PostgreSQL): another worker owns the job now.
+    pub lost: AtomicBool,
 }
 
 /// Why a job did not succeed: a code of [`Code::JOB`] and a message for `job.error`.
@@ -65,10 +73,11 @@ impl Failure {
 
 pub struct Executor {
     pub store: Store,
+    pub queue: Queue,
     pub files: Files,
     pub cache: Arc<BasisCache>,
     pub telemetry: Arc<Telemetry>,
-    pub config: Config,
+    pub config: WorkerConfig,
     pub running: Mutex<HashMap<String, Arc<Running>>>,
     pub wake: tokio::sync::Notify,
     pools: Mutex<Vec<Arc<rayon::ThreadPool>>>,
@@ -83,7 +92,7 @@ impl Executor {
         files: Files,
         cache: Arc<BasisCache>,
         telemetry: Arc<Telemetry>,
-        config: Config,
+        config: WorkerConfig,
     ) -> Result<Arc<Executor>, rayon::ThreadPoolBuildError> {
         let mut pools = Vec::new();
         for slot in 0..config.max_concurrent_jobs {
@@ -94,6 +103,7 @@ impl Executor {
             pools.push(Arc::new(p));
         }
         Ok(Arc::new(Executor {
+            queue: Queue::new(store.clone(), &config),
             store,
             files,
             cache,
@@ -133,9 +143,18 @@ impl Executor {
     pub async fn dispatch(self: Arc<Self>) {
         let slots = self.config.max_concurrent_jobs;
         if slots == 0 {
-            tracing::info!("max_concurrent_jobs = 0: jobs are queued but not run");
+            tracing::info!("no job slots: jobs are queued but not run here");
             return;
         }
+        let listener = {
+            let me = self.clone();
+            tokio::spawn(async move { me.queue.listen(&me.wake).await })
+        };
+        self.claim_loop(slots).await;
+        listener.abort();
+    }
+
+    async fn claim_loop(self: &Arc<Self>, slots: usize) {
         let sem = Arc::new(tokio::sync::Semaphore::new(slots));
         loop {
             let Ok(permit) = sem.clone().acquire_owned().await else {
@@ -144,7 +163,7 @@ impl Executor {
             if self.shutting_down.load(Ordering::SeqCst) {
                 return;
             }
-            match self.store.claim_next().await {
+            match self.queue.claim().await {
                 Ok(Some(job)) => {
                     let me = self.clone();
                     let span = tracing::info_span!("job", job_id = %job.id);
@@ -181,24 +200,36 @@ impl Executor {
             cancel: CancelToken::new(),
             canceled_by: Mutex::new(None),
             progress: Mutex::new(None),
+            lost: AtomicBool::new(false),
         });
         if let Ok(mut r) = self.running.lock() {
             r.insert(id.clone(), running.clone());
         }
+        let heartbeat = self
+            .queue
+            .leased()
+            .then(|| tokio::spawn(self.clone().heartbeat(id.clone(), running.clone())));
         let outcome = match self.prepare(&job).await {
             Ok((req, src, tgt)) => self.compute(req, src, tgt, running.clone()).await,
             Err(f) => Err(f),
         };
+        if let Some(h) = heartbeat {
+            h.abort();
+        }
         let canceled_by = running.canceled_by.lock().ok().and_then(|c| *c);
         let res = match outcome {
+            _ if running.lost.load(Ordering::SeqCst) => {
+                tracing::warn!(job_id = %id, "lease lost: another worker has the job; outcome not recorded");
+                Ok(true)
+            }
             Ok((hash, size)) => {
                 tracing::info!(job_id = %id, "job succeeded");
                 self.telemetry.job_finished(JobStatus::Succeeded);
-                self.store.finish_succeeded(&id, &hash, size as i64).await
+                self.queue.succeed(&id, &hash, size as i64).await
             }
             Err(f) if f.code == Code::Canceled && canceled_by == Some(CanceledBy::Shutdown) => {
                 tracing::info!(job_id = %id, "job interrupted by shutdown, re-enqueued");
-                self.store.requeue(&id).await
+                self.queue.hand_back(&id).await
             }
             Err(f) => {
                 let status = if f.code == Code::Canceled {
@@ -210,19 +241,48 @@ impl Executor {
                 self.telemetry.job_finished(status);
                 let by = (status == JobStatus::Canceled)
                     .then_some(canceled_by.unwrap_or(CanceledBy::Api));
-                self.store
-                    .finish_error(&id, status, f.code, &f.message, by)
-                    .await
+                self.queue.fail(&id, status, f.code, &f.message, by).await
             }
         };
-        if let Err(e) = res {
-            tracing::error!(job_id = %id, error = %e, "cannot record the job outcome");
+        match res {
+            Ok(true) => {}
+            Ok(false) => {
+                tracing::warn!(job_id = %id, "lease lost before the outcome was recorded; another worker has the job");
+            }
+            Err(e) => tracing::error!(job_id = %id, error = %e, "cannot record the job outcome"),
         }
         if let Ok(mut r) = self.running.lock() {
             r.remove(&id);
         }
         // No `stopped` notification here: it would end an idle dispatcher. The dispatcher
         // wakes on the slot semaphore, which the caller releases.
+    }
+
+    /// PostgreSQL: renew the lease of job `id` every [`Queue::heartbeat_interval`] with its
+    /// current progress until aborted; a stored cancel request cancels it (by the API), a lost
+    /// lease stops it.
+    async fn heartbeat(self: Arc<Self>, id: String, running: Arc<Running>) {
+        let mut tick = tokio::time::interval(self.queue.heartbeat_interval());
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        tick.tick().await; // the first tick is immediate; the claim has just set the lease
+        loop {
+            tick.tick().await;
+            let progress = running.progress.lock().ok().and_then(|p| *p);
+            match self.queue.heartbeat(&id, progress).await {
+                Ok(Beat::Held { cancel_requested }) => {
+                    if cancel_requested && !running.cancel.is_canceled() {
+                        tracing::info!(job_id = %id, "cancel requested through the store");
+                        self.cancel(&id, CanceledBy::Api);
+                    }
+                }
+                Ok(Beat::Lost) => {
+                    running.lost.store(true, Ordering::SeqCst);
+                    running.cancel.cancel();
+                    return;
+                }
+                Err(e) => tracing::warn!(job_id = %id, error = %e, "heartbeat failed"),
+            }
+        }
     }
 
     async fn prepare(&self, job: &JobRow) -> Result<(JobRequest, MeshRow, MeshRow), Failure> {

@@ -1,9 +1,11 @@
-//! The HTTP matching service (issue 6): axum + tokio, a durable job queue in SQLite feeding rayon
-//! worker pools, an eigenbasis cache, content-addressed files. `flowmatch serve`.
+//! The HTTP matching service (issue 6): axum + tokio, a durable job queue in SQLite or
+//! PostgreSQL feeding rayon worker pools, an eigenbasis cache, content-addressed files.
+//! `flowmatch serve`, and `flowmatch worker` ([`worker`]: the executor alone, on PostgreSQL).
 //!
 //! Modules: [`config`] (flags and `FLOWMATCH_*`), [`http`] (handlers per resource, route table),
-//! [`errors`] (the one error catalogue, RFC 9457), [`store`] (sqlx SQLite + migrations),
-//! [`files`] (atomic content-addressed files), [`jobs`] (queue and executor), [`cache`]
+//! [`errors`] (the one error catalogue, RFC 9457), [`store`] (sqlx SQLite or PostgreSQL +
+//! migrations), [`queue`] (claims, leases, heartbeats, wake-ups), [`files`] (atomic
+//! content-addressed files), [`jobs`] (executor), [`cache`]
 //! (eigenbasis LRU, persisted), [`telemetry`] (Prometheus counters and text), [`request`] (job
 //! body).
 //! Middleware is assembled in one place, [`router`].
@@ -15,10 +17,12 @@ pub mod files;
 pub mod http;
 pub mod ingest;
 pub mod jobs;
+pub mod queue;
 pub mod request;
 pub mod store;
 pub mod task;
 pub mod telemetry;
+pub mod worker;
 
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, Request, State};
@@ -34,7 +38,7 @@ use tower_http::compression::CompressionLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::{DefaultOnFailure, DefaultOnResponse, TraceLayer};
 
-pub use config::Config;
+pub use config::{Compute, Config, WorkerConfig};
 
 /// Errors of service start-up.
 #[derive(Debug, thiserror::Error)]
@@ -59,6 +63,69 @@ pub enum ServeError {
     },
     #[error("cannot build the worker pool: {0}")]
     Pool(#[from] rayon::ThreadPoolBuildError),
+    #[error("{0}")]
+    NeedsPostgres(String),
+}
+
+/// What computes jobs, shared by `serve` and `worker`: files, store, cache, executor.
+pub struct Parts {
+    pub files: files::Files,
+    pub store: store::Store,
+    pub cache: Arc<cache::BasisCache>,
+    pub telemetry: Arc<telemetry::Telemetry>,
+    pub executor: Arc<jobs::Executor>,
+}
+
+impl Parts {
+    /// Open the data directory and database (applying migrations). SQLite: re-enqueue the jobs
+    /// that were `processing` when the previous process stopped. PostgreSQL: nothing of the
+    /// kind (other processes may be running jobs); jobs of a stopped process come back when
+    /// their lease expires. Idempotency-Keys live `key_ttl_s` seconds.
+    pub async fn open(config: &WorkerConfig, key_ttl_s: f64) -> Result<Parts, ServeError> {
+        let files = files::Files::open(&config.data_dir).map_err(|source| ServeError::DataDir {
+            path: config.data_dir.display().to_string(),
+            source,
+        })?;
+        let url = config.database_url();
+        let store = store::Store::open(&url)
+            .await
+            .map_err(|source| ServeError::Database {
+                url: url.clone(),
+                source,
+            })?
+            .with_key_ttl(key_ttl_s);
+        if let store::Store::Sqlite(s) = &store {
+            let requeued = s
+                .requeue_processing()
+                .await
+                .map_err(|source| ServeError::Database { url, source })?;
+            if requeued > 0 {
+                tracing::info!(
+                    requeued,
+                    "re-enqueued jobs interrupted by the previous shutdown"
+                );
+            }
+        }
+        let cache = Arc::new(cache::BasisCache::new(
+            Some(files.clone()),
+            config.cache_bytes,
+        ));
+        let telemetry = Arc::new(telemetry::Telemetry::default());
+        let executor = jobs::Executor::new(
+            store.clone(),
+            files.clone(),
+            cache.clone(),
+            telemetry.clone(),
+            config.clone(),
+        )?;
+        Ok(Parts {
+            files,
+            store,
+            cache,
+            telemetry,
+            executor,
+        })
+    }
 }
 
 /// Shared state of the service.
@@ -73,50 +140,29 @@ pub struct App {
 }
 
 impl App {
-    /// Open the data directory and database (applying migrations) and re-enqueue jobs that were
-    /// `processing` when the previous process stopped.
+    /// Open the data directory and database ([`Parts::open`]). With `--compute off` the
+    /// executor has no job slots (jobs are left to `flowmatch worker` processes), which needs
+    /// PostgreSQL.
     pub async fn open(config: Config) -> Result<Arc<App>, ServeError> {
-        let files = files::Files::open(&config.data_dir).map_err(|source| ServeError::DataDir {
-            path: config.data_dir.display().to_string(),
-            source,
-        })?;
-        let url = config.database_url();
-        let store = store::Store::open(&url)
-            .await
-            .map_err(|source| ServeError::Database {
-                url: url.clone(),
-                source,
-            })?
-            .with_key_ttl(config.idempotency_ttl_s as f64);
-        let requeued = store
-            .requeue_processing()
-            .await
-            .map_err(|source| ServeError::Database { url, source })?;
-        if requeued > 0 {
-            tracing::info!(
-                requeued,
-                "re-enqueued jobs interrupted by the previous shutdown"
-            );
+        let mut worker = config.worker.clone();
+        if config.compute == Compute::Off {
+            if store::Backend::of_url(&worker.database_url()) != store::Backend::Postgres {
+                return Err(ServeError::NeedsPostgres(
+                    "--compute off leaves jobs to `flowmatch worker` processes, which need a \
+                     shared PostgreSQL database: --database-url postgres://..."
+                        .into(),
+                ));
+            }
+            worker.max_concurrent_jobs = 0;
         }
-        let cache = Arc::new(cache::BasisCache::new(
-            Some(files.clone()),
-            config.cache_bytes,
-        ));
-        let telemetry = Arc::new(telemetry::Telemetry::default());
-        let executor = jobs::Executor::new(
-            store.clone(),
-            files.clone(),
-            cache.clone(),
-            telemetry.clone(),
-            config.clone(),
-        )?;
+        let parts = Parts::open(&worker, config.idempotency_ttl_s as f64).await?;
         Ok(Arc::new(App {
             config,
-            store,
-            files,
-            cache,
-            telemetry,
-            executor,
+            store: parts.store,
+            files: parts.files,
+            cache: parts.cache,
+            telemetry: parts.telemetry,
+            executor: parts.executor,
             shutting_down: AtomicBool::new(false),
         }))
     }
@@ -210,9 +256,10 @@ pub async fn serve(config: Config) -> Result<(), ServeError> {
     println!("flowmatch listening on http://{local}");
     tracing::info!(
         addr = %local,
-        data_dir = %app.config.data_dir.display(),
-        workers = app.config.workers(),
-        max_concurrent_jobs = app.config.max_concurrent_jobs,
+        data_dir = %app.config.worker.data_dir.display(),
+        compute = ?app.config.compute,
+        workers = app.config.worker.workers(),
+        max_concurrent_jobs = app.executor.config.max_concurrent_jobs,
         "flowmatch serve started"
     );
     let dispatcher = tokio::spawn(app.executor.clone().dispatch());
@@ -255,7 +302,7 @@ pub async fn serve(config: Config) -> Result<(), ServeError> {
     tracing::info!("shutting down: draining connections and jobs");
     app.shutting_down.store(true, Ordering::SeqCst);
     drop(listener);
-    let grace = Duration::from_secs(app.config.shutdown_grace_s);
+    let grace = Duration::from_secs(app.config.worker.shutdown_grace_s);
     let drain = async {
         tokio::select! {
             _ = graceful.shutdown() => {}
@@ -269,7 +316,8 @@ pub async fn serve(config: Config) -> Result<(), ServeError> {
     Ok(())
 }
 
-async fn shutdown_signal() {
+/// SIGINT or SIGTERM.
+pub(crate) async fn shutdown_signal() {
     let ctrl_c = async {
         let _ = tokio::signal::ctrl_c().await;
     };

@@ -2,6 +2,7 @@
 //! `flowmatch_`. Gauges that live in the database (jobs by status, queue depth) are read when
 //! `/metrics` is scraped.
 
+use super::store::leases::QueueStats;
 use super::task::JobStatus;
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -46,6 +47,8 @@ impl Telemetry {
 /// Values read at scrape time from the store, the cache and the executor.
 pub struct Snapshot {
     pub jobs_by_status: Vec<(JobStatus, i64)>,
+    /// PostgreSQL: queue figures over all processes (`None` on SQLite).
+    pub queue: Option<QueueStats>,
     pub running: usize,
     pub cache_memory_hits: u64,
     pub cache_disk_hits: u64,
@@ -97,6 +100,36 @@ pub fn render(m: &Telemetry, s: &Snapshot) -> String {
         "Jobs computing in this process.",
     );
     let _ = writeln!(o, "flowmatch_jobs_running {}", s.running);
+    if let Some(q) = &s.queue {
+        header(
+            &mut o,
+            "flowmatch_queue_oldest_enqueued_seconds",
+            "gauge",
+            "Seconds the oldest enqueued job has waited (0 when none waits).",
+        );
+        let _ = writeln!(
+            o,
+            "flowmatch_queue_oldest_enqueued_seconds {}",
+            q.oldest_enqueued_s
+        );
+        header(
+            &mut o,
+            "flowmatch_worker_jobs_running",
+            "gauge",
+            "Jobs processing under each worker's lease (all processes).",
+        );
+        for (w, n) in &q.running_by_worker {
+            let w = w.replace('\\', "\\\\").replace('"', "\\\"");
+            let _ = writeln!(o, "flowmatch_worker_jobs_running{{worker=\"{w}\"}} {n}");
+        }
+        header(
+            &mut o,
+            "flowmatch_lease_expiries_total",
+            "counter",
+            "Job leases that expired (their worker stopped), all processes.",
+        );
+        let _ = writeln!(o, "flowmatch_lease_expiries_total {}", q.lease_expiries);
+    }
     header(
         &mut o,
         "flowmatch_jobs_started_total",

@@ -7,7 +7,7 @@ use crate::service::App;
 use crate::service::errors::{ApiError, Code};
 use crate::service::files::hash_bytes;
 use crate::service::request::{Counts, JobRequest, StoredOptions};
-use crate::service::store::{Inserted, JobRow, MeshRow};
+use crate::service::store::{Inserted, JobRow, MeshRow, Store};
 use crate::service::task::{CanceledBy, JobStatus};
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
@@ -22,12 +22,14 @@ async fn job_view(app: &App, row: &JobRow, full: bool) -> Result<Value, ApiError
     } else {
         None
     };
+    // Progress of a job running in this process is read from memory; of a job running in a
+    // worker process, from the store (written by its heartbeat, at most a second old).
     let (stage, progress) = match (row.status, app.executor.running_job(&row.id)) {
         (JobStatus::Processing, Some(r)) => match r.progress.lock().ok().and_then(|p| *p) {
-            Some((s, f)) => (Some(s.as_str()), Some(f)),
+            Some((s, f)) => (Some(s.as_str().to_string()), Some(f)),
             None => (None, Some(0.0)),
         },
-        (JobStatus::Processing, None) => (None, Some(0.0)),
+        (JobStatus::Processing, None) => (row.stage.clone(), Some(row.progress.unwrap_or(0.0))),
         (JobStatus::Succeeded, _) => (None, Some(1.0)),
         _ => (None, None),
     };
@@ -214,8 +216,13 @@ pub async fn cancel(
     match row.status {
         JobStatus::Enqueued if app.store.cancel_enqueued(&id).await? => {}
         JobStatus::Enqueued | JobStatus::Processing => {
-            // Claimed meanwhile, or running: signal the worker; it records `canceled`.
+            // Claimed meanwhile, or running: signal the worker; it records `canceled`. A job
+            // running in this process is signalled at once; on PostgreSQL the request is also
+            // stored, and the worker process running the job reads it at its next heartbeat.
             app.executor.cancel(&id, CanceledBy::Api);
+            if let Store::Postgres(pg) = &app.store {
+                pg.request_cancel(&id).await?;
+            }
         }
         s @ (JobStatus::Succeeded | JobStatus::Failed | JobStatus::Canceled) => {
             return Err(ApiError::new(

@@ -2,6 +2,7 @@
 
 use super::{AppState, json_response};
 use crate::service::errors::{ApiError, Code};
+use crate::service::store::Store;
 use crate::service::telemetry::{Snapshot, render};
 use axum::extract::State;
 use axum::http::{StatusCode, header};
@@ -27,7 +28,12 @@ pub async fn readyz(State(app): State<AppState>) -> Result<Response, ApiError> {
 }
 
 pub async fn metrics(State(app): State<AppState>) -> Result<Response, ApiError> {
+    let queue = match &app.store {
+        Store::Postgres(pg) => Some(pg.queue_stats().await?),
+        Store::Sqlite(_) => None,
+    };
     let snap = Snapshot {
+        queue,
         jobs_by_status: app.store.counts_by_status().await?,
         running: app.executor.running_count(),
         cache_memory_hits: app.cache.memory_hits.load(Ordering::Relaxed),
@@ -35,7 +41,7 @@ pub async fn metrics(State(app): State<AppState>) -> Result<Response, ApiError> 
         cache_misses: app.cache.misses.load(Ordering::Relaxed),
         cache_bytes: app.cache.bytes(),
         cache_entries: app.cache.entries(),
-        cache_budget: app.config.cache_bytes,
+        cache_budget: app.config.worker.cache_bytes,
     };
     let text = render(&app.telemetry, &snap);
     Ok((

@@ -3,14 +3,16 @@
 //! (`migrations/sqlite/`, `migrations/postgres/`) at start-up and give the API the same rows:
 //! times are RFC 3339 UTC strings with milliseconds, durations seconds.
 //!
-//! The jobs table is the durable queue. [`Store`] dispatches every call to its backend; the
-//! methods are documented on the backends, which keep the same names and meanings.
+//! The jobs table is the durable queue. [`Store`] dispatches the calls of the API to its
+//! backend (the methods are documented on the backends, which keep the same names and
+//! meanings); claiming and finishing jobs differ (one process on SQLite, leases on PostgreSQL)
+//! and go through [`crate::service::queue::Queue`].
 
+pub mod leases;
 pub mod postgres;
 pub mod sqlite;
 pub mod testdb;
 
-use crate::service::errors::Code;
 use crate::service::task::{CanceledBy, JobStatus};
 use sqlx::FromRow;
 
@@ -50,6 +52,10 @@ pub struct JobRow {
     pub result_hash: Option<String>,
     pub result_size: Option<i64>,
     pub duration_s: Option<f64>,
+    /// PostgreSQL: the stage and fraction a worker's heartbeat last stored (always `None` on
+    /// SQLite, whose single process keeps them in memory).
+    pub stage: Option<String>,
+    pub progress: Option<f64>,
 }
 
 /// Outcome of [`Store::insert_job`].
@@ -189,35 +195,8 @@ impl Store {
         each!(self, s => s.counts_by_status().await)
     }
 
-    pub async fn claim_next(&self) -> R<Option<JobRow>> {
-        each!(self, s => s.claim_next().await)
-    }
-
-    pub async fn finish_succeeded(&self, id: &str, result_hash: &str, result_size: i64) -> R<()> {
-        each!(self, s => s.finish_succeeded(id, result_hash, result_size).await)
-    }
-
-    pub async fn finish_error(
-        &self,
-        id: &str,
-        status: JobStatus,
-        code: Code,
-        message: &str,
-        canceled_by: Option<CanceledBy>,
-    ) -> R<()> {
-        each!(self, s => s.finish_error(id, status, code, message, canceled_by).await)
-    }
-
     pub async fn cancel_enqueued(&self, id: &str) -> R<bool> {
         each!(self, s => s.cancel_enqueued(id).await)
-    }
-
-    pub async fn requeue(&self, id: &str) -> R<()> {
-        each!(self, s => s.requeue(id).await)
-    }
-
-    pub async fn requeue_processing(&self) -> R<u64> {
-        each!(self, s => s.requeue_processing().await)
     }
 }
 

@@ -3,10 +3,10 @@
 //! `migrations/postgres/` are applied at start-up (sqlx takes an advisory lock, so processes
 //! starting together apply them once).
 //!
-//! The jobs table is the queue: a job is claimed with
-//! `UPDATE ... WHERE seq = (SELECT seq ... ORDER BY seq LIMIT 1 FOR UPDATE SKIP LOCKED)`, so
-//! concurrent claimers never wait for each other and never take the same job. Times are
-//! `timestamptz` and leave the database as RFC 3339 UTC strings with milliseconds (`fm_ts`).
+//! The jobs table is the queue, shared by any number of processes; its worker side (claims with
+//! `FOR UPDATE SKIP LOCKED` and a lease, heartbeats, expired leases) is in [`super::leases`].
+//! Times are `timestamptz` and leave the database as RFC 3339 UTC strings with milliseconds
+//! (`fm_ts`).
 
 use super::{DEFAULT_KEY_TTL_S, Inserted, JobRow, MeshRow};
 use crate::service::errors::Code;
@@ -33,10 +33,11 @@ pub struct PgStore {
 const MESH_COLS: &str = "id, fm_ts(created_at) AS created_at, format, file_hash, file_size, \
     content_hash, vertices, faces, report";
 
-const JOB_COLS: &str = "seq, id, status, source_id, target_id, request, request_hash, \
+pub(super) const JOB_COLS: &str = "seq, id, status, source_id, target_id, request, request_hash, \
     idempotency_key, fm_ts(enqueued_at) AS enqueued_at, fm_ts(started_at) AS started_at, \
     fm_ts(finished_at) AS finished_at, attempts, error_code, error_message, canceled_by, \
-    result_hash, result_size, EXTRACT(EPOCH FROM finished_at - started_at)::float8 AS duration_s";
+    result_hash, result_size, EXTRACT(EPOCH FROM finished_at - started_at)::float8 AS duration_s, \
+    stage, progress";
 
 /// Connections per process: the API's handlers and a worker's heartbeats share them.
 const MAX_CONNECTIONS: u32 = 16;
@@ -282,65 +283,6 @@ impl PgStore {
             .await
     }
 
-    /// Claim the oldest enqueued job (it becomes `processing`); rows locked by another claimer
-    /// are skipped, not waited for.
-    pub async fn claim_next(&self) -> Result<Option<JobRow>, sqlx::Error> {
-        sqlx::query_as::<_, JobRow>(sql!(
-            "UPDATE jobs SET status = $1, started_at = now(), attempts = attempts + 1 \
-             WHERE seq = (SELECT seq FROM jobs WHERE status = $2 ORDER BY seq LIMIT 1 \
-             FOR UPDATE SKIP LOCKED) RETURNING {JOB_COLS}"
-        ))
-        .bind(JobStatus::Processing)
-        .bind(JobStatus::Enqueued)
-        .fetch_optional(&self.pool)
-        .await
-    }
-
-    /// Mark a processing job succeeded with its (already written) result file.
-    pub async fn finish_succeeded(
-        &self,
-        id: &str,
-        result_hash: &str,
-        result_size: i64,
-    ) -> Result<(), sqlx::Error> {
-        sqlx::query(
-            "UPDATE jobs SET status = $1, finished_at = now(), result_hash = $2, \
-             result_size = $3 WHERE id = $4 AND status = $5",
-        )
-        .bind(JobStatus::Succeeded)
-        .bind(result_hash)
-        .bind(result_size)
-        .bind(id)
-        .bind(JobStatus::Processing)
-        .execute(&self.pool)
-        .await
-        .map(|_| ())
-    }
-
-    /// Mark a processing job `failed` or `canceled` (`status`) with an error of [`Code::JOB`].
-    pub async fn finish_error(
-        &self,
-        id: &str,
-        status: JobStatus,
-        code: Code,
-        message: &str,
-        canceled_by: Option<CanceledBy>,
-    ) -> Result<(), sqlx::Error> {
-        sqlx::query(
-            "UPDATE jobs SET status = $1, finished_at = now(), error_code = $2, \
-             error_message = $3, canceled_by = $4 WHERE id = $5 AND status = $6",
-        )
-        .bind(status)
-        .bind(code.as_str())
-        .bind(message)
-        .bind(canceled_by)
-        .bind(id)
-        .bind(JobStatus::Processing)
-        .execute(&self.pool)
-        .await
-        .map(|_| ())
-    }
-
     /// Cancel a job that is still enqueued; `true` when it was.
     pub async fn cancel_enqueued(&self, id: &str) -> Result<bool, sqlx::Error> {
         let r = sqlx::query(
@@ -356,26 +298,5 @@ impl PgStore {
         .execute(&self.pool)
         .await?;
         Ok(r.rows_affected() == 1)
-    }
-
-    /// Put one processing job back in the queue (graceful shutdown).
-    pub async fn requeue(&self, id: &str) -> Result<(), sqlx::Error> {
-        sqlx::query("UPDATE jobs SET status = $1, started_at = NULL WHERE id = $2 AND status = $3")
-            .bind(JobStatus::Enqueued)
-            .bind(id)
-            .bind(JobStatus::Processing)
-            .execute(&self.pool)
-            .await
-            .map(|_| ())
-    }
-
-    /// Start-up: every job left `processing` goes back to `enqueued`. Returns how many.
-    pub async fn requeue_processing(&self) -> Result<u64, sqlx::Error> {
-        let r = sqlx::query("UPDATE jobs SET status = $1, started_at = NULL WHERE status = $2")
-            .bind(JobStatus::Enqueued)
-            .bind(JobStatus::Processing)
-            .execute(&self.pool)
-            .await?;
-        Ok(r.rows_affected())
     }
 }

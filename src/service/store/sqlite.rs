@@ -34,7 +34,8 @@ pub struct SqliteStore {
 const JOB_COLS: &str = "seq, id, status, source_id, target_id, request, request_hash, \
     idempotency_key, enqueued_at, started_at, finished_at, attempts, error_code, error_message, \
     canceled_by, result_hash, result_size, \
-    (julianday(finished_at) - julianday(started_at)) * 86400.0 AS duration_s";
+    (julianday(finished_at) - julianday(started_at)) * 86400.0 AS duration_s, \
+    NULL AS stage, NULL AS progress";
 
 impl SqliteStore {
     /// Connect (creating the SQLite file if needed) and apply the migrations.

@@ -1,9 +1,21 @@
 //! The queue and idempotency facts, checked on both backends (PostgreSQL when
 //! `FLOWMATCH_TEST_DATABASE_URL` is set, each test in its own database).
 
+use super::leases::{QueueStats, Reaped};
 use super::testdb::TestDb;
 use super::*;
+use crate::service::config::WorkerConfig;
+use crate::service::errors::Code;
+use crate::service::queue::{Beat, Queue};
 use std::time::Duration;
+
+/// A queue on `store` as a worker process with this lease and attempt bound would hold it.
+fn queue(store: &Store, lease_s: f64, max_attempts: i64) -> Queue {
+    let mut c = WorkerConfig::with_data_dir(".".into());
+    c.lease_s = lease_s;
+    c.max_attempts = max_attempts;
+    Queue::new(store.clone(), &c)
+}
 
 /// `f(url)` on a fresh SQLite file, then on a fresh PostgreSQL database if one is configured.
 async fn on_both<F, Fut>(test: &str, f: F)
@@ -42,7 +54,8 @@ async fn queue_claims_in_order_and_requeues_after_crash() {
             (Inserted::New(a), Inserted::Existing(b)) => assert_eq!(a.id, b.id),
             _ => panic!("idempotency key not honoured"),
         }
-        let first = store.claim_next().await.unwrap().unwrap();
+        let q = queue(&store, 0.3, 3);
+        let first = q.claim().await.unwrap().unwrap();
         assert_eq!(first.id, "j0");
         assert_eq!(first.status, JobStatus::Processing);
         assert!(first.started_at.is_some());
@@ -50,15 +63,32 @@ async fn queue_claims_in_order_and_requeues_after_crash() {
         assert_eq!(store.queue_position(j1.seq).await.unwrap(), 0);
         let j2 = store.get_job("j2").await.unwrap().unwrap();
         assert_eq!(store.queue_position(j2.seq).await.unwrap(), 1);
-        // A "crash": reopen the database; the processing job is enqueued again, first in line.
-        store.close().await;
-        drop(store);
-        let store = Store::open(&url).await.unwrap();
-        assert_eq!(store.requeue_processing().await.unwrap(), 1);
-        let again = store.claim_next().await.unwrap().unwrap();
-        assert_eq!(again.id, "j0");
+        // A "crash" of the process running j0. SQLite: the next start-up re-enqueues it.
+        // PostgreSQL: its lease expires and the next claim of another worker takes it back.
+        let store = match store {
+            Store::Sqlite(s) => {
+                s.pool.close().await;
+                let Store::Sqlite(s) = Store::open(&url).await.unwrap() else {
+                    unreachable!()
+                };
+                assert_eq!(s.requeue_processing().await.unwrap(), 1);
+                Store::Sqlite(s)
+            }
+            pg => {
+                tokio::time::sleep(Duration::from_millis(400)).await;
+                pg
+            }
+        };
+        let q2 = queue(&store, 10.0, 3);
+        let again = q2.claim().await.unwrap().unwrap();
+        assert_eq!(again.id, "j0", "the interrupted job is first in line");
         assert_eq!(again.attempts, 2);
-        store.finish_succeeded("j0", "abc", 3).await.unwrap();
+        if let Store::Postgres(_) = &store {
+            // The first claimer lost its lease: it can neither renew it nor record an outcome.
+            assert_eq!(q.heartbeat("j0", None).await.unwrap(), Beat::Lost);
+            assert!(!q.succeed("j0", "zzz", 1).await.unwrap());
+        }
+        assert!(q2.succeed("j0", "abc", 3).await.unwrap());
         let done = store.get_job("j0").await.unwrap().unwrap();
         assert_eq!(done.status, JobStatus::Succeeded);
         assert!(done.duration_s.unwrap() >= 0.0);
@@ -66,9 +96,9 @@ async fn queue_claims_in_order_and_requeues_after_crash() {
         let t = done.finished_at.unwrap();
         assert_eq!(t.len(), "2026-01-01T00:00:00.000Z".len(), "{t}");
         assert!(t.ends_with('Z') && t.as_bytes()[10] == b'T' && t.as_bytes()[19] == b'.');
+        assert_eq!(done.result_hash.as_deref(), Some("abc"));
         // Finishing twice does not overwrite.
-        store
-            .finish_error("j0", JobStatus::Failed, Code::Internal, "x", None)
+        q2.fail("j0", JobStatus::Failed, Code::Internal, "x", None)
             .await
             .unwrap();
         assert_eq!(
@@ -193,4 +223,116 @@ async fn meshes_list_in_creation_order_and_delete_refuses_while_used() {
         store.close().await;
     })
     .await;
+}
+
+/// PostgreSQL leases: progress and cancel requests travel through heartbeats, a graceful hand-back
+/// re-enqueues, expired leases re-enqueue until `max_attempts`, then fail with
+/// `too_many_attempts`; a canceled job whose worker died is recorded canceled.
+#[tokio::test]
+async fn leases_carry_progress_and_cancel_and_expire_into_retries_then_failure() {
+    let Some(db) = TestDb::create("leases_expire") else {
+        return;
+    };
+    let store = Store::open(&db.url).await.unwrap();
+    let Store::Postgres(pg) = &store else {
+        unreachable!()
+    };
+    for id in ["a", "b"] {
+        store
+            .insert_job(id, "s", "t", "{}", "h", None)
+            .await
+            .unwrap();
+    }
+    let w1 = queue(&store, 0.3, 2);
+    let w2 = queue(&store, 0.3, 2);
+    assert_ne!(w1.worker, w2.worker);
+    // Two claimers take different jobs.
+    let (a, b) = (
+        w1.claim().await.unwrap().unwrap(),
+        w2.claim().await.unwrap().unwrap(),
+    );
+    assert_eq!((a.id.as_str(), b.id.as_str()), ("a", "b"));
+    assert!(w1.claim().await.unwrap().is_none());
+    // Progress reaches the row; a cancel request reaches the heartbeat.
+    let beat = w1
+        .heartbeat("a", Some((crate::pipeline::Stage::Flow, 0.25)))
+        .await
+        .unwrap();
+    assert_eq!(
+        beat,
+        Beat::Held {
+            cancel_requested: false
+        }
+    );
+    let row = store.get_job("a").await.unwrap().unwrap();
+    assert_eq!(row.stage.as_deref(), Some("flow"));
+    assert_eq!(row.progress, Some(0.25));
+    assert!(pg.request_cancel("a").await.unwrap());
+    assert_eq!(
+        w1.heartbeat("a", None).await.unwrap(),
+        Beat::Held {
+            cancel_requested: true
+        }
+    );
+    assert_eq!(
+        w2.heartbeat("a", None).await.unwrap(),
+        Beat::Lost,
+        "not w2's lease"
+    );
+    // Graceful hand-back of b: enqueued again, attempts kept.
+    assert!(w2.hand_back("b").await.unwrap());
+    let b = store.get_job("b").await.unwrap().unwrap();
+    assert_eq!((b.status, b.attempts), (JobStatus::Enqueued, 1));
+    let stats = pg.queue_stats().await.unwrap();
+    assert_eq!(stats.running_by_worker, vec![(w1.worker.clone(), 1)]);
+    assert!(stats.oldest_enqueued_s >= 0.0);
+    // w1 "dies" holding a (cancel requested); w2 claims b (attempt 2), and dies too.
+    assert_eq!(w2.claim().await.unwrap().unwrap().id, "b");
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let reaped = pg.reap_expired(2).await.unwrap();
+    assert_eq!(
+        reaped,
+        Reaped {
+            requeued: 0,
+            failed: 1,
+            canceled: 1
+        }
+    );
+    let a = store.get_job("a").await.unwrap().unwrap();
+    assert_eq!(a.status, JobStatus::Canceled);
+    assert_eq!(a.canceled_by, Some(CanceledBy::Api));
+    let b = store.get_job("b").await.unwrap().unwrap();
+    assert_eq!(b.status, JobStatus::Failed);
+    assert_eq!(b.error_code.as_deref(), Some("too_many_attempts"));
+    assert!(b.finished_at.is_some() && b.stage.is_none());
+    // A job that expires below the bound goes back to the queue.
+    store
+        .insert_job("c", "s", "t", "{}", "h", None)
+        .await
+        .unwrap();
+    assert_eq!(w1.claim().await.unwrap().unwrap().id, "c");
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    assert_eq!(
+        pg.reap_expired(2).await.unwrap(),
+        Reaped {
+            requeued: 1,
+            failed: 0,
+            canceled: 0
+        }
+    );
+    let c = store.get_job("c").await.unwrap().unwrap();
+    assert_eq!((c.status, c.started_at), (JobStatus::Enqueued, None));
+    let QueueStats {
+        oldest_enqueued_s,
+        running_by_worker,
+        lease_expiries,
+    } = pg.queue_stats().await.unwrap();
+    // c was enqueued about 0.4 s ago (it waited through its expired lease).
+    assert!(
+        (0.35..30.0).contains(&oldest_enqueued_s),
+        "{oldest_enqueued_s}"
+    );
+    assert!(running_by_worker.is_empty());
+    assert_eq!(lease_expiries, 3);
+    store.close().await;
 }
