@@ -9,6 +9,11 @@
 //! others wait on a condition variable (never inside a shared rayon pool: each job has its own
 //! pool, see `jobs`, so a waiting thread cannot be asked to run the computation it waits for). A job's cancel flag stops its own solve (at the solver's next block)
 //! and its own wait; when the computing job is canceled, a waiting job takes the computation over.
+//!
+//! Across processes sharing the data directory (`serve` and `worker` processes of one
+//! deployment), a key missing on disk is computed under an exclusive lock on its file
+//! `bases/v2/<key>.lock` (`flock`): a process that finds the lock taken waits for it (watching
+//! its cancel flag), then reads the basis the other process wrote instead of computing it again.
 
 use super::files::Files;
 use crate::cancel::CancelToken;
@@ -129,25 +134,38 @@ impl BasisCache {
                 break;
             }
         }
-        // This thread owns the key until it is removed from `in_flight`.
+        // This thread owns the key until it is removed from `in_flight`; `file_lock` holds the
+        // key against other processes until the computed basis is on disk.
+        let mut file_lock = None;
         let (result, source) = match self.load(&key, mesh.n_vertices()) {
             Some(b) => (Ok(b), Source::Disk),
-            None => {
-                let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    (self.compute)(mesh, k, cancel)
-                }))
-                .unwrap_or_else(|_| {
-                    Err(SpectralError::NoConvergence(
-                        "the eigensolver panicked".into(),
-                    ))
-                });
-                (r, Source::Computed)
-            }
+            None => match self.lock_file(&key, cancel) {
+                Err(e) => (Err(e), Source::Computed),
+                Ok(lock) => {
+                    file_lock = lock;
+                    // Another process may have written it while this one waited for the lock.
+                    match self.load(&key, mesh.n_vertices()) {
+                        Some(b) => (Ok(b), Source::Disk),
+                        None => {
+                            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                                (self.compute)(mesh, k, cancel)
+                            }))
+                            .unwrap_or_else(|_| {
+                                Err(SpectralError::NoConvergence(
+                                    "the eigensolver panicked".into(),
+                                ))
+                            });
+                            (r, Source::Computed)
+                        }
+                    }
+                }
+            },
         };
         let result = result.map(Arc::new);
         if let (Ok(b), Source::Computed) = (&result, source) {
             self.store(&key, b);
         }
+        drop(file_lock);
         {
             let mut g = self.lock();
             g.in_flight.remove(&key);
@@ -202,6 +220,46 @@ impl BasisCache {
             };
             if let Some(e) = g.entries.remove(&lru) {
                 g.bytes -= e.bytes;
+            }
+        }
+    }
+
+    /// The exclusive lock of `key` among the processes sharing the data directory, waited for
+    /// while `cancel` is not raised (`Err(Canceled)` when it is). `Ok(None)` without a data
+    /// directory, or when the lock file cannot be used (logged; the basis is then computed
+    /// without it, which is correct, only possibly twice).
+    fn lock_file(
+        &self,
+        key: &EigenbasisKey,
+        cancel: &CancelToken,
+    ) -> Result<Option<std::fs::File>, SpectralError> {
+        let Some(files) = &self.files else {
+            return Ok(None);
+        };
+        let path = files.basis_lock_path(&Self::file_name(key));
+        let file = match std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+        {
+            Ok(f) => f,
+            Err(e) => {
+                tracing::warn!(path = %path.display(), error = %e, "cannot open the basis lock file");
+                return Ok(None);
+            }
+        };
+        loop {
+            match file.try_lock() {
+                Ok(()) => return Ok(Some(file)),
+                Err(std::fs::TryLockError::WouldBlock) => {
+                    cancel.check()?;
+                    std::thread::sleep(CANCEL_POLL);
+                }
+                Err(std::fs::TryLockError::Error(e)) => {
+                    tracing::warn!(path = %path.display(), error = %e, "cannot lock the basis lock file");
+                    return Ok(None);
+                }
             }
         }
     }
@@ -347,6 +405,55 @@ mod tests {
         assert_eq!(b2.evals, b.evals);
         assert_eq!(b2.evecs, b.evecs);
         assert_eq!(b2.mass, b.mass);
+    }
+
+    /// Two caches on one data directory stand for two processes (`flock` locks belong to open
+    /// files, so they conflict within a process too): asked for the same basis at the same time,
+    /// one computes it and the other reads it from disk.
+    #[test]
+    fn two_processes_on_one_data_directory_compute_a_basis_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let mesh = Arc::new(icosphere(1));
+        let (a, count_a) = counting_cache(Some(Files::open(dir.path()).unwrap()), 1 << 30);
+        let (b, count_b) = counting_cache(Some(Files::open(dir.path()).unwrap()), 1 << 30);
+        let handles: Vec<_> = [a, b]
+            .into_iter()
+            .map(|c| {
+                let m = mesh.clone();
+                std::thread::spawn(move || c.get(&m, 10, &CancelToken::never()).unwrap())
+            })
+            .collect();
+        let got: Vec<_> = handles.into_iter().map(|h| h.join().unwrap()).collect();
+        assert_eq!(
+            count_a.load(Ordering::SeqCst) + count_b.load(Ordering::SeqCst),
+            1,
+            "one solve over both processes"
+        );
+        let mut sources: Vec<_> = got.iter().map(|g| g.1).collect();
+        sources.sort_by_key(|s| *s as u8);
+        assert_eq!(sources, [Source::Disk, Source::Computed]);
+        assert_eq!(got[0].0.evals, got[1].0.evals);
+        // A process waiting for another's lock stops waiting when its job is canceled.
+        let (c, _) = counting_cache(Some(Files::open(dir.path()).unwrap()), 1 << 30);
+        let key = EigenbasisKey {
+            mesh_hash: mesh.content_hash(),
+            k: 12,
+            operator: OPERATOR_ID.to_string(),
+        };
+        let held = c.lock_file(&key, &CancelToken::never()).unwrap().unwrap();
+        let flag = CancelToken::new();
+        flag.cancel();
+        let (d, count_d) = counting_cache(Some(Files::open(dir.path()).unwrap()), 1 << 30);
+        assert!(matches!(
+            d.get(&mesh, 12, &flag),
+            Err(SpectralError::Canceled(_))
+        ));
+        assert_eq!(count_d.load(Ordering::SeqCst), 0);
+        drop(held);
+        assert_eq!(
+            d.get(&mesh, 12, &CancelToken::never()).unwrap().1,
+            Source::Computed
+        );
     }
 
     #[test]

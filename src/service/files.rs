@@ -13,19 +13,32 @@ use std::path::{Path, PathBuf};
 /// keyed by `Mesh::content_hash`; version 1 (files directly in `bases/`) is never read.
 pub const BASES: &str = "bases/v2";
 
+/// A temporary file untouched for this long belongs to no running write (an upload's file is
+/// written continuously; a stalled upload is cut off after `--read-timeout-s`).
+pub const STALE_TMP: std::time::Duration = std::time::Duration::from_secs(3600);
+
 #[derive(Clone, Debug)]
 pub struct Files {
     root: PathBuf,
 }
 
 impl Files {
-    /// Create the directory layout under `root` and remove stale temporary files.
+    /// Create the directory layout under `root` and remove stale temporary files: those not
+    /// modified for [`STALE_TMP`] (the directory may be shared with running processes, whose
+    /// writes in progress are younger).
     pub fn open(root: &Path) -> std::io::Result<Files> {
         for d in ["meshes", "results", BASES, "tmp"] {
             std::fs::create_dir_all(root.join(d))?;
         }
         for e in std::fs::read_dir(root.join("tmp"))?.flatten() {
-            let _ = std::fs::remove_file(e.path());
+            let age = e
+                .metadata()
+                .and_then(|m| m.modified())
+                .ok()
+                .and_then(|t| t.elapsed().ok());
+            if age.is_none_or(|a| a >= STALE_TMP) {
+                let _ = std::fs::remove_file(e.path());
+            }
         }
         Ok(Files {
             root: root.to_path_buf(),
@@ -51,6 +64,26 @@ impl Files {
 
     pub fn basis_path(&self, name: &str) -> PathBuf {
         self.root.join(BASES).join(format!("{}.bin", safe(name)))
+    }
+
+    /// The lock file of basis `name` (see `cache`): held while one process computes it.
+    pub fn basis_lock_path(&self, name: &str) -> PathBuf {
+        self.root.join(BASES).join(format!("{}.lock", safe(name)))
+    }
+
+    /// Readiness: the directory can be written and read back (a probe file in `tmp/`).
+    pub fn probe(&self) -> std::io::Result<()> {
+        let p = self.tmp_path();
+        std::fs::write(&p, b"probe")?;
+        let back = std::fs::read(&p);
+        let _ = std::fs::remove_file(&p);
+        if back? == b"probe" {
+            Ok(())
+        } else {
+            Err(std::io::Error::other(
+                "the probe file read back different bytes",
+            ))
+        }
     }
 
     /// Move the finished temporary file `tmp` to `dst` atomically (fsync, rename, fsync dir).
@@ -124,12 +157,20 @@ mod tests {
                 .mesh_path("../../etc/passwd")
                 .starts_with(dir.path().join("meshes"))
         );
-        // A stray temporary file is removed at the next open.
-        std::fs::write(files.tmp_path(), b"partial").unwrap();
+        // A stray temporary file is removed at the next open once it is stale; a fresh one may
+        // be another process's write in progress and is kept.
+        let fresh = files.tmp_path();
+        std::fs::write(&fresh, b"partial").unwrap();
+        let stale = files.tmp_path();
+        std::fs::write(&stale, b"partial").unwrap();
+        std::fs::File::options()
+            .write(true)
+            .open(&stale)
+            .unwrap()
+            .set_modified(std::time::SystemTime::now() - STALE_TMP * 2)
+            .unwrap();
         let _ = Files::open(dir.path()).unwrap();
-        assert_eq!(
-            std::fs::read_dir(dir.path().join("tmp")).unwrap().count(),
-            0
-        );
+        assert!(fresh.exists() && !stale.exists());
+        files.probe().unwrap();
     }
 }

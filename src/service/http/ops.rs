@@ -21,6 +21,17 @@ pub async fn readyz(State(app): State<AppState>) -> Result<Response, ApiError> {
             format!("database unavailable: {e}"),
         ));
     }
+    let files = app.files.clone();
+    match tokio::task::spawn_blocking(move || files.probe()).await {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => {
+            return Err(ApiError::new(
+                Code::NotReady,
+                format!("data directory unavailable: {e}"),
+            ));
+        }
+        Err(e) => return Err(ApiError::internal(e)),
+    }
     if app.shutting_down.load(Ordering::SeqCst) {
         return Err(ApiError::new(Code::NotReady, "shutting down"));
     }
