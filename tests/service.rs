@@ -1190,6 +1190,7 @@ fn compute_off_and_worker_need_postgres() {
     for args in [
         vec!["serve", "--compute", "off", "--addr", "127.0.0.1:0"],
         vec!["worker"],
+        vec!["serve", "--lease-s", "5", "--addr", "127.0.0.1:0"],
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_flowmatch"))
             .args(&args)
@@ -1199,7 +1200,10 @@ fn compute_off_and_worker_need_postgres() {
             .unwrap();
         assert_eq!(out.status.code(), Some(2), "{args:?}");
         let err = String::from_utf8_lossy(&out.stderr);
-        assert!(err.contains("postgres://"), "{args:?}: {err}");
+        assert!(
+            err.contains("postgres://") || err.contains("PostgreSQL store only"),
+            "{args:?}: {err}"
+        );
     }
 }
 

@@ -3,6 +3,7 @@
 //! configuration. [`WorkerConfig`] is what computes jobs: all of `flowmatch worker`'s settings,
 //! and the part of `flowmatch serve`'s ([`Config::worker`]) its in-process executor uses.
 
+use super::store::Backend;
 use std::path::PathBuf;
 
 /// Configuration of the computing side: `flowmatch worker`, and `flowmatch serve`'s executor.
@@ -29,15 +30,15 @@ pub struct WorkerConfig {
     /// On shutdown, seconds to let running jobs finish before they are re-enqueued.
     #[arg(long, env = "FLOWMATCH_SHUTDOWN_GRACE_S", default_value_t = 10)]
     pub shutdown_grace_s: u64,
-    /// PostgreSQL: seconds a claimed job's lease lasts without a heartbeat (renewed every
-    /// second while it runs). A job whose lease expired (its process was killed) is put back in
-    /// the queue by the next worker that looks.
-    #[arg(long, env = "FLOWMATCH_LEASE_S", default_value_t = 10.0)]
-    pub lease_s: f64,
-    /// PostgreSQL: a job whose lease expired after this many attempts is failed with code
-    /// `too_many_attempts` instead of re-enqueued.
-    #[arg(long, env = "FLOWMATCH_MAX_ATTEMPTS", default_value_t = 3)]
-    pub max_attempts: i64,
+    /// PostgreSQL only: seconds a claimed job's lease lasts without a heartbeat (renewed every
+    /// second while it runs; default 10). A job whose lease expired (its process was killed) is
+    /// put back in the queue by the next worker that looks.
+    #[arg(long, env = "FLOWMATCH_LEASE_S")]
+    pub lease_s: Option<f64>,
+    /// PostgreSQL only: a job whose lease expired after this many starts is failed with code
+    /// `too_many_attempts` instead of re-enqueued (default 3).
+    #[arg(long, env = "FLOWMATCH_MAX_ATTEMPTS")]
+    pub max_attempts: Option<i64>,
     /// Log format: `text` or `json` (one JSON object per line, with the request id).
     #[arg(long, env = "FLOWMATCH_LOG_FORMAT", default_value = "text", value_parser = ["text", "json"])]
     pub log_format: String,
@@ -106,8 +107,8 @@ impl WorkerConfig {
             max_concurrent_jobs: 1,
             cache_bytes: 1 << 30,
             shutdown_grace_s: 10,
-            lease_s: 10.0,
-            max_attempts: 3,
+            lease_s: None,
+            max_attempts: None,
             log_format: "text".into(),
             debug_stage_delay_ms: 0,
         }
@@ -117,6 +118,42 @@ impl WorkerConfig {
         self.database_url
             .clone()
             .unwrap_or_else(|| format!("sqlite://{}", self.data_dir.join("flowmatch.db").display()))
+    }
+
+    /// `--lease-s` or its default, 10 s.
+    pub fn lease_s(&self) -> f64 {
+        self.lease_s.unwrap_or(10.0)
+    }
+
+    /// `--max-attempts` or its default, 3.
+    pub fn max_attempts(&self) -> i64 {
+        self.max_attempts.unwrap_or(3)
+    }
+
+    /// Settings that cannot work: a lease that is not a positive number of seconds, fewer than
+    /// one attempt, or lease settings given to a SQLite store (which has no leases).
+    pub fn check(&self) -> Result<(), String> {
+        let lease = self.lease_s();
+        if !(lease.is_finite() && lease > 0.0) {
+            return Err(format!(
+                "--lease-s = {lease}: must be a positive number of seconds"
+            ));
+        }
+        if self.max_attempts() < 1 {
+            return Err(format!(
+                "--max-attempts = {}: must be at least 1",
+                self.max_attempts()
+            ));
+        }
+        let sqlite = Backend::of_url(&self.database_url()) == Backend::Sqlite;
+        if sqlite && (self.lease_s.is_some() || self.max_attempts.is_some()) {
+            return Err(
+                "--lease-s and --max-attempts apply to a PostgreSQL store only \
+                 (SQLite has one process and no leases)"
+                    .into(),
+            );
+        }
+        Ok(())
     }
 
     pub fn workers(&self) -> usize {

@@ -65,6 +65,8 @@ pub enum ServeError {
     Pool(#[from] rayon::ThreadPoolBuildError),
     #[error("{0}")]
     NeedsPostgres(String),
+    #[error("{0}")]
+    InvalidConfig(String),
 }
 
 /// What computes jobs, shared by `serve` and `worker`: files, store, cache, executor.
@@ -82,6 +84,7 @@ impl Parts {
     /// kind (other processes may be running jobs); jobs of a stopped process come back when
     /// their lease expires. Idempotency-Keys live `key_ttl_s` seconds.
     pub async fn open(config: &WorkerConfig, key_ttl_s: f64) -> Result<Parts, ServeError> {
+        config.check().map_err(ServeError::InvalidConfig)?;
         let files = files::Files::open(&config.data_dir).map_err(|source| ServeError::DataDir {
             path: config.data_dir.display().to_string(),
             source,

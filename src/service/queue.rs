@@ -50,8 +50,8 @@ impl Queue {
         Queue {
             store,
             worker: worker_id(),
-            lease_s: config.lease_s,
-            max_attempts: config.max_attempts,
+            lease_s: config.lease_s(),
+            max_attempts: config.max_attempts(),
         }
     }
 

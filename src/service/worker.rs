@@ -30,7 +30,7 @@ pub async fn run(config: WorkerConfig) -> Result<(), ServeError> {
         data_dir = %config.data_dir.display(),
         threads = config.workers(),
         max_concurrent_jobs = config.max_concurrent_jobs,
-        lease_s = config.lease_s,
+        lease_s = config.lease_s(),
         "flowmatch worker started"
     );
     let dispatcher = tokio::spawn(executor.clone().dispatch());

@@ -12,8 +12,8 @@ use std::time::Duration;
 /// A queue on `store` as a worker process with this lease and attempt bound would hold it.
 fn queue(store: &Store, lease_s: f64, max_attempts: i64) -> Queue {
     let mut c = WorkerConfig::with_data_dir(".".into());
-    c.lease_s = lease_s;
-    c.max_attempts = max_attempts;
+    c.lease_s = Some(lease_s);
+    c.max_attempts = Some(max_attempts);
     Queue::new(store.clone(), &c)
 }
 
