@@ -1,0 +1,338 @@
+//! The queue and idempotency facts, checked on both backends (PostgreSQL when
+//! `FLOWMATCH_TEST_DATABASE_URL` is set, each test in its own database).
+
+use super::leases::{QueueStats, Reaped};
+use super::testdb::TestDb;
+use super::*;
+use crate::service::config::WorkerConfig;
+use crate::service::errors::Code;
+use crate::service::queue::{Beat, Queue};
+use std::time::Duration;
+
+/// A queue on `store` as a worker process with this lease and attempt bound would hold it.
+fn queue(store: &Store, lease_s: f64, max_attempts: i64) -> Queue {
+    let mut c = WorkerConfig::with_data_dir(".".into());
+    c.lease_s = Some(lease_s);
+    c.max_attempts = Some(max_attempts);
+    Queue::new(store.clone(), &c)
+}
+
+/// `f(url)` on a fresh SQLite file, then on a fresh PostgreSQL database if one is configured.
+async fn on_both<F, Fut>(test: &str, f: F)
+where
+    F: Fn(String) -> Fut,
+    Fut: std::future::Future<Output = ()>,
+{
+    let dir = tempfile::tempdir().unwrap();
+    f(format!("sqlite://{}", dir.path().join("t.db").display())).await;
+    if let Some(db) = TestDb::create(test) {
+        f(db.url.clone()).await;
+    }
+}
+
+#[tokio::test]
+async fn queue_claims_in_order_and_requeues_after_crash() {
+    on_both("queue_claims_in_order", |url| async move {
+        let store = Store::open(&url).await.unwrap();
+        for i in 0..3 {
+            let r = store
+                .insert_job(&format!("j{i}"), "s", "t", "{}", "h", None)
+                .await
+                .unwrap();
+            assert!(matches!(r, Inserted::New(_)));
+        }
+        // Idempotency: the same key returns the same job.
+        let a = store
+            .insert_job("k1", "s", "t", "{}", "h", Some("key"))
+            .await
+            .unwrap();
+        let b = store
+            .insert_job("k2", "s", "t", "{}", "h", Some("key"))
+            .await
+            .unwrap();
+        match (a, b) {
+            (Inserted::New(a), Inserted::Existing(b)) => assert_eq!(a.id, b.id),
+            _ => panic!("idempotency key not honoured"),
+        }
+        let q = queue(&store, 0.3, 3);
+        let first = q.claim().await.unwrap().unwrap();
+        assert_eq!(first.id, "j0");
+        assert_eq!(first.status, JobStatus::Processing);
+        assert!(first.started_at.is_some());
+        let j1 = store.get_job("j1").await.unwrap().unwrap();
+        assert_eq!(store.queue_position(j1.seq).await.unwrap(), 0);
+        let j2 = store.get_job("j2").await.unwrap().unwrap();
+        assert_eq!(store.queue_position(j2.seq).await.unwrap(), 1);
+        // A "crash" of the process running j0. SQLite: the next start-up re-enqueues it.
+        // PostgreSQL: its lease expires and the next claim of another worker takes it back.
+        let store = match store {
+            Store::Sqlite(s) => {
+                s.pool.close().await;
+                let Store::Sqlite(s) = Store::open(&url).await.unwrap() else {
+                    unreachable!()
+                };
+                assert_eq!(s.requeue_processing().await.unwrap(), 1);
+                Store::Sqlite(s)
+            }
+            pg => {
+                tokio::time::sleep(Duration::from_millis(400)).await;
+                pg
+            }
+        };
+        let q2 = queue(&store, 10.0, 3);
+        let again = q2.claim().await.unwrap().unwrap();
+        assert_eq!(again.id, "j0", "the interrupted job is first in line");
+        assert_eq!(again.attempts, 2);
+        if let Store::Postgres(_) = &store {
+            // The first claimer lost its lease: it can neither renew it nor record an outcome.
+            assert_eq!(q.heartbeat("j0", None).await.unwrap(), Beat::Lost);
+            assert!(!q.succeed("j0", "zzz", 1).await.unwrap());
+        }
+        assert!(q2.succeed("j0", "abc", 3).await.unwrap());
+        let done = store.get_job("j0").await.unwrap().unwrap();
+        assert_eq!(done.status, JobStatus::Succeeded);
+        assert!(done.duration_s.unwrap() >= 0.0);
+        // RFC 3339 UTC with milliseconds on both backends.
+        let t = done.finished_at.unwrap();
+        assert_eq!(t.len(), "2026-01-01T00:00:00.000Z".len(), "{t}");
+        assert!(t.ends_with('Z') && t.as_bytes()[10] == b'T' && t.as_bytes()[19] == b'.');
+        assert_eq!(done.result_hash.as_deref(), Some("abc"));
+        // Finishing twice does not overwrite.
+        q2.fail("j0", JobStatus::Failed, Code::Internal, "x", None)
+            .await
+            .unwrap();
+        assert_eq!(
+            store.get_job("j0").await.unwrap().unwrap().status,
+            JobStatus::Succeeded
+        );
+        assert!(store.cancel_enqueued("j1").await.unwrap());
+        assert!(!store.cancel_enqueued("j1").await.unwrap());
+        assert_eq!(store.count_status(JobStatus::Enqueued).await.unwrap(), 2);
+        let (page, total) = store
+            .list_jobs(Some(JobStatus::Enqueued), 10, 0)
+            .await
+            .unwrap();
+        assert_eq!(total, 2);
+        assert_eq!(
+            page.iter().map(|j| j.id.as_str()).collect::<Vec<_>>(),
+            ["j2", "k1"]
+        );
+        let mut counts = store.counts_by_status().await.unwrap();
+        counts.sort_by_key(|c| c.0.as_str());
+        assert_eq!(
+            counts,
+            [
+                (JobStatus::Canceled, 1),
+                (JobStatus::Enqueued, 2),
+                (JobStatus::Succeeded, 1)
+            ]
+        );
+        store.close().await;
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn idempotency_keys_expire_after_their_ttl() {
+    on_both("idempotency_keys_expire", |url| async move {
+        let store = Store::open(&url).await.unwrap().with_key_ttl(0.3);
+        let new_id = |r: Inserted| match r {
+            Inserted::New(j) => Ok(j.id),
+            Inserted::Existing(j) => Err(j.id),
+        };
+        let a = store
+            .insert_job("a", "s", "t", "{}", "h", Some("k"))
+            .await
+            .unwrap();
+        assert_eq!(new_id(a), Ok("a".to_string()));
+        // Within the TTL: the same key finds job a.
+        let b = store
+            .insert_job("b", "s", "t", "{}", "h", Some("k"))
+            .await
+            .unwrap();
+        assert_eq!(new_id(b), Err("a".to_string()));
+        tokio::time::sleep(Duration::from_millis(400)).await;
+        // Expired: not found, and the same key now makes a new job; job a keeps its data.
+        assert!(store.job_by_key("k").await.unwrap().is_none());
+        let c = store
+            .insert_job("c", "s", "t", "{}", "other", Some("k"))
+            .await
+            .unwrap();
+        assert_eq!(new_id(c), Ok("c".to_string()));
+        assert_eq!(store.job_by_key("k").await.unwrap().unwrap().id, "c");
+        assert!(
+            store
+                .get_job("a")
+                .await
+                .unwrap()
+                .unwrap()
+                .idempotency_key
+                .is_none()
+        );
+        // TTL 0: remembered forever.
+        let forever = store.with_key_ttl(0.0);
+        assert_eq!(forever.job_by_key("k").await.unwrap().unwrap().id, "c");
+        forever.close().await;
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn meshes_list_in_creation_order_and_delete_refuses_while_used() {
+    on_both("meshes_list_and_delete", |url| async move {
+        let store = Store::open(&url).await.unwrap();
+        let mesh = |id: &str, hash: &str| MeshRow {
+            id: id.into(),
+            created_at: String::new(),
+            format: "off".into(),
+            file_hash: hash.into(),
+            file_size: 10,
+            content_hash: "c".into(),
+            vertices: 4,
+            faces: 4,
+            report: "{}".into(),
+        };
+        for (id, h) in [("m1", "h1"), ("m2", "h1"), ("m3", "h3")] {
+            let row = store.insert_mesh(&mesh(id, h)).await.unwrap();
+            assert_eq!(row.id, id);
+            assert_eq!(row.vertices, 4);
+            assert!(row.created_at.ends_with('Z'));
+            // Distinct creation times keep the order unambiguous.
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let (page, total) = store.list_meshes(2, 1).await.unwrap();
+        assert_eq!(total, 3);
+        assert_eq!(
+            page.iter().map(|m| m.id.as_str()).collect::<Vec<_>>(),
+            ["m2", "m3"]
+        );
+        store
+            .insert_job("j", "m3", "m1", "{}", "h", None)
+            .await
+            .unwrap();
+        assert_eq!(store.delete_mesh("m3").await.unwrap(), Err(()));
+        // m1 is in use as the target; m2 shares its file with m1, so the file stays.
+        assert_eq!(store.delete_mesh("m2").await.unwrap(), Ok(Some(None)));
+        assert_eq!(store.delete_mesh("m2").await.unwrap(), Ok(None));
+        store.cancel_enqueued("j").await.unwrap();
+        assert_eq!(
+            store.delete_mesh("m1").await.unwrap(),
+            Ok(Some(Some("h1".to_string())))
+        );
+        assert!(store.get_mesh("m1").await.unwrap().is_none());
+        store.close().await;
+    })
+    .await;
+}
+
+/// PostgreSQL leases: progress and cancel requests travel through heartbeats, a graceful hand-back
+/// re-enqueues, expired leases re-enqueue until `max_attempts`, then fail with
+/// `too_many_attempts`; a canceled job whose worker died is recorded canceled.
+#[tokio::test]
+async fn leases_carry_progress_and_cancel_and_expire_into_retries_then_failure() {
+    let Some(db) = TestDb::create("leases_expire") else {
+        return;
+    };
+    let store = Store::open(&db.url).await.unwrap();
+    let Store::Postgres(pg) = &store else {
+        unreachable!()
+    };
+    for id in ["a", "b"] {
+        store
+            .insert_job(id, "s", "t", "{}", "h", None)
+            .await
+            .unwrap();
+    }
+    let w1 = queue(&store, 0.3, 2);
+    let w2 = queue(&store, 0.3, 2);
+    assert_ne!(w1.worker, w2.worker);
+    // Two claimers take different jobs.
+    let (a, b) = (
+        w1.claim().await.unwrap().unwrap(),
+        w2.claim().await.unwrap().unwrap(),
+    );
+    assert_eq!((a.id.as_str(), b.id.as_str()), ("a", "b"));
+    assert!(w1.claim().await.unwrap().is_none());
+    // Progress reaches the row; a cancel request reaches the heartbeat.
+    let beat = w1
+        .heartbeat("a", Some((crate::pipeline::Stage::Flow, 0.25)))
+        .await
+        .unwrap();
+    assert_eq!(
+        beat,
+        Beat::Held {
+            cancel_requested: false
+        }
+    );
+    let row = store.get_job("a").await.unwrap().unwrap();
+    assert_eq!(row.stage.as_deref(), Some("flow"));
+    assert_eq!(row.progress, Some(0.25));
+    assert!(pg.request_cancel("a").await.unwrap());
+    assert_eq!(
+        w1.heartbeat("a", None).await.unwrap(),
+        Beat::Held {
+            cancel_requested: true
+        }
+    );
+    assert_eq!(
+        w2.heartbeat("a", None).await.unwrap(),
+        Beat::Lost,
+        "not w2's lease"
+    );
+    // Graceful hand-back of b: enqueued again, attempts kept.
+    assert!(w2.hand_back("b").await.unwrap());
+    let b = store.get_job("b").await.unwrap().unwrap();
+    assert_eq!((b.status, b.attempts), (JobStatus::Enqueued, 1));
+    let stats = pg.queue_stats().await.unwrap();
+    assert_eq!(stats.running_by_worker, vec![(w1.worker.clone(), 1)]);
+    assert!(stats.oldest_enqueued_s >= 0.0);
+    // w1 "dies" holding a (cancel requested); w2 claims b (attempt 2), and dies too.
+    assert_eq!(w2.claim().await.unwrap().unwrap().id, "b");
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let reaped = pg.reap_expired(2).await.unwrap();
+    assert_eq!(
+        reaped,
+        Reaped {
+            requeued: 0,
+            failed: 1,
+            canceled: 1
+        }
+    );
+    let a = store.get_job("a").await.unwrap().unwrap();
+    assert_eq!(a.status, JobStatus::Canceled);
+    assert_eq!(a.canceled_by, Some(CanceledBy::Api));
+    let b = store.get_job("b").await.unwrap().unwrap();
+    assert_eq!(b.status, JobStatus::Failed);
+    assert_eq!(b.error_code.as_deref(), Some("too_many_attempts"));
+    assert!(b.finished_at.is_some() && b.stage.is_none());
+    // A job that expires below the bound goes back to the queue.
+    store
+        .insert_job("c", "s", "t", "{}", "h", None)
+        .await
+        .unwrap();
+    assert_eq!(w1.claim().await.unwrap().unwrap().id, "c");
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    assert_eq!(
+        pg.reap_expired(2).await.unwrap(),
+        Reaped {
+            requeued: 1,
+            failed: 0,
+            canceled: 0
+        }
+    );
+    let c = store.get_job("c").await.unwrap().unwrap();
+    assert_eq!((c.status, c.started_at), (JobStatus::Enqueued, None));
+    let QueueStats {
+        oldest_enqueued_s,
+        running_by_worker,
+        lease_expiries,
+    } = pg.queue_stats().await.unwrap();
+    // c was enqueued about 0.4 s ago (it waited through its expired lease).
+    assert!(
+        (0.35..30.0).contains(&oldest_enqueued_s),
+        "{oldest_enqueued_s}"
+    );
+    assert!(running_by_worker.is_empty());
+    assert_eq!(lease_expiries, 3);
+    store.close().await;
+}
