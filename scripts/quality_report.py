@@ -375,7 +375,8 @@ def process_pair(set_name, p, ctx):
     maps = {}
     steps = [("generate", lambda: write_holed_ellipsoids(p["generated"]) if p.get("generated") else None),
              ("flowmatch", lambda: flowmatch_step(p, w, ctx, rec, maps))]
-    if p["kind"] != "holes":
+    peer = p["kind"] != "holes" and set_name not in ctx["args"].no_peer
+    if peer:
         steps.append(("pyFM", lambda: pyfm_step(p, ctx, rec, maps)))
     steps.append(("eval_map", lambda: eval_step(p, w, ctx, rec, maps) if maps else None))
     for name, fn in steps:
@@ -385,7 +386,7 @@ def process_pair(set_name, p, ctx):
             rec["errors"].append(str(e))
         except (OSError, ValueError, KeyError, TypeError) as e:
             rec["errors"].append(f"{name}: {type(e).__name__}: {e}")
-    need = {"final"} | ({"zoomout"} if p["kind"] != "holes" else set())
+    need = {"final"} | ({"zoomout"} if peer else set())
     rec["status"] = "ok" if not rec["errors"] and need <= set(rec.get("eval", {})) else "failed"
     rec["load_end"] = loadavg()
     return rec
@@ -464,8 +465,9 @@ def set_section(d):
          + (f"; flowmatch/pyFM runs started {min(made)} – {max(made)}" if made else ""),
          ("- **Partial run**, pairs: " if len(recs) < d["pairs_in_set"] else "- Pairs: ")
          + f"{len(recs)} of {d['pairs_in_set']} in the set; flowmatch ran {fm_ran}, failed "
-         f"{len(recs) - fm_ran}" + (f"; pyFM ran {py_ran}, failed {len(recs) - py_ran}"
-                                     if s != "holes" else "") + f"; fully evaluated {len(ok)}", ""]
+         f"{len(recs) - fm_ran}" + ("" if s == "holes" else "; pyFM not run (`--no-peer`)" if d.get("no_peer")
+                                    else f"; pyFM ran {py_ran}, failed {len(recs) - py_ran}")
+         + f"; fully evaluated {len(ok)}", ""]
     if s == "holes":
         L += ["| pair | runs | map valid | mean error | sym. error | stretch>5 | flipped | seconds | warnings |",
               "|---|---|---|---|---|---|---|---|---|"]
@@ -599,6 +601,8 @@ def main():
     ap.add_argument("--max-points", type=int, default=1000)
     ap.add_argument("--eval-jobs", type=int, default=1, help="eval_map --jobs (exact geodesics only)")
     ap.add_argument("--k", type=int, default=150)
+    ap.add_argument("--no-peer", type=lambda v: set(filter(None, v.split(","))), default=set(),
+                    help="sets run without pyFM (e.g. scape_cgt10, whose targets do not involve ZoomOut)")
     ap.add_argument("--match-options", default=None, help="JSON for `flowmatch match --options` (every set)")
     ap.add_argument("--cgt-options", default=None,
                     help="JSON for `match --options` in scape_cgt10 instead of --match-options, e.g. "
@@ -644,7 +648,8 @@ def main():
                   "pyfm": {"script": ctx["pyfm"], "args": f"--k {a.k} --zoomout", "blas_threads": a.peer_threads},
                   "k": a.k,
                   "match_options": a.cgt_options if s == "scape_cgt10" and a.cgt_options else a.match_options,
-                  "jobs": a.jobs, "pairs_in_set": len(all_pairs[s]), "pairs_run": len(pairs),
+                  "jobs": a.jobs, "no_peer": s in a.no_peer,
+                  "pairs_in_set": len(all_pairs[s]), "pairs_run": len(pairs),
                   "started": now(), "load_start": loadavg()}
         print(f"[{s}] {len(pairs)} of {len(all_pairs[s])} pairs, load {header['load_start']}", flush=True)
         with cf.ThreadPoolExecutor(max_workers=max(1, a.jobs)) as ex:
