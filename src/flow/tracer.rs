@@ -22,8 +22,7 @@
 //! was removed with its copy of the edge and vertex handling.
 
 use crate::cancel::{CancelToken, Canceled};
-use crate::mesh::{Mesh, SurfacePoint, Topology};
-use crate::vectorfield::FaceFrames;
+use crate::mesh::{FaceFrames, Mesh, MeshGeometry, SurfacePoint, Topology};
 use rayon::prelude::*;
 
 mod interpolated;
@@ -78,11 +77,12 @@ enum Loc {
 
 const BTOL: f64 = 1e-12;
 
-/// Precomputed geometry of the target mesh for tracing.
+/// The target mesh's geometry (topology and face frames, borrowed) and vertex-edge stars for
+/// tracing.
 pub struct Tracer<'a> {
     mesh: &'a Mesh,
-    topo: Topology,
-    frames: FaceFrames,
+    topo: &'a Topology,
+    frames: &'a FaceFrames,
     /// Incident edges of each vertex.
     vertex_edges: Vec<Vec<u32>>,
 }
@@ -94,9 +94,11 @@ enum Outcome {
 }
 
 impl<'a> Tracer<'a> {
-    pub fn new(mesh: &'a Mesh) -> Tracer<'a> {
-        let topo = Topology::new(mesh);
-        let frames = FaceFrames::new(mesh);
+    /// Uses (and computes if needed) the topology and face frames of `geometry`.
+    pub fn new(geometry: &'a MeshGeometry<'a>) -> Tracer<'a> {
+        let mesh = geometry.mesh();
+        let topo = geometry.topology();
+        let frames = geometry.face_frames();
         let mut vertex_edges = vec![Vec::new(); mesh.n_vertices()];
         for (e, [i, j]) in topo.edges.iter().enumerate() {
             vertex_edges[*i as usize].push(e as u32);
@@ -111,7 +113,7 @@ impl<'a> Tracer<'a> {
     }
 
     pub fn topology(&self) -> &Topology {
-        &self.topo
+        self.topo
     }
 
     fn classify(&self, p: SurfacePoint) -> Loc {
@@ -264,7 +266,8 @@ mod tests {
     #[test]
     fn zero_field_is_the_identity() {
         let m = generate::icosphere(2);
-        let tr = Tracer::new(&m);
+        let g = MeshGeometry::new(&m);
+        let tr = Tracer::new(&g);
         let starts: Vec<SurfacePoint> = (0..m.n_faces() as u32)
             .map(|f| SurfacePoint {
                 face: f,
@@ -289,7 +292,8 @@ mod tests {
     /// Mean and max angular error of the flow of the rotation field about z for time t.
     fn rotation_error(sub_: usize, t: f64, tolerance: f64) -> (f64, f64, usize) {
         let m = generate::icosphere(sub_);
-        let tr = Tracer::new(&m);
+        let g = MeshGeometry::new(&m);
+        let tr = Tracer::new(&g);
         let axis = [0.3f64, -0.2, 1.0];
         let an = norm(axis);
         let axis = scale(axis, 1.0 / an);
@@ -358,7 +362,8 @@ mod tests {
     #[test]
     fn flow_stops_at_boundary_and_terminates() {
         let m = generate::rectangle(1.0, 1.0, 6, 6);
-        let tr = Tracer::new(&m);
+        let g = MeshGeometry::new(&m);
+        let tr = Tracer::new(&g);
         // constant field pushing along +x: points end on the right boundary or move by 0.3
         let field = vec![[1.0, 0.0, 0.0]; m.n_faces()];
         let starts = vertex_starts(&m, tr.topology());
@@ -384,7 +389,8 @@ mod tests {
     #[test]
     fn cancellation_is_an_error() {
         let m = generate::icosphere(1);
-        let tr = Tracer::new(&m);
+        let g = MeshGeometry::new(&m);
+        let tr = Tracer::new(&g);
         let starts = vertex_starts(&m, tr.topology());
         let field = vec![[0.0; 3]; m.n_faces()];
         let stop = CancelToken::new();

@@ -44,7 +44,8 @@
 //! for bit.
 
 use crate::mesh::{
-    Mesh, SurfacePoint, Topology, add, closest_on_triangle, cross, dot, norm, scale, sub,
+    Mesh, MeshGeometry, SurfacePoint, Topology, add, closest_on_triangle, cross, dot, norm, scale,
+    sub,
 };
 use crate::metrics::quality::{Orientation, orientation, reference_normal};
 
@@ -100,10 +101,10 @@ impl Ring {
 
 struct Ctx<'a> {
     source: &'a Mesh,
-    src_topo: Topology,
+    src_topo: &'a Topology,
     target: &'a Mesh,
     tgt_topo: &'a Topology,
-    normals: Vec<[f64; 3]>,
+    normals: &'a [[f64; 3]],
     /// `S_f` of the module doc, per source face.
     ref_area: Vec<f64>,
     /// Source one-ring neighbours.
@@ -113,24 +114,25 @@ struct Ctx<'a> {
 }
 
 impl<'a> Ctx<'a> {
-    fn new(source: &'a Mesh, target: &'a Mesh, tgt_topo: &'a Topology) -> Ctx<'a> {
-        let src_topo = Topology::new(source);
-        let s = target.area() / source.area().max(f64::MIN_POSITIVE);
+    fn new(source: &'a MeshGeometry<'a>, target: &'a MeshGeometry<'a>) -> Ctx<'a> {
+        let src_topo = source.topology();
+        let area = |g: &MeshGeometry<'_>| g.face_areas().iter().sum::<f64>();
+        let s = area(target) / area(source).max(f64::MIN_POSITIVE);
         let ref_area = source
             .face_areas()
             .iter()
             .map(|a| (a * s).max(f64::MIN_POSITIVE))
             .collect();
-        let mut nbrs: Vec<Vec<u32>> = vec![Vec::new(); source.n_vertices()];
+        let mut nbrs: Vec<Vec<u32>> = vec![Vec::new(); source.mesh().n_vertices()];
         for [i, j] in &src_topo.edges {
             nbrs[*i as usize].push(*j);
             nbrs[*j as usize].push(*i);
         }
         Ctx {
-            source,
+            source: source.mesh(),
             src_topo,
-            target,
-            tgt_topo,
+            target: target.mesh(),
+            tgt_topo: target.topology(),
             normals: target.face_normals(),
             ref_area,
             nbrs,
@@ -141,7 +143,7 @@ impl<'a> Ctx<'a> {
     /// Orientation and area ratio of source face `f`.
     fn face(&self, map: &[SurfacePoint], pos: &[[f64; 3]], f: usize) -> (Orientation, f64) {
         let tri = self.source.faces[f];
-        let n = reference_normal(tri, map, &self.normals);
+        let n = reference_normal(tri, map, self.normals);
         let (o, c) = orientation(tri.map(|v| pos[v as usize]), n);
         let l = norm(n);
         let h = if l > 0.0 { dot(c, n) / l } else { 0.0 };
@@ -343,34 +345,34 @@ fn max_min(rows: &[[f64; 4]]) -> Option<([f64; 2], f64)> {
 
 /// The source faces whose image is flipped (module doc), ascending.
 pub fn flipped_faces(source: &Mesh, target: &Mesh, map: &[SurfacePoint]) -> Vec<usize> {
-    let topo = Topology::new(target);
-    let ctx = Ctx::new(source, target, &topo);
+    let (gs, gt) = (MeshGeometry::new(source), MeshGeometry::new(target));
+    let ctx = Ctx::new(&gs, &gt);
     let pos: Vec<[f64; 3]> = map.iter().map(|p| p.position(target)).collect();
     ctx.flipped(map, &pos)
 }
 
-/// Untangle `map` in place (module doc). `target_topo` is `Topology::new(target)`.
+/// Untangle `map` in place (module doc). Uses the topology of both meshes, the source's face
+/// areas and the target's face normals from their geometries.
 pub fn untangle(
-    source: &Mesh,
-    target: &Mesh,
-    target_topo: &Topology,
+    source: &MeshGeometry<'_>,
+    target: &MeshGeometry<'_>,
     map: &mut [SurfacePoint],
     opts: &UntangleOptions,
 ) -> UntangleInfo {
-    untangle_with_reference(source, target, target_topo, map, None, opts)
+    untangle_with_reference(source, target, map, None, opts)
 }
 
 /// [`untangle`], where a region may also fall back to the points of `reference` (one per source
 /// vertex, e.g. the map before a refinement) when that flips fewer of its faces.
 pub fn untangle_with_reference(
-    source: &Mesh,
-    target: &Mesh,
-    target_topo: &Topology,
+    source: &MeshGeometry<'_>,
+    target: &MeshGeometry<'_>,
     map: &mut [SurfacePoint],
     reference: Option<&[SurfacePoint]>,
     opts: &UntangleOptions,
 ) -> UntangleInfo {
-    let mut ctx = Ctx::new(source, target, target_topo);
+    let mut ctx = Ctx::new(source, target);
+    let (source, target) = (source.mesh(), target.mesh());
     ctx.reference = reference.filter(|r| r.len() == map.len());
     let mut pos: Vec<[f64; 3]> = map.iter().map(|p| p.position(target)).collect();
     let mut bad = ctx.flipped(map, &pos);

@@ -198,6 +198,21 @@ fn rotate_to(t: [u32; 3], a: u32) -> [u32; 3] {
     [t[c], t[(c + 1) % 3], t[(c + 2) % 3]]
 }
 
+/// The faces `f0`, `f1` on the edge `{p, q}` as `[a, b, r, s]`: `f0 = (a, b, r)` runs `a -> b`
+/// and `f1 = (b, a, s)` (`{a, b} = {p, q}`).
+fn edge_pair(faces: &[[u32; 3]], f0: usize, f1: usize, p: u32, q: u32) -> [u32; 4] {
+    let t0 = faces[f0];
+    let a = if (0..3).any(|c| t0[c] == p && t0[(c + 1) % 3] == q) {
+        p
+    } else {
+        q
+    };
+    let b = if a == p { q } else { p };
+    let [_, _, r] = rotate_to(t0, a);
+    let [_, _, s] = rotate_to(faces[f1], b);
+    [a, b, r, s]
+}
+
 fn angle_at(p: [f64; 3], a: [f64; 3], b: [f64; 3]) -> f64 {
     let (u, v) = (sub(a, p), sub(b, p));
     norm(cross(u, v)).atan2(dot(u, v))
@@ -255,16 +270,7 @@ fn cap_loop_faces(
                 touched[f1] = true;
                 let mid = v.len() as u32;
                 v.push(scale(add(pos(v, p), pos(v, q)), 0.5));
-                // f0 = (a, b, r) with the edge a -> b; f1 = (b, a, s)
-                let t0 = faces[f0];
-                let a = if (0..3).any(|c| t0[c] == p && t0[(c + 1) % 3] == q) {
-                    p
-                } else {
-                    q
-                };
-                let b = if a == p { q } else { p };
-                let [_, _, r] = rotate_to(t0, a);
-                let [_, _, s] = rotate_to(faces[f1], b);
+                let [a, b, r, s] = edge_pair(&faces, f0, f1, p, q);
                 faces[f0] = [a, mid, r];
                 faces.push([mid, b, r]);
                 faces[f1] = [b, mid, s];
@@ -291,15 +297,7 @@ fn cap_loop_faces(
                 if touched[f0] || touched[f1] {
                     continue;
                 }
-                let t0 = faces[f0];
-                let a = if (0..3).any(|c| t0[c] == p && t0[(c + 1) % 3] == q) {
-                    p
-                } else {
-                    q
-                };
-                let b = if a == p { q } else { p };
-                let [_, _, r] = rotate_to(t0, a);
-                let [_, _, s] = rotate_to(faces[f1], b);
+                let [a, b, r, s] = edge_pair(&faces, f0, f1, p, q);
                 if r == s || (is_real(r) && is_real(s)) || existing.contains(&key(r, s)) {
                     continue;
                 }

@@ -4,11 +4,13 @@
 //! indices are 0-based `u32`, a point on a mesh is a [`SurfacePoint`].
 
 pub mod generate;
+pub mod geometry;
 pub mod holes;
 pub mod io;
 pub mod topology;
 pub mod validate;
 
+pub use geometry::{FaceFrames, MeshGeometry};
 pub use topology::Topology;
 
 use serde::{Deserialize, Serialize};

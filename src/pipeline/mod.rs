@@ -25,7 +25,7 @@ pub use result::{
 pub use validate::{InputError, InputField, InputParts, MeshCounts, check_parts, validate_input};
 
 use crate::cancel::CancelToken;
-use crate::mesh::Mesh;
+use crate::mesh::{Mesh, MeshGeometry};
 use crate::spectral::{EigenOptions, Eigenbasis, SpectralError, compute_eigenbasis};
 use serde::{Deserialize, Serialize};
 use stages::Recorder;
@@ -164,9 +164,12 @@ pub fn run(
         &mut rec,
     )?;
     let (c, nn) = (chosen.c, chosen.map);
-    let (fields, ops) = stages::field_basis(tgt, &basis_m, opts, &mut rec)?;
+    // Topology and face frames of both meshes, built once for the stages that use them.
+    let (geom_n, geom_m) = (MeshGeometry::new(src), MeshGeometry::new(tgt));
+    let (fields, ops) = stages::field_basis(&geom_m, &basis_m, opts, &mut rec)?;
     let res = stages::optimise(c_t0, &c, input.y_basis.clone(), ops, opts, &mut rec)?;
-    let (flowed, untangled) = stages::flow(src, tgt, &fields, &res.x, &t0_points, &mut rec)?;
+    let (flowed, untangled) =
+        stages::flow(&geom_n, &geom_m, &fields, &res.x, &t0_points, &mut rec)?;
 
     let (refined, refine_report) = match stages::refine_skipped(opts) {
         Some(why) => (None, RefineReport::Skipped { skipped: why }),

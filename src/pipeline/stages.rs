@@ -13,7 +13,7 @@ use crate::flow::lbfgs::{LbfgsOptions, LbfgsResult, StopReason, minimize};
 use crate::flow::objective::Objective;
 use crate::flow::tracer::{TraceOptions, Tracer};
 use crate::flow::untangle::{UntangleInfo, UntangleOptions, untangle};
-use crate::mesh::{Mesh, SurfacePoint, Topology};
+use crate::mesh::{Mesh, MeshGeometry, SurfacePoint, Topology};
 use crate::refine::{RefineError, RefineOptions, RefineResult};
 use crate::spectral::Eigenbasis;
 use crate::vectorfield::FieldBasis;
@@ -186,7 +186,7 @@ fn given_points(target: &Mesh, init: &InitialMap) -> Result<Vec<SurfacePoint>, P
 
 /// The flow's field basis on the target and its operators D_i (stage `vector_field_basis`).
 pub fn field_basis(
-    target: &Mesh,
+    target: &MeshGeometry<'_>,
     basis_m: &Eigenbasis,
     opts: &PipelineOptions,
     rec: &mut Recorder<'_>,
@@ -271,8 +271,8 @@ pub fn optimise(
 /// Traces `sum a_i V_i` for time 1 from every T0(p), then untangles the faces the flowed map
 /// folds (stage `flow`; seconds `flow` and `untangle`).
 pub fn flow(
-    source: &Mesh,
-    target: &Mesh,
+    source: &MeshGeometry<'_>,
+    target: &MeshGeometry<'_>,
     fields: &FieldBasis,
     coefficients: &[f64],
     t0_points: &[SurfacePoint],
@@ -299,13 +299,7 @@ pub fn flow(
     rec.time("flow", t);
     // Untangle the faces the flowed map folds (mostly T0's folds, which a flow keeps).
     let t = Instant::now();
-    let untangled = untangle(
-        source,
-        target,
-        tracer.topology(),
-        &mut points,
-        &UntangleOptions::default(),
-    );
+    let untangled = untangle(source, target, &mut points, &UntangleOptions::default());
     rec.time("untangle", t);
     rec.report(Stage::Flow, 1.0);
     Ok((points, untangled))

@@ -25,7 +25,8 @@ fn distortion_field(m: &Mesh, amp: f64) -> Vec<[f64; 3]> {
 }
 
 fn flowed_identity(m: &Mesh, field: &[[f64; 3]]) -> Vec<SurfacePoint> {
-    let tr = Tracer::new(m);
+    let g = crate::mesh::MeshGeometry::new(m);
+    let tr = Tracer::new(&g);
     let starts: Vec<SurfacePoint> = (0..m.n_vertices() as u32)
         .map(|v| SurfacePoint::at_vertex(m, &tr.topology().vertex_faces, v).unwrap())
         .collect();

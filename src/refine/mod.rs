@@ -41,7 +41,7 @@ pub mod project;
 use crate::cancel::{CancelToken, Canceled};
 use crate::flow::untangle::UntangleOptions;
 use crate::linalg::{SparseLlt, combine};
-use crate::mesh::{Mesh, SurfacePoint, Topology, norm, sub};
+use crate::mesh::{Mesh, MeshGeometry, SurfacePoint, norm, sub};
 use crate::spectral::{Eigenbasis, cotangent_stiffness};
 use faer::{Accum, Mat, MatRef, Par};
 use project::{LocalSearch, Scratch, vertex_adjacency};
@@ -310,9 +310,8 @@ pub fn refine(
     }
     cancel.check()?;
     let info = crate::flow::untangle::untangle_with_reference(
-        source,
-        target,
-        &Topology::new(target),
+        &MeshGeometry::new(source),
+        &MeshGeometry::new(target),
         &mut points,
         Some(init),
         &UntangleOptions {

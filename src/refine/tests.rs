@@ -55,7 +55,8 @@ fn pair() -> (Mesh, Mesh, Vec<SurfacePoint>) {
             sub(v, scale(nf, dot(v, nf)))
         })
         .collect();
-    let tr = Tracer::new(&m);
+    let g = crate::mesh::MeshGeometry::new(&m);
+    let tr = Tracer::new(&g);
     let starts: Vec<SurfacePoint> = (0..m.n_vertices() as u32)
         .map(|v| SurfacePoint::at_vertex(&m, &tr.topology().vertex_faces, v).unwrap())
         .collect();

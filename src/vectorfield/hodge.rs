@@ -22,10 +22,10 @@
 //! (`D_V` of the face vectors, not a skew-symmetrised one) so that the optimised functional map is
 //! the one of the flow that is actually traced.
 
-use super::{FaceField, FaceFrames, FieldBasis, face_gradient};
+use super::{FaceField, FieldBasis, face_gradient};
 use crate::cancel::CancelToken;
 use crate::linalg::{Rng, SparseLlt, assemble, mm};
-use crate::mesh::{Mesh, Topology};
+use crate::mesh::{FaceFrames, Mesh, MeshGeometry, Topology};
 use crate::spectral::Eigenbasis;
 use faer::{Mat, MatRef, Side};
 use sprs::TriMat;
@@ -296,17 +296,17 @@ pub fn coexact_eigenforms(
 
 /// The first `n` Hodge eigen-fields (exact and co-exact merged by eigenvalue), one vector per face.
 /// The exact part comes from the target's Laplace-Beltrami basis (its eigenvalues label them).
-/// `cancel` is polled inside the dual eigensolver.
+/// `cancel` is polled inside the dual eigensolver. Uses the topology and face frames of
+/// `geometry` (the target M).
 pub fn hodge_field_basis(
-    mesh: &Mesh,
+    geometry: &MeshGeometry<'_>,
     basis: &Eigenbasis,
     n: usize,
     cancel: &CancelToken,
 ) -> Result<FieldBasis, HodgeError> {
-    let topo = Topology::new(mesh);
-    let frames = FaceFrames::new(mesh);
+    let (mesh, topo, frames) = (geometry.mesh(), geometry.topology(), geometry.face_frames());
     let q = n.div_ceil(2) + 10;
-    let co = coexact_eigenforms(mesh, &topo, &frames, q, cancel)?;
+    let co = coexact_eigenforms(mesh, topo, frames, q, cancel)?;
     let lmax = basis.evals.last().copied().unwrap_or(0.0).abs().max(1e-300);
     let exact: Vec<usize> = (0..basis.k())
         .filter(|&i| basis.evals[i] > 1e-9 * lmax)
@@ -327,7 +327,7 @@ pub fn hodge_field_basis(
             let i = exact[ie];
             let lam = basis.evals[i];
             let phi: Vec<f64> = (0..basis.n()).map(|v| basis.evecs[(v, i)]).collect();
-            let g = face_gradient(mesh, &frames, &phi)
+            let g = face_gradient(mesh, frames, &phi)
                 .into_iter()
                 .map(|x| crate::mesh::scale(x, 1.0 / lam.sqrt()))
                 .collect();
@@ -337,7 +337,7 @@ pub fn hodge_field_basis(
             ie += 1;
         } else {
             let (mu, w) = &co[ic];
-            out.fields.push(whitney_face_vectors(&topo, &frames, w));
+            out.fields.push(whitney_face_vectors(topo, frames, w));
             out.eigenvalues.push(*mu);
             out.coexact.push(true);
             ic += 1;
@@ -455,7 +455,7 @@ mod tests {
         let m = generate::icosphere(3);
         let b =
             compute_eigenbasis(&m, 20, &EigenOptions::default(), &CancelToken::never()).unwrap();
-        let fb = hodge_field_basis(&m, &b, 16, &CancelToken::never()).unwrap();
+        let fb = hodge_field_basis(&MeshGeometry::new(&m), &b, 16, &CancelToken::never()).unwrap();
         for i in 0..6 {
             assert!(
                 (fb.eigenvalues[i] - 2.0).abs() < 0.05,
@@ -479,8 +479,8 @@ mod tests {
         let m = ellipsoid(2);
         let b =
             compute_eigenbasis(&m, 30, &EigenOptions::default(), &CancelToken::never()).unwrap();
-        let fb = hodge_field_basis(&m, &b, 12, &CancelToken::never()).unwrap();
-        let ops = operators(&m, &b, &fb, &CancelToken::never()).unwrap();
+        let fb = hodge_field_basis(&MeshGeometry::new(&m), &b, 12, &CancelToken::never()).unwrap();
+        let ops = operators(&MeshGeometry::new(&m), &b, &fb, &CancelToken::never()).unwrap();
         let mut worst: f64 = 0.0;
         for (i, d) in ops.iter().enumerate() {
             let s = skew_defect(d);

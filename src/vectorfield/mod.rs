@@ -20,60 +20,13 @@
 pub mod hodge;
 
 use crate::cancel::{CancelToken, Canceled};
-use crate::mesh::{Mesh, cross, dot, norm, scale, sub};
+use crate::mesh::{FaceFrames, Mesh, MeshGeometry, cross, dot, scale};
 use crate::spectral::Eigenbasis;
 use faer::Mat;
 use rayon::prelude::*;
 
 /// A tangent vector field, one vector per face.
 pub type FaceField = Vec<[f64; 3]>;
-
-/// Per-face geometry used by gradients and operators.
-#[derive(Clone, Debug)]
-pub struct FaceFrames {
-    /// Unit normals (n_F).
-    pub normals: Vec<[f64; 3]>,
-    /// Areas (n_F).
-    pub areas: Vec<f64>,
-    /// `grad lambda_c` of the three barycentric (hat) functions of each face: `n x e_c / (2 A)`
-    /// with `e_c` the CCW edge opposite corner c.
-    pub hat_grads: Vec<[[f64; 3]; 3]>,
-}
-
-impl FaceFrames {
-    pub fn new(mesh: &Mesh) -> FaceFrames {
-        let nf = mesh.n_faces();
-        let mut normals = Vec::with_capacity(nf);
-        let mut areas = Vec::with_capacity(nf);
-        let mut hat_grads = Vec::with_capacity(nf);
-        for f in 0..nf {
-            let p = mesh.face_points(f);
-            let ns = cross(sub(p[1], p[0]), sub(p[2], p[0]));
-            let l = norm(ns);
-            let n = if l > 0.0 {
-                scale(ns, 1.0 / l)
-            } else {
-                [0.0; 3]
-            };
-            let a = 0.5 * l;
-            let mut g = [[0.0; 3]; 3];
-            if a > 0.0 {
-                for (c, gc) in g.iter_mut().enumerate() {
-                    let e = sub(p[(c + 2) % 3], p[(c + 1) % 3]);
-                    *gc = scale(cross(n, e), 1.0 / (2.0 * a));
-                }
-            }
-            normals.push(n);
-            areas.push(a);
-            hat_grads.push(g);
-        }
-        FaceFrames {
-            normals,
-            areas,
-            hat_grads,
-        }
-    }
-}
 
 /// Per-face gradient of the P1 function `f` (length n_V).
 pub fn face_gradient(mesh: &Mesh, frames: &FaceFrames, f: &[f64]) -> FaceField {
@@ -144,9 +97,9 @@ impl FieldBasis {
 /// The Laplace-Beltrami field basis `{grad phi_i / sqrt(lambda_i), J grad phi_i / sqrt(lambda_i)}`
 /// for i = 1, 2, ... (the constant phi_0 and numerically null eigenvalues are skipped), interleaved
 /// so that the first `n` fields come from the `ceil(n/2)` lowest eigenvalues. Each field has unit
-/// L2 norm (`∫|grad phi|^2 = lambda`).
-pub fn lb_field_basis(mesh: &Mesh, basis: &Eigenbasis, n: usize) -> FieldBasis {
-    let frames = FaceFrames::new(mesh);
+/// L2 norm (`∫|grad phi|^2 = lambda`). Uses the face frames of `geometry` (the target M).
+pub fn lb_field_basis(geometry: &MeshGeometry<'_>, basis: &Eigenbasis, n: usize) -> FieldBasis {
+    let (mesh, frames) = (geometry.mesh(), geometry.face_frames());
     let mut out = FieldBasis {
         fields: Vec::with_capacity(n),
         eigenvalues: Vec::with_capacity(n),
@@ -162,11 +115,11 @@ pub fn lb_field_basis(mesh: &Mesh, basis: &Eigenbasis, n: usize) -> FieldBasis {
             continue;
         }
         let phi: Vec<f64> = (0..basis.n()).map(|v| basis.evecs[(v, i)]).collect();
-        let g: FaceField = face_gradient(mesh, &frames, &phi)
+        let g: FaceField = face_gradient(mesh, frames, &phi)
             .into_iter()
             .map(|x| scale(x, 1.0 / lam.sqrt()))
             .collect();
-        let r = rotate(&frames, &g);
+        let r = rotate(frames, &g);
         out.fields.push(g);
         out.eigenvalues.push(lam);
         out.coexact.push(false);
@@ -218,20 +171,20 @@ pub fn operator(mesh: &Mesh, frames: &FaceFrames, basis: &Eigenbasis, v: &[[f64;
 }
 
 /// The operators of every field of a basis (k x k each), computed in parallel over fields,
-/// polling `cancel` before each field.
+/// polling `cancel` before each field. Uses the face frames of `geometry` (the target M).
 pub fn operators(
-    mesh: &Mesh,
+    geometry: &MeshGeometry<'_>,
     basis: &Eigenbasis,
     fields: &FieldBasis,
     cancel: &CancelToken,
 ) -> Result<Vec<Mat<f64>>, Canceled> {
-    let frames = FaceFrames::new(mesh);
+    let (mesh, frames) = (geometry.mesh(), geometry.face_frames());
     fields
         .fields
         .par_iter()
         .map(|v| {
             cancel.check()?;
-            Ok(operator(mesh, &frames, basis, v))
+            Ok(operator(mesh, frames, basis, v))
         })
         .collect()
 }
@@ -245,7 +198,7 @@ pub fn skew_defect(d: &Mat<f64>) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::generate;
+    use crate::mesh::{generate, norm, sub};
     use crate::spectral::{EigenOptions, compute_eigenbasis};
 
     fn ellipsoid(sub: usize) -> Mesh {
@@ -275,8 +228,8 @@ mod tests {
         let m = ellipsoid(2);
         let b =
             compute_eigenbasis(&m, 20, &EigenOptions::default(), &CancelToken::never()).unwrap();
-        let fb = lb_field_basis(&m, &b, 10);
-        let ops = operators(&m, &b, &fb, &CancelToken::never()).unwrap();
+        let fb = lb_field_basis(&MeshGeometry::new(&m), &b, 10);
+        let ops = operators(&MeshGeometry::new(&m), &b, &fb, &CancelToken::never()).unwrap();
         for (i, d) in ops.iter().enumerate() {
             let s = skew_defect(d);
             if fb.coexact[i] {
@@ -323,7 +276,7 @@ mod tests {
         let m = ellipsoid(2);
         let b =
             compute_eigenbasis(&m, 12, &EigenOptions::default(), &CancelToken::never()).unwrap();
-        let fb = lb_field_basis(&m, &b, 8);
+        let fb = lb_field_basis(&MeshGeometry::new(&m), &b, 8);
         let fr = FaceFrames::new(&m);
         assert_eq!(fb.len(), 8);
         for f in &fb.fields {

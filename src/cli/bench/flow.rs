@@ -95,21 +95,22 @@ pub fn run(args: Args) -> CliResult {
     let t = Instant::now();
     let (basis, _) = DirectBasis.basis(&mesh, args.k)?;
     println!("eigenbasis: {:.3} s", t.elapsed().as_secs_f64());
+    let geometry = crate::mesh::MeshGeometry::new(&mesh);
     let t = Instant::now();
     let fields = match kind {
         crate::pipeline::FieldBasisKind::Hodge => crate::vectorfield::hodge::hodge_field_basis(
-            &mesh,
+            &geometry,
             &basis,
             args.fields,
             &CancelToken::never(),
         )?,
         crate::pipeline::FieldBasisKind::LaplaceBeltrami => {
-            crate::vectorfield::lb_field_basis(&mesh, &basis, args.fields)
+            crate::vectorfield::lb_field_basis(&geometry, &basis, args.fields)
         }
     };
     let t_fields = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let ops = crate::vectorfield::operators(&mesh, &basis, &fields, &never)?;
+    let ops = crate::vectorfield::operators(&geometry, &basis, &fields, &never)?;
     println!(
         "field basis: {:.3} s, operators D_i: {:.3} s",
         t_fields,
@@ -117,7 +118,7 @@ pub fn run(args: Args) -> CliResult {
     );
 
     // T0 = flow of a known distortion from the identity
-    let tracer = Tracer::new(&mesh);
+    let tracer = Tracer::new(&geometry);
     let vstarts: Vec<SurfacePoint> = (0..mesh.n_vertices() as u32)
         .filter_map(|v| SurfacePoint::at_vertex(&mesh, &tracer.topology().vertex_faces, v))
         .collect();

@@ -339,7 +339,7 @@ mod tests {
     use super::*;
     use crate::cancel::CancelToken;
     use crate::flow::untangle::flipped_faces;
-    use crate::mesh::{Topology, cross, generate};
+    use crate::mesh::{MeshGeometry, cross, generate};
 
     /// A smooth non-isometric tangent field on the unit sphere: a rotation plus the tangential
     /// part of a constant push, sampled at face centroids and projected on the faces.
@@ -361,8 +361,9 @@ mod tests {
     }
 
     fn trace_all(m: &Mesh, field: &[[f64; 3]]) -> Vec<SurfacePoint> {
-        let tr = Tracer::new(m);
-        let topo = Topology::new(m);
+        let g = MeshGeometry::new(m);
+        let tr = Tracer::new(&g);
+        let topo = g.topology();
         let starts: Vec<SurfacePoint> = (0..m.n_vertices() as u32)
             .map(|v| SurfacePoint::at_vertex(m, &topo.vertex_faces, v).unwrap())
             .collect();

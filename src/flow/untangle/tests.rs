@@ -22,8 +22,9 @@ fn noise(i: usize, salt: u64) -> f64 {
 /// Every image of `target` vertex v pushed by `amp` mean edge lengths in a pseudo-random
 /// direction and projected back on the target (`target` and `source` share connectivity).
 fn noisy_map(source: &Mesh, target: &Mesh, amp: f64, salt: u64) -> Vec<SurfacePoint> {
-    let topo = Topology::new(target);
-    let ctx = Ctx::new(source, target, &topo);
+    let (gs, gt) = (MeshGeometry::new(source), MeshGeometry::new(target));
+    let ctx = Ctx::new(&gs, &gt);
+    let topo = gt.topology();
     let h = target.area().sqrt() / (target.n_faces() as f64).sqrt() * 1.5;
     (0..target.n_vertices())
         .map(|v| {
@@ -95,8 +96,9 @@ fn max_min_matches_a_grid_search() {
 #[test]
 fn local_folds_are_removed_and_the_rest_is_untouched() {
     let m = generate::icosphere(3);
-    let topo = Topology::new(&m);
-    let ctx = Ctx::new(&m, &m, &topo);
+    let g = MeshGeometry::new(&m);
+    let ctx = Ctx::new(&g, &g);
+    let topo = g.topology();
     let mut map = identity(&m);
     for &v in &[10usize, 200, 400] {
         let u = topo.edges.iter().find(|e| e[0] as usize == v).unwrap()[1] as usize;
@@ -105,7 +107,12 @@ fn local_folds_are_removed_and_the_rest_is_untouched() {
         map[v] = ctx.project(x, &topo.vertex_faces[u]).unwrap();
     }
     let before = map.clone();
-    let info = untangle(&m, &m, &topo, &mut map, &UntangleOptions::default());
+    let info = untangle(
+        &MeshGeometry::new(&m),
+        &MeshGeometry::new(&m),
+        &mut map,
+        &UntangleOptions::default(),
+    );
     assert!(info.flipped_before > 0);
     assert_eq!(info.flipped_after, 0, "{info:?}");
     assert!(valid(&m, &map));
@@ -115,7 +122,12 @@ fn local_folds_are_removed_and_the_rest_is_untouched() {
     assert!(!moved.is_empty() && moved.len() <= 30, "{moved:?}");
     // an unfolded map is left as it is
     let mut id = identity(&m);
-    let info = untangle(&m, &m, &topo, &mut id, &UntangleOptions::default());
+    let info = untangle(
+        &MeshGeometry::new(&m),
+        &MeshGeometry::new(&m),
+        &mut id,
+        &UntangleOptions::default(),
+    );
     assert_eq!((info.flipped_before, info.moves), (0, 0));
     assert_eq!(id, identity(&m));
 }
@@ -127,7 +139,6 @@ fn local_folds_are_removed_and_the_rest_is_untouched() {
 fn a_jittered_map_onto_an_ellipsoid_is_unfolded() {
     let source = generate::icosphere(3);
     let target = generate::ellipsoid(3, [1.3, 0.9, 0.7]);
-    let topo = Topology::new(&target);
     let noisy = noisy_map(&source, &target, 0.7, 7);
     let before = flipped_faces(&source, &target, &noisy).len();
     assert!(
@@ -142,7 +153,12 @@ fn a_jittered_map_onto_an_ellipsoid_is_unfolded() {
             passes,
             ..Default::default()
         };
-        let info = untangle(&source, &target, &topo, &mut map, &opts);
+        let info = untangle(
+            &MeshGeometry::new(&source),
+            &MeshGeometry::new(&target),
+            &mut map,
+            &opts,
+        );
         eprintln!("passes {passes}: {info:?}");
         assert_eq!(info.flipped_before, before);
         assert_eq!(
@@ -161,11 +177,15 @@ fn a_jittered_map_onto_an_ellipsoid_is_unfolded() {
 #[test]
 fn untangling_never_increases_flips() {
     let m = generate::icosphere(2);
-    let topo = Topology::new(&m);
     for (amp, salt) in [(1.5, 1u64), (3.0, 2), (3.0, 3)] {
         let mut map = noisy_map(&m, &m, amp, salt);
         let before = flipped_faces(&m, &m, &map).len();
-        let info = untangle(&m, &m, &topo, &mut map, &UntangleOptions::default());
+        let info = untangle(
+            &MeshGeometry::new(&m),
+            &MeshGeometry::new(&m),
+            &mut map,
+            &UntangleOptions::default(),
+        );
         assert_eq!(info.flipped_before, before);
         assert!(info.flipped_after <= before, "amp {amp}: {info:?}");
         assert!(valid(&m, &map));
@@ -178,8 +198,9 @@ fn untangling_never_increases_flips() {
 #[test]
 fn a_mirrored_cap_is_re_embedded() {
     let m = generate::icosphere(3);
-    let topo = Topology::new(&m);
-    let ctx = Ctx::new(&m, &m, &topo);
+    let g = MeshGeometry::new(&m);
+    let ctx = Ctx::new(&g, &g);
+    let topo = g.topology();
     let id = identity(&m);
     let cap = |v: usize| m.vertices[v][2] > 0.8;
     let mirrored: Vec<SurfacePoint> = (0..m.n_vertices())
@@ -204,9 +225,19 @@ fn a_mirrored_cap_is_re_embedded() {
         ..Default::default()
     };
     let mut a = mirrored.clone();
-    let local = untangle(&m, &m, &topo, &mut a, &no_regions);
+    let local = untangle(
+        &MeshGeometry::new(&m),
+        &MeshGeometry::new(&m),
+        &mut a,
+        &no_regions,
+    );
     let mut b = mirrored.clone();
-    let full = untangle(&m, &m, &topo, &mut b, &UntangleOptions::default());
+    let full = untangle(
+        &MeshGeometry::new(&m),
+        &MeshGeometry::new(&m),
+        &mut b,
+        &UntangleOptions::default(),
+    );
     eprintln!("passes only: {local:?}; with regions: {full:?}");
     assert!(full.flipped_after <= local.flipped_after && local.flipped_after < before / 10);
     assert_eq!(full.flipped_after, 0, "{full:?}");
@@ -214,9 +245,8 @@ fn a_mirrored_cap_is_re_embedded() {
     assert!((0..m.n_vertices()).all(|v| m.vertices[v][2] > 0.5 || b[v] == id[v]));
     let mut c = mirrored.clone();
     let with_ref = untangle_with_reference(
-        &m,
-        &m,
-        &topo,
+        &MeshGeometry::new(&m),
+        &MeshGeometry::new(&m),
         &mut c,
         Some(&id),
         &UntangleOptions::default(),
