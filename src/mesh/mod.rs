@@ -263,19 +263,31 @@ impl Mesh {
 }
 
 /// Closest point of triangle (a, b, c) to p (Ericson, Real-Time Collision Detection §5.1.5):
-/// barycentric weights.
+/// barycentric weights ([`closest_bary`] on the six dot products).
 pub fn closest_on_triangle(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> [f64; 3] {
-    let ab = sub(b, a);
-    let ac = sub(c, a);
-    let ap = sub(p, a);
-    let d1 = dot(ab, ap);
-    let d2 = dot(ac, ap);
+    let (ab, ac) = (sub(b, a), sub(c, a));
+    let (ap, bp, cp) = (sub(p, a), sub(p, b), sub(p, c));
+    closest_bary([
+        dot(ab, ap),
+        dot(ac, ap),
+        dot(ab, bp),
+        dot(ac, bp),
+        dot(ab, cp),
+        dot(ac, cp),
+    ])
+}
+
+/// Ericson's Voronoi-region tests for the closest point of a triangle (a, b, c) to p, in any
+/// dimension (they use dot products only), from `d = [ab.ap, ac.ap, ab.bp, ac.bp, ab.cp, ac.cp]`
+/// (`ab = b - a`, `bp = p - b`, ...): the barycentric weights `[1 - v - w, v, w]` of the point.
+/// Inside the face `v = vb / (va + vb + vc)` and `w = vc / (va + vb + vc)` (computed with one
+/// reciprocal). A degenerate (collinear or point) triangle fails every region test and has
+/// `va + vb + vc <= 0` (or NaN): vertex a, `[1, 0, 0]`, is returned.
+pub fn closest_bary(d: [f64; 6]) -> [f64; 3] {
+    let [d1, d2, d3, d4, d5, d6] = d;
     if d1 <= 0.0 && d2 <= 0.0 {
         return [1.0, 0.0, 0.0];
     }
-    let bp = sub(p, b);
-    let d3 = dot(ab, bp);
-    let d4 = dot(ac, bp);
     if d3 >= 0.0 && d4 <= d3 {
         return [0.0, 1.0, 0.0];
     }
@@ -284,9 +296,6 @@ pub fn closest_on_triangle(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -
         let v = d1 / (d1 - d3);
         return [1.0 - v, v, 0.0];
     }
-    let cp = sub(p, c);
-    let d5 = dot(ab, cp);
-    let d6 = dot(ac, cp);
     if d6 >= 0.0 && d5 <= d6 {
         return [0.0, 0.0, 1.0];
     }
@@ -300,8 +309,46 @@ pub fn closest_on_triangle(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -
         let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
         return [0.0, 1.0 - w, w];
     }
-    let denom = 1.0 / (va + vb + vc);
+    let s = va + vb + vc;
+    if s.is_nan() || s <= 0.0 || s.is_infinite() {
+        return [1.0, 0.0, 0.0];
+    }
+    let denom = 1.0 / s;
     let v = vb * denom;
     let w = vc * denom;
     [1.0 - v - w, v, w]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The closest point against a brute-force search over a fine barycentric grid, for points
+    /// in every Voronoi region; a degenerate triangle gives vertex a.
+    #[test]
+    fn closest_on_triangle_matches_a_grid_search_and_handles_degenerate_triangles() {
+        let (a, b, c) = ([0.0, 0.0, 0.0], [2.0, 0.3, 0.1], [0.4, 1.5, -0.2]);
+        let n = 400;
+        let mut rng = crate::linalg::Rng::new(7);
+        for _ in 0..200 {
+            let p = [0, 1, 2].map(|_| 4.0 * rng.uniform() - 1.5);
+            let w = closest_on_triangle(p, a, b, c);
+            assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12 && w.iter().all(|&x| x >= -1e-12));
+            let at = |w: [f64; 3]| add(add(scale(a, w[0]), scale(b, w[1])), scale(c, w[2]));
+            let d = norm(sub(at(w), p));
+            let mut best = f64::INFINITY;
+            for i in 0..=n {
+                for j in 0..=(n - i) {
+                    let (v, u) = (i as f64 / n as f64, j as f64 / n as f64);
+                    best = best.min(norm(sub(at([1.0 - v - u, v, u]), p)));
+                }
+            }
+            assert!(d <= best + 1e-12, "{p:?}: {d} > grid {best}");
+            assert!(d >= best - 0.01, "{p:?}: {d} far below grid {best}");
+        }
+        let line = closest_on_triangle([0.5, 1.0, 0.0], a, a, a);
+        assert_eq!(line, [1.0, 0.0, 0.0]);
+        let collinear = closest_bary([1.0, 2.0, -1.0, -2.0, -3.0, -6.0]);
+        assert!(collinear.iter().all(|x| x.is_finite()));
+    }
 }

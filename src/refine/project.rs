@@ -3,7 +3,8 @@
 
 /// Closest point of `p` on the triangle `(a, b, c)` of R^d, as barycentric weights, and the
 /// squared distance. Ericson, *Real-Time Collision Detection* §5.1.5: the Voronoi-region
-/// tests use only dot products, so they hold in R^d unchanged. All slices have length d.
+/// tests ([`crate::mesh::closest_bary`]) use only dot products, so they hold in R^d unchanged;
+/// here they come from the Gram entries of `ab`, `ac`, `ap`. All slices have length d.
 pub fn closest_on_triangle(p: &[f64], a: &[f64], b: &[f64], c: &[f64]) -> ([f64; 3], f64) {
     // Gram entries of ab = b - a, ac = c - a, ap = p - a.
     let (mut abab, mut abac, mut acac, mut abap, mut acap, mut apap) =
@@ -17,50 +18,19 @@ pub fn closest_on_triangle(p: &[f64], a: &[f64], b: &[f64], c: &[f64]) -> ([f64;
         acap += ac * ap;
         apap += ap * ap;
     }
-    let bary = closest_bary(abab, abac, acac, abap, acap);
+    // bp = ap - ab and cp = ap - ac give the other four dot products of Ericson's tests.
+    let bary = crate::mesh::closest_bary([
+        abap,
+        acap,
+        abap - abab,
+        acap - abac,
+        abap - abac,
+        acap - acac,
+    ]);
     let (v, w) = (bary[1], bary[2]);
     // |ap - v ab - w ac|^2
     let d2 = apap - 2.0 * (v * abap + w * acap) + v * v * abab + 2.0 * v * w * abac + w * w * acac;
     (bary, d2.max(0.0))
-}
-
-/// Ericson's region tests from the Gram entries (`d1 = ab.ap`, `d2 = ac.ap`, ...).
-fn closest_bary(abab: f64, abac: f64, acac: f64, abap: f64, acap: f64) -> [f64; 3] {
-    let (d1, d2) = (abap, acap);
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return [1.0, 0.0, 0.0];
-    }
-    // bp = ap - ab, cp = ap - ac
-    let (d3, d4) = (abap - abab, acap - abac);
-    if d3 >= 0.0 && d4 <= d3 {
-        return [0.0, 1.0, 0.0];
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        let v = d1 / (d1 - d3);
-        return [1.0 - v, v, 0.0];
-    }
-    let (d5, d6) = (abap - abac, acap - acac);
-    if d6 >= 0.0 && d5 <= d6 {
-        return [0.0, 0.0, 1.0];
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        let w = d2 / (d2 - d6);
-        return [1.0 - w, 0.0, w];
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
-        return [0.0, 1.0 - w, w];
-    }
-    let s = va + vb + vc;
-    if s.is_nan() || s <= 0.0 || s.is_infinite() {
-        // degenerate (collinear) triangle: all region tests failed; take vertex a
-        return [1.0, 0.0, 0.0];
-    }
-    let (v, w) = (vb / s, vc / s);
-    [1.0 - v - w, v, w]
 }
 
 /// Vertex adjacency in CSR form (`offsets` has n + 1 entries), from the faces.
