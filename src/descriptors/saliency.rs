@@ -344,30 +344,15 @@ impl Cells {
 /// Uniform grid of cell size ~r/2: [`Grid::for_each_near`] visits the cells that intersect the
 /// ball of radius r around p (a superset of the points within r, in cell order).
 struct Grid {
-    lo: [f64; 3],
-    h: f64,
+    c: Cells,
     r: f64,
-    dims: [usize; 3],
-    start: Vec<usize>,
-    items: Vec<usize>,
 }
 
 impl Grid {
     fn new(points: &[[f64; 3]], r: f64) -> Grid {
-        let Cells {
-            lo,
-            h,
-            dims,
-            start,
-            items,
-        } = Cells::new(points, 0.5 * r);
         Grid {
-            lo,
-            h,
+            c: Cells::new(points, 0.5 * r),
             r,
-            dims,
-            start,
-            items,
         }
     }
 
@@ -378,15 +363,15 @@ impl Grid {
 
     /// Distance from x to the cell interval `[lo + c h, lo + (c + 1) h]` along one axis.
     fn gap(&self, x: f64, d: usize, c: usize) -> f64 {
-        let a = self.lo[d] + c as f64 * self.h;
-        (a - x).max(x - (a + self.h)).max(0.0)
+        let a = self.c.lo[d] + c as f64 * self.c.h;
+        (a - x).max(x - (a + self.c.h)).max(0.0)
     }
 
     fn for_each_near(&self, p: [f64; 3], mut f: impl FnMut(usize)) {
         let r2 = self.r * self.r;
-        let reach = (self.r / self.h).ceil() as usize + 1;
-        let c = [0, 1, 2].map(|d| Self::coord(p[d], self.lo[d], self.h, self.dims[d]));
-        let range = |d: usize| c[d].saturating_sub(reach)..(c[d] + reach + 1).min(self.dims[d]);
+        let reach = (self.r / self.c.h).ceil() as usize + 1;
+        let c = [0, 1, 2].map(|d| Self::coord(p[d], self.c.lo[d], self.c.h, self.c.dims[d]));
+        let range = |d: usize| c[d].saturating_sub(reach)..(c[d] + reach + 1).min(self.c.dims[d]);
         for z in range(2) {
             let gz = self.gap(p[2], 2, z);
             if gz * gz >= r2 {
@@ -400,10 +385,10 @@ impl Grid {
                 }
                 // Cells along x that meet the disc of radius sqrt(rest) around p[0].
                 let w = rest.sqrt();
-                let x0 = Self::coord(p[0] - w, self.lo[0], self.h, self.dims[0]);
-                let x1 = Self::coord(p[0] + w, self.lo[0], self.h, self.dims[0]);
-                let row = (z * self.dims[1] + y) * self.dims[0];
-                for &i in &self.items[self.start[row + x0]..self.start[row + x1 + 1]] {
+                let x0 = Self::coord(p[0] - w, self.c.lo[0], self.c.h, self.c.dims[0]);
+                let x1 = Self::coord(p[0] + w, self.c.lo[0], self.c.h, self.c.dims[0]);
+                let row = (z * self.c.dims[1] + y) * self.c.dims[0];
+                for &i in &self.c.items[self.c.start[row + x0]..self.c.start[row + x1 + 1]] {
                     f(i);
                 }
             }
@@ -486,41 +471,29 @@ pub fn saliency_reference(
     ))
 }
 
+/// The reference kernel's grid: cells of size ~r, [`RefGrid::for_each_near`] visits the 27 cells
+/// around p's.
 struct RefGrid {
-    lo: [f64; 3],
-    h: f64,
-    dims: [usize; 3],
-    start: Vec<usize>,
-    items: Vec<usize>,
+    c: Cells,
 }
 
 impl RefGrid {
     fn new(points: &[[f64; 3]], r: f64) -> RefGrid {
-        let Cells {
-            lo,
-            h,
-            dims,
-            start,
-            items,
-        } = Cells::new(points, r);
         RefGrid {
-            lo,
-            h,
-            dims,
-            start,
-            items,
+            c: Cells::new(points, r),
         }
     }
 
     fn for_each_near(&self, p: [f64; 3], mut f: impl FnMut(usize)) {
-        let c = [0, 1, 2]
-            .map(|d| (((p[d] - self.lo[d]) / self.h).max(0.0) as usize).min(self.dims[d] - 1));
-        for z in c[2].saturating_sub(1)..(c[2] + 2).min(self.dims[2]) {
-            for y in c[1].saturating_sub(1)..(c[1] + 2).min(self.dims[1]) {
-                let row = (z * self.dims[1] + y) * self.dims[0];
+        let c = [0, 1, 2].map(|d| {
+            (((p[d] - self.c.lo[d]) / self.c.h).max(0.0) as usize).min(self.c.dims[d] - 1)
+        });
+        for z in c[2].saturating_sub(1)..(c[2] + 2).min(self.c.dims[2]) {
+            for y in c[1].saturating_sub(1)..(c[1] + 2).min(self.c.dims[1]) {
+                let row = (z * self.c.dims[1] + y) * self.c.dims[0];
                 let x0 = c[0].saturating_sub(1);
-                let x1 = (c[0] + 2).min(self.dims[0]);
-                for &i in &self.items[self.start[row + x0]..self.start[row + x1]] {
+                let x1 = (c[0] + 2).min(self.c.dims[0]);
+                for &i in &self.c.items[self.c.start[row + x0]..self.c.start[row + x1]] {
                     f(i);
                 }
             }

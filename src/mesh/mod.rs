@@ -263,27 +263,43 @@ impl Mesh {
 }
 
 /// Closest point of triangle (a, b, c) to p (Ericson, Real-Time Collision Detection §5.1.5):
-/// barycentric weights ([`closest_bary`] on the six dot products).
+/// barycentric weights ([`closest_bary`] on the six dot products, one reciprocal).
 pub fn closest_on_triangle(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> [f64; 3] {
     let (ab, ac) = (sub(b, a), sub(c, a));
     let (ap, bp, cp) = (sub(p, a), sub(p, b), sub(p, c));
-    closest_bary([
-        dot(ab, ap),
-        dot(ac, ap),
-        dot(ab, bp),
-        dot(ac, bp),
-        dot(ab, cp),
-        dot(ac, cp),
-    ])
+    closest_bary(
+        [
+            dot(ab, ap),
+            dot(ac, ap),
+            dot(ab, bp),
+            dot(ac, bp),
+            dot(ab, cp),
+            dot(ac, cp),
+        ],
+        Normalise::Reciprocal,
+    )
+}
+
+/// How [`closest_bary`] turns the interior case's `va, vb, vc` into weights
+/// (`s = va + vb + vc`): `v = vb * (1 / s)` ([`Normalise::Reciprocal`], Ericson's text, used by
+/// the 3-D [`closest_on_triangle`]: BIM's blend and the untangler) or `v = vb / s`
+/// ([`Normalise::Divide`], used by `refine::project`). The two differ in the last bit, and the
+/// refinement's local search amplifies that (SCAPE mesh000 -> mesh037: 1% of the points move
+/// by more than 2.5e-4 sqrt(area), the farthest by 1.1e-2), so each caller keeps the rounding
+/// its outputs were produced with: the maps stay bit-identical.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Normalise {
+    Reciprocal,
+    Divide,
 }
 
 /// Ericson's Voronoi-region tests for the closest point of a triangle (a, b, c) to p, in any
 /// dimension (they use dot products only), from `d = [ab.ap, ac.ap, ab.bp, ac.bp, ab.cp, ac.cp]`
 /// (`ab = b - a`, `bp = p - b`, ...): the barycentric weights `[1 - v - w, v, w]` of the point.
-/// Inside the face `v = vb / (va + vb + vc)` and `w = vc / (va + vb + vc)` (computed with one
-/// reciprocal). A degenerate (collinear or point) triangle fails every region test and has
+/// Inside the face `v = vb / (va + vb + vc)`, `w = vc / (va + vb + vc)`, rounded as `rounding` says.
+/// A degenerate (collinear or point) triangle that fails every region test has
 /// `va + vb + vc <= 0` (or NaN): vertex a, `[1, 0, 0]`, is returned.
-pub fn closest_bary(d: [f64; 6]) -> [f64; 3] {
+pub fn closest_bary(d: [f64; 6], rounding: Normalise) -> [f64; 3] {
     let [d1, d2, d3, d4, d5, d6] = d;
     if d1 <= 0.0 && d2 <= 0.0 {
         return [1.0, 0.0, 0.0];
@@ -313,9 +329,13 @@ pub fn closest_bary(d: [f64; 6]) -> [f64; 3] {
     if s.is_nan() || s <= 0.0 || s.is_infinite() {
         return [1.0, 0.0, 0.0];
     }
-    let denom = 1.0 / s;
-    let v = vb * denom;
-    let w = vc * denom;
+    let (v, w) = match rounding {
+        Normalise::Reciprocal => {
+            let denom = 1.0 / s;
+            (vb * denom, vc * denom)
+        }
+        Normalise::Divide => (vb / s, vc / s),
+    };
     [1.0 - v - w, v, w]
 }
 
@@ -348,7 +368,7 @@ mod tests {
         }
         let line = closest_on_triangle([0.5, 1.0, 0.0], a, a, a);
         assert_eq!(line, [1.0, 0.0, 0.0]);
-        let collinear = closest_bary([1.0, 2.0, -1.0, -2.0, -3.0, -6.0]);
+        let collinear = closest_bary([1.0, 2.0, -1.0, -2.0, -3.0, -6.0], Normalise::Divide);
         assert!(collinear.iter().all(|x| x.is_finite()));
     }
 }

@@ -1,6 +1,8 @@
 //! The point step of the refinement: closest point on an embedded triangle, in any dimension,
 //! and the local search over target faces around a point's current face.
 
+use crate::mesh::{Normalise, closest_bary};
+
 /// Closest point of `p` on the triangle `(a, b, c)` of R^d, as barycentric weights, and the
 /// squared distance. Ericson, *Real-Time Collision Detection* §5.1.5: the Voronoi-region
 /// tests ([`crate::mesh::closest_bary`]) use only dot products, so they hold in R^d unchanged;
@@ -19,14 +21,17 @@ pub fn closest_on_triangle(p: &[f64], a: &[f64], b: &[f64], c: &[f64]) -> ([f64;
         apap += ap * ap;
     }
     // bp = ap - ab and cp = ap - ac give the other four dot products of Ericson's tests.
-    let bary = crate::mesh::closest_bary([
-        abap,
-        acap,
-        abap - abab,
-        acap - abac,
-        abap - abac,
-        acap - acac,
-    ]);
+    let bary = closest_bary(
+        [
+            abap,
+            acap,
+            abap - abab,
+            acap - abac,
+            abap - abac,
+            acap - acac,
+        ],
+        Normalise::Divide,
+    );
     let (v, w) = (bary[1], bary[2]);
     // |ap - v ab - w ac|^2
     let d2 = apap - 2.0 * (v * abap + w * acap) + v * v * abab + 2.0 * v * w * abac + w * w * acac;
