@@ -261,8 +261,11 @@ def run(a, c, url):
           f"workers): median {statistics.median(lat):.0f} ms, max {max(lat):.0f} ms")
     check(max(lat) < 100, "every job of an idle cluster claimed within 100 ms")
 
-    # ---- 2. 200 jobs, one worker killed mid-job ----
-    # Worker "slow" waits 500 ms per stage, so it is in the middle of a job when it is killed.
+    # ---- 2. 200 jobs on 3 workers, one of them killed mid-job ----
+    # The third worker is replaced by "slow", which waits 500 ms per stage, so that it is in the
+    # middle of a job when it is killed.
+    code = c.stop(workers.pop())
+    check(code == 0, "an idle worker exits 0 on SIGTERM")
     slow = c.worker("slow", ["--debug-stage-delay-ms", "500"])
     batch = [post(f"batch-{i}") for i in range(a.jobs)]
     victim = wait_until(lambda: psql(None, f"SELECT id FROM jobs WHERE status = 'processing' "
@@ -277,8 +280,9 @@ def run(a, c, url):
     views = {j: api.job(j) for j in batch}
     v = views[victim]
     st, res = api.call("GET", f"/v1/jobs/{victim}/result")
-    started = log_counts([w.log for w in workers] + [slow.log], "job started")
-    succeeded = log_counts([w.log for w in workers] + [slow.log], "job succeeded")
+    logs = [os.path.join(c.logdir, f) for f in os.listdir(c.logdir) if f.startswith("worker-")]
+    started = log_counts(logs, "job started")
+    succeeded = log_counts(logs, "job succeeded")
     ok = sum(1 for j in batch if views[j]["status"] == "succeeded")
     print(f"{a.jobs} jobs: {ok} succeeded, "
           f"{sum(1 for j in batch if views[j]['status'] != 'succeeded')} not; "
