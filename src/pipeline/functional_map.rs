@@ -179,25 +179,12 @@ pub fn zoomout_energy(
     basis_n: &Eigenbasis,
     basis_m: &Eigenbasis,
 ) -> f64 {
-    let (kn, km) = (c.nrows(), c.ncols());
-    let (phi_n, phi_m) = (basis_n.evecs.as_ref(), basis_m.evecs.as_ref());
-    let mut total = 0.0;
-    let mut area = 0.0;
-    let mut row = vec![0.0; kn];
-    for (p, &q) in map.iter().enumerate() {
-        let q = q as usize;
-        row.iter_mut().for_each(|x| *x = 0.0);
-        for j in 0..km {
-            let v = phi_m[(q, j)];
-            for (i, r) in row.iter_mut().enumerate() {
-                *r += c[(i, j)] * v;
-            }
+    let phi_m = basis_m.evecs.as_ref();
+    energy_of_rows(c, map.len(), basis_n, |p, phi| {
+        for (j, x) in phi.iter_mut().enumerate() {
+            *x = phi_m[(map[p] as usize, j)];
         }
-        let d: f64 = (0..kn).map(|i| (phi_n[(p, i)] - row[i]).powi(2)).sum();
-        total += basis_n.mass[p] * d;
-        area += basis_n.mass[p];
-    }
-    if area > 0.0 { total / area } else { f64::NAN }
+    })
 }
 
 /// [`zoomout_energy`] of a map given as surface points: the target row of `p` is the barycentric
@@ -209,19 +196,34 @@ pub fn surface_zoomout_energy(
     basis_n: &Eigenbasis,
     basis_m: &Eigenbasis,
 ) -> f64 {
-    let (kn, km) = (c.nrows(), c.ncols());
-    let (phi_n, phi_m) = (basis_n.evecs.as_ref(), basis_m.evecs.as_ref());
-    let mut total = 0.0;
-    let mut area = 0.0;
-    let mut phi = vec![0.0; km];
-    let mut row = vec![0.0; kn];
-    for (p, sp) in points.iter().enumerate() {
-        let f = target.faces[sp.face as usize];
+    let phi_m = basis_m.evecs.as_ref();
+    energy_of_rows(c, points.len(), basis_n, |p, phi| {
+        let (f, b) = (target.faces[points[p].face as usize], points[p].bary);
         for (j, x) in phi.iter_mut().enumerate() {
-            *x = (0..3).map(|c| sp.bary[c] * phi_m[(f[c] as usize, j)]).sum();
+            *x = (0..3).map(|v| b[v] * phi_m[(f[v] as usize, j)]).sum();
         }
-        for (i, r) in row.iter_mut().enumerate() {
-            *r = (0..km).map(|j| c[(i, j)] * phi[j]).sum();
+    })
+}
+
+/// Area-weighted mean over the first `n` source vertices p of `|Phi_N[p, :k_N] - C phi_p|^2`,
+/// where `target_row(p, phi)` writes p's target row `phi` (length k_M).
+fn energy_of_rows(
+    c: MatRef<'_, f64>,
+    n: usize,
+    basis_n: &Eigenbasis,
+    mut target_row: impl FnMut(usize, &mut [f64]),
+) -> f64 {
+    let (kn, km) = (c.nrows(), c.ncols());
+    let phi_n = basis_n.evecs.as_ref();
+    let (mut total, mut area) = (0.0, 0.0);
+    let (mut phi, mut row) = (vec![0.0; km], vec![0.0; kn]);
+    for p in 0..n {
+        target_row(p, &mut phi);
+        row.iter_mut().for_each(|x| *x = 0.0);
+        for (j, &v) in phi.iter().enumerate() {
+            for (i, r) in row.iter_mut().enumerate() {
+                *r += c[(i, j)] * v;
+            }
         }
         let d: f64 = (0..kn).map(|i| (phi_n[(p, i)] - row[i]).powi(2)).sum();
         total += basis_n.mass[p] * d;
