@@ -348,8 +348,8 @@ pub struct RefineCandidate {
 
 /// Refinement with all of C's frequencies (stage `refine`, `crate::refine`), from the flowed map,
 /// from the NN map of the chosen C, or from the flowed map and every distinct candidate's NN map
-/// ([`SAME_POINT_MAP`]) keeping the result of smallest energy under the chosen C (`opts.start`). Returns the kept result and
-/// the candidates in the order they ran.
+/// ([`SAME_POINT_MAP`]) keeping the result of smallest energy under the chosen C (`opts.start`).
+/// Returns the kept result and the candidates in the order they ran.
 #[allow(clippy::too_many_arguments)]
 pub fn refine(
     source: &Mesh,
