@@ -240,6 +240,25 @@ impl<'a> Tracer<'a> {
     }
 }
 
+/// Test helper: the images under the flow of `field` (one vector per face) of every vertex of `m`,
+/// each started as a one-hot point on a face holding it, with the default trace options.
+#[cfg(test)]
+pub(crate) fn trace_from_vertices(m: &Mesh, field: &[[f64; 3]]) -> Vec<SurfacePoint> {
+    let g = MeshGeometry::new(m);
+    let tr = Tracer::new(&g);
+    let starts: Vec<SurfacePoint> = (0..m.n_vertices() as u32)
+        .map(|v| SurfacePoint::at_vertex(m, &tr.topology().vertex_faces, v).unwrap())
+        .collect();
+    tr.trace(
+        field,
+        &starts,
+        &TraceOptions::default(),
+        &CancelToken::never(),
+    )
+    .unwrap()
+    .0
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,5 +1,5 @@
 use super::*;
-use crate::flow::tracer::{TraceOptions, Tracer};
+use crate::flow::tracer::trace_from_vertices;
 use crate::mesh::{SurfacePoint, cross, dot, generate, norm, scale, sub};
 use faer::Mat;
 
@@ -22,22 +22,6 @@ fn distortion_field(m: &Mesh, amp: f64) -> Vec<[f64; 3]> {
             sub(v, scale(n, dot(v, n)))
         })
         .collect()
-}
-
-fn flowed_identity(m: &Mesh, field: &[[f64; 3]]) -> Vec<SurfacePoint> {
-    let g = crate::mesh::MeshGeometry::new(m);
-    let tr = Tracer::new(&g);
-    let starts: Vec<SurfacePoint> = (0..m.n_vertices() as u32)
-        .map(|v| SurfacePoint::at_vertex(m, &tr.topology().vertex_faces, v).unwrap())
-        .collect();
-    tr.trace(
-        field,
-        &starts,
-        &TraceOptions::default(),
-        &CancelToken::never(),
-    )
-    .unwrap()
-    .0
 }
 
 fn mean_err(m: &Mesh, pts: &[SurfacePoint], truth: &[u32]) -> f64 {
@@ -83,7 +67,7 @@ fn input(
 #[test]
 fn recovers_the_ground_truth_from_a_flowed_initial_map() {
     let m = Arc::new(ellipsoid(3));
-    let t0 = flowed_identity(&m, &distortion_field(&m, 1.0));
+    let t0 = trace_from_vertices(&m, &distortion_field(&m, 1.0));
     let id: Vec<u32> = (0..m.n_vertices() as u32).collect();
     let e0 = mean_err(&m, &t0, &id);
     assert!(e0 > 0.15, "T0 is not distorted enough: {e0}");
@@ -104,7 +88,7 @@ fn result_metrics_show_what_the_flow_changed() {
     // Issue 5 layout: {"flow": M, "initial": M, "nn": M}; with the identity ground truth the
     // flow's geodesic error is below T0's.
     let m = Arc::new(ellipsoid(3));
-    let t0 = flowed_identity(&m, &distortion_field(&m, 1.0));
+    let t0 = trace_from_vertices(&m, &distortion_field(&m, 1.0));
     let k = 30;
     let mut inp = input(
         &m,
@@ -170,7 +154,7 @@ fn symmetric_blend_keeps_the_orientation_of_t0() {
         .collect();
     let c_s = crate::fmap::surface_map_to_fmap(&sym_pts, &m, &b, &b, k, k).unwrap();
     let c = (Mat::<f64>::identity(k, k) + &c_s) * faer::Scale(0.5);
-    let t0 = flowed_identity(&m, &distortion_field(&m, 0.6));
+    let t0 = trace_from_vertices(&m, &distortion_field(&m, 0.6));
     let id: Vec<u32> = (0..n as u32).collect();
     let e0 = mean_err(&m, &t0, &id);
     for kind in [FieldBasisKind::LaplaceBeltrami, FieldBasisKind::Hodge] {

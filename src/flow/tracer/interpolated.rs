@@ -337,9 +337,9 @@ impl Tracer<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cancel::CancelToken;
+    use crate::flow::tracer::trace_from_vertices;
     use crate::flow::untangle::flipped_faces;
-    use crate::mesh::{MeshGeometry, cross, generate};
+    use crate::mesh::{cross, generate};
 
     /// A smooth non-isometric tangent field on the unit sphere: a rotation plus the tangential
     /// part of a constant push, sampled at face centroids and projected on the faces.
@@ -360,23 +360,6 @@ mod tests {
             .collect()
     }
 
-    fn trace_all(m: &Mesh, field: &[[f64; 3]]) -> Vec<SurfacePoint> {
-        let g = MeshGeometry::new(m);
-        let tr = Tracer::new(&g);
-        let topo = g.topology();
-        let starts: Vec<SurfacePoint> = (0..m.n_vertices() as u32)
-            .map(|v| SurfacePoint::at_vertex(m, &topo.vertex_faces, v).unwrap())
-            .collect();
-        tr.trace(
-            field,
-            &starts,
-            &TraceOptions::default(),
-            &CancelToken::never(),
-        )
-        .unwrap()
-        .0
-    }
-
     /// The flow of a smooth field maps the sphere's vertices without folding a face, at
     /// displacements of about ten edge lengths.
     #[test]
@@ -384,7 +367,7 @@ mod tests {
         let m = generate::icosphere(3);
         for amp in [0.5, 1.0] {
             let field = swirl(&m, amp);
-            let lin = flipped_faces(&m, &m, &trace_all(&m, &field));
+            let lin = flipped_faces(&m, &m, &trace_from_vertices(&m, &field));
             assert!(lin.is_empty(), "amp {amp}: {} faces flipped", lin.len());
         }
     }
