@@ -15,6 +15,53 @@ info:
 servers:
   - url: http://127.0.0.1:8080
 paths:
+  /:
+    get:
+      operationId: viewerHome
+      summary: The web viewer (a single-page app embedded in the binary; run page and job list).
+      description: >-
+        Plain ES modules and WebGL, no build step, no network access beyond this API. The same
+        page is served at /viewer; `?job=ID` opens a job's result, `?page=jobs` the job list.
+      responses:
+        "200":
+          description: The page.
+          content:
+            text/html:
+              schema: {type: string}
+  /viewer:
+    get:
+      operationId: viewer
+      summary: The web viewer page (`/viewer?job=ID` opens a finished job).
+      parameters:
+        - name: job
+          in: query
+          required: false
+          description: id of a job whose result the page opens (read by the page, not the server)
+          schema: {type: string}
+      responses:
+        "200":
+          description: The page.
+          content:
+            text/html:
+              schema: {type: string}
+  /viewer/{asset}:
+    parameters:
+      - name: asset
+        in: path
+        required: true
+        schema: {type: string}
+    get:
+      operationId: viewerAsset
+      summary: A module or style sheet of the web viewer (app.js, api.js, gl.js, math.js, ...).
+      responses:
+        "200":
+          description: The asset.
+          content:
+            text/javascript:
+              schema: {type: string}
+            text/css:
+              schema: {type: string}
+        "404": {$ref: "#/components/responses/Problem"}
   /healthz:
     get:
       operationId: healthz
@@ -243,7 +290,34 @@ paths:
     get:
       operationId: getJobResult
       summary: The result of a succeeded job (immutable; strong ETag; gzip on Accept-Encoding).
+      description: |
+        `format=json` (default): the result JSON. `format=bin`: the compact binary form the
+        web viewer loads, with both cleaned meshes (all integers little-endian):
+
+        | bytes | content |
+        |---|---|
+        | 0..4 | magic `FMRB` |
+        | 4..8 | u32 format version (1) |
+        | 8..12 | u32 H, header length (a multiple of 4) |
+        | 12..12+H | header, UTF-8 JSON padded with spaces |
+        | 12+H.. | the arrays, back to back, each a multiple of 4 bytes |
+
+        The header is `{"version": 1, "arrays": {NAME: {"dtype": "f32" or "u32", "shape": [...],
+        "offset": bytes from the end of the header}}, "result": {...}}`, `result` being the
+        result JSON without `map`, `initial_map`, `flow_map`, `baseline` and
+        `metrics.per_point_error` (they are arrays here). Arrays (n_N source vertices, f faces):
+        `source_vertices` f32 [n_N, 3], `source_faces` u32 [f_N, 3], `target_vertices` f32
+        [n_M, 3], `target_faces` u32 [f_M, 3]; for each map `final` (the result's `map`), `flow`
+        and `initial`: `{map}_face` u32 [n_N], `{map}_bary` f32 [n_N, 3]; `nn_vertex` u32 [n_N];
+        with a ground truth, `error_source` u32 [P] and `error_final`, `error_flow`,
+        `error_initial`, `error_nn` f32 [P] (normalised geodesic errors at the evaluated
+        pairs). 409 `result_unavailable` when a mesh of the job was deleted or the stored result
+        predates the binary form.
       parameters:
+        - name: format
+          in: query
+          required: false
+          schema: {type: string, enum: [json, bin], default: json}
         - name: If-None-Match
           in: header
           required: false
@@ -257,8 +331,11 @@ paths:
           content:
             application/json:
               schema: {$ref: "#/components/schemas/MatchResult"}
+            application/octet-stream:
+              schema: {type: string, format: binary}
         "304":
           description: Not modified.
+        "400": {$ref: "#/components/responses/Problem"}
         "404": {$ref: "#/components/responses/Problem"}
         "409": {$ref: "#/components/responses/Problem"}
 components:
@@ -305,7 +382,7 @@ components:
                  request_timeout, route_not_found, method_not_allowed, mesh_not_found,
                  job_not_found, unknown_mesh, mesh_parse_error, invalid_mesh, mesh_too_large,
                  invalid_initial_map, invalid_functional_map, invalid_ground_truth, invalid_y_basis,
-                 invalid_options, idempotency_key_reused, mesh_in_use, result_not_ready,
+                 invalid_options, idempotency_key_reused, mesh_in_use, result_not_ready, result_unavailable,
                  job_finished, queue_full, not_ready, internal]
         request_id: {type: string}
     Mesh:
@@ -556,6 +633,24 @@ components:
               type: array
               items: {type: array, minItems: 3, maxItems: 3, items: {type: number}}
             vertex: {type: array, items: {type: integer, minimum: 0}}
+        initial_map:
+          type: object
+          required: [face, bary]
+          description: T0, the map the flow starts from (one target surface point per source vertex).
+          properties:
+            face: {type: array, items: {type: integer, minimum: 0}}
+            bary:
+              type: array
+              items: {type: array, minItems: 3, maxItems: 3, items: {type: number}}
+        flow_map:
+          type: object
+          required: [face, bary]
+          description: the flowed and untangled map before the refinement (equal to map when the refinement did not run).
+          properties:
+            face: {type: array, items: {type: integer, minimum: 0}}
+            bary:
+              type: array
+              items: {type: array, minItems: 3, maxItems: 3, items: {type: number}}
         functional_map:
           type: object
           required: [chosen]
@@ -622,7 +717,9 @@ components:
           type: object
           description: >-
             per map (flow, initial, nn, refine), geodesic error (with a ground truth), distortion,
-            area ratios and edge stretch; empty when options.metrics is false
+            area ratios and edge stretch; empty when options.metrics is false. With a ground
+            truth also per_point_error: {source: the source vertex of each evaluated pair,
+            flow, initial, nn, refine: each map's normalised geodesic error at those pairs}
         timings_s:
           type: object
           properties:

@@ -19,8 +19,8 @@ pub use error::PipelineError;
 pub use functional_map::{FmapCandidate, FmapOrigin, FunctionalMapReport};
 pub use options::{FieldBasisKind, PipelineOptions};
 pub use result::{
-    Baseline, FlowMetrics, MatchMetrics, MatchResult, MeshSummary, ObjectiveReport, RefineReport,
-    Timings, VectorFieldReport, VertexBaseline,
+    Baseline, FlowMetrics, MatchMetrics, MatchResult, MeshSummary, ObjectiveReport, PerPointErrors,
+    PointsOutput, RefineReport, Timings, VectorFieldReport, VertexBaseline,
 };
 pub use validate::{InputError, InputField, InputParts, MeshCounts, check_parts, validate_input};
 
@@ -226,6 +226,8 @@ pub fn run(
         target: summary(tgt),
         options: opts.clone(),
         map: MapOutput::from_points(tgt, final_points),
+        initial_map: PointsOutput::from_points(&t0_points),
+        flow_map: PointsOutput::from_points(&flowed),
         functional_map: fmap_report,
         baseline: Baseline {
             nn: VertexBaseline { vertex: nn.clone() },

@@ -26,6 +26,11 @@ pub struct MatchResult {
     pub options: PipelineOptions,
     /// The final map source -> target (refined when the refinement ran).
     pub map: MapOutput,
+    /// T0, the map the flow starts from (one target point per source vertex).
+    pub initial_map: PointsOutput,
+    /// The flowed (and untangled) map before the refinement; equal to `map` when the
+    /// refinement did not run.
+    pub flow_map: PointsOutput,
     /// Which functional map C the flow followed.
     pub functional_map: super::FunctionalMapReport,
     /// The per-point (NN) conversion of that C.
@@ -35,6 +40,23 @@ pub struct MatchResult {
     pub metrics: MatchMetrics,
     pub timings_s: Timings,
     pub warnings: Vec<String>,
+}
+
+/// A map source -> target as surface points: source vertex i goes to the point of target face
+/// `face[i]` with barycentric weights `bary[i]` (0-based).
+#[derive(Clone, Debug, Serialize)]
+pub struct PointsOutput {
+    pub face: Vec<u32>,
+    pub bary: Vec<[f64; 3]>,
+}
+
+impl PointsOutput {
+    pub fn from_points(points: &[crate::mesh::SurfacePoint]) -> PointsOutput {
+        PointsOutput {
+            face: points.iter().map(|p| p.face).collect(),
+            bary: points.iter().map(|p| p.bary).collect(),
+        }
+    }
 }
 
 /// The per-point conversion of C, reported for comparison (and BIM's guide).
@@ -108,6 +130,23 @@ pub struct MatchMetrics {
     /// The refined (final) map, when the refinement ran.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub refine: Option<MapMetrics>,
+    /// With a ground truth: the normalised geodesic error of each map at each evaluated
+    /// ground-truth pair (the points behind the `geodesic_error` summaries).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub per_point_error: Option<PerPointErrors>,
+}
+
+/// Per-point geodesic errors `d_M(T(s_j), g_j) / sqrt(area M)` of every map on the same
+/// evaluated ground-truth pairs j (`crate::metrics::error`).
+#[derive(Clone, Debug, Serialize)]
+pub struct PerPointErrors {
+    /// Source vertex s_j of each evaluated pair (sorted; a vertex may repeat with `.vts` pairs).
+    pub source: Vec<u32>,
+    pub flow: Vec<f64>,
+    pub initial: Vec<f64>,
+    pub nn: Vec<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub refine: Option<Vec<f64>>,
 }
 
 /// Metrics of the flowed map.

@@ -6,7 +6,7 @@
 //! the stage's seconds and warnings.
 
 use super::options::FieldBasisKind;
-use super::result::{FlowMetrics, MatchMetrics};
+use super::result::{FlowMetrics, MatchMetrics, PerPointErrors};
 use super::{BasisProvider, InitialMap, PipelineError, PipelineOptions, Stage};
 use crate::cancel::{CancelToken, Canceled};
 use crate::flow::lbfgs::{LbfgsOptions, LbfgsResult, StopReason, minimize};
@@ -497,17 +497,35 @@ pub fn metrics(
         m.next()
             .ok_or_else(|| PipelineError::numerical("metrics", "fewer metrics than maps"))
     };
+    let (flow, initial, nn) = (next()?, next()?, next()?);
+    let refine = match refined {
+        Some(_) => Some(next()?),
+        None => None,
+    };
+    let errors = |m: &crate::metrics::MapMetrics| {
+        m.geodesic_error
+            .as_ref()
+            .map(|g| (g.points.clone(), g.per_point.clone()))
+    };
+    let per_point_error = match (errors(&flow), errors(&initial), errors(&nn)) {
+        (Some((source, flow)), Some((_, initial)), Some((_, nn))) => Some(PerPointErrors {
+            source,
+            flow,
+            initial,
+            nn,
+            refine: refine.as_ref().and_then(errors).map(|e| e.1),
+        }),
+        _ => None,
+    };
     let out = MatchMetrics {
         flow: Some(FlowMetrics {
-            map: next()?,
+            map: flow,
             untangle: untangled,
         }),
-        initial: Some(next()?),
-        nn: Some(next()?),
-        refine: match refined {
-            Some(_) => Some(next()?),
-            None => None,
-        },
+        initial: Some(initial),
+        nn: Some(nn),
+        refine,
+        per_point_error,
     };
     rec.time("metrics", t);
     Ok(out)

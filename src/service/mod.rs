@@ -19,6 +19,7 @@ pub mod ingest;
 pub mod jobs;
 pub mod queue;
 pub mod request;
+pub mod result_bin;
 pub mod store;
 pub mod task;
 pub mod telemetry;

@@ -266,11 +266,36 @@ fn etag_matches(headers: &HeaderMap, etag: &str) -> bool {
         .any(|t| t == "*" || t == etag)
 }
 
+/// `?format=` of the result route.
+#[derive(Deserialize)]
+pub struct ResultQuery {
+    format: Option<String>,
+}
+
+/// The two forms of a result: the stored JSON, or the binary form of
+/// [`crate::service::result_bin`] (meshes and maps as typed arrays).
+#[derive(Clone, Copy, PartialEq)]
+enum ResultFormat {
+    Json,
+    Bin,
+}
+
 pub async fn result(
     State(app): State<AppState>,
     ApiPath(id): ApiPath,
+    ApiQuery(q): ApiQuery<ResultQuery>,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
+    let format = match q.format.as_deref() {
+        None | Some("json") => ResultFormat::Json,
+        Some("bin") => ResultFormat::Bin,
+        Some(f) => {
+            return Err(ApiError::new(
+                Code::InvalidQuery,
+                format!("format = {f:?} must be json or bin"),
+            ));
+        }
+    };
     let row = find_job(&app, &id).await?;
     let (Some(hash), JobStatus::Succeeded) = (&row.result_hash, row.status) else {
         return Err(ApiError::new(
@@ -282,10 +307,14 @@ pub async fn result(
         ));
     };
     let gzip = accepts_gzip(&headers);
+    let tag = match format {
+        ResultFormat::Json => hash.clone(),
+        ResultFormat::Bin => format!("{hash}-bin{}", crate::service::result_bin::VERSION),
+    };
     let etag = if gzip {
-        format!("\"{hash}-gzip\"")
+        format!("\"{tag}-gzip\"")
     } else {
-        format!("\"{hash}\"")
+        format!("\"{tag}\"")
     };
     let common = |r: &mut Response| {
         let h = r.headers_mut();
@@ -304,7 +333,15 @@ pub async fn result(
         return Ok(r);
     }
     let path = app.files.result_path(hash);
-    let bytes = tokio::fs::read(&path).await.map_err(ApiError::internal)?;
+    let mut bytes = tokio::fs::read(&path).await.map_err(ApiError::internal)?;
+    if format == ResultFormat::Bin {
+        let source = mesh_of(&app, &row.source_id).await?;
+        let target = mesh_of(&app, &row.target_id).await?;
+        let files = app.files.clone();
+        bytes = tokio::task::spawn_blocking(move || encode_bin(&files, &bytes, &source, &target))
+            .await
+            .map_err(ApiError::internal)??;
+    }
     let mut r = if gzip {
         let gz = tokio::task::spawn_blocking(move || {
             use std::io::Write;
@@ -322,12 +359,49 @@ pub async fn result(
     } else {
         bytes.into_response()
     };
-    r.headers_mut().insert(
-        header::CONTENT_TYPE,
-        HeaderValue::from_static("application/json"),
-    );
+    let content_type = match format {
+        ResultFormat::Json => "application/json",
+        ResultFormat::Bin => "application/octet-stream",
+    };
+    r.headers_mut()
+        .insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
     common(&mut r);
     Ok(r)
+}
+
+/// The stored row of a job's mesh (a job's meshes cannot be deleted while it runs, but may be
+/// afterwards: then the binary form is unavailable).
+async fn mesh_of(app: &App, id: &str) -> Result<MeshRow, ApiError> {
+    app.store.get_mesh(id).await?.ok_or_else(|| {
+        ApiError::new(
+            Code::ResultUnavailable,
+            format!("mesh {id} of this job was deleted; only the JSON result is available"),
+        )
+    })
+}
+
+/// Read and clean both meshes, then encode the binary result.
+fn encode_bin(
+    files: &crate::service::files::Files,
+    result: &[u8],
+    source: &MeshRow,
+    target: &MeshRow,
+) -> Result<Vec<u8>, ApiError> {
+    let load = |row: &MeshRow| {
+        let bytes = std::fs::read(files.mesh_path(&row.file_hash)).map_err(ApiError::internal)?;
+        let format = crate::mesh::io::MeshFormat::from_name(&row.format)
+            .ok_or_else(|| ApiError::internal(format!("mesh {}: format {}", row.id, row.format)))?;
+        crate::service::ingest::read_clean(&bytes, format, &row.id).map_err(ApiError::internal)
+    };
+    let (s, t) = (load(source)?, load(target)?);
+    let v: Value = serde_json::from_slice(result).map_err(ApiError::internal)?;
+    // A result written before the binary form existed lacks `initial_map` / `flow_map`.
+    crate::service::result_bin::encode(&v, &s, &t).map_err(|e| {
+        ApiError::new(
+            Code::ResultUnavailable,
+            format!("the binary form cannot be built from this stored result: {e}"),
+        )
+    })
 }
 
 #[cfg(test)]

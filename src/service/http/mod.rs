@@ -1,5 +1,5 @@
 //! HTTP layer: handlers per resource ([`meshes`], [`jobs`], [`ops`] for health, readiness,
-//! metrics and the spec), the extractors that turn rejections into problem+json ([`extract`]),
+//! metrics and the spec, [`viewer`] for the embedded web viewer), the extractors that turn rejections into problem+json ([`extract`]),
 //! and the route table [`route_table`], the single source of the router, compared with
 //! `openapi.yaml` by the tests.
 
@@ -7,6 +7,7 @@ pub mod extract;
 pub mod jobs;
 pub mod meshes;
 pub mod ops;
+pub mod viewer;
 
 use super::App;
 use super::errors::{ApiError, Code};
@@ -24,6 +25,9 @@ pub type AppState = Arc<App>;
 /// Every route: (method, path in OpenAPI syntax, handler).
 pub fn route_table() -> Vec<(&'static str, &'static str, MethodRouter<AppState>)> {
     vec![
+        ("GET", "/", get(viewer::index)),
+        ("GET", "/viewer", get(viewer::index)),
+        ("GET", "/viewer/{asset}", get(viewer::asset)),
         ("GET", "/healthz", get(ops::healthz)),
         ("GET", "/readyz", get(ops::readyz)),
         ("GET", "/metrics", get(ops::metrics)),
