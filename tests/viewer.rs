@@ -415,6 +415,11 @@ fn viewer_runs_a_job_and_shows_it_in_a_browser() {
     let (sp, tp) = (dir.path().join("source.off"), dir.path().join("target.obj"));
     std::fs::write(&sp, write_mesh_bytes(&s, MeshFormat::Off)).unwrap();
     std::fs::write(&tp, write_mesh_bytes(&t, MeshFormat::Obj)).unwrap();
+    // T0 = identity (Blended Intrinsic Maps needs 3 AGD extrema; a capsule has 2), as a
+    // whitespace-separated list of 0-based target vertex ids.
+    let init = dir.path().join("t0.txt");
+    let ids: Vec<String> = (0..s.n_vertices()).map(|v| v.to_string()).collect();
+    std::fs::write(&init, ids.join("\n")).unwrap();
     let out = artefacts();
     let d = Driver::start(&chromedriver, &chromium);
 
@@ -427,6 +432,7 @@ fn viewer_runs_a_job_and_shows_it_in_a_browser() {
     );
     d.send_file("#file-source", &sp);
     d.send_file("#file-target", &tp);
+    d.send_file("#file-init", &init);
     d.wait(
         "!document.getElementById('post').disabled",
         Duration::from_secs(30),

@@ -278,8 +278,19 @@ function showResult(r) {
   const tgt = new MeshView($('view-target'), a.target_vertices, a.target_faces);
   // Colours are defined on the target: both views use the target's box and cell size.
   src.colourBox = tgt.box;
-  const shared = new Camera();
-  const own = [new Camera(), new Camera()];
+  // Up: the target's longest bounding-box axis; looking along its shortest other axis.
+  const ext = [0, 1, 2].map((k) => tgt.box.max[k] - tgt.box.min[k]);
+  const up = ext.indexOf(Math.max(...ext));
+  const others = [0, 1, 2].filter((k) => k !== up);
+  const thin = ext[others[0]] < ext[others[1]] ? others[0] : others[1];
+  // After the permutation that brings `up` to y, the axis after `up` is z, the one before x.
+  const yaw = thin === (up + 1) % 3 ? 0 : Math.PI / 2;
+  const cams = [new Camera(), new Camera(), new Camera()];
+  for (const c of cams) {
+    c.up = up;
+    c.yaw = yaw;
+  }
+  const [shared, ...own] = cams;
   const views = [src, tgt];
   const cache = {};
   const data = (kind) => (cache[kind] ??= mapData(r, kind, target));

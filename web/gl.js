@@ -73,12 +73,21 @@ function compile(gl, vs, fs) {
   return p;
 }
 
-/// A shared orbit camera: yaw, pitch, zoom (distance in bounding-box diagonals).
+/// The cyclic permutation of the axes that brings axis `up` (0, 1, 2) to y, and its inverse.
+export function upPermutation(up) {
+  if (up === 2) return { p: (v) => [v[1], v[2], v[0]], inv: (w) => [w[2], w[0], w[1]], m: [0, 0, 1, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 1] };
+  if (up === 0) return { p: (v) => [v[2], v[0], v[1]], inv: (w) => [w[1], w[2], w[0]], m: [0, 1, 0, 0, 0, 0, 1, 0, 1, 0, 0, 0, 0, 0, 0, 1] };
+  return { p: (v) => v, inv: (w) => w, m: [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1] };
+}
+
+/// A shared orbit camera: yaw, pitch, zoom (distance in bounding-box diagonals), and the
+/// mesh axis shown upwards.
 export class Camera {
   constructor() {
     this.yaw = 0;
     this.pitch = 0.15;
-    this.zoom = 1.6;
+    this.zoom = 1.05;
+    this.up = 1;
     this.listeners = new Set();
   }
   changed() {
@@ -171,14 +180,18 @@ export class MeshView {
 
   mvp() {
     const c = this.camera;
+    const P = upPermutation(c.up);
+    const centre = P.p(this.centre);
     const d = c.zoom * this.box.diag;
-    const eye = orbitEye(this.centre, d, c.yaw, c.pitch);
+    const eye = orbitEye(centre, d, c.yaw, c.pitch);
     const aspect = this.canvas.width / Math.max(1, this.canvas.height);
     const proj = perspective(0.7, aspect, d * 0.05, d * 4);
-    const view = lookAt(eye, this.centre, [0, 1, 0]);
-    const dir = [0, 1, 2].map((k) => eye[k] - this.centre[k]);
+    const view = lookAt(eye, centre, [0, 1, 0]);
+    const dir = [0, 1, 2].map((k) => eye[k] - centre[k]);
     const l = Math.hypot(...dir);
-    return { m: multiply(proj, view), viewDir: dir.map((x) => x / l), eye };
+    // Lighting is done in mesh coordinates: the view direction is taken back.
+    const viewDir = P.inv(dir.map((x) => x / l));
+    return { m: multiply(multiply(proj, view), new Float32Array(P.m)), viewDir };
   }
 
   draw() {
@@ -233,9 +246,11 @@ export class MeshView {
   /// The ray through canvas pixel (x, y) (CSS pixels): { o, d } in model coordinates.
   ray(x, y) {
     const c = this.camera;
+    const P = upPermutation(c.up);
+    const centre = P.p(this.centre);
     const d = c.zoom * this.box.diag;
-    const eye = orbitEye(this.centre, d, c.yaw, c.pitch);
-    const fwd = [0, 1, 2].map((k) => this.centre[k] - eye[k]);
+    const eye = orbitEye(centre, d, c.yaw, c.pitch);
+    const fwd = [0, 1, 2].map((k) => centre[k] - eye[k]);
     const fl = Math.hypot(...fwd);
     const f = fwd.map((v) => v / fl);
     let r = [f[1] * 0 - f[2] * 1, f[2] * 0 - f[0] * 0, f[0] * 1 - f[1] * 0];
@@ -248,7 +263,7 @@ export class MeshView {
     const sx = ((2 * x) / w - 1) * t * (w / h);
     const sy = (1 - (2 * y) / h) * t;
     const dir = [0, 1, 2].map((k) => f[k] + sx * r[k] + sy * up[k]);
-    return { o: eye, d: dir };
+    return { o: P.inv(eye), d: P.inv(dir) };
   }
 }
 

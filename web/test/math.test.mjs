@@ -138,3 +138,17 @@ test('map files: JSON passes, vertex lists are 0-based, .vts 1-based; bad tokens
     { k: 30, max_iters: 5, refine: { enabled: false } });
   assert.throws(() => jobOptions({ k: '2.5' }), /k = "2.5"/);
 });
+
+test('the up permutation brings the chosen axis to y; its matrix and inverse agree', async () => {
+  const { upPermutation } = await import('../gl.js');
+  for (const up of [0, 1, 2]) {
+    const P = upPermutation(up);
+    const e = [0, 0, 0];
+    e[up] = 1;
+    assert.deepEqual(P.p(e), [0, 1, 0]);
+    const v = [1, 2, 3];
+    assert.deepEqual(P.inv(P.p(v)), v);
+    const mv = [0, 1, 2].map((r) => P.m[r] * v[0] + P.m[4 + r] * v[1] + P.m[8 + r] * v[2]);
+    assert.deepEqual(mv, P.p(v));
+  }
+});
