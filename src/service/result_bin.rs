@@ -256,7 +256,7 @@ mod tests {
     fn result_of(m: &Mesh, with_errors: bool) -> Value {
         let n = m.n_vertices();
         let face: Vec<u32> = (0..n as u32).map(|i| i % m.n_faces() as u32).collect();
-        let bary: Vec<[f64; 3]> = (0..n).map(|i| [0.5, 0.25, 0.25 + 0.0 * i as f64]).collect();
+        let bary = vec![[0.5, 0.25, 0.25]; n];
         let mut r = json!({
             "source": {"vertices": n}, "options": {"k": 10},
             "map": {"face": face, "bary": bary, "vertex": (0..n).collect::<Vec<_>>()},
