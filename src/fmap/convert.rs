@@ -180,6 +180,146 @@ fn check_k(
 const TQ: usize = 256;
 const TD: usize = 1024;
 
+/// Scalar of a [`scan`]: `f64` (exact) or `f32` (screening).
+trait ScanScalar: faer::traits::RealField + Copy + PartialOrd + Send + Sync {
+    const INFINITY: Self;
+    fn of(x: f64) -> Self;
+}
+
+impl ScanScalar for f64 {
+    const INFINITY: f64 = f64::INFINITY;
+    fn of(x: f64) -> f64 {
+        x
+    }
+}
+
+impl ScanScalar for f32 {
+    const INFINITY: f32 = f32::INFINITY;
+    fn of(x: f64) -> f32 {
+        x as f32
+    }
+}
+
+/// What a [`scan`] keeps per query row of a tile while it runs over the data rows.
+trait Keep<T>: Send {
+    fn new(len: usize) -> Self;
+    /// Data row `idx` (squared norm `nb`) against the tile's rows: `col[r] = -2 a_r . b`.
+    fn update(&mut self, col: &[T], nb: T, idx: u32);
+}
+
+/// The least value `||b||^2 - 2 a.b` and its index (ties: the lowest index).
+struct Best<T> {
+    v: Vec<T>,
+    i: Vec<u32>,
+}
+
+impl<T: ScanScalar> Keep<T> for Best<T> {
+    fn new(len: usize) -> Self {
+        Best {
+            v: vec![T::INFINITY; len],
+            i: vec![0; len],
+        }
+    }
+    fn update(&mut self, col: &[T], nb: T, idx: u32) {
+        for ((&x, b), ix) in col.iter().zip(self.v.iter_mut()).zip(self.i.iter_mut()) {
+            let v = nb + x;
+            let lt = v < *b;
+            *b = if lt { v } else { *b };
+            *ix = if lt { idx } else { *ix };
+        }
+    }
+}
+
+/// [`Best`] and the second-least value (the screening gap).
+struct BestTwo<T> {
+    best: Best<T>,
+    second: Vec<T>,
+}
+
+impl<T: ScanScalar> Keep<T> for BestTwo<T> {
+    fn new(len: usize) -> Self {
+        BestTwo {
+            best: Best::new(len),
+            second: vec![T::INFINITY; len],
+        }
+    }
+    fn update(&mut self, col: &[T], nb: T, idx: u32) {
+        let Best { v: b1, i: i1 } = &mut self.best;
+        for (((&x, v1), v2), ix) in col
+            .iter()
+            .zip(b1.iter_mut())
+            .zip(self.second.iter_mut())
+            .zip(i1.iter_mut())
+        {
+            let v = nb + x;
+            let lt1 = v < *v1;
+            let lt2 = v < *v2;
+            *v2 = if lt1 {
+                *v1
+            } else if lt2 {
+                v
+            } else {
+                *v2
+            };
+            *v1 = if lt1 { v } else { *v1 };
+            *ix = if lt1 { idx } else { *ix };
+        }
+    }
+}
+
+/// The one tiled scan of [`nearest_rows`] and [`nearest_rows_f64`]: for every tile of `TQ`
+/// query rows (rayon), the GEMM `-2 Q dt` over tiles of `TD` data columns (`Par::Seq`), each
+/// column added to its squared norm (`norms`, scalar `T`) and handed to a [`Keep`]; `finish`
+/// turns a tile's `(first row, Keep)` into its rows' results. `dt` is d x n_d (the data
+/// transposed, one row per contiguous column), in scalar `T`.
+fn scan<T: ScanScalar, K: Keep<T>, R: Send>(
+    query: MatRef<'_, f64>,
+    dt: MatRef<'_, T>,
+    norms: &[T],
+    finish: impl Fn(usize, K) -> Vec<R> + Sync,
+) -> Vec<R> {
+    let (nq, nd, d) = (query.nrows(), dt.ncols(), query.ncols());
+    let starts: Vec<usize> = (0..nq).step_by(TQ).collect();
+    let parts: Vec<Vec<R>> = starts
+        .into_par_iter()
+        .map(|s| {
+            let len = TQ.min(nq - s);
+            let q = Mat::<T>::from_fn(len, d, |r, c| T::of(query[(s + r, c)]));
+            let mut g = Mat::<T>::zeros(len, TD);
+            let mut keep = K::new(len);
+            let mut ds = 0;
+            while ds < nd {
+                let dl = TD.min(nd - ds);
+                faer::linalg::matmul::matmul(
+                    g.as_mut().subcols_mut(0, dl),
+                    Accum::Replace,
+                    q.as_ref(),
+                    dt.subcols(ds, dl),
+                    T::of(-2.0),
+                    Par::Seq,
+                );
+                for c in 0..dl {
+                    keep.update(&g.col_as_slice(c)[..len], norms[ds + c], (ds + c) as u32);
+                }
+                ds += dl;
+            }
+            finish(s, keep)
+        })
+        .collect();
+    parts.into_iter().flatten().collect()
+}
+
+/// `data` (n_d x d) transposed to d x n_d in scalar `T`, and the squared norms of its rows
+/// (summed in f64, in column order).
+fn transposed<T: ScanScalar>(data: MatRef<'_, f64>) -> (Mat<T>, Vec<f64>) {
+    let (nd, d) = (data.nrows(), data.ncols());
+    let dt = Mat::<T>::from_fn(d, nd, |i, j| T::of(data[(j, i)]));
+    let norms = (0..nd)
+        .map(|j| (0..d).map(|i| data[(j, i)] * data[(j, i)]).sum())
+        .collect();
+    (dt, norms)
+}
+
 /// Index of the nearest row of `data` (n_d x d) for every row of `query` (n_q x d), exact
 /// (Euclidean), ties to the lowest index.
 ///
@@ -196,73 +336,25 @@ pub fn nearest_rows(query: MatRef<'_, f64>, data: MatRef<'_, f64>) -> Vec<u32> {
         return vec![0; nq];
     }
     debug_assert_eq!(data.ncols(), d);
-    let dt = Mat::<f32>::from_fn(d, nd, |i, j| data[(j, i)] as f32);
-    let norms64: Vec<f64> = (0..nd)
-        .map(|j| (0..d).map(|i| data[(j, i)] * data[(j, i)]).sum())
-        .collect();
+    let (dt, norms64) = transposed::<f32>(data);
     let norms: Vec<f32> = norms64.iter().map(|&x| x as f32).collect();
     let b_max = norms64.iter().fold(0.0f64, |m, &x| m.max(x)).sqrt();
     let u = f64::from(f32::EPSILON) * 0.5;
-    let starts: Vec<usize> = (0..nq).step_by(TQ).collect();
-    let parts: Vec<Vec<Option<u32>>> = starts
-        .into_par_iter()
-        .map(|s| {
-            let len = TQ.min(nq - s);
-            let q = Mat::<f32>::from_fn(len, d, |r, c| query[(s + r, c)] as f32);
-            let mut g = Mat::<f32>::zeros(len, TD);
-            let mut b1 = vec![f32::INFINITY; len];
-            let mut b2 = vec![f32::INFINITY; len];
-            let mut i1 = vec![0u32; len];
-            let mut ds = 0;
-            while ds < nd {
-                let dl = TD.min(nd - ds);
-                faer::linalg::matmul::matmul(
-                    g.as_mut().subcols_mut(0, dl),
-                    Accum::Replace,
-                    q.as_ref(),
-                    dt.as_ref().subcols(ds, dl),
-                    -2.0f32,
-                    Par::Seq,
-                );
-                for c in 0..dl {
-                    let (nb, idx) = (norms[ds + c], (ds + c) as u32);
-                    let col = &g.col_as_slice(c)[..len];
-                    for (((&x, v1), v2), ix) in col
-                        .iter()
-                        .zip(b1.iter_mut())
-                        .zip(b2.iter_mut())
-                        .zip(i1.iter_mut())
-                    {
-                        let v = nb + x;
-                        let lt1 = v < *v1;
-                        let lt2 = v < *v2;
-                        *v2 = if lt1 {
-                            *v1
-                        } else if lt2 {
-                            v
-                        } else {
-                            *v2
-                        };
-                        *v1 = if lt1 { v } else { *v1 };
-                        *ix = if lt1 { idx } else { *ix };
-                    }
-                }
-                ds += dl;
-            }
-            (0..len)
-                .map(|r| {
-                    let a = (0..d)
-                        .map(|c| query[(s + r, c)] * query[(s + r, c)])
-                        .sum::<f64>()
-                        .sqrt();
-                    let tol = (2 * d + 16) as f64 * u * (a * b_max + b_max * b_max);
-                    let gap = f64::from(b2[r]) - f64::from(b1[r]);
-                    (b1[r].is_finite() && gap > 2.5 * tol).then_some(i1[r])
-                })
-                .collect()
-        })
-        .collect();
-    let mut out: Vec<Option<u32>> = parts.concat();
+    let certify = |s: usize, k: BestTwo<f32>| -> Vec<Option<u32>> {
+        let (b1, i1, b2) = (&k.best.v, &k.best.i, &k.second);
+        (0..b1.len())
+            .map(|r| {
+                let a = (0..d)
+                    .map(|c| query[(s + r, c)] * query[(s + r, c)])
+                    .sum::<f64>()
+                    .sqrt();
+                let tol = (2 * d + 16) as f64 * u * (a * b_max + b_max * b_max);
+                let gap = f64::from(b2[r]) - f64::from(b1[r]);
+                (b1[r].is_finite() && gap > 2.5 * tol).then_some(i1[r])
+            })
+            .collect()
+    };
+    let mut out = scan(query, dt.as_ref(), &norms, certify);
     let redo: Vec<usize> = (0..nq).filter(|&p| out[p].is_none()).collect();
     if !redo.is_empty() {
         let sub = Mat::from_fn(redo.len(), d, |r, c| query[(redo[r], c)]);
@@ -275,53 +367,15 @@ pub fn nearest_rows(query: MatRef<'_, f64>, data: MatRef<'_, f64>) -> Vec<u32> {
 }
 
 /// [`nearest_rows`] entirely in f64 (the reference; also used for the rows that f32 screening
-/// cannot certify). Tiled `||b||^2 - 2 a.b` through f64 GEMM, ties to the lowest index.
+/// cannot certify): the same [`scan`] in f64, keeping only the best value.
 pub fn nearest_rows_f64(query: MatRef<'_, f64>, data: MatRef<'_, f64>) -> Vec<u32> {
-    let (nq, nd, d) = (query.nrows(), data.nrows(), query.ncols());
+    let (nq, nd) = (query.nrows(), data.nrows());
     if nd == 0 {
         return vec![0; nq];
     }
-    debug_assert_eq!(data.ncols(), d);
-    let dt = data.transpose().to_owned(); // d x n_d, one point per contiguous column
-    let norms: Vec<f64> = (0..nd)
-        .map(|j| dt.col_as_slice(j).iter().map(|x| x * x).sum())
-        .collect();
-    let starts: Vec<usize> = (0..nq).step_by(TQ).collect();
-    let parts: Vec<Vec<u32>> = starts
-        .into_par_iter()
-        .map(|s| {
-            let len = TQ.min(nq - s);
-            let q = query.subrows(s, len).to_owned();
-            let mut g = Mat::<f64>::zeros(len, TD);
-            let mut best = vec![f64::INFINITY; len];
-            let mut arg = vec![0u32; len];
-            let mut ds = 0;
-            while ds < nd {
-                let dl = TD.min(nd - ds);
-                faer::linalg::matmul::matmul(
-                    g.as_mut().subcols_mut(0, dl),
-                    Accum::Replace,
-                    q.as_ref(),
-                    dt.as_ref().subcols(ds, dl),
-                    -2.0,
-                    Par::Seq,
-                );
-                for c in 0..dl {
-                    let (nb, idx) = (norms[ds + c], (ds + c) as u32);
-                    let col = &g.col_as_slice(c)[..len];
-                    for ((&x, b), ix) in col.iter().zip(best.iter_mut()).zip(arg.iter_mut()) {
-                        let v = nb + x;
-                        let lt = v < *b;
-                        *b = if lt { v } else { *b };
-                        *ix = if lt { idx } else { *ix };
-                    }
-                }
-                ds += dl;
-            }
-            arg
-        })
-        .collect();
-    parts.concat()
+    debug_assert_eq!(data.ncols(), query.ncols());
+    let (dt, norms) = transposed::<f64>(data);
+    scan(query, dt.as_ref(), &norms, |_, k: Best<f64>| k.i)
 }
 
 /// Vertex map from a functional map C (k_N x k_M) by nearest neighbours of delta functions:
@@ -367,6 +421,68 @@ pub fn nn_vertex_map_kernel(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Rows of `Phi_M C^T` and `Phi_N` on a generated pair (an ellipsoid and its bent copy),
+    /// `C` the ground truth perturbed (sign flips, mixing), at k = 30.
+    fn spectral_pair(sub: usize, k: usize) -> (Mat<f64>, Mat<f64>) {
+        use crate::cancel::CancelToken;
+        use crate::mesh::generate;
+        use crate::spectral::{EigenOptions, compute_eigenbasis};
+        let m = generate::ellipsoid(sub, [1.2, 0.8, 0.6]);
+        let n = generate::bend_along_x(&m, 1.5);
+        let o = EigenOptions::default();
+        let bn = compute_eigenbasis(&n, k, &o, &CancelToken::never()).unwrap();
+        let bm = compute_eigenbasis(&m, k, &o, &CancelToken::never()).unwrap();
+        let id: Vec<u32> = (0..n.n_vertices() as u32).collect();
+        let mut c = pointmap_to_fmap(&id, &bn, &bm, k, k).unwrap();
+        let mut rng = crate::linalg::Rng::lcg(3);
+        for i in 0..k {
+            for j in 0..k {
+                c[(i, j)] += 0.05 * (rng.uniform() - 0.5);
+            }
+        }
+        let mut data = Mat::zeros(bm.n(), k);
+        faer::linalg::matmul::matmul(
+            data.as_mut(),
+            Accum::Replace,
+            bm.evecs.as_ref(),
+            c.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        (bn.evecs.clone(), data)
+    }
+
+    /// Exact brute force: `argmin_j sum_c (a_c - b_c)^2`, ties to the lowest index.
+    fn brute_force(q: MatRef<'_, f64>, d: MatRef<'_, f64>, i: usize) -> (usize, f64) {
+        let dist = |j: usize| {
+            (0..q.ncols())
+                .map(|c| (q[(i, c)] - d[(j, c)]).powi(2))
+                .sum::<f64>()
+        };
+        (0..d.nrows()).fold((0, f64::INFINITY), |(bj, bd), j| {
+            let dj = dist(j);
+            if dj < bd { (j, dj) } else { (bj, bd) }
+        })
+    }
+
+    #[test]
+    fn screened_search_equals_exact_brute_force_on_a_generated_pair() {
+        let (q, d) = spectral_pair(3, 30);
+        let fast = nearest_rows(q.as_ref(), d.as_ref());
+        assert_eq!(fast, nearest_rows_f64(q.as_ref(), d.as_ref()));
+        let mut near_ties = 0;
+        for (i, &f) in fast.iter().enumerate() {
+            let (j, dj) = brute_force(q.as_ref(), d.as_ref(), i);
+            if f as usize != j {
+                // only a tie at rounding level may differ (GEMM form vs direct differences)
+                let (_, df) = brute_force(q.as_ref(), d.subrows(f as usize, 1), i);
+                assert!(df - dj <= 1e-12 * dj.max(1e-300), "row {i}: {f} vs {j}");
+                near_ties += 1;
+            }
+        }
+        assert!(near_ties <= fast.len() / 1000, "{near_ties} near ties");
+    }
 
     #[test]
     fn f32_screening_returns_the_f64_result_including_ties() {
