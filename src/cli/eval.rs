@@ -17,8 +17,8 @@ use crate::cancel::CancelToken;
 use crate::eval::{
     Layout, dense_gt_and_symmetric, library_maps, read_predictions, remap_ground_truth,
 };
-use crate::mesh::SurfacePoint;
 use crate::mesh::io::load_mesh;
+use crate::mesh::{MeshGeometry, SurfacePoint};
 use crate::metrics::{GeodesicCache, MapMetrics, MetricsOptions, maps_metrics};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -231,8 +231,8 @@ pub fn run(args: Args) -> CliResult {
         let t0 = Instant::now();
         let refs: Vec<&[SurfacePoint]> = maps.iter().map(|(_, m, _)| m.as_slice()).collect();
         let metrics = maps_metrics(
-            &src.mesh,
-            &tgt.mesh,
+            &MeshGeometry::new(&src.mesh),
+            &MeshGeometry::new(&tgt.mesh),
             &refs,
             Some(&gt),
             &opts,

@@ -3,7 +3,7 @@
 
 use crate::cancel::CancelToken;
 use crate::fmap::{ZoomOutOptions, pointmap_to_fmap, zoomout};
-use crate::mesh::{Mesh, SurfacePoint};
+use crate::mesh::{Mesh, MeshGeometry, SurfacePoint};
 use crate::metrics::vertex_map_points;
 use crate::pipeline::{BasisProvider, DirectBasis};
 use crate::spectral::{EigenOptions, Eigenbasis, SpectralError, compute_eigenbasis};
@@ -157,8 +157,14 @@ pub fn library_maps(
                 ),
                 Some(_) => None,
             };
-            bim = stages::initial_map(source, target, None, guide.as_deref(), &mut rec)
-                .map_err(|e| format!("Blended Intrinsic Maps (T0): {e}"))?;
+            bim = stages::initial_map(
+                source,
+                &MeshGeometry::new(target),
+                None,
+                guide.as_deref(),
+                &mut rec,
+            )
+            .map_err(|e| format!("Blended Intrinsic Maps (T0): {e}"))?;
             &bim
         }
     };

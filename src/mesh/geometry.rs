@@ -1,7 +1,7 @@
 //! Quantities computed on a mesh once, on first request (geometry-central's `require*()` idea):
 //! a [`MeshGeometry`] borrows a [`Mesh`] and caches its connectivity ([`Topology`]), per-face
-//! frames ([`FaceFrames`]: unit normals, areas, hat-function gradients), vertex components,
-//! boundary loops and genus. Each quantity is built by the first call that needs it and shared by
+//! frames ([`FaceFrames`]: unit normals, areas, hat-function gradients), vertex adjacency,
+//! vertex components, boundary loops and genus. Each quantity is built by the first call that needs it and shared by
 //! every later one (the caches are `OnceLock`s, so a `&MeshGeometry` can be used from rayon
 //! threads). Stages that need the same quantity of the same mesh take the same `&MeshGeometry`
 //! instead of rebuilding it; the values are those of the direct constructors (`Topology::new`,
@@ -71,12 +71,54 @@ pub struct Components {
     pub count: usize,
 }
 
+/// The neighbours of every vertex in CSR form: those of vertex v are
+/// `neighbours[offsets[v]..offsets[v + 1]]`, ascending, without repeats (`offsets` has n_V + 1
+/// entries). Two vertices are neighbours when they share a face edge.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct VertexAdjacency {
+    pub offsets: Vec<usize>,
+    pub neighbours: Vec<u32>,
+}
+
+impl VertexAdjacency {
+    /// From the faces of a mesh with `n` vertices.
+    pub fn new(n: usize, faces: &[[u32; 3]]) -> VertexAdjacency {
+        let mut nb: Vec<Vec<u32>> = vec![Vec::new(); n];
+        for f in faces {
+            for c in 0..3 {
+                let (a, b) = (f[c], f[(c + 1) % 3]);
+                nb[a as usize].push(b);
+                nb[b as usize].push(a);
+            }
+        }
+        let mut offsets = Vec::with_capacity(n + 1);
+        let mut neighbours = Vec::new();
+        offsets.push(0);
+        for mut l in nb {
+            l.sort_unstable();
+            l.dedup();
+            neighbours.extend_from_slice(&l);
+            offsets.push(neighbours.len());
+        }
+        VertexAdjacency {
+            offsets,
+            neighbours,
+        }
+    }
+
+    /// The neighbours of vertex `v`, ascending.
+    pub fn of(&self, v: usize) -> &[u32] {
+        &self.neighbours[self.offsets[v]..self.offsets[v + 1]]
+    }
+}
+
 /// A mesh and the quantities computed on it so far (module doc).
 #[derive(Debug)]
 pub struct MeshGeometry<'m> {
     mesh: &'m Mesh,
     topology: OnceLock<Topology>,
     frames: OnceLock<FaceFrames>,
+    adjacency: OnceLock<VertexAdjacency>,
     components: OnceLock<Components>,
     boundary_loops: OnceLock<Vec<BoundaryLoop>>,
 }
@@ -88,6 +130,7 @@ impl<'m> MeshGeometry<'m> {
             mesh,
             topology: OnceLock::new(),
             frames: OnceLock::new(),
+            adjacency: OnceLock::new(),
             components: OnceLock::new(),
             boundary_loops: OnceLock::new(),
         }
@@ -115,6 +158,17 @@ impl<'m> MeshGeometry<'m> {
     /// Unit outward face normals (n_F), from [`Self::face_frames`].
     pub fn face_normals(&self) -> &[[f64; 3]] {
         &self.face_frames().normals
+    }
+
+    /// Total area, the sum of [`Self::face_areas`] in face order (equal to [`Mesh::area`]).
+    pub fn area(&self) -> f64 {
+        self.face_areas().iter().sum()
+    }
+
+    /// Vertex neighbours in CSR form ([`VertexAdjacency::new`], once).
+    pub fn vertex_adjacency(&self) -> &VertexAdjacency {
+        self.adjacency
+            .get_or_init(|| VertexAdjacency::new(self.mesh.n_vertices(), &self.mesh.faces))
     }
 
     /// Components of the vertex graph (`linalg::vertex_components`, once).
@@ -199,9 +253,27 @@ mod tests {
         assert_eq!(bits(g.face_areas()), bits(&m.face_areas()));
         let flat = |x: &[[f64; 3]]| x.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>();
         assert_eq!(flat(g.face_normals()), flat(&m.face_normals()));
+        assert_eq!(g.area().to_bits(), m.area().to_bits());
         // computed once: the same allocation on every call
         assert!(std::ptr::eq(g.topology(), g.topology()));
         assert!(std::ptr::eq(g.face_frames(), g.face_frames()));
+    }
+
+    #[test]
+    fn adjacency_is_the_edge_graph_of_the_topology() {
+        let m = generate::torus(2.0, 0.5, 12, 7);
+        let g = MeshGeometry::new(&m);
+        let adj = g.vertex_adjacency();
+        let mut from_edges = vec![Vec::new(); m.n_vertices()];
+        for &[i, j] in &g.topology().edges {
+            from_edges[i as usize].push(j);
+            from_edges[j as usize].push(i);
+        }
+        for (v, l) in from_edges.iter_mut().enumerate() {
+            l.sort_unstable();
+            assert_eq!(adj.of(v), &l[..], "vertex {v}");
+        }
+        assert_eq!(adj.offsets.len(), m.n_vertices() + 1);
     }
 
     #[test]

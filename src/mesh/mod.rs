@@ -10,7 +10,7 @@ pub mod io;
 pub mod topology;
 pub mod validate;
 
-pub use geometry::{FaceFrames, MeshGeometry};
+pub use geometry::{FaceFrames, MeshGeometry, VertexAdjacency};
 pub use topology::Topology;
 
 use serde::{Deserialize, Serialize};

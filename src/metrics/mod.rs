@@ -27,7 +27,7 @@ pub use quality::{AreaRatio, EdgeStretch};
 
 use crate::cancel::CancelToken;
 use crate::correspondence::GroundTruth;
-use crate::mesh::{Mesh, SurfacePoint};
+use crate::mesh::{Mesh, MeshGeometry, SurfacePoint};
 use serde::{Deserialize, Serialize};
 use std::sync::{Arc, Mutex};
 
@@ -189,8 +189,8 @@ pub fn vertex_map_points(target: &Mesh, vertex: &[u32]) -> Result<Vec<SurfacePoi
 
 /// All metrics of one map `T : source -> target`.
 pub fn map_metrics(
-    source: &Mesh,
-    target: &Mesh,
+    source: &MeshGeometry<'_>,
+    target: &MeshGeometry<'_>,
     map: &[SurfacePoint],
     ground_truth: Option<&GroundTruth>,
     opts: &MetricsOptions,
@@ -204,16 +204,17 @@ pub fn map_metrics(
 
 /// The metrics of several maps of the same pair, in input order. Geodesic solvers come from
 /// `cache`; the heat solves from ground-truth points and from distortion sources on N are done
-/// once for all maps.
+/// once for all maps. Areas, normals and edges come from the meshes' geometry.
 pub fn maps_metrics(
-    source: &Mesh,
-    target: &Mesh,
+    source_geometry: &MeshGeometry<'_>,
+    target_geometry: &MeshGeometry<'_>,
     maps: &[&[SurfacePoint]],
     ground_truth: Option<&GroundTruth>,
     opts: &MetricsOptions,
     cache: &GeodesicCache,
     cancel: &CancelToken,
 ) -> Result<Vec<MapMetrics>, MetricsError> {
+    let (source, target) = (source_geometry.mesh(), target_geometry.mesh());
     for m in maps {
         validate_map(source, target, m)?;
     }
@@ -246,7 +247,8 @@ pub fn maps_metrics(
     )?;
     let mut out = Vec::with_capacity(maps.len());
     for ((m, e), d) in maps.iter().zip(errors).zip(dist) {
-        let (area_ratio, edge_stretch) = quality::area_and_stretch(source, target, m);
+        let (area_ratio, edge_stretch) =
+            quality::area_and_stretch(source_geometry, target_geometry, m);
         out.push(MapMetrics {
             geodesic_error: e,
             distortion: d,

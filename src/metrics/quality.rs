@@ -12,7 +12,7 @@
 //!   `peers/eval_map.py`'s continuity).
 
 use super::quantile;
-use crate::mesh::{Mesh, SurfacePoint, add, cross, dot, norm, sub};
+use crate::mesh::{Mesh, MeshGeometry, SurfacePoint, add, cross, dot, norm, sub};
 use serde::{Deserialize, Serialize};
 
 /// Quantile levels reported for the area ratio.
@@ -106,44 +106,45 @@ pub fn flipped_faces(
         .collect()
 }
 
-/// Per-face area ratios and flip flags.
+/// Per-face area ratios and flip flags (areas and normals from the meshes' geometry).
 pub fn face_area_ratios(
-    source: &Mesh,
-    target: &Mesh,
+    source: &MeshGeometry<'_>,
+    target: &MeshGeometry<'_>,
     map: &[SurfacePoint],
 ) -> (Vec<f64>, Vec<bool>) {
     let an = source.area();
     let am = target.area();
     let tn = target.face_normals();
+    let (source_areas, source, target) = (source.face_areas(), source.mesh(), target.mesh());
     let pos: Vec<[f64; 3]> = map.iter().map(|p| p.position(target)).collect();
     let mut rho = Vec::with_capacity(source.n_faces());
     let mut flip = Vec::with_capacity(source.n_faces());
     for (f, &tri) in source.faces.iter().enumerate() {
         let p = tri.map(|v| pos[v as usize]);
-        let (o, c) = orientation(p, reference_normal(tri, map, &tn));
+        let (o, c) = orientation(p, reference_normal(tri, map, tn));
         let mapped = 0.5 * norm(c) / am;
-        let src = 0.5 * norm(source.face_normal_scaled(f)) / an;
+        let src = source_areas[f] / an;
         rho.push(if src > 0.0 { mapped / src } else { f64::NAN });
         flip.push(o == Orientation::Flipped);
     }
     (rho, flip)
 }
 
-/// Per-edge stretch over the unique edges of the source (`(edge, stretch)`).
-pub fn edge_stretches(source: &Mesh, target: &Mesh, map: &[SurfacePoint]) -> Vec<([u32; 2], f64)> {
-    let mut edges: Vec<[u32; 2]> = source
-        .faces
-        .iter()
-        .flat_map(|t| (0..3).map(move |c| [t[c].min(t[(c + 1) % 3]), t[c].max(t[(c + 1) % 3])]))
-        .collect();
-    edges.sort_unstable();
-    edges.dedup();
+/// Per-edge stretch over the unique edges of the source (`(edge, stretch)`, the source
+/// topology's edges in their order: ascending `[i, j]`, `i < j`).
+pub fn edge_stretches(
+    source: &MeshGeometry<'_>,
+    target: &MeshGeometry<'_>,
+    map: &[SurfacePoint],
+) -> Vec<([u32; 2], f64)> {
     let sn = source.area().sqrt();
     let sm = target.area().sqrt();
+    let edges = &source.topology().edges;
+    let (source, target) = (source.mesh(), target.mesh());
     let pos: Vec<[f64; 3]> = map.iter().map(|p| p.position(target)).collect();
     edges
-        .into_iter()
-        .filter_map(|[a, b]| {
+        .iter()
+        .filter_map(|&[a, b]| {
             let ls = norm(sub(
                 source.vertices[a as usize],
                 source.vertices[b as usize],
@@ -158,8 +159,8 @@ pub fn edge_stretches(source: &Mesh, target: &Mesh, map: &[SurfacePoint]) -> Vec
 
 /// Area-ratio and edge-stretch summaries of a (validated) map.
 pub fn area_and_stretch(
-    source: &Mesh,
-    target: &Mesh,
+    source: &MeshGeometry<'_>,
+    target: &MeshGeometry<'_>,
     map: &[SurfacePoint],
 ) -> (AreaRatio, EdgeStretch) {
     let (rho, flip) = face_area_ratios(source, target, map);
@@ -222,10 +223,10 @@ mod tests {
             [1.0, -2.0, 0.0],
         );
         let map = vertex_map_points(&t, &id).unwrap();
-        let (rho, flip) = face_area_ratios(&m, &t, &map);
+        let (rho, flip) = face_area_ratios(&MeshGeometry::new(&m), &MeshGeometry::new(&t), &map);
         assert!(rho.iter().all(|r| (r - 1.0).abs() < 1e-10));
         assert!(flip.iter().all(|f| !f));
-        let (a, e) = area_and_stretch(&m, &t, &map);
+        let (a, e) = area_and_stretch(&MeshGeometry::new(&m), &MeshGeometry::new(&t), &map);
         assert!(a.quantiles.iter().all(|[_, v]| (v - 1.0).abs() < 1e-10));
         assert_eq!(
             (a.frac_above_10, a.frac_below_0_1, a.frac_flipped),
@@ -253,7 +254,8 @@ mod tests {
             })
             .collect();
         let map = vertex_map_points(&m, &mirror).unwrap();
-        let (a, _) = area_and_stretch(&m, &m, &map);
+        let g = MeshGeometry::new(&m);
+        let (a, _) = area_and_stretch(&g, &g, &map);
         assert_eq!(a.frac_flipped, 1.0);
     }
 
@@ -281,8 +283,9 @@ mod tests {
             })
             .collect();
         let map = vertex_map_points(&m, &torn).unwrap();
-        let (rho, _) = face_area_ratios(&m, &m, &map);
-        let (a, e) = area_and_stretch(&m, &m, &map);
+        let g = MeshGeometry::new(&m);
+        let (rho, _) = face_area_ratios(&g, &g, &map);
+        let (a, e) = area_and_stretch(&g, &g, &map);
         let straddle: Vec<bool> = m
             .faces
             .iter()
@@ -306,7 +309,7 @@ mod tests {
             "stretch>5 fraction {}",
             e.frac_above_5
         );
-        for ([i, j], s) in edge_stretches(&m, &m, &map) {
+        for ([i, j], s) in edge_stretches(&g, &g, &map) {
             if in_cap(i as usize) != in_cap(j as usize) {
                 assert!(s > 5.0, "torn edge {i}-{j} stretch {s}");
             } else if !in_cap(i as usize) {

@@ -121,6 +121,8 @@ pub fn run(
     let (src, tgt) = (&*input.source, &*input.target);
     validate_input(input)?;
     let mut rec = Recorder::new(progress, cancel);
+    // Topology, face frames and adjacency of both meshes, built once for the stages that use them.
+    let (geom_n, geom_m) = (MeshGeometry::new(src), MeshGeometry::new(tgt));
 
     let (basis_n, basis_m) = stages::eigenbases(src, tgt, opts.k, bases, &mut rec)?;
 
@@ -148,7 +150,7 @@ pub fn run(
     };
     let t0_points = stages::initial_map(
         src,
-        tgt,
+        &geom_m,
         input.initial_map.as_ref(),
         Some(&first[functional_map::least_energy(&first, &basis_n, &basis_m).0].map),
         &mut rec,
@@ -167,8 +169,6 @@ pub fn run(
     )?;
     let estimate = &chosen.estimates[chosen.chosen];
     let (c, nn) = (&estimate.c, &estimate.map);
-    // Topology and face frames of both meshes, built once for the stages that use them.
-    let (geom_n, geom_m) = (MeshGeometry::new(src), MeshGeometry::new(tgt));
     let (fields, ops) = stages::field_basis(&geom_m, &basis_m, opts, &mut rec)?;
     let res = stages::optimise(c_t0, c, input.y_basis.clone(), ops, opts, &mut rec)?;
     let (flowed, untangled) =
@@ -178,9 +178,9 @@ pub fn run(
         Some(why) => (None, RefineReport::Skipped { skipped: why }),
         None => {
             let (r, candidates) = stages::refine(
-                src,
+                &geom_n,
                 &basis_n,
-                tgt,
+                &geom_m,
                 &basis_m,
                 &flowed,
                 &chosen,
@@ -200,8 +200,8 @@ pub fn run(
 
     let metrics = if opts.metrics {
         stages::metrics(
-            src,
-            tgt,
+            &geom_n,
+            &geom_m,
             input.ground_truth.as_ref(),
             &flowed,
             untangled,

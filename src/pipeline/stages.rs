@@ -13,8 +13,8 @@ use crate::flow::lbfgs::{LbfgsOptions, LbfgsResult, StopReason, minimize};
 use crate::flow::objective::Objective;
 use crate::flow::tracer::{TraceOptions, Tracer};
 use crate::flow::untangle::{UntangleInfo, UntangleOptions, untangle};
-use crate::mesh::{Mesh, MeshGeometry, SurfacePoint, Topology};
-use crate::refine::{RefineError, RefineOptions, RefineResult, RefineStart};
+use crate::mesh::{Mesh, MeshGeometry, SurfacePoint};
+use crate::refine::{RefineError, RefineOptions, RefineResult, RefineSetup, RefineStart};
 use crate::spectral::Eigenbasis;
 use crate::vectorfield::FieldBasis;
 use faer::{Mat, MatRef};
@@ -133,7 +133,7 @@ pub fn nn_baseline(
 /// (genus 0; holes are capped on copies, with a warning).
 pub fn initial_map(
     source: &Mesh,
-    target: &Mesh,
+    target: &MeshGeometry<'_>,
     given: Option<&InitialMap>,
     guide: Option<&[u32]>,
     rec: &mut Recorder<'_>,
@@ -145,7 +145,7 @@ pub fn initial_map(
             let t = Instant::now();
             let (r, holes) = crate::bim::open::blended_intrinsic_map_open(
                 source,
-                target,
+                target.mesh(),
                 &crate::bim::BimOptions::default(),
                 guide,
                 rec.cancel,
@@ -169,10 +169,14 @@ pub fn initial_map(
     Ok(points)
 }
 
-/// A given T0 as surface points (validated by [`super::validate_input`]).
-fn given_points(target: &Mesh, init: &InitialMap) -> Result<Vec<SurfacePoint>, PipelineError> {
-    let topo = Topology::new(target);
-    init.to_points(target, &topo.vertex_faces).map_err(|i| {
+/// A given T0 as surface points (validated by [`super::validate_input`]), with the target's
+/// vertex faces.
+fn given_points(
+    target: &MeshGeometry<'_>,
+    init: &InitialMap,
+) -> Result<Vec<SurfacePoint>, PipelineError> {
+    let vertex_faces = &target.topology().vertex_faces;
+    init.to_points(target.mesh(), vertex_faces).map_err(|i| {
         // Only vertex maps can fail (surface points are always placed).
         let v = match init {
             InitialMap::Vertex { vertex } => vertex.get(i).copied().unwrap_or_default(),
@@ -349,12 +353,13 @@ pub struct RefineCandidate {
 /// Refinement with all of C's frequencies (stage `refine`, `crate::refine`), from the flowed map,
 /// from the NN map of the chosen C, or from the flowed map and every distinct candidate's NN map
 /// ([`SAME_POINT_MAP`]) keeping the result of smallest energy under the chosen C (`opts.start`).
-/// Returns the kept result and the candidates in the order they ran.
+/// Returns the kept result and the candidates in the order they ran. The runs share one
+/// [`RefineSetup`] (the job's geometry, the smoother factorised once).
 #[allow(clippy::too_many_arguments)]
 pub fn refine(
-    source: &Mesh,
+    source: &MeshGeometry<'_>,
     basis_n: &Eigenbasis,
-    target: &Mesh,
+    target: &MeshGeometry<'_>,
     basis_m: &Eigenbasis,
     flowed: &[SurfacePoint],
     fmaps: &super::functional_map::Chosen,
@@ -384,6 +389,12 @@ pub fn refine(
                 .collect()
         }
     };
+    let refine_err = |e| match e {
+        RefineError::Canceled(c) => PipelineError::Canceled(c),
+        e => PipelineError::numerical("refine", e),
+    };
+    let setup = RefineSetup::new(source, target, basis_n, basis_m, opts).map_err(refine_err)?;
+    let target = target.mesh();
     let mut best: Option<(RefineResult, f64)> = None;
     let mut flow_result: Option<Vec<SurfacePoint>> = None;
     let mut candidates = Vec::with_capacity(starts.len());
@@ -415,21 +426,9 @@ pub fn refine(
             }
             None => opts,
         };
-        let r = crate::refine::refine(
-            source,
-            basis_n,
-            target,
-            basis_m,
-            init,
-            Some(c),
-            fallback,
-            run_opts,
-            rec.cancel,
-        )
-        .map_err(|e| match e {
-            RefineError::Canceled(c) => PipelineError::Canceled(c),
-            e => PipelineError::numerical("refine", e),
-        })?;
+        let r = setup
+            .refine(init, Some(c), fallback, run_opts, rec.cancel)
+            .map_err(refine_err)?;
         let energy =
             super::functional_map::surface_zoomout_energy(c, &r.points, target, basis_n, basis_m);
         if start.is_none() {
@@ -461,8 +460,8 @@ pub fn refine(
 /// baseline and the refined map, sharing one geodesic solver per mesh.
 #[allow(clippy::too_many_arguments)]
 pub fn metrics(
-    source: &Mesh,
-    target: &Mesh,
+    source: &MeshGeometry<'_>,
+    target: &MeshGeometry<'_>,
     ground_truth: Option<&crate::correspondence::GroundTruth>,
     flowed: &[SurfacePoint],
     untangled: UntangleInfo,
@@ -479,7 +478,7 @@ pub fn metrics(
         MetricsError::InvalidGroundTruth { .. } => PipelineError::InvalidInput(e.to_string()),
         e => PipelineError::numerical("metrics", e),
     };
-    let nn_points = crate::metrics::vertex_map_points(target, nn).map_err(err)?;
+    let nn_points = crate::metrics::vertex_map_points(target.mesh(), nn).map_err(err)?;
     let mut maps = vec![flowed, initial, &nn_points];
     maps.extend(refined);
     let mut m = maps_metrics(

@@ -50,7 +50,7 @@ use crate::linalg::{SparseLlt, combine};
 use crate::mesh::{Mesh, MeshGeometry, SurfacePoint, norm, sub};
 use crate::spectral::{Eigenbasis, cotangent_stiffness};
 use faer::{Accum, Mat, MatRef, Par};
-use project::{LocalSearch, Scratch, vertex_adjacency};
+use project::{LocalSearch, Scratch};
 use rayon::prelude::*;
 
 /// Options of [`refine`] (job option `refine`).
@@ -164,29 +164,100 @@ pub struct RefineResult {
     pub flipped_final: usize,
 }
 
-/// Refine `init` (one target surface point per source vertex). `fixed_c` (k_N x k_M, at least
-/// the final size square) is used when `opts.fixed_c`. `fallback` is the map a crumpled region
-/// may fall back to in the untangling (`flow::untangle::untangle_with_reference`; `None` =
-/// `init`). `cancel` is polled between passes.
-#[allow(clippy::too_many_arguments)]
-pub fn refine(
-    source: &Mesh,
-    basis_n: &Eigenbasis,
-    target: &Mesh,
-    basis_m: &Eigenbasis,
+/// What the refinement runs of one job share (the pipeline runs up to one per start): both
+/// meshes' geometry (the job's [`MeshGeometry`]: target adjacency, vertex faces, normals and
+/// area; both topologies and frames for the untangler), both bases, and the Dirichlet smoother
+/// `(A_N + tau L_N) = LL^T` (module doc), factorised once.
+pub struct RefineSetup<'a> {
+    source: &'a MeshGeometry<'a>,
+    target: &'a MeshGeometry<'a>,
+    basis_n: &'a Eigenbasis,
+    basis_m: &'a Eigenbasis,
+    /// `(opts.smoothing, factor)` when `opts.dirichlet > 0`.
+    smoother: Option<(f64, SparseLlt)>,
+}
+
+impl<'a> RefineSetup<'a> {
+    /// Checks that the bases fit the meshes and factorises the smoother for `opts` (only
+    /// `dirichlet > 0` and `smoothing` matter here; [`Self::refine`] refuses options that need
+    /// another smoother).
+    pub fn new(
+        source: &'a MeshGeometry<'a>,
+        target: &'a MeshGeometry<'a>,
+        basis_n: &'a Eigenbasis,
+        basis_m: &'a Eigenbasis,
+        opts: &RefineOptions,
+    ) -> Result<Self, RefineError> {
+        let (nn, nm) = (source.mesh().n_vertices(), target.mesh().n_vertices());
+        if basis_n.n() != nn || basis_m.n() != nm {
+            return Err(RefineError::Shape(format!(
+                "source {nn} vertices (basis {}), target {nm} (basis {})",
+                basis_n.n(),
+                basis_m.n()
+            )));
+        }
+        let smoother = if opts.dirichlet > 0.0 {
+            let h = mean_edge(source.mesh());
+            let l = cotangent_stiffness(source.mesh());
+            let k = combine(&l, opts.smoothing * h * h, &basis_n.mass, 1.0)
+                .map_err(|e| RefineError::Factor(e.to_string()))?;
+            let llt = SparseLlt::new(&k).map_err(|e| RefineError::Factor(e.to_string()))?;
+            Some((opts.smoothing, llt))
+        } else {
+            None
+        };
+        Ok(RefineSetup {
+            source,
+            target,
+            basis_n,
+            basis_m,
+            smoother,
+        })
+    }
+
+    /// Refine `init` (one target surface point per source vertex). `fixed_c` (k_N x k_M, at
+    /// least the final size square) is used when `opts.fixed_c`. `fallback` is the map a
+    /// crumpled region may fall back to in the untangling
+    /// (`flow::untangle::untangle_with_reference`; `None` = `init`). `cancel` is polled between
+    /// passes. `opts` must ask for the smoother the setup was built with.
+    pub fn refine(
+        &self,
+        init: &[SurfacePoint],
+        fixed_c: Option<MatRef<'_, f64>>,
+        fallback: Option<&[SurfacePoint]>,
+        opts: &RefineOptions,
+        cancel: &CancelToken,
+    ) -> Result<RefineResult, RefineError> {
+        let smoother = match (&self.smoother, opts.dirichlet > 0.0) {
+            (Some((tau, llt)), true) if *tau == opts.smoothing => Some(llt),
+            (None, false) => None,
+            _ => {
+                return Err(RefineError::InvalidOption(
+                    "refine.dirichlet / refine.smoothing differ from the setup's".into(),
+                ));
+            }
+        };
+        refine_run(self, smoother, init, fixed_c, fallback, opts, cancel)
+    }
+}
+
+/// [`RefineSetup::refine`] with the setup's smoother.
+fn refine_run(
+    setup: &RefineSetup<'_>,
+    smoother: Option<&SparseLlt>,
     init: &[SurfacePoint],
     fixed_c: Option<MatRef<'_, f64>>,
     fallback: Option<&[SurfacePoint]>,
     opts: &RefineOptions,
     cancel: &CancelToken,
 ) -> Result<RefineResult, RefineError> {
+    let (source, target) = (setup.source.mesh(), setup.target.mesh());
+    let (basis_n, basis_m) = (setup.basis_n, setup.basis_m);
     let (nn, nm) = (source.n_vertices(), target.n_vertices());
-    if init.len() != nn || basis_n.n() != nn || basis_m.n() != nm {
+    if init.len() != nn {
         return Err(RefineError::Shape(format!(
-            "map has {} points, source {nn} vertices (basis {}), target {nm} (basis {})",
+            "map has {} points, source {nn} vertices",
             init.len(),
-            basis_n.n(),
-            basis_m.n()
         )));
     }
     if opts.step == 0 {
@@ -224,26 +295,12 @@ pub fn refine(
         return Err(RefineError::Shape("a point's face is out of range".into()));
     }
 
-    let (adj_offsets, adj) = vertex_adjacency(nm, &target.faces);
-    let mut vertex_faces = vec![Vec::new(); nm];
-    for (f, t) in target.faces.iter().enumerate() {
-        for &v in t {
-            vertex_faces[v as usize].push(f as u32);
-        }
-    }
-    let target_normals = target.face_normals();
-    let smoother = if opts.dirichlet > 0.0 {
-        let h = mean_edge(source);
-        let l = cotangent_stiffness(source);
-        let k = combine(&l, opts.smoothing * h * h, &basis_n.mass, 1.0)
-            .map_err(|e| RefineError::Factor(e.to_string()))?;
-        Some(SparseLlt::new(&k).map_err(|e| RefineError::Factor(e.to_string()))?)
-    } else {
-        None
-    };
-
+    let adjacency = setup.target.vertex_adjacency();
+    let vertex_faces = &setup.target.topology().vertex_faces;
+    let target_normals = setup.target.face_normals();
+    let target_area = setup.target.area();
     let mut points = init.to_vec();
-    let flips = |pts: &[SurfacePoint]| flipped_faces(source, target, &target_normals, pts);
+    let flips = |pts: &[SurfacePoint]| flipped_faces(source, target, target_normals, pts);
     let flipped_initial = flips(&points).iter().filter(|&&f| f).count();
     let mut passes = Vec::with_capacity(schedule.len());
     let mut c_last = Mat::zeros(0, 0);
@@ -262,7 +319,7 @@ pub fn refine(
         };
         let w = if smoother.is_some() {
             let s: f64 = basis_m.evals[..k].iter().sum();
-            (opts.dirichlet * s / (2.0 * target.area())).sqrt()
+            (opts.dirichlet * s / (2.0 * target_area)).sqrt()
         } else {
             0.0
         };
@@ -290,7 +347,7 @@ pub fn refine(
         });
         drop(e);
         // smoothed images Y (n_N x 3)
-        let y = smoother.as_ref().map(|llt| {
+        let y = smoother.map(|llt| {
             let mut rhs = Mat::from_fn(nn, 3, |p, j| {
                 basis_n.mass[p] * points[p].position(target)[j]
             });
@@ -301,9 +358,8 @@ pub fn refine(
             emb: &emb,
             d,
             faces: &target.faces,
-            adj_offsets: &adj_offsets,
-            adj: &adj,
-            vertex_faces: &vertex_faces,
+            adjacency,
+            vertex_faces,
         };
         let proposals: Vec<SurfacePoint> = (0..nn)
             .into_par_iter()
@@ -340,8 +396,8 @@ pub fn refine(
     }
     cancel.check()?;
     let info = crate::flow::untangle::untangle_with_reference(
-        &MeshGeometry::new(source),
-        &MeshGeometry::new(target),
+        setup.source,
+        setup.target,
         &mut points,
         Some(fallback.unwrap_or(init)),
         &UntangleOptions {

@@ -1,7 +1,7 @@
 //! The point step of the refinement: closest point on an embedded triangle, in any dimension,
 //! and the local search over target faces around a point's current face.
 
-use crate::mesh::{Normalise, closest_bary};
+use crate::mesh::{Normalise, VertexAdjacency, closest_bary};
 
 /// Closest point of `p` on the triangle `(a, b, c)` of R^d, as barycentric weights, and the
 /// squared distance. Ericson, *Real-Time Collision Detection* §5.1.5: the Voronoi-region
@@ -38,28 +38,6 @@ pub fn closest_on_triangle(p: &[f64], a: &[f64], b: &[f64], c: &[f64]) -> ([f64;
     (bary, d2.max(0.0))
 }
 
-/// Vertex adjacency in CSR form (`offsets` has n + 1 entries), from the faces.
-pub fn vertex_adjacency(n: usize, faces: &[[u32; 3]]) -> (Vec<usize>, Vec<u32>) {
-    let mut nb: Vec<Vec<u32>> = vec![Vec::new(); n];
-    for f in faces {
-        for c in 0..3 {
-            let (a, b) = (f[c], f[(c + 1) % 3]);
-            nb[a as usize].push(b);
-            nb[b as usize].push(a);
-        }
-    }
-    let mut offsets = Vec::with_capacity(n + 1);
-    let mut adj = Vec::new();
-    offsets.push(0);
-    for mut l in nb {
-        l.sort_unstable();
-        l.dedup();
-        adj.extend_from_slice(&l);
-        offsets.push(adj.len());
-    }
-    (offsets, adj)
-}
-
 /// Scratch of [`LocalSearch::best_point`] (one per thread): generation stamps per target vertex.
 pub struct Scratch {
     stamp: Vec<u32>,
@@ -78,13 +56,13 @@ impl Scratch {
 }
 
 /// Local search on the target M: the target embedding `emb` (n_M x d, row-major: row q is
-/// `emb[q * d..(q + 1) * d]`), faces, adjacency and vertex-face incidence.
+/// `emb[q * d..(q + 1) * d]`), faces, vertex adjacency and vertex-face incidence (the target's
+/// `MeshGeometry`).
 pub struct LocalSearch<'a> {
     pub emb: &'a [f64],
     pub d: usize,
     pub faces: &'a [[u32; 3]],
-    pub adj_offsets: &'a [usize],
-    pub adj: &'a [u32],
+    pub adjacency: &'a VertexAdjacency,
     pub vertex_faces: &'a [Vec<u32>],
 }
 
@@ -129,7 +107,7 @@ impl LocalSearch<'_> {
             let end = s.ring.len();
             for i in start..end {
                 let v = s.ring[i] as usize;
-                for &w in &self.adj[self.adj_offsets[v]..self.adj_offsets[v + 1]] {
+                for &w in self.adjacency.of(v) {
                     if s.stamp[w as usize] != s.epoch {
                         s.stamp[w as usize] = s.epoch;
                         s.ring.push(w);

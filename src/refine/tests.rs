@@ -2,8 +2,26 @@ use super::project::closest_on_triangle;
 use super::*;
 use crate::cancel::CancelToken;
 use crate::flow::tracer::{TraceOptions, Tracer};
+use crate::mesh::MeshGeometry;
 use crate::mesh::{cross, dot, generate, scale};
 use crate::spectral::{EigenOptions, compute_eigenbasis};
+
+/// [`RefineSetup::refine`] on fresh geometries of `n` and `m`.
+#[allow(clippy::too_many_arguments)]
+fn refine(
+    n: &Mesh,
+    bn: &Eigenbasis,
+    m: &Mesh,
+    bm: &Eigenbasis,
+    init: &[SurfacePoint],
+    fixed_c: Option<MatRef<'_, f64>>,
+    fallback: Option<&[SurfacePoint]>,
+    opts: &RefineOptions,
+    cancel: &CancelToken,
+) -> Result<RefineResult, RefineError> {
+    let (gn, gm) = (MeshGeometry::new(n), MeshGeometry::new(m));
+    RefineSetup::new(&gn, &gm, bn, bm, opts)?.refine(init, fixed_c, fallback, opts, cancel)
+}
 
 #[test]
 fn closest_point_on_a_triangle_in_r5_matches_a_dense_search() {
@@ -180,6 +198,24 @@ fn invalid_refine_inputs_are_named() {
         }),
         RefineError::InvalidOption(_)
     ));
+    // a setup factorised for one smoothing refuses options that need another
+    let (gn, gm) = (MeshGeometry::new(&n), MeshGeometry::new(&m));
+    let setup = RefineSetup::new(&gn, &gm, &bn, &bm, &RefineOptions::default()).unwrap();
+    for o in [
+        RefineOptions {
+            smoothing: 2.0,
+            ..Default::default()
+        },
+        RefineOptions {
+            dirichlet: 0.0,
+            ..Default::default()
+        },
+    ] {
+        assert!(matches!(
+            setup.refine(&t0, None, None, &o, &c),
+            Err(RefineError::InvalidOption(_))
+        ));
+    }
     let short = &t0[..10];
     assert!(matches!(
         refine(

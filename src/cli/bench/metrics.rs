@@ -13,8 +13,8 @@ use crate::cancel::CancelToken;
 use crate::cli::CliResult;
 use crate::eval::read_predictions;
 use crate::formats::vts::read_ground_truth;
-use crate::mesh::SurfacePoint;
 use crate::mesh::io::load_mesh;
+use crate::mesh::{MeshGeometry, SurfacePoint};
 use crate::metrics::error::{EvalPairs, geodesic_errors};
 use crate::metrics::{
     GeodesicCache, HeatGeodesics, MetricsOptions, distortion::distortion_curves, maps_metrics,
@@ -137,15 +137,16 @@ pub fn run(args: Args) -> CliResult {
         distortion_curves(&src.mesh, &tgt.mesh, &sg, &tg, &refs, &opts, &cancel)?;
         let t_dist = t.elapsed().as_secs_f64();
         let t = Instant::now();
+        let (gs, gm) = (MeshGeometry::new(&src.mesh), MeshGeometry::new(&tgt.mesh));
         for m in &refs {
-            area_and_stretch(&src.mesh, &tgt.mesh, m);
+            area_and_stretch(&gs, &gm, m);
         }
         let t_area = t.elapsed().as_secs_f64();
         let t = Instant::now();
         let cache = GeodesicCache::default();
         maps_metrics(
-            &src.mesh,
-            &tgt.mesh,
+            &MeshGeometry::new(&src.mesh),
+            &MeshGeometry::new(&tgt.mesh),
             &refs,
             Some(&gt),
             &opts,
