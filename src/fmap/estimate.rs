@@ -115,48 +115,16 @@ pub fn estimate(
             }
         }
     }
-    let scale = evals_source
-        .iter()
-        .chain(evals_target)
-        .fold(0.0f64, |m, &l| m.max(l.abs()));
-    let s = if scale > 0.0 { 1.0 / scale } else { 1.0 };
-    let ln: Vec<f64> = evals_source.iter().map(|l| l * s).collect();
-    let lm: Vec<f64> = evals_target.iter().map(|l| l * s).collect();
-
     cancel.check()?;
-    // G = A_M D^2 A_M^T (k_M x k_M), R = A_M D^2 A_N^T (k_M x k_N).
-    let am_d = Mat::from_fn(km, q, |i, j| a_target[(i, j)] * d2[j]);
-    let mut g = Mat::zeros(km, km);
-    faer::linalg::matmul::matmul(
-        g.as_mut(),
-        Accum::Replace,
-        am_d.as_ref(),
-        a_target.transpose(),
-        1.0,
-        Par::Seq,
-    );
-    let mut r = Mat::zeros(km, kn);
-    faer::linalg::matmul::matmul(
-        r.as_mut(),
-        Accum::Replace,
-        am_d.as_ref(),
-        a_source.transpose(),
-        1.0,
-        Par::Seq,
-    );
-    let trace: f64 = (0..km).map(|j| g[(j, j)]).sum();
-    let ridge = 1e-12 * (trace / km as f64).max(f64::MIN_POSITIVE);
-
+    let ne = NormalEquations::new(a_source, a_target, evals_source, evals_target, &d2);
+    let (ln, lm, scale) = (&ne.ln, &ne.lm, ne.scale);
     let rows: Vec<Result<Vec<f64>, FmapError>> = (0..kn)
         .into_par_iter()
         .map(|i| {
             cancel.check()?;
-            let mut sys = g.clone();
-            for j in 0..km {
-                sys[(j, j)] += opts.alpha * (lm[j] - ln[i]).powi(2) + ridge;
-            }
-            let mut rhs = Mat::from_fn(km, 1, |j, _| r[(j, i)]);
-            solve_spd(sys, rhs.as_mut()).map_err(|_| FmapError::NotPositiveDefinite { row: i })?;
+            let l = ne.factor_row(i, opts.alpha)?;
+            let mut rhs = Mat::from_fn(km, 1, |j, _| ne.r[(j, i)]);
+            solve_factored(l.as_ref(), rhs.as_mut());
             Ok((0..km).map(|j| rhs[(j, 0)]).collect())
         })
         .collect();
@@ -201,13 +169,93 @@ pub fn estimate(
         descriptors: q,
         descriptor_residual: dres.sqrt(),
         commutativity_residual: cres.sqrt(),
-        eigenvalue_scale: if scale > 0.0 { scale } else { 1.0 },
+        eigenvalue_scale: scale,
     };
     Ok((c, info))
 }
 
+/// The row systems of Eq. (1) for squared weights `d2` (module doc): `G = A_M D^2 A_M^T`
+/// (k_M x k_M), `R = A_M D^2 A_N^T` (k_M x k_N), the eigenvalues divided by their scale `s`,
+/// and the ridge `1e-12 trace(G) / k_M`. Row i solves `H_i x_i^T = R[:, i]` with
+/// `H_i = G + diag_j(alpha (lambda_M,j - lambda_N,i)^2) + ridge I`.
+pub(crate) struct NormalEquations {
+    pub g: Mat<f64>,
+    pub r: Mat<f64>,
+    pub ln: Vec<f64>,
+    pub lm: Vec<f64>,
+    pub ridge: f64,
+    /// The eigenvalue scale `s` (1 for an all-zero spectrum).
+    pub scale: f64,
+}
+
+impl NormalEquations {
+    /// Inputs as [`estimate`]'s, checked by the caller; `d2` has length q.
+    pub fn new(
+        a_source: MatRef<'_, f64>,
+        a_target: MatRef<'_, f64>,
+        evals_source: &[f64],
+        evals_target: &[f64],
+        d2: &[f64],
+    ) -> NormalEquations {
+        let (kn, km, q) = (a_source.nrows(), a_target.nrows(), a_source.ncols());
+        let scale = evals_source
+            .iter()
+            .chain(evals_target)
+            .fold(0.0f64, |m, &l| m.max(l.abs()));
+        let s = if scale > 0.0 { 1.0 / scale } else { 1.0 };
+        let ln: Vec<f64> = evals_source.iter().map(|l| l * s).collect();
+        let lm: Vec<f64> = evals_target.iter().map(|l| l * s).collect();
+        // G = A_M D^2 A_M^T (k_M x k_M), R = A_M D^2 A_N^T (k_M x k_N).
+        let am_d = Mat::from_fn(km, q, |i, j| a_target[(i, j)] * d2[j]);
+        let mut g = Mat::zeros(km, km);
+        faer::linalg::matmul::matmul(
+            g.as_mut(),
+            Accum::Replace,
+            am_d.as_ref(),
+            a_target.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        let mut r = Mat::zeros(km, kn);
+        faer::linalg::matmul::matmul(
+            r.as_mut(),
+            Accum::Replace,
+            am_d.as_ref(),
+            a_source.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        let trace: f64 = (0..km).map(|j| g[(j, j)]).sum();
+        let ridge = 1e-12 * (trace / km as f64).max(f64::MIN_POSITIVE);
+        NormalEquations {
+            g,
+            r,
+            ln,
+            lm,
+            ridge,
+            scale: if scale > 0.0 { scale } else { 1.0 },
+        }
+    }
+
+    /// The Cholesky factor (lower) of `H_i`.
+    pub fn factor_row(&self, i: usize, alpha: f64) -> Result<Mat<f64>, FmapError> {
+        let mut sys = self.g.clone();
+        for j in 0..self.lm.len() {
+            sys[(j, j)] += alpha * (self.lm[j] - self.ln[i]).powi(2) + self.ridge;
+        }
+        factor_spd(sys).map_err(|_| FmapError::NotPositiveDefinite { row: i })
+    }
+}
+
 /// Solve `sys x = rhs` in place for a symmetric positive definite `sys` (lower triangle used).
-pub(crate) fn solve_spd(mut sys: Mat<f64>, rhs: faer::MatMut<'_, f64>) -> Result<(), ()> {
+pub(crate) fn solve_spd(sys: Mat<f64>, rhs: faer::MatMut<'_, f64>) -> Result<(), ()> {
+    let l = factor_spd(sys)?;
+    solve_factored(l.as_ref(), rhs);
+    Ok(())
+}
+
+/// The Cholesky factor of a symmetric positive definite `sys` (lower triangle used), in place.
+pub(crate) fn factor_spd(mut sys: Mat<f64>) -> Result<Mat<f64>, ()> {
     use faer::linalg::cholesky::llt;
     let n = sys.nrows();
     let mut mem = MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(
@@ -224,10 +272,20 @@ pub(crate) fn solve_spd(mut sys: Mat<f64>, rhs: faer::MatMut<'_, f64>) -> Result
         Default::default(),
     )
     .map_err(|_| ())?;
-    let mut mem2 = MemBuffer::new(llt::solve::solve_in_place_scratch::<f64>(n, 1, Par::Seq));
-    let stack2 = MemStack::new(&mut mem2);
-    llt::solve::solve_in_place(sys.as_ref(), rhs, Par::Seq, stack2);
-    Ok(())
+    Ok(sys)
+}
+
+/// Solve `L L^T x = rhs` in place with the factor of [`factor_spd`].
+pub(crate) fn solve_factored(l: MatRef<'_, f64>, rhs: faer::MatMut<'_, f64>) {
+    use faer::linalg::cholesky::llt;
+    let n = l.nrows();
+    let mut mem = MemBuffer::new(llt::solve::solve_in_place_scratch::<f64>(
+        n,
+        rhs.ncols(),
+        Par::Seq,
+    ));
+    let stack = MemStack::new(&mut mem);
+    llt::solve::solve_in_place(l, rhs, Par::Seq, stack);
 }
 
 #[cfg(test)]
