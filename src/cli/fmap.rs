@@ -93,6 +93,10 @@ pub struct Args {
     /// Commutativity weight alpha of Eq. (1) (eigenvalues divided by the largest one).
     #[arg(long, default_value_t = crate::fmap::EstimateOptions::default().alpha)]
     pub alpha: f64,
+    /// A model file from `flowmatch learn`: its descriptor options, alpha and learned weights D
+    /// replace the defaults (Eq. 2); `--k` must be the model's k.
+    #[arg(long, conflicts_with_all = ["family_weights", "k_fit"])]
+    pub model: Option<PathBuf>,
     /// Basis directory of the source (from `flowmatch basis`).
     #[arg(long, requires = "target_basis")]
     pub source_basis: Option<PathBuf>,
@@ -193,6 +197,12 @@ pub(crate) fn load(
     Ok(clean.mesh)
 }
 
+/// Read and check a model file (`learn::model`).
+pub(crate) fn read_model(path: &Path) -> Result<crate::learn::model::Model, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    crate::learn::model::Model::from_bytes(&bytes).map_err(|e| format!("{}: {e}", path.display()))
+}
+
 fn secs(t: Instant) -> serde_json::Value {
     serde_json::json!(t.elapsed().as_secs_f64())
 }
@@ -210,6 +220,15 @@ pub fn run(args: Args) -> CliResult {
         Some(f) => Some(MeshFormat::from_name(f).ok_or(format!("unknown format {f:?}"))?),
         None => None,
     };
+    let model = args.model.as_deref().map(read_model).transpose()?;
+    if let Some(m) = &model {
+        m.fits(args.k, None).map_err(|e| {
+            format!(
+                "{}: {e}",
+                args.model.as_deref().unwrap_or(Path::new("")).display()
+            )
+        })?;
+    }
     let mut warnings = Vec::new();
     let mut timings = serde_json::Map::new();
     let t = Instant::now();
@@ -256,6 +275,11 @@ pub fn run(args: Args) -> CliResult {
     }
     if let Some(w) = &args.family_weights {
         opts.estimate.weights = Some(opts.descriptors.family_column_weights(w));
+    }
+    if let Some(m) = &model {
+        opts.descriptors = m.descriptors.clone();
+        opts.estimate.alpha = m.alpha;
+        opts.estimate.weights = Some(m.weights.clone());
     }
     let kf = args.k_fit.unwrap_or(args.k);
     let zo_fit_k = args.zo_fit_k.min(args.k);

@@ -6,6 +6,7 @@ pub mod bench;
 pub mod bim;
 pub mod eval;
 pub mod fmap;
+pub mod learn;
 pub mod matching;
 pub mod mesh_info;
 pub mod plot;
@@ -40,6 +41,8 @@ pub enum Command {
     Basis(basis::Args),
     /// Estimate a functional map between two meshes (and its NN / ZoomOut point maps).
     Fmap(fmap::Args),
+    /// Learn a supervised functional map model (descriptor weights D and subspace Y_p).
+    Learn(learn::Args),
     /// Match two meshes: optimal vector field flow from an initial map.
     Match(matching::Args),
     /// Blended Intrinsic Maps: a continuous initial map between two genus-0 meshes.
@@ -57,6 +60,7 @@ pub fn run(cli: Cli) -> CliResult {
         Command::MeshInfo(a) => mesh_info::run(a),
         Command::Basis(a) => basis::run(a),
         Command::Fmap(a) => fmap::run(a),
+        Command::Learn(a) => learn::run(a),
         Command::Match(a) => matching::run(a),
         Command::Bim(a) => bim::run(a),
         Command::Eval(a) => eval::run(a),

@@ -113,21 +113,46 @@ pub fn remap_ground_truth(gt: GroundTruth, source: &CleanMesh, target: &CleanMes
 }
 
 /// Dense vertex maps `(T_gt, S o T_gt)` (one target vertex per source vertex) from a ground
-/// truth with a symmetric part: a source vertex without a pair takes the pair of the nearest
-/// (Euclidean) source vertex that has one (the first pair of a repeated vertex).
+/// truth with a symmetric part ([`dense_ground_truth`]).
 pub fn dense_gt_and_symmetric(
     gt: &GroundTruth,
     source: &Mesh,
 ) -> Result<(Vec<u32>, Vec<u32>), String> {
     let GroundTruth::Pairs {
-        source: s,
-        target: t,
-        target_sym: Some(sym),
+        target_sym: Some(_),
+        ..
     } = gt
     else {
         return Err("--fmap-blend needs a ground truth with a symmetric part (.sym.vts)".into());
     };
+    let (t, sym) = dense_ground_truth(gt, source)?;
+    Ok((t, sym.unwrap_or_default()))
+}
+
+/// The dense vertex map `T_gt` (one target vertex per source vertex) of a ground truth, and
+/// `S o T_gt` when it has a symmetric part: a source vertex without a pair takes the pair of
+/// the nearest (Euclidean) source vertex that has one (the first pair of a repeated vertex).
+/// An identity is `0..n`.
+pub fn dense_ground_truth(
+    gt: &GroundTruth,
+    source: &Mesh,
+) -> Result<(Vec<u32>, Option<Vec<u32>>), String> {
     let n = source.n_vertices();
+    let (s, t, sym) = match gt {
+        GroundTruth::Identity => return Ok(((0..n as u32).collect(), None)),
+        GroundTruth::VertexMap(m) if m.len() == n => return Ok((m.clone(), None)),
+        GroundTruth::VertexMap(m) => {
+            return Err(format!(
+                "the ground-truth map has {} entries for {n} source vertices",
+                m.len()
+            ));
+        }
+        GroundTruth::Pairs {
+            source,
+            target,
+            target_sym,
+        } => (source, target, target_sym),
+    };
     let mut pair = vec![usize::MAX; n];
     for (j, &v) in s.iter().enumerate() {
         if let Some(p) = pair.get_mut(v as usize)
@@ -156,10 +181,17 @@ pub fn dense_gt_and_symmetric(
             pair[best]
         })
         .collect();
-    Ok((
-        filled.iter().map(|&j| t[j]).collect(),
-        filled.iter().map(|&j| sym[j]).collect(),
-    ))
+    let pick = |x: &[u32]| -> Result<Vec<u32>, String> {
+        filled
+            .iter()
+            .map(|&j| {
+                x.get(j)
+                    .copied()
+                    .ok_or_else(|| format!("ground-truth pair {j} has no target entry"))
+            })
+            .collect()
+    };
+    Ok((pick(t)?, sym.as_deref().map(pick).transpose()?))
 }
 
 #[cfg(test)]
