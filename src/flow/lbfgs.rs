@@ -365,13 +365,8 @@ mod tests {
         let r = minimize_bounded(fg, &[2.0, 2.0, 2.0, 2.0], &[0.0; 4], &opts, &|| false).unwrap();
         // x_1 = x_3 = 0 at the bound; x_0 solves 2 (x_0 - 1) + 0.6 x_0 = 0; x_2 = 0.5.
         let want = [2.0 / 2.6, 0.0, 0.5, 0.0];
-        for j in 0..4 {
-            assert!(
-                (r.x[j] - want[j]).abs() < 1e-8,
-                "{j}: {} vs {}",
-                r.x[j],
-                want[j]
-            );
+        for (j, (x, w)) in r.x.iter().zip(want).enumerate() {
+            assert!((x - w).abs() < 1e-8, "{j}: {x} vs {w}");
         }
         assert!(matches!(
             r.stop,

@@ -147,6 +147,10 @@ pub struct LearnedWeights {
     pub stop: StopReason,
 }
 
+/// One row's share of [`loss_and_gradient`]: `|x_i - x*_i|^2`, its gradient terms (length q),
+/// and `y_i . x_i` (the ridge term).
+type RowTerms = (f64, Vec<f64>, f64);
+
 /// `L(v) = sum_pairs ||C(v) - C*||_F^2` and `dL/dv` (module doc), `v = diag(D)^2 >= 0`
 /// (length q). Pairs in turn, rows in parallel; polls `cancel` per pair.
 pub fn loss_and_gradient(
@@ -164,7 +168,7 @@ pub fn loss_and_gradient(
         let (a_n, a_m) = (pair.a_source, pair.a_target);
         let (kn, km) = (a_n.nrows(), a_m.nrows());
         let ne = NormalEquations::new(a_n, a_m, pair.evals_source, pair.evals_target, v);
-        let rows: Vec<Result<(f64, Vec<f64>, f64), FmapError>> = (0..kn)
+        let rows: Vec<Result<RowTerms, FmapError>> = (0..kn)
             .into_par_iter()
             .map(|i| {
                 let l = ne.factor_row(i, alpha)?;
