@@ -563,7 +563,7 @@ components:
           properties:
             chosen:
               type: string
-              enum: [given, descriptor_fit, oriented_zoomout, zoomout_of_initial_map]
+              enum: [given, descriptor_fit, oriented_zoomout, zoomout_of_initial_map, supervised]
             candidates:
               type: array
               items:
@@ -572,7 +572,7 @@ components:
                 properties:
                   origin:
                     type: string
-                    enum: [given, descriptor_fit, oriented_zoomout, zoomout_of_initial_map]
+                    enum: [given, descriptor_fit, oriented_zoomout, zoomout_of_initial_map, supervised]
                   orient_weight: {type: number, description: orientation weight of an oriented descriptor fit}
                   family_weights:
                     type: array

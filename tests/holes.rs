@@ -33,6 +33,7 @@ fn match_runs_on_holed_capsules_without_an_initial_map() {
         initial_map: None,
         functional_map: None,
         y_basis: None,
+        model: None,
         ground_truth: None,
         options: PipelineOptions {
             k: 20,

@@ -46,6 +46,10 @@ pub struct Args {
     /// Basis Y_p of Eq. (8) (k x p, .npy).
     #[arg(long)]
     pub y_basis: Option<PathBuf>,
+    /// A model from `flowmatch learn`: C is the fit of Eq. (2) with its learned weights D
+    /// (unless `--fmap`), Y_p its subspace (unless `--y-basis`); `--k` must be the model's k.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// Ground truth for the error metrics: `identity`, FILE (a vertex map; .vts/.map 1-based,
     /// .json/.txt 0-based) or SRC.vts:TGT.vts[:TGT.sym.vts] (1-based).
     #[arg(long)]
@@ -129,12 +133,19 @@ pub fn run(args: Args) -> CliResult {
     };
     let functional_map = args.fmap.as_deref().map(read_mat).transpose()?;
     let y_basis = args.y_basis.as_deref().map(read_mat).transpose()?;
+    let model = args
+        .model
+        .as_deref()
+        .map(super::fmap::read_model)
+        .transpose()?
+        .map(Arc::new);
     let input = PipelineInput {
         source: Arc::new(src.mesh),
         target: Arc::new(tgt.mesh),
         initial_map: init,
         functional_map,
         y_basis,
+        model,
         ground_truth,
         options: PipelineOptions {
             k: args.k,

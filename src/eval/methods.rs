@@ -178,6 +178,7 @@ pub fn library_maps(
         }),
         functional_map: Some(c),
         y_basis: None,
+        model: None,
         ground_truth: None,
         options: PipelineOptions {
             k,

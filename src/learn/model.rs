@@ -210,12 +210,18 @@ impl Model {
     }
 }
 
+/// A small consistent model (k = 6, p = 4, 12 descriptor columns) for tests.
+#[cfg(test)]
+pub(crate) fn example_model() -> Model {
+    tests::model()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::flow::lbfgs::StopReason;
 
-    fn model() -> Model {
+    pub(super) fn model() -> Model {
         let descriptors = DescriptorOptions {
             hks: 3,
             wks: 3,

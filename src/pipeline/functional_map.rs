@@ -56,6 +56,9 @@ pub enum FmapOrigin {
     OrientedZoomout,
     /// ZoomOut from C_T0, the functional map of T0.
     ZoomoutOfInitialMap,
+    /// The k x k fit of Eq. (2) with a learned model's descriptor weights (`crate::learn`),
+    /// used as it is (like a given C).
+    Supervised,
 }
 
 /// One candidate C and its ZoomOut energy (module doc).
@@ -172,6 +175,43 @@ pub fn descriptor_estimate(
     Ok(est)
 }
 
+/// Stage `descriptors` with a learned model (`crate::learn::model`): the k x k fit of the
+/// weighted Eq. (1) (paper Eq. 2) with the model's descriptor options, alpha and weights D, and
+/// its point map (the baseline and BIM's guide). [`choose`] uses it as it is.
+pub fn supervised_estimate(
+    source: &Mesh,
+    basis_n: &Eigenbasis,
+    target: &Mesh,
+    basis_m: &Eigenbasis,
+    model: &crate::learn::model::Model,
+    rec: &mut Recorder<'_>,
+) -> Result<Vec<Estimate>, PipelineError> {
+    rec.at(Stage::Descriptors, 0.0)?;
+    let t = Instant::now();
+    let fo = FmapOptions {
+        k_source: None,
+        k_target: None,
+        descriptors: model.descriptors.clone(),
+        estimate: crate::fmap::EstimateOptions {
+            alpha: model.alpha,
+            weights: Some(model.weights.clone()),
+        },
+    };
+    let (c, _) =
+        crate::fmap::descriptor_functional_map(source, basis_n, target, basis_m, &fo, rec.cancel)
+            .map_err(fmap_error)?;
+    rec.time("functional_map", t);
+    let map = super::stages::nn_baseline(c.as_ref(), basis_n, basis_m, rec)?;
+    rec.report(Stage::Descriptors, 1.0);
+    Ok(vec![Estimate {
+        origin: FmapOrigin::Supervised,
+        orient_weight: None,
+        family_weights: None,
+        c,
+        map,
+    }])
+}
+
 /// The ZoomOut energy of `(c, map)` (module doc); `c` is k_N x k_M.
 pub fn zoomout_energy(
     c: MatRef<'_, f64>,
@@ -273,7 +313,9 @@ pub fn choose(
     rec: &mut Recorder<'_>,
 ) -> Result<(Chosen, FunctionalMapReport), PipelineError> {
     rec.at(Stage::FunctionalMap, 0.0)?;
-    let given = descriptor.iter().any(|e| e.origin == FmapOrigin::Given);
+    let given = descriptor
+        .iter()
+        .any(|e| matches!(e.origin, FmapOrigin::Given | FmapOrigin::Supervised));
     if !zoomout_enabled || given {
         let report = FunctionalMapReport {
             chosen: descriptor[0].origin,

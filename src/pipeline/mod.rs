@@ -42,8 +42,11 @@ pub struct PipelineInput {
     pub initial_map: Option<InitialMap>,
     /// Functional map C (k_N x k_M); when absent it is estimated from descriptors.
     pub functional_map: Option<faer::Mat<f64>>,
-    /// Optional basis Y_p of Eq. (8) (k_M x p).
+    /// Optional basis Y_p of Eq. (8) (k_M x p); when absent and `model` is given, the model's.
     pub y_basis: Option<faer::Mat<f64>>,
+    /// A learned model (`crate::learn::model`): C is the fit of Eq. (2) with its weights D
+    /// (unless C is given) and Y_p defaults to its subspace. Its k must be `options.k`.
+    pub model: Option<Arc<crate::learn::model::Model>>,
     pub ground_truth: Option<GroundTruth>,
     pub options: PipelineOptions,
 }
@@ -127,7 +130,18 @@ pub fn run(
     let (basis_n, basis_m) = stages::eigenbases(src, tgt, opts.k, bases, &mut rec)?;
 
     // C from the descriptors (or the given C), whose point map guides BIM.
+    let y_basis = input
+        .y_basis
+        .clone()
+        .or_else(|| input.model.as_ref().map(|m| m.y_basis_mat()));
     let first = match input.functional_map.clone() {
+        None if input.model.is_some() => {
+            let model = input
+                .model
+                .as_deref()
+                .ok_or_else(|| PipelineError::InvalidInput("model: missing".to_string()))?;
+            functional_map::supervised_estimate(src, &basis_n, tgt, &basis_m, model, &mut rec)?
+        }
         Some(c) => {
             rec.at(Stage::FunctionalMap, 0.0)?;
             let map = stages::nn_baseline(c.as_ref(), &basis_n, &basis_m, &mut rec)?;
@@ -170,7 +184,7 @@ pub fn run(
     let estimate = &chosen.estimates[chosen.chosen];
     let (c, nn) = (&estimate.c, &estimate.map);
     let (fields, ops) = stages::field_basis(&geom_m, &basis_m, opts, &mut rec)?;
-    let res = stages::optimise(c_t0, c, input.y_basis.clone(), ops, opts, &mut rec)?;
+    let res = stages::optimise(c_t0, c, y_basis, ops, opts, &mut rec)?;
     let (flowed, untangled) =
         stages::flow(&geom_n, &geom_m, &fields, &res.x, &t0_points, &mut rec)?;
 

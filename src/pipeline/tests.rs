@@ -53,6 +53,7 @@ fn input(
         }),
         functional_map: Some(c),
         y_basis: None,
+        model: None,
         ground_truth: None,
         options: PipelineOptions {
             k,
@@ -356,4 +357,27 @@ fn the_flow_follows_the_chosen_functional_map_and_says_which() {
     inp.options.zoomout = false;
     let r = run(&inp, &DirectBasis, &|_, _| {}, &CancelToken::never()).unwrap();
     assert_eq!(r.functional_map.chosen, FmapOrigin::DescriptorFit);
+}
+
+#[test]
+fn a_model_learned_at_another_k_is_refused() {
+    let m = Arc::new(ellipsoid(1));
+    let id: Vec<u32> = (0..m.n_vertices() as u32).collect();
+    let t0 = crate::correspondence::vertex_map_points(&m, &id).unwrap();
+    let mut inp = input(
+        &m,
+        &t0,
+        Mat::identity(8, 8),
+        FieldBasisKind::LaplaceBeltrami,
+        8,
+        4,
+    );
+    let model = crate::learn::model::example_model(); // k = 6
+    inp.model = Some(Arc::new(model));
+    match validate_input(&inp) {
+        Err(PipelineError::InvalidInput(msg)) => {
+            assert!(msg.contains("learned at k = 6"), "{msg}")
+        }
+        other => panic!("{other:?}"),
+    }
 }

@@ -57,7 +57,17 @@ pub fn validate_input(input: &PipelineInput) -> Result<(), PipelineError> {
         y_basis: input.y_basis.as_ref().map(|y| y.as_ref()),
         ground_truth: input.ground_truth.as_ref(),
     })
-    .map_err(|e| PipelineError::InvalidInput(e.message))
+    .map_err(|e| PipelineError::InvalidInput(e.message))?;
+    if let Some(m) = &input.model {
+        m.fits(input.options.k, None)
+            .map_err(|e| PipelineError::InvalidInput(format!("model: {e}")))?;
+        if input.y_basis.is_none() && m.y_basis.len() != m.k * m.p {
+            return Err(PipelineError::InvalidInput(
+                "model: y_basis does not have k x p entries".into(),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Sizes, ranges and finiteness of every part of a job's input.

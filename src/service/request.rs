@@ -187,6 +187,7 @@ impl JobRequest {
             initial_map: maps.initial_map,
             functional_map: maps.functional_map,
             y_basis: maps.y_basis,
+            model: None,
             ground_truth: maps.ground_truth,
             options: self.options(),
         })

@@ -77,6 +77,7 @@ pub fn run(args: Args) -> CliResult {
                 initial_map,
                 functional_map: None,
                 y_basis: None,
+                model: None,
                 ground_truth: Some(gt.clone()),
                 options: PipelineOptions::default(),
             };
