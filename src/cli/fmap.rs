@@ -94,7 +94,8 @@ pub struct Args {
     #[arg(long, default_value_t = crate::fmap::EstimateOptions::default().alpha)]
     pub alpha: f64,
     /// A model file from `flowmatch learn`: its descriptor options, alpha and learned weights D
-    /// replace the defaults (Eq. 2); `--k` must be the model's k.
+    /// replace the defaults (Eq. 2), and its Y_p is written to `Y_p.npy`; `--k` must be the
+    /// model's k.
     #[arg(long, conflicts_with_all = ["family_weights", "k_fit"])]
     pub model: Option<PathBuf>,
     /// Basis directory of the source (from `flowmatch basis`).
@@ -318,6 +319,10 @@ pub fn run(args: Args) -> CliResult {
     let t = Instant::now();
     write_npy_mat(&args.out_dir.join("C.npy"), c.as_ref())?;
     write_map(&args.out_dir.join("map_nn.txt"), &map_nn)?;
+    if let Some(m) = &model {
+        // the model's Y_p (k x p), for `match --fmap C.npy --y-basis Y_p.npy`
+        write_npy_mat(&args.out_dir.join("Y_p.npy"), m.y_basis_mat().as_ref())?;
+    }
     let mut zo_json = serde_json::Value::Null;
     let mut write_s = t.elapsed().as_secs_f64();
     if args.zoomout {
