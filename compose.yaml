@@ -1,7 +1,18 @@
-# flowmatch scaled out: PostgreSQL as the queue, one API process, three worker processes, one
-# shared data volume (meshes, results, eigenbases). `docker compose up --build`, then the API is
-# on http://localhost:8080 (docs/service-scaleout.md). More workers:
-# `docker compose up --scale worker=6`.
+# flowmatch scaled out: PostgreSQL as the queue, an S3 server as the blob store (meshes, results,
+# eigenbases), one API process and three worker processes; nothing shared on disk.
+# `docker compose up --build`, then the API is on http://localhost:8080
+# (docs/service-scaleout.md). More workers: `docker compose up --scale worker=6`.
+# The S3 server is s3s-fs (built from crates.io by the Dockerfile's `s3s-fs` stage), for a test
+# deployment: for real data point FLOWMATCH_BLOB_STORE and the AWS_* variables at S3 or your own
+# S3-compatible server and drop the `s3` service.
+x-flowmatch-env: &flowmatch-env
+  FLOWMATCH_DATABASE_URL: postgres://flowmatch:flowmatch@postgres:5432/flowmatch
+  FLOWMATCH_BLOB_STORE: s3://flowmatch/blobs
+  AWS_ACCESS_KEY_ID: flowmatch
+  AWS_SECRET_ACCESS_KEY: flowmatch-secret
+  AWS_REGION: us-east-1
+  AWS_ENDPOINT_URL: http://s3:9000
+
 services:
   postgres:
     image: postgres:16
@@ -17,36 +28,34 @@ services:
       timeout: 3s
       retries: 30
 
-  # Fixes the ownership of the shared volume for the image's non-root user (uid 10001).
-  data-init:
-    image: debian:bookworm-slim
-    command: ["chown", "10001", "/data"]
+  # The bucket `flowmatch` is the directory /s3/flowmatch.
+  s3:
+    build: {context: ., target: s3s-fs}
+    entrypoint: ["sh", "-c", "mkdir -p /s3/flowmatch && exec s3s-fs --host 0.0.0.0 --port 9000 --access-key flowmatch --secret-key flowmatch-secret /s3"]
     volumes:
-      - data:/data
+      - s3data:/s3
+    healthcheck:
+      test: ["CMD", "bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/9000"]
+      interval: 2s
+      timeout: 3s
+      retries: 30
 
   api:
     build: .
     command: ["serve", "--compute", "off"]
     environment:
-      FLOWMATCH_DATABASE_URL: postgres://flowmatch:flowmatch@postgres:5432/flowmatch
-      FLOWMATCH_DATA_DIR: /data
+      <<: *flowmatch-env
       FLOWMATCH_ADDR: 0.0.0.0:8080
     ports:
       - "8080:8080"
-    volumes:
-      - data:/data
     depends_on:
       postgres: {condition: service_healthy}
-      data-init: {condition: service_completed_successfully}
+      s3: {condition: service_healthy}
 
   worker:
     build: .
     command: ["worker"]
-    environment:
-      FLOWMATCH_DATABASE_URL: postgres://flowmatch:flowmatch@postgres:5432/flowmatch
-      FLOWMATCH_DATA_DIR: /data
-    volumes:
-      - data:/data
+    environment: *flowmatch-env
     deploy:
       replicas: 3
     # SIGTERM: finish or hand back the running job within the grace period, then exit.
@@ -56,8 +65,8 @@ services:
       disable: true
     depends_on:
       postgres: {condition: service_healthy}
-      data-init: {condition: service_completed_successfully}
+      s3: {condition: service_healthy}
 
 volumes:
   pgdata:
-  data:
+  s3data:

@@ -28,7 +28,7 @@ paths:
   /readyz:
     get:
       operationId: readyz
-      summary: Readiness (database reachable, data directory writable, not shutting down).
+      summary: Readiness (database reachable, data directory and blob store writable, not shutting down).
       responses:
         "200":
           description: Ready.

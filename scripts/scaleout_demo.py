@@ -9,7 +9,14 @@ PostgreSQL database, driven over HTTP. Prints every figure and exits non-zero if
   3. cancel: a job running in a worker process is canceled through the API;
   4. throughput of jobs that wait rather than compute (--debug-stage-delay-ms) on 1, 2, 4 workers.
 
+Blob store: with `--blob-store s3` (the default when s3s-fs is found: FLOWMATCH_TEST_S3S_FS or
+`s3s-fs` on PATH) the processes share an S3 bucket served by s3s-fs and each has its own data
+directory, so nothing is shared on disk; the run then also checks that the bucket holds the two
+meshes, one basis per mesh (computed once over all workers) and one result per succeeded job.
+`--blob-store dir`: one data directory shared by all processes.
+
 Usage: scripts/scaleout_demo.py [--bin target/debug/flowmatch] [--admin-url postgres://...]
+                                [--blob-store s3|dir]
 Needs python3, psql and a PostgreSQL server (default postgres://postgres@127.0.0.1:5432/test, whose
 database is used to create and drop a scratch database `fm_demo_<random>`).
 """
@@ -19,7 +26,9 @@ import json
 import math
 import os
 import re
+import shutil
 import signal
+import socket
 import statistics
 import subprocess
 import sys
@@ -107,13 +116,21 @@ def ts(s):
 # ---------------- processes ----------------
 
 class Cluster:
-    def __init__(self, bin_, url, data_dir, logdir):
+    def __init__(self, bin_, url, data_dir, logdir, s3=None):
         self.bin, self.url, self.data_dir, self.logdir = bin_, url, data_dir, logdir
         self.procs = []
         self.env = dict(os.environ, FLOWMATCH_LOG="info,sqlx=warn")
+        self.s3 = s3
+        if s3:
+            self.env.update(s3.env())
 
-    def common(self):
-        return ["--database-url", self.url, "--data-dir", self.data_dir, "--log-format", "json"]
+    def common(self, name="serve"):
+        a = ["--database-url", self.url, "--log-format", "json"]
+        if self.s3:
+            # Its own data directory per process: the bucket is all they share.
+            return a + ["--data-dir", os.path.join(self.data_dir, name),
+                        "--blob-store", self.s3.url]
+        return a + ["--data-dir", self.data_dir]
 
     def serve(self):
         log = open(os.path.join(self.logdir, "serve.log"), "w")
@@ -129,7 +146,7 @@ class Cluster:
 
     def worker(self, name, extra=()):
         log = os.path.join(self.logdir, f"worker-{name}.log")
-        p = subprocess.Popen([self.bin, "worker"] + self.common() + list(extra),
+        p = subprocess.Popen([self.bin, "worker"] + self.common(f"worker-{name}") + list(extra),
                              stdout=subprocess.PIPE, stderr=open(log, "w"), env=self.env,
                              text=True)
         line = p.stdout.readline()
@@ -153,6 +170,35 @@ class Cluster:
             if p.poll() is None:
                 p.kill()
                 p.wait()
+
+
+class S3:
+    """s3s-fs on a free port, root directory `root`, bucket `flowmatch`, prefix `demo`."""
+
+    def __init__(self, bin_, root, logdir):
+        os.makedirs(os.path.join(root, "flowmatch"))
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        self.root, self.endpoint = root, f"http://127.0.0.1:{port}"
+        self.url = "s3://flowmatch/demo"
+        self.p = subprocess.Popen([bin_, "--host", "127.0.0.1", "--port", str(port),
+                                   "--access-key", "demo", "--secret-key", "demo-secret", root],
+                                  stdout=subprocess.DEVNULL,
+                                  stderr=open(os.path.join(logdir, "s3s-fs.log"), "w"))
+        wait_until(lambda: socket.socket().connect_ex(("127.0.0.1", port)) == 0, 20)
+
+    def env(self):
+        return {"AWS_ACCESS_KEY_ID": "demo", "AWS_SECRET_ACCESS_KEY": "demo-secret",
+                "AWS_REGION": "us-east-1", "AWS_ENDPOINT_URL": self.endpoint}
+
+    def count(self, d):
+        p = os.path.join(self.root, "flowmatch", "demo", d)
+        return len(os.listdir(p)) if os.path.isdir(p) else 0
+
+    def close(self):
+        self.p.kill()
+        self.p.wait()
 
 
 def psql(admin, sql, db_url=None):
@@ -204,7 +250,11 @@ def main():
     ap.add_argument("--delay-ms", type=int, default=300,
                     help="--debug-stage-delay-ms of the throughput runs")
     ap.add_argument("--throughput-jobs", type=int, default=16)
+    s3s = os.environ.get("FLOWMATCH_TEST_S3S_FS") or shutil.which("s3s-fs")
+    ap.add_argument("--blob-store", choices=["s3", "dir"], default="s3" if s3s else "dir")
     a = ap.parse_args()
+    if a.blob_store == "s3" and not s3s:
+        sys.exit("--blob-store s3 needs s3s-fs (FLOWMATCH_TEST_S3S_FS or s3s-fs on PATH)")
 
     print(f"binary {a.bin}; load average {os.getloadavg()[0]:.2f} at start "
           f"({time.strftime('%H:%M UTC', time.gmtime())})")
@@ -212,11 +262,15 @@ def main():
     psql(a.admin_url, f'CREATE DATABASE "{name}"')
     url = with_db(a.admin_url, name)
     tmp = tempfile.mkdtemp(prefix="fm-demo-")
-    c = Cluster(a.bin, url, os.path.join(tmp, "data"), tmp)
+    s3 = S3(s3s, os.path.join(tmp, "s3"), tmp) if a.blob_store == "s3" else None
+    print(f"blob store: {s3.url + ' on s3s-fs ' + s3s if s3 else 'one shared data directory'}")
+    c = Cluster(a.bin, url, os.path.join(tmp, "data"), tmp, s3)
     try:
         run(a, c, url)
     finally:
         c.close()
+        if s3:
+            s3.close()
         psql(a.admin_url, f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
     print(f"load average {os.getloadavg()[0]:.2f} at the end; logs in {tmp}")
     if FAILED:
@@ -248,9 +302,35 @@ def run(a, c, url):
         j = api.job(jid)
         return j if j["status"] in ("succeeded", "failed", "canceled") else None
 
-    # ---- 1. claim latency on an idle cluster ----
     workers = [c.worker(str(i)) for i in range(3)]
     time.sleep(1.5)  # idle: LISTEN set up, first polls done
+
+    # ---- 0. one basis computation for workers that need it at the same time ----
+    # Three jobs on a fresh pair, posted at once to 3 idle workers: every worker needs the same
+    # two bases; over the three results, the misses (solves) must total 2.
+    pair = []
+    for m in (sphere_off(8, 0.2)[0], sphere_off(8, 0.3)[0]):
+        st, v = api.json("POST", "/v1/meshes", m, {"content-type": "model/x-off"})
+        assert st == 201, v
+        pair.append(v["id"])
+    body2 = dict(body, source=pair[0], target=pair[1])
+    trio = []
+    for _ in range(3):
+        st, v = api.json("POST", "/v1/jobs", body2)
+        assert st == 202, v
+        trio.append(v["id"])
+    views3 = [wait_until(lambda: done(j), 120) for j in trio]
+    res3 = [json.loads(api.call("GET", f"/v1/jobs/{j}/result")[1]) for j in trio]
+    misses = sum(r["timings_s"]["basis_cache_misses"] for r in res3)
+    hits = sum(r["timings_s"]["basis_cache_hits"] for r in res3)
+    overlap = max(ts(v["started_at"]) for v in views3) < min(ts(v["finished_at"]) for v in views3)
+    print(f"3 jobs on a fresh pair posted at once to 3 idle workers: bases computed {misses} "
+          f"times, read {hits} times (from the blob store or memory); the jobs overlapped in "
+          f"time: {overlap}")
+    check(all(v["status"] == "succeeded" for v in views3), "the 3 jobs succeeded")
+    check(misses == 2, "each of the 2 bases computed once over the workers")
+
+    # ---- 1. claim latency on an idle cluster ----
     lat = []
     for _ in range(10):
         jid = post()
@@ -288,8 +368,9 @@ def run(a, c, url):
           f"{sum(1 for j in batch if views[j]['status'] != 'succeeded')} not; "
           f"all finished {time.monotonic() - t0:.1f} s after the kill")
     check(ok == a.jobs, f"all {a.jobs} jobs succeeded")
-    check(api.count("succeeded") == a.jobs + 10 and api.json("GET", "/v1/jobs?limit=1")[1]["total"]
-          == a.jobs + 10, "no job lost or duplicated (the store holds exactly the posted jobs)")
+    posted = a.jobs + 10 + 3  # the batch, the latency jobs, the basis trio
+    check(api.count("succeeded") == posted and api.json("GET", "/v1/jobs?limit=1")[1]["total"]
+          == posted, "no job lost or duplicated (the store holds exactly the posted jobs)")
     check(all(succeeded.get(j) == 1 for j in batch),
           "each job ran to completion exactly once (one 'job succeeded' line per job over all "
           "worker logs)")
@@ -304,6 +385,12 @@ def run(a, c, url):
           f"after it")
     m = api.metrics()
     check("flowmatch_lease_expiries_total 1" in m, "/metrics: one lease expiry")
+    if c.s3:
+        print(f"bucket: {c.s3.count('meshes')} meshes, {c.s3.count('bases/v2')} bases, "
+              f"{c.s3.count('results')} results")
+        check(c.s3.count("meshes") == 4 and c.s3.count("bases/v2") == 4,
+              "the bucket holds the 4 meshes and their 4 bases")
+        check(c.s3.count("results") >= a.jobs + 13, "a result object per succeeded job")
 
     # ---- 3. cancel through the store ----
     for w in workers:

@@ -6,6 +6,7 @@ use flowmatch::cancel::CancelToken;
 use flowmatch::mesh::Mesh;
 use flowmatch::mesh::generate::{bend_along_x, capsule, icosphere};
 use flowmatch::mesh::io::{MeshFormat, write_mesh_bytes};
+use flowmatch::service::blobs::s3test::S3Server;
 use flowmatch::service::store::testdb::TestDb;
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader, Read, Write};
@@ -20,6 +21,8 @@ use std::time::{Duration, Instant};
 struct Env {
     dir: tempfile::TempDir,
     db: Option<TestDb>,
+    /// `--blob-store URL` and the `AWS_*` variables of its server (S3), when not the data dir.
+    blobs: Option<(String, Vec<(String, String)>)>,
 }
 
 impl Env {
@@ -27,6 +30,7 @@ impl Env {
         Env {
             dir: tempfile::tempdir().unwrap(),
             db: None,
+            blobs: None,
         }
     }
 
@@ -35,7 +39,23 @@ impl Env {
         Some(Env {
             dir: tempfile::tempdir().unwrap(),
             db: Some(TestDb::create(test)?),
+            blobs: None,
         })
+    }
+
+    /// PostgreSQL and the bucket of `s3` under `prefix` as the blob store.
+    fn postgres_s3(test: &str, s3: &S3Server, prefix: &str) -> Option<Env> {
+        let mut env = Env::postgres(test)?;
+        env.blobs = Some((s3.url(prefix), s3.env()));
+        Some(env)
+    }
+
+    /// The environment of a child process: the blob store's `AWS_*` variables.
+    fn vars(&self) -> Vec<(String, String)> {
+        self.blobs
+            .as_ref()
+            .map(|(_, v)| v.clone())
+            .unwrap_or_default()
     }
 
     /// `--data-dir` and, on PostgreSQL, `--database-url`.
@@ -46,6 +66,9 @@ impl Env {
         ];
         if let Some(db) = &self.db {
             a.extend(["--database-url".to_string(), db.url.clone()]);
+        }
+        if let Some((url, _)) = &self.blobs {
+            a.extend(["--blob-store".to_string(), url.clone()]);
         }
         a
     }
@@ -80,6 +103,7 @@ impl Server {
             .args(["serve", "--addr", "127.0.0.1:0"])
             .args(env.args())
             .args(extra)
+            .envs(env.vars())
             .env("FLOWMATCH_LOG", "warn")
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -1120,6 +1144,7 @@ impl Worker {
             .arg("worker")
             .args(env.args())
             .args(extra)
+            .envs(env.vars())
             .env("FLOWMATCH_LOG", "warn")
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -1317,4 +1342,62 @@ fn killed_worker_job_is_rerun_and_attempts_are_bounded() {
     let j = s.wait_job(&id2, Duration::from_secs(30));
     assert_eq!(j["status"], "failed", "{j}");
     assert_eq!(j["error"]["code"], "too_many_attempts");
+}
+
+/// API (`--compute off`) and two workers on PostgreSQL with an S3 blob store (s3s-fs): meshes,
+/// results and eigenbases are objects in the bucket (none in the data directory); three
+/// concurrent jobs on one pair compute each of its two bases once over both workers; the API
+/// serves the mesh file and the result from the bucket; `/readyz` fails, naming the blob store,
+/// when the S3 server is gone.
+#[test]
+fn api_and_workers_share_an_s3_blob_store() {
+    let Some(s3) = S3Server::start("api_and_workers_share_an_s3_blob_store", "fm-e2e") else {
+        return;
+    };
+    let Some(env) = Env::postgres_s3("workers_s3", &s3, "deploy") else {
+        return;
+    };
+    let (s, body) = api_only(&env);
+    assert_eq!(s.get("/readyz").status, 200);
+    let _w1 = Worker::start(&env, &["--workers", "1"]);
+    let _w2 = Worker::start(&env, &["--workers", "1"]);
+    let ids: Vec<String> = (0..3).map(|_| post_job(&s, &body)).collect();
+    let mut misses = 0;
+    let mut results = Vec::new();
+    for id in &ids {
+        let j = s.wait_job(id, Duration::from_secs(240));
+        assert_eq!(j["status"], "succeeded", "{j}");
+        let r = s.get(&format!("/v1/jobs/{id}/result"));
+        assert_eq!(r.status, 200);
+        let v = r.json();
+        misses += v["timings_s"]["basis_cache_misses"].as_u64().unwrap();
+        results.push(v);
+    }
+    assert_eq!(misses, 2, "each basis computed once over both workers");
+    let (src, _) = pair();
+    for r in &results {
+        assert_eq!(r["map"], results[0]["map"], "the same map on either worker");
+        assert_eq!(r["map"]["face"].as_array().unwrap().len(), src.n_vertices());
+    }
+    // Objects in the bucket under the prefix; nothing in the data directory.
+    let root = s3.root.join("fm-e2e").join("deploy");
+    let count = |d: &str| std::fs::read_dir(root.join(d)).map_or(0, |r| r.count());
+    assert_eq!(count("meshes"), 2);
+    assert_eq!(count("results"), 3);
+    assert_eq!(count("bases/v2"), 2);
+    for d in ["meshes", "results", "bases/v2"] {
+        let n = std::fs::read_dir(env.dir.path().join(d)).map_or(0, |r| r.count());
+        assert_eq!(n, 0, "{d} of the data directory");
+    }
+    // The mesh file comes back from the bucket byte for byte.
+    let mesh = s.get(&format!(
+        "/v1/meshes/{}/file",
+        body["source"].as_str().unwrap()
+    ));
+    assert_eq!(mesh.status, 200);
+    assert_eq!(mesh.body, off_bytes(&src));
+    drop(s3);
+    let r = s.get("/readyz");
+    assert_eq!(r.status, 503, "{}", r.text());
+    assert!(r.text().contains("blob store"), "{}", r.text());
 }

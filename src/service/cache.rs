@@ -1,20 +1,25 @@
 //! Eigenbasis cache: per (content hash of the cleaned mesh, k, operator), in memory with a byte
-//! budget (least recently used evicted first) and persisted in `bases/v2/` of the data directory
-//! with the checksummed [`Eigenbasis::to_bytes`] codec, so a restart does not recompute. The key
-//! is the basis's own [`EigenbasisKey`] ([`Mesh::content_hash`], k, operator). Version 1 of the
-//! cache (`bases/*.bin`: its own "FMEB0001" codec under another mesh hash) is never read; a file
-//! that does not decode (corrupted, truncated) is removed and recomputed.
+//! budget (least recently used evicted first) and persisted in the blob store under
+//! `bases/v2/<key>.bin` ([`super::blobs`]) with the checksummed [`Eigenbasis::to_bytes`] codec, so
+//! a restart, and every other process of the deployment, reads it instead of recomputing it. The
+//! key is the basis's own [`EigenbasisKey`] ([`Mesh::content_hash`], k, operator). Version 1 of
+//! the cache (`bases/*.bin`: its own "FMEB0001" codec under another mesh hash) is never read; an
+//! object that does not decode (corrupted, truncated) is removed and recomputed.
 //!
 //! Concurrent requests for the same key compute it once: the first marks the key in flight, the
 //! others wait on a condition variable (never inside a shared rayon pool: each job has its own
 //! pool, see `jobs`, so a waiting thread cannot be asked to run the computation it waits for). A job's cancel flag stops its own solve (at the solver's next block)
 //! and its own wait; when the computing job is canceled, a waiting job takes the computation over.
 //!
-//! Across processes sharing the data directory (`serve` and `worker` processes of one
-//! deployment), a key missing on disk is computed under an exclusive lock on its file
-//! `bases/v2/<key>.lock` (`flock`): a process that finds the lock taken waits for it (watching
-//! its cancel flag), then reads the basis the other process wrote instead of computing it again.
+//! Across processes (`serve` and `worker` processes of one deployment), a key missing from the
+//! blob store is computed under an exclusive lock ([`CrossLock`]): on a directory store an `flock`
+//! on its file `bases/v2/<key>.lock`; on S3 with PostgreSQL a session advisory lock
+//! (`pg_try_advisory_lock`, released by `pg_advisory_unlock` or when the connection closes, so a
+//! killed process never keeps it). A process that finds the lock taken waits for it (watching its
+//! cancel flag), then reads the basis the other process wrote instead of computing it again.
+//! Lookups block (`Handle::block_on`): the cache is called from jobs' rayon threads only.
 
+use super::blobs::{Blobs, basis_key};
 use super::files::Files;
 use crate::cancel::CancelToken;
 use crate::mesh::Mesh;
@@ -55,8 +60,83 @@ struct Inner {
     bytes: u64,
 }
 
+/// How processes sharing a blob store agree on which one computes a basis.
+#[derive(Clone, Debug)]
+pub enum CrossLock {
+    /// `flock` on `bases/v2/<key>.lock` of the directory store.
+    File(Files),
+    /// A PostgreSQL session advisory lock on the shared database (an S3 store).
+    Advisory(sqlx::PgPool),
+    /// One process (an S3 store with SQLite): the in-process marks suffice.
+    None,
+}
+
+/// Where the cache persists bases: the blob store, the runtime its calls block on, and the
+/// lock between processes.
+#[derive(Clone, Debug)]
+pub struct Persist {
+    pub blobs: Blobs,
+    pub rt: tokio::runtime::Handle,
+    pub lock: CrossLock,
+}
+
+impl Persist {
+    /// The lock that fits `blobs`: a directory store's lock files; on S3, `pg`'s advisory locks
+    /// when the store is PostgreSQL, else none (SQLite serves one process).
+    pub fn new(blobs: Blobs, rt: tokio::runtime::Handle, pg: Option<sqlx::PgPool>) -> Persist {
+        let lock = match (blobs.directory_files(), pg) {
+            (Some(files), _) => CrossLock::File(files.clone()),
+            (None, Some(pool)) => CrossLock::Advisory(pool),
+            (None, None) => CrossLock::None,
+        };
+        Persist { blobs, rt, lock }
+    }
+}
+
+/// A lock held between processes, released on drop.
+enum Held {
+    File(#[allow(dead_code)] std::fs::File),
+    Advisory {
+        conn: Option<sqlx::pool::PoolConnection<sqlx::Postgres>>,
+        id: i64,
+        rt: tokio::runtime::Handle,
+    },
+}
+
+impl Drop for Held {
+    fn drop(&mut self) {
+        if let Held::Advisory { conn, id, rt } = self
+            && let Some(mut conn) = conn.take()
+        {
+            let id = *id;
+            rt.spawn(async move {
+                let r = sqlx::query_scalar::<_, bool>("SELECT pg_advisory_unlock($1)")
+                    .bind(id)
+                    .fetch_one(&mut *conn)
+                    .await;
+                if !matches!(r, Ok(true)) {
+                    // Closing the session releases its locks.
+                    tracing::warn!(
+                        ?r,
+                        "cannot release a basis advisory lock; closing its connection"
+                    );
+                    let _ = conn.close().await;
+                }
+            });
+        }
+    }
+}
+
+/// The advisory lock id of a basis: the first 8 bytes of a BLAKE3 of its name.
+fn advisory_id(name: &str) -> i64 {
+    let h = blake3::hash(format!("flowmatch-basis:{name}").as_bytes());
+    let mut b = [0u8; 8];
+    b.copy_from_slice(&h.as_bytes()[..8]);
+    i64::from_le_bytes(b)
+}
+
 pub struct BasisCache {
-    files: Option<Files>,
+    persist: Option<Persist>,
     budget: u64,
     inner: Mutex<Inner>,
     ready: Condvar,
@@ -67,18 +147,22 @@ pub struct BasisCache {
 }
 
 impl BasisCache {
-    /// A cache using the crate's eigensolver, persisted in `files` when given.
-    pub fn new(files: Option<Files>, budget: u64) -> BasisCache {
+    /// A cache using the crate's eigensolver, persisted in `persist` when given.
+    pub fn new(persist: Option<Persist>, budget: u64) -> BasisCache {
         BasisCache::with_compute(
-            files,
+            persist,
             budget,
             Box::new(|m, k, cancel| compute_eigenbasis(m, k, &EigenOptions::default(), cancel)),
         )
     }
 
-    pub fn with_compute(files: Option<Files>, budget: u64, compute: Box<ComputeFn>) -> BasisCache {
+    pub fn with_compute(
+        persist: Option<Persist>,
+        budget: u64,
+        compute: Box<ComputeFn>,
+    ) -> BasisCache {
         BasisCache {
-            files,
+            persist,
             budget,
             inner: Mutex::new(Inner::default()),
             ready: Condvar::new(),
@@ -139,7 +223,7 @@ impl BasisCache {
         let mut file_lock = None;
         let (result, source) = match self.load(&key, mesh.n_vertices()) {
             Some(b) => (Ok(b), Source::Disk),
-            None => match self.lock_file(&key, cancel) {
+            None => match self.lock_key(&key, cancel) {
                 Err(e) => (Err(e), Source::Computed),
                 Ok(lock) => {
                     file_lock = lock;
@@ -224,18 +308,30 @@ impl BasisCache {
         }
     }
 
-    /// The exclusive lock of `key` among the processes sharing the data directory, waited for
-    /// while `cancel` is not raised (`Err(Canceled)` when it is). `Ok(None)` without a data
-    /// directory, or when the lock file cannot be used (logged; the basis is then computed
-    /// without it, which is correct, only possibly twice).
-    fn lock_file(
+    /// The exclusive lock of `key` among the processes sharing the blob store, waited for while
+    /// `cancel` is not raised (`Err(Canceled)` when it is). `Ok(None)` without persistence or a
+    /// lock between processes, or when the lock cannot be used (logged; the basis is then
+    /// computed without it, which is correct, only possibly twice).
+    fn lock_key(
         &self,
         key: &EigenbasisKey,
         cancel: &CancelToken,
-    ) -> Result<Option<std::fs::File>, SpectralError> {
-        let Some(files) = &self.files else {
+    ) -> Result<Option<Held>, SpectralError> {
+        let Some(p) = &self.persist else {
             return Ok(None);
         };
+        match &p.lock {
+            CrossLock::None => Ok(None),
+            CrossLock::File(files) => Self::lock_file(files, key, cancel),
+            CrossLock::Advisory(pool) => Self::lock_advisory(pool, &p.rt, key, cancel),
+        }
+    }
+
+    fn lock_file(
+        files: &Files,
+        key: &EigenbasisKey,
+        cancel: &CancelToken,
+    ) -> Result<Option<Held>, SpectralError> {
         let path = files.basis_lock_path(&Self::file_name(key));
         let file = match std::fs::OpenOptions::new()
             .create(true)
@@ -251,7 +347,7 @@ impl BasisCache {
         };
         loop {
             match file.try_lock() {
-                Ok(()) => return Ok(Some(file)),
+                Ok(()) => return Ok(Some(Held::File(file))),
                 Err(std::fs::TryLockError::WouldBlock) => {
                     cancel.check()?;
                     std::thread::sleep(CANCEL_POLL);
@@ -264,34 +360,75 @@ impl BasisCache {
         }
     }
 
-    fn file_name(key: &EigenbasisKey) -> String {
-        format!("{}-k{}-{}", key.mesh_hash, key.k, key.operator)
-    }
-
-    /// The persisted basis of `key`, if its file decodes to exactly that key and `n` vertices.
-    fn load(&self, key: &EigenbasisKey, n: usize) -> Option<Eigenbasis> {
-        let files = self.files.as_ref()?;
-        let path = files.basis_path(&Self::file_name(key));
-        let bytes = std::fs::read(&path).ok()?;
-        match Eigenbasis::from_bytes(&bytes) {
-            Ok(b) if b.n() == n && &b.key == key => Some(b),
-            Ok(_) => {
-                tracing::warn!(path = %path.display(), "persisted eigenbasis has another key; recomputing");
-                let _ = std::fs::remove_file(&path);
-                None
-            }
+    fn lock_advisory(
+        pool: &sqlx::PgPool,
+        rt: &tokio::runtime::Handle,
+        key: &EigenbasisKey,
+        cancel: &CancelToken,
+    ) -> Result<Option<Held>, SpectralError> {
+        let id = advisory_id(&Self::file_name(key));
+        let mut conn = match rt.block_on(pool.acquire()) {
+            Ok(c) => c,
             Err(e) => {
-                tracing::warn!(path = %path.display(), error = %e, "persisted eigenbasis unreadable; recomputing");
-                let _ = std::fs::remove_file(&path);
-                None
+                tracing::warn!(error = %e, "no database connection for the basis lock");
+                return Ok(None);
+            }
+        };
+        loop {
+            let got = rt.block_on(
+                sqlx::query_scalar::<_, bool>("SELECT pg_try_advisory_lock($1)")
+                    .bind(id)
+                    .fetch_one(&mut *conn),
+            );
+            match got {
+                Ok(true) => {
+                    return Ok(Some(Held::Advisory {
+                        conn: Some(conn),
+                        id,
+                        rt: rt.clone(),
+                    }));
+                }
+                Ok(false) => {
+                    cancel.check()?;
+                    std::thread::sleep(CANCEL_POLL);
+                }
+                Err(e) => {
+                    tracing::warn!(error = %e, "cannot take the basis advisory lock");
+                    return Ok(None);
+                }
             }
         }
     }
 
+    fn file_name(key: &EigenbasisKey) -> String {
+        format!("{}-k{}-{}", key.mesh_hash, key.k, key.operator)
+    }
+
+    /// The persisted basis of `key`, if its object decodes to exactly that key and `n` vertices.
+    fn load(&self, key: &EigenbasisKey, n: usize) -> Option<Eigenbasis> {
+        let p = self.persist.as_ref()?;
+        let name = basis_key(&Self::file_name(key));
+        let bytes = match p.blobs.get_blocking(&p.rt, &name) {
+            Ok(b) => b?,
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot read a persisted eigenbasis; recomputing");
+                return None;
+            }
+        };
+        let why = match Eigenbasis::from_bytes(&bytes) {
+            Ok(b) if b.n() == n && &b.key == key => return Some(b),
+            Ok(_) => "persisted eigenbasis has another key; recomputing".to_string(),
+            Err(e) => format!("persisted eigenbasis unreadable ({e}); recomputing"),
+        };
+        tracing::warn!(key = %name, "{why}");
+        let _ = p.blobs.delete_blocking(&p.rt, &name);
+        None
+    }
+
     fn store(&self, key: &EigenbasisKey, basis: &Eigenbasis) {
-        if let Some(files) = &self.files {
-            let path = files.basis_path(&Self::file_name(key));
-            if let Err(e) = files.write_atomic(&path, &basis.to_bytes()) {
+        if let Some(p) = &self.persist {
+            let name = basis_key(&Self::file_name(key));
+            if let Err(e) = p.blobs.put_blocking(&p.rt, &name, basis.to_bytes().into()) {
                 tracing::warn!(error = %e, "cannot persist eigenbasis");
             }
         }
@@ -344,14 +481,28 @@ mod tests {
     use crate::mesh::generate::icosphere;
     use std::sync::atomic::AtomicUsize;
 
-    fn counting_cache(files: Option<Files>, budget: u64) -> (Arc<BasisCache>, Arc<AtomicUsize>) {
+    /// A runtime for the blob store's calls (the tests' threads are outside any runtime).
+    pub(crate) fn test_rt() -> tokio::runtime::Handle {
+        static RT: std::sync::OnceLock<tokio::runtime::Runtime> = std::sync::OnceLock::new();
+        RT.get_or_init(|| tokio::runtime::Runtime::new().unwrap())
+            .handle()
+            .clone()
+    }
+
+    /// Persistence in the directory store `files` (lock files between "processes").
+    fn on_dir(files: Files) -> Option<Persist> {
+        let blobs = Blobs::open(None, &files).unwrap();
+        Some(Persist::new(blobs, test_rt(), None))
+    }
+
+    fn counting_cache(files: Option<Persist>, budget: u64) -> (Arc<BasisCache>, Arc<AtomicUsize>) {
         counting_cache_blocking(files, budget, false)
     }
 
     /// A cache counting its solves; with `block_first` the first solve blocks until its token
     /// is raised (a long solve).
     fn counting_cache_blocking(
-        files: Option<Files>,
+        files: Option<Persist>,
         budget: u64,
         block_first: bool,
     ) -> (Arc<BasisCache>, Arc<AtomicUsize>) {
@@ -381,7 +532,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let files = Files::open(dir.path()).unwrap();
         let mesh = Arc::new(icosphere(1)); // 42 vertices
-        let (cache, count) = counting_cache(Some(files.clone()), 1 << 30);
+        let (cache, count) = counting_cache(on_dir(files.clone()), 1 << 30);
         let handles: Vec<_> = (0..4)
             .map(|_| {
                 let (c, m) = (cache.clone(), mesh.clone());
@@ -398,7 +549,7 @@ mod tests {
         assert!(b.evals[0].abs() < 1e-8);
         assert!((b.evals[1] - b.evals[3]).abs() < 1e-8 * b.evals[1]);
         // A "restarted" cache finds it on disk and does not compute.
-        let (fresh, count2) = counting_cache(Some(files), 1 << 30);
+        let (fresh, count2) = counting_cache(on_dir(files), 1 << 30);
         let (b2, src) = fresh.get(&mesh, 10, &CancelToken::never()).unwrap();
         assert_eq!(src, Source::Disk);
         assert_eq!(count2.load(Ordering::SeqCst), 0);
@@ -414,8 +565,8 @@ mod tests {
     fn two_processes_on_one_data_directory_compute_a_basis_once() {
         let dir = tempfile::tempdir().unwrap();
         let mesh = Arc::new(icosphere(1));
-        let (a, count_a) = counting_cache(Some(Files::open(dir.path()).unwrap()), 1 << 30);
-        let (b, count_b) = counting_cache(Some(Files::open(dir.path()).unwrap()), 1 << 30);
+        let (a, count_a) = counting_cache(on_dir(Files::open(dir.path()).unwrap()), 1 << 30);
+        let (b, count_b) = counting_cache(on_dir(Files::open(dir.path()).unwrap()), 1 << 30);
         let handles: Vec<_> = [a, b]
             .into_iter()
             .map(|c| {
@@ -434,16 +585,16 @@ mod tests {
         assert_eq!(sources, [Source::Disk, Source::Computed]);
         assert_eq!(got[0].0.evals, got[1].0.evals);
         // A process waiting for another's lock stops waiting when its job is canceled.
-        let (c, _) = counting_cache(Some(Files::open(dir.path()).unwrap()), 1 << 30);
+        let (c, _) = counting_cache(on_dir(Files::open(dir.path()).unwrap()), 1 << 30);
         let key = EigenbasisKey {
             mesh_hash: mesh.content_hash(),
             k: 12,
             operator: OPERATOR_ID.to_string(),
         };
-        let held = c.lock_file(&key, &CancelToken::never()).unwrap().unwrap();
+        let held = c.lock_key(&key, &CancelToken::never()).unwrap().unwrap();
         let flag = CancelToken::new();
         flag.cancel();
-        let (d, count_d) = counting_cache(Some(Files::open(dir.path()).unwrap()), 1 << 30);
+        let (d, count_d) = counting_cache(on_dir(Files::open(dir.path()).unwrap()), 1 << 30);
         assert!(matches!(
             d.get(&mesh, 12, &flag),
             Err(SpectralError::Canceled(_))
@@ -453,6 +604,85 @@ mod tests {
         assert_eq!(
             d.get(&mesh, 12, &CancelToken::never()).unwrap().1,
             Source::Computed
+        );
+    }
+
+    /// On S3 (no lock files) two "processes", each with its own database pool, agree through a
+    /// PostgreSQL advisory lock: one computes, the other reads the object; a waiter for a held
+    /// lock stops when canceled; a lock is released when its holder finishes.
+    #[test]
+    fn two_processes_on_s3_compute_a_basis_once_under_an_advisory_lock() {
+        use crate::service::blobs::s3test::S3Server;
+        use crate::service::store::testdb::TestDb;
+        let test = "two_processes_on_s3_compute_a_basis_once";
+        let Some(db) = TestDb::create("cache_s3_lock") else {
+            return;
+        };
+        let Some(s3) = S3Server::start(test, "fm-cache") else {
+            return;
+        };
+        let rt = test_rt();
+        let dir = tempfile::tempdir().unwrap();
+        let files = Files::open(dir.path()).unwrap();
+        let process = || {
+            let blobs =
+                Blobs::open_with_env(Some(&s3.url("bases-test")), &files, s3.env()).unwrap();
+            let pool = rt.block_on(sqlx::PgPool::connect(&db.url)).unwrap();
+            let p = Persist::new(blobs, rt.clone(), Some(pool));
+            assert!(matches!(p.lock, CrossLock::Advisory(_)));
+            counting_cache(Some(p), 1 << 30)
+        };
+        let mesh = Arc::new(icosphere(1));
+        let ((a, count_a), (b, count_b)) = (process(), process());
+        let handles: Vec<_> = [a, b]
+            .into_iter()
+            .map(|c| {
+                let m = mesh.clone();
+                std::thread::spawn(move || c.get(&m, 10, &CancelToken::never()).unwrap())
+            })
+            .collect();
+        let got: Vec<_> = handles.into_iter().map(|h| h.join().unwrap()).collect();
+        assert_eq!(
+            count_a.load(Ordering::SeqCst) + count_b.load(Ordering::SeqCst),
+            1,
+            "one solve over both processes"
+        );
+        let mut sources: Vec<_> = got.iter().map(|g| g.1).collect();
+        sources.sort_by_key(|s| *s as u8);
+        assert_eq!(sources, [Source::Disk, Source::Computed]);
+        assert_eq!(got[0].0.evecs, got[1].0.evecs);
+        // The object is in the bucket, under the prefix.
+        let name = BasisCache::file_name(&got[0].0.key);
+        assert!(
+            s3.root
+                .join("fm-cache/bases-test")
+                .join(basis_key(&name))
+                .is_file()
+        );
+        // A held lock: a canceled waiter gives up without computing; once released, it computes.
+        let (c, _) = process();
+        let key = EigenbasisKey {
+            mesh_hash: mesh.content_hash(),
+            k: 12,
+            operator: OPERATOR_ID.to_string(),
+        };
+        let held = c.lock_key(&key, &CancelToken::never()).unwrap().unwrap();
+        let (d, count_d) = process();
+        let flag = CancelToken::new();
+        flag.cancel();
+        assert!(matches!(
+            d.get(&mesh, 12, &flag),
+            Err(SpectralError::Canceled(_))
+        ));
+        assert_eq!(count_d.load(Ordering::SeqCst), 0);
+        drop(held);
+        assert_eq!(
+            d.get(&mesh, 12, &CancelToken::never()).unwrap().1,
+            Source::Computed
+        );
+        assert_eq!(
+            c.get(&mesh, 12, &CancelToken::never()).unwrap().1,
+            Source::Disk
         );
     }
 
@@ -540,7 +770,7 @@ mod tests {
             .join("bases")
             .join("0123abcd-k4-cotan-lumped-v1.bin");
         std::fs::write(&old, b"FMEB0001 old codec bytes").unwrap();
-        let (cache, count) = counting_cache(Some(files.clone()), 1 << 30);
+        let (cache, count) = counting_cache(on_dir(files.clone()), 1 << 30);
         let (b, src) = cache.get(&mesh, 4, &CancelToken::never()).unwrap();
         assert_eq!(src, Source::Computed);
         assert_eq!(b.key.mesh_hash, mesh.content_hash());
@@ -554,13 +784,13 @@ mod tests {
         let mut bad = bytes.clone();
         bad[40] ^= 1;
         std::fs::write(&path, &bad).unwrap();
-        let (fresh, count2) = counting_cache(Some(files.clone()), 1 << 30);
+        let (fresh, count2) = counting_cache(on_dir(files.clone()), 1 << 30);
         assert_eq!(
             fresh.get(&mesh, 4, &CancelToken::never()).unwrap().1,
             Source::Computed
         );
         assert_eq!(count2.load(Ordering::SeqCst), 1);
-        let (again, count3) = counting_cache(Some(files), 1 << 30);
+        let (again, count3) = counting_cache(on_dir(files), 1 << 30);
         let (b3, src3) = again.get(&mesh, 4, &CancelToken::never()).unwrap();
         assert_eq!((src3, count3.load(Ordering::SeqCst)), (Source::Disk, 0));
         assert_eq!(*b3, *b);

@@ -9,10 +9,15 @@ use std::path::PathBuf;
 /// Configuration of the computing side: `flowmatch worker`, and `flowmatch serve`'s executor.
 #[derive(clap::Args, Debug, Clone)]
 pub struct WorkerConfig {
-    /// Data directory: meshes, results and eigenbases as content-addressed files. API and
-    /// worker processes of one deployment must share it (one machine, or a shared volume).
+    /// Data directory: the SQLite file (by default), uploads in progress, and, without
+    /// `--blob-store`, the blob store itself.
     #[arg(long, env = "FLOWMATCH_DATA_DIR", default_value = "flowmatch-data")]
     pub data_dir: PathBuf,
+    /// Blob store of meshes, results and eigenbases, shared by all processes of a deployment:
+    /// `s3://BUCKET[/PREFIX]` (credentials, region and `AWS_ENDPOINT_URL` from the usual
+    /// `AWS_*` variables) or `file:///DIR` (default: the data directory).
+    #[arg(long, env = "FLOWMATCH_BLOB_STORE")]
+    pub blob_store: Option<String>,
     /// Database URL: `sqlite://FILE` or `postgres://USER@HOST:PORT/DB` (default:
     /// `sqlite://<data-dir>/flowmatch.db`). Worker processes need PostgreSQL.
     #[arg(long, env = "FLOWMATCH_DATABASE_URL")]
@@ -102,6 +107,7 @@ impl WorkerConfig {
     pub fn with_data_dir(data_dir: PathBuf) -> WorkerConfig {
         WorkerConfig {
             data_dir,
+            blob_store: None,
             database_url: None,
             workers: None,
             max_concurrent_jobs: 1,

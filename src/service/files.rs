@@ -45,6 +45,11 @@ impl Files {
         })
     }
 
+    /// The directory.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
     /// A fresh temporary path (not created).
     pub fn tmp_path(&self) -> PathBuf {
         self.root
@@ -103,6 +108,21 @@ impl Files {
         Ok(())
     }
 
+    /// [`Files::commit`] of a temporary file `tmp` that may be on another file system (the data
+    /// directory's `tmp/` when this directory is another blob store): copied into this
+    /// directory's `tmp/` first when it cannot be renamed.
+    pub fn commit_from(&self, tmp: &Path, dst: &Path) -> std::io::Result<()> {
+        match self.commit(tmp, dst) {
+            Err(e) if e.kind() == std::io::ErrorKind::CrossesDevices => {
+                let local = self.tmp_path();
+                std::fs::copy(tmp, &local)?;
+                std::fs::remove_file(tmp)?;
+                self.commit(&local, dst)
+            }
+            r => r,
+        }
+    }
+
     /// Write `bytes` to `dst` atomically.
     pub fn write_atomic(&self, dst: &Path, bytes: &[u8]) -> std::io::Result<()> {
         let tmp = self.tmp_path();
@@ -114,7 +134,7 @@ impl Files {
 }
 
 /// Keep only characters that are safe in a file name (hashes and keys are already hex/ascii).
-fn safe(s: &str) -> String {
+pub(crate) fn safe(s: &str) -> String {
     s.chars()
         .map(|c| {
             if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' {

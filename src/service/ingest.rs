@@ -5,11 +5,12 @@
 //!    hashing it (BLAKE3 of the bytes: the file's content address);
 //! 3. [`parse`] (blocking): recognise the format, read, refuse too many vertices, validate and
 //!    clean (DESIGN.md §2.1), and hash the cleaned mesh ([`Mesh::content_hash`]);
-//! 4. [`Received::commit`]: move the file into the content-addressed store.
+//! 4. [`Received::commit`]: move the file into the blob store (content-addressed).
 //!
 //! The handler inserts the row. [`read_clean`] (read + validate) is also how a job loads a
 //! stored mesh, so a job sees exactly the mesh whose counts the upload reported.
 
+use super::blobs::{BlobError, Blobs, mesh_key};
 use super::errors::{ApiError, Code};
 use super::files::Files;
 use crate::mesh::Mesh;
@@ -54,6 +55,9 @@ pub enum IngestError {
     /// A failure of the data directory (an internal error).
     #[error("upload file: {0}")]
     Io(#[from] std::io::Error),
+    /// A failure of the blob store (an internal error).
+    #[error("{0}")]
+    Blob(#[from] BlobError),
     /// The blocking parse task did not finish (an internal error).
     #[error("parse task: {0}")]
     Task(#[from] tokio::task::JoinError),
@@ -70,7 +74,7 @@ impl IngestError {
             IngestError::UnrecognisedFormat | IngestError::Parse(_) => Code::MeshParseError,
             IngestError::TooManyVertices { .. } => Code::MeshTooLarge,
             IngestError::Invalid(_) => Code::InvalidMesh,
-            IngestError::Io(_) | IngestError::Task(_) => Code::Internal,
+            IngestError::Io(_) | IngestError::Blob(_) | IngestError::Task(_) => Code::Internal,
         }
     }
 }
@@ -162,10 +166,14 @@ impl Received {
         self.tmp.as_deref()
     }
 
-    /// Step 4: move the file to `meshes/<file_hash>` (dropped if that content exists already).
-    pub fn commit(mut self, files: &Files) -> Result<(), IngestError> {
-        if let Some(tmp) = self.tmp.take() {
-            files.commit(&tmp, &files.mesh_path(&self.file_hash))?;
+    /// Step 4: move the file to the blob store's `meshes/<file_hash>` (the same content is
+    /// only written again), before the row that refers to it.
+    pub async fn commit(mut self, blobs: &Blobs) -> Result<(), IngestError> {
+        if let Some(tmp) = self.tmp.take()
+            && let Err(e) = blobs.put_file(&mesh_key(&self.file_hash), &tmp).await
+        {
+            let _ = tokio::fs::remove_file(&tmp).await;
+            return Err(e.into());
         }
         Ok(())
     }
@@ -363,7 +371,8 @@ mod tests {
             .await
             .unwrap();
         let hash = r.file_hash.clone();
-        r.commit(&files).unwrap();
+        let blobs = Blobs::open(None, &files).unwrap();
+        r.commit(&blobs).await.unwrap();
         assert_eq!(std::fs::read(files.mesh_path(&hash)).unwrap(), b"abc");
         assert_eq!(tmp_count(), 0);
     }

@@ -10,13 +10,16 @@
 //! a rayon pool of `threads_per_job` threads; the job runs there (`ThreadPool::spawn`) and reports
 //! back on a oneshot channel, so no compute runs on the async runtime and no job can be stolen
 //! into another job's stack. The job is wrapped in `catch_unwind` (a panic fails that job with
-//! code `internal`) and gets a cooperative cancel flag. Failures carry a code of [`Code::JOB`]. A result file is written atomically before
-//! the job is marked `succeeded`, so a result is never half-written or lost.
+//! code `internal`) and gets a cooperative cancel flag. Failures carry a code of [`Code::JOB`].
+//! Meshes are read from the blob store ([`super::blobs`]) before the job goes to its pool, and the
+//! result object is written there (whole or not at all) before the job is marked `succeeded`, so a
+//! result is never half-written or lost.
 
+use super::blobs::{Blobs, mesh_key, result_key};
 use super::cache::{BasisCache, JobBases};
 use super::config::WorkerConfig;
 use super::errors::Code;
-use super::files::{Files, hash_bytes};
+use super::files::hash_bytes;
 use super::ingest::read_clean;
 use super::queue::{Beat, Queue};
 use super::request::JobRequest;
@@ -74,7 +77,7 @@ impl Failure {
 pub struct Executor {
     pub store: Store,
     pub queue: Queue,
-    pub files: Files,
+    pub blobs: Blobs,
     pub cache: Arc<BasisCache>,
     pub telemetry: Arc<Telemetry>,
     pub config: WorkerConfig,
@@ -89,7 +92,7 @@ pub struct Executor {
 impl Executor {
     pub fn new(
         store: Store,
-        files: Files,
+        blobs: Blobs,
         cache: Arc<BasisCache>,
         telemetry: Arc<Telemetry>,
         config: WorkerConfig,
@@ -105,7 +108,7 @@ impl Executor {
         Ok(Arc::new(Executor {
             queue: Queue::new(store.clone(), &config),
             store,
-            files,
+            blobs,
             cache,
             telemetry,
             config,
@@ -303,7 +306,7 @@ impl Executor {
         Ok((req, s, t))
     }
 
-    /// Run the pipeline on a slot's rayon pool; returns the result file's hash and size.
+    /// Run the pipeline on a slot's rayon pool; returns the result object's hash and size.
     async fn compute(
         self: &Arc<Self>,
         req: JobRequest,
@@ -315,20 +318,43 @@ impl Executor {
         let Some(pool) = pool else {
             return Err(Failure::internal("no free worker pool"));
         };
+        let give_back = |pool| {
+            if let Ok(mut p) = self.pools.lock() {
+                p.push(pool);
+            }
+        };
+        let (src_bytes, tgt_bytes) =
+            match tokio::try_join!(self.mesh_bytes(&src), self.mesh_bytes(&tgt)) {
+                Ok(b) => b,
+                Err(f) => {
+                    give_back(pool);
+                    return Err(f);
+                }
+            };
         let (tx, rx) = tokio::sync::oneshot::channel();
         let me = self.clone();
         pool.spawn(move || {
             let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                me.execute(&req, &src, &tgt, &running)
+                let source = me.parse_mesh(&src, &src_bytes)?;
+                let target = me.parse_mesh(&tgt, &tgt_bytes)?;
+                me.execute(&req, source, target, &running)
             }));
             let _ = tx.send(r);
         });
         let r = rx.await;
-        if let Ok(mut p) = self.pools.lock() {
-            p.push(pool);
-        }
+        give_back(pool);
         match r {
-            Ok(Ok(x)) => x,
+            // The result object is written before the row that refers to it.
+            Ok(Ok(Ok(bytes))) => {
+                let hash = hash_bytes(&bytes);
+                let size = bytes.len();
+                self.blobs
+                    .put(&result_key(&hash), bytes.into())
+                    .await
+                    .map_err(|e| Failure::internal(format!("cannot write the result: {e}")))?;
+                Ok((hash, size))
+            }
+            Ok(Ok(Err(f))) => Err(f),
             Ok(Err(panic)) => {
                 self.telemetry.jobs_panicked.fetch_add(1, Ordering::Relaxed);
                 let msg = panic
@@ -349,12 +375,11 @@ impl Executor {
     fn execute(
         &self,
         req: &JobRequest,
-        src: &MeshRow,
-        tgt: &MeshRow,
+        source: Mesh,
+        target: Mesh,
         running: &Running,
-    ) -> Result<(String, usize), Failure> {
-        let source = Arc::new(self.load_mesh(src)?);
-        let target = Arc::new(self.load_mesh(tgt)?);
+    ) -> Result<Vec<u8>, Failure> {
+        let (source, target) = (Arc::new(source), Arc::new(target));
         let input = req
             .to_input(source, target)
             .map_err(|e| Failure::of_pipeline(&PipelineError::InvalidInput(e.detail)))?;
@@ -400,23 +425,33 @@ impl Executor {
         result.timings_s.basis_cache_misses = Some(misses);
         let bytes = serde_json::to_vec(&result)
             .map_err(|e| Failure::internal(format!("cannot serialise the result: {e}")))?;
-        let hash = hash_bytes(&bytes);
-        self.files
-            .write_atomic(&self.files.result_path(&hash), &bytes)
-            .map_err(|e| Failure::internal(format!("cannot write the result: {e}")))?;
-        Ok((hash, bytes.len()))
+        Ok(bytes)
     }
 
-    fn load_mesh(&self, row: &MeshRow) -> Result<Mesh, Failure> {
-        let unavailable = |m: String| Failure {
+    fn unavailable(row: &MeshRow, m: String) -> Failure {
+        Failure {
             code: Code::MeshUnavailable,
             message: format!("mesh {}: {m}", row.id),
-        };
-        let bytes = std::fs::read(self.files.mesh_path(&row.file_hash))
-            .map_err(|e| unavailable(format!("cannot read its file: {e}")))?;
+        }
+    }
+
+    /// The uploaded file of a mesh, from the blob store.
+    async fn mesh_bytes(&self, row: &MeshRow) -> Result<bytes::Bytes, Failure> {
+        match self.blobs.get(&mesh_key(&row.file_hash)).await {
+            Ok(Some(b)) => Ok(b),
+            Ok(None) => Err(Self::unavailable(
+                row,
+                format!("its file is missing from blob store {}", self.blobs.name()),
+            )),
+            Err(e) => Err(Self::unavailable(row, format!("cannot read its file: {e}"))),
+        }
+    }
+
+    /// Read and clean a mesh's file (blocking).
+    fn parse_mesh(&self, row: &MeshRow, bytes: &[u8]) -> Result<Mesh, Failure> {
         let format = MeshFormat::from_name(&row.format)
-            .ok_or_else(|| unavailable(format!("unknown format {}", row.format)))?;
-        read_clean(&bytes, format, &row.id).map_err(|e| unavailable(e.to_string()))
+            .ok_or_else(|| Self::unavailable(row, format!("unknown format {}", row.format)))?;
+        read_clean(bytes, format, &row.id).map_err(|e| Self::unavailable(row, e.to_string()))
     }
 
     /// Graceful shutdown: stop claiming, give running jobs `grace` to finish, then cancel them so

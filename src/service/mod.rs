@@ -4,12 +4,13 @@
 //!
 //! Modules: [`config`] (flags and `FLOWMATCH_*`), [`http`] (handlers per resource, route table),
 //! [`errors`] (the one error catalogue, RFC 9457), [`store`] (sqlx SQLite or PostgreSQL +
-//! migrations), [`queue`] (claims, leases, heartbeats, wake-ups), [`files`] (atomic
-//! content-addressed files), [`jobs`] (executor), [`cache`]
+//! migrations), [`queue`] (claims, leases, heartbeats, wake-ups), [`blobs`] (meshes, results and
+//! eigenbases in a directory or S3), [`files`] (the data directory, atomic files), [`jobs`] (executor), [`cache`]
 //! (eigenbasis LRU, persisted), [`telemetry`] (Prometheus counters and text), [`request`] (job
 //! body).
 //! Middleware is assembled in one place, [`router`].
 
+pub mod blobs;
 pub mod cache;
 pub mod config;
 pub mod errors;
@@ -55,6 +56,8 @@ pub enum ServeError {
         #[source]
         source: sqlx::Error,
     },
+    #[error("{0}")]
+    BlobStore(#[from] blobs::BlobError),
     #[error("cannot listen on {addr}: {source}")]
     Listen {
         addr: String,
@@ -69,9 +72,10 @@ pub enum ServeError {
     InvalidConfig(String),
 }
 
-/// What computes jobs, shared by `serve` and `worker`: files, store, cache, executor.
+/// What computes jobs, shared by `serve` and `worker`: files, blob store, store, cache, executor.
 pub struct Parts {
     pub files: files::Files,
+    pub blobs: blobs::Blobs,
     pub store: store::Store,
     pub cache: Arc<cache::BasisCache>,
     pub telemetry: Arc<telemetry::Telemetry>,
@@ -79,7 +83,8 @@ pub struct Parts {
 }
 
 impl Parts {
-    /// Open the data directory and database (applying migrations). SQLite: re-enqueue the jobs
+    /// Open the data directory, the blob store (checked with [`blobs::Blobs::probe`]) and the
+    /// database (applying migrations). SQLite: re-enqueue the jobs
     /// that were `processing` when the previous process stopped. PostgreSQL: nothing of the
     /// kind (other processes may be running jobs); jobs of a stopped process come back when
     /// their lease expires. Idempotency-Keys live `key_ttl_s` seconds.
@@ -89,6 +94,8 @@ impl Parts {
             path: config.data_dir.display().to_string(),
             source,
         })?;
+        let blobs = blobs::Blobs::open(config.blob_store.as_deref(), &files)?;
+        blobs.probe().await?;
         let url = config.database_url();
         let store = store::Store::open(&url)
             .await
@@ -109,20 +116,23 @@ impl Parts {
                 );
             }
         }
-        let cache = Arc::new(cache::BasisCache::new(
-            Some(files.clone()),
-            config.cache_bytes,
-        ));
+        let pg = match &store {
+            store::Store::Postgres(pg) => Some(pg.pool.clone()),
+            store::Store::Sqlite(_) => None,
+        };
+        let persist = cache::Persist::new(blobs.clone(), tokio::runtime::Handle::current(), pg);
+        let cache = Arc::new(cache::BasisCache::new(Some(persist), config.cache_bytes));
         let telemetry = Arc::new(telemetry::Telemetry::default());
         let executor = jobs::Executor::new(
             store.clone(),
-            files.clone(),
+            blobs.clone(),
             cache.clone(),
             telemetry.clone(),
             config.clone(),
         )?;
         Ok(Parts {
             files,
+            blobs,
             store,
             cache,
             telemetry,
@@ -135,7 +145,9 @@ impl Parts {
 pub struct App {
     pub config: Config,
     pub store: store::Store,
+    /// The data directory (uploads in progress in its `tmp/`).
     pub files: files::Files,
+    pub blobs: blobs::Blobs,
     pub cache: Arc<cache::BasisCache>,
     pub telemetry: Arc<telemetry::Telemetry>,
     pub executor: Arc<jobs::Executor>,
@@ -163,6 +175,7 @@ impl App {
             config,
             store: parts.store,
             files: parts.files,
+            blobs: parts.blobs,
             cache: parts.cache,
             telemetry: parts.telemetry,
             executor: parts.executor,
@@ -260,6 +273,7 @@ pub async fn serve(config: Config) -> Result<(), ServeError> {
     tracing::info!(
         addr = %local,
         data_dir = %app.config.worker.data_dir.display(),
+        blob_store = %app.blobs.name(),
         compute = ?app.config.compute,
         workers = app.config.worker.workers(),
         max_concurrent_jobs = app.executor.config.max_concurrent_jobs,

@@ -1,7 +1,7 @@
 //! `flowmatch worker`: a process with no HTTP API that computes jobs from a PostgreSQL queue
 //! shared with `flowmatch serve --compute off` (or other serves and workers).
 //!
-//! It opens the same data directory, store, eigenbasis cache and executor as `serve`
+//! It opens the same data directory, blob store, store, eigenbasis cache and executor as `serve`
 //! ([`super::Parts::open`]), then runs the dispatcher until SIGTERM or SIGINT: claims with a
 //! lease ([`super::queue`]), heartbeats carrying progress and cancel requests, `LISTEN` wake-ups.
 //! On the signal it stops claiming, lets the running jobs finish for `--shutdown-grace-s`, hands
@@ -28,6 +28,7 @@ pub async fn run(config: WorkerConfig) -> Result<(), ServeError> {
     tracing::info!(
         worker = %executor.queue.worker,
         data_dir = %config.data_dir.display(),
+        blob_store = %parts.blobs.name(),
         threads = config.workers(),
         max_concurrent_jobs = config.max_concurrent_jobs,
         lease_s = config.lease_s(),

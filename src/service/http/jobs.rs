@@ -4,6 +4,7 @@
 use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::{AppState, Page, json_response, with_location};
 use crate::service::App;
+use crate::service::blobs::result_key;
 use crate::service::errors::{ApiError, Code};
 use crate::service::files::hash_bytes;
 use crate::service::request::{Counts, JobRequest, StoredOptions};
@@ -303,8 +304,16 @@ pub async fn result(
         common(&mut r);
         return Ok(r);
     }
-    let path = app.files.result_path(hash);
-    let bytes = tokio::fs::read(&path).await.map_err(ApiError::internal)?;
+    let bytes = app
+        .blobs
+        .get(&result_key(hash))
+        .await
+        .map_err(ApiError::internal)?
+        .ok_or_else(|| {
+            ApiError::internal(format!(
+                "job {id}: its result {hash} is missing from the blob store"
+            ))
+        })?;
     let mut r = if gzip {
         let gz = tokio::task::spawn_blocking(move || {
             use std::io::Write;

@@ -4,6 +4,7 @@
 use super::extract::{ApiPath, ApiQuery};
 use super::{AppState, Page, json_response, with_location};
 use crate::service::App;
+use crate::service::blobs::mesh_key;
 use crate::service::errors::{ApiError, Code};
 use crate::service::ingest::{self, IngestError, Limits, Parsed};
 use crate::service::store::MeshRow;
@@ -67,7 +68,7 @@ pub async fn upload(
     .await
     .map_err(IngestError::from)??;
     let (file_hash, size) = (received.file_hash.clone(), received.size);
-    received.commit(&app.files)?;
+    received.commit(&app.blobs).await?;
     let row = MeshRow {
         id: uuid::Uuid::new_v4().to_string(),
         created_at: String::new(),
@@ -121,9 +122,17 @@ pub async fn get_one(
 
 pub async fn file(State(app): State<AppState>, ApiPath(id): ApiPath) -> Result<Response, ApiError> {
     let row = find_mesh(&app, &id).await?;
-    let bytes = tokio::fs::read(app.files.mesh_path(&row.file_hash))
+    let bytes = app
+        .blobs
+        .get(&mesh_key(&row.file_hash))
         .await
-        .map_err(ApiError::internal)?;
+        .map_err(ApiError::internal)?
+        .ok_or_else(|| {
+            ApiError::internal(format!(
+                "mesh {}: its file {} is missing from the blob store",
+                row.id, row.file_hash
+            ))
+        })?;
     let ct = match row.format.as_str() {
         "obj" => "model/obj",
         "off" => "model/x-off",
@@ -158,8 +167,10 @@ pub async fn delete_one(
             format!("no mesh with id {id:?}"),
         )),
         Ok(Some(unreferenced)) => {
-            if let Some(hash) = unreferenced {
-                let _ = tokio::fs::remove_file(app.files.mesh_path(&hash)).await;
+            if let Some(hash) = unreferenced
+                && let Err(e) = app.blobs.delete(&mesh_key(&hash)).await
+            {
+                tracing::warn!(error = %e, "cannot delete an unreferenced mesh file");
             }
             Ok(StatusCode::NO_CONTENT.into_response())
         }

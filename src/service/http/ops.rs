@@ -32,6 +32,14 @@ pub async fn readyz(State(app): State<AppState>) -> Result<Response, ApiError> {
         }
         Err(e) => return Err(ApiError::internal(e)),
     }
+    if app.blobs.directory_files().map(|f| f.root()) != Some(app.files.root())
+        && let Err(e) = app.blobs.probe().await
+    {
+        return Err(ApiError::new(
+            Code::NotReady,
+            format!("blob store unavailable: {e}"),
+        ));
+    }
     if app.shutting_down.load(Ordering::SeqCst) {
         return Err(ApiError::new(Code::NotReady, "shutting down"));
     }
