@@ -75,7 +75,7 @@ paths:
   /readyz:
     get:
       operationId: readyz
-      summary: Readiness (database reachable, data directory writable, not shutting down).
+      summary: Readiness (database reachable, data directory and blob store writable, not shutting down).
       responses:
         "200":
           description: Ready.
@@ -658,7 +658,7 @@ components:
           properties:
             chosen:
               type: string
-              enum: [given, descriptor_fit, oriented_zoomout, zoomout_of_initial_map]
+              enum: [given, descriptor_fit, oriented_zoomout, zoomout_of_initial_map, supervised]
             candidates:
               type: array
               items:
@@ -667,7 +667,7 @@ components:
                 properties:
                   origin:
                     type: string
-                    enum: [given, descriptor_fit, oriented_zoomout, zoomout_of_initial_map]
+                    enum: [given, descriptor_fit, oriented_zoomout, zoomout_of_initial_map, supervised]
                   orient_weight: {type: number, description: orientation weight of an oriented descriptor fit}
                   family_weights:
                     type: array

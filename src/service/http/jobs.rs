@@ -4,6 +4,7 @@
 use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::{AppState, Page, json_response, with_location};
 use crate::service::App;
+use crate::service::blobs::{mesh_key, result_key};
 use crate::service::errors::{ApiError, Code};
 use crate::service::files::hash_bytes;
 use crate::service::request::{Counts, JobRequest, StoredOptions};
@@ -332,15 +333,24 @@ pub async fn result(
         common(&mut r);
         return Ok(r);
     }
-    let path = app.files.result_path(hash);
-    let mut bytes = tokio::fs::read(&path).await.map_err(ApiError::internal)?;
+    let mut bytes = app
+        .blobs
+        .get(&result_key(hash))
+        .await
+        .map_err(ApiError::internal)?
+        .ok_or_else(|| {
+            ApiError::internal(format!(
+                "job {id}: its result {hash} is missing from the blob store"
+            ))
+        })?;
     if format == ResultFormat::Bin {
         let source = mesh_of(&app, &row.source_id).await?;
         let target = mesh_of(&app, &row.target_id).await?;
-        let files = app.files.clone();
-        bytes = tokio::task::spawn_blocking(move || encode_bin(&files, &bytes, &source, &target))
-            .await
-            .map_err(ApiError::internal)??;
+        bytes = bytes::Bytes::from(
+            tokio::task::spawn_blocking(move || encode_bin(&bytes, &source, &target))
+                .await
+                .map_err(ApiError::internal)??,
+        );
     }
     let mut r = if gzip {
         let gz = tokio::task::spawn_blocking(move || {
@@ -371,27 +381,32 @@ pub async fn result(
 
 /// The stored row of a job's mesh (a job's meshes cannot be deleted while it runs, but may be
 /// afterwards: then the binary form is unavailable).
-async fn mesh_of(app: &App, id: &str) -> Result<MeshRow, ApiError> {
-    app.store.get_mesh(id).await?.ok_or_else(|| {
+async fn mesh_of(app: &App, id: &str) -> Result<(MeshRow, bytes::Bytes), ApiError> {
+    let gone = || {
         ApiError::new(
             Code::ResultUnavailable,
             format!("mesh {id} of this job was deleted; only the JSON result is available"),
         )
-    })
+    };
+    let row = app.store.get_mesh(id).await?.ok_or_else(gone)?;
+    let file = app
+        .blobs
+        .get(&mesh_key(&row.file_hash))
+        .await
+        .map_err(ApiError::internal)?
+        .ok_or_else(gone)?;
+    Ok((row, file))
 }
 
-/// Read and clean both meshes, then encode the binary result.
 fn encode_bin(
-    files: &crate::service::files::Files,
     result: &[u8],
-    source: &MeshRow,
-    target: &MeshRow,
+    source: &(MeshRow, bytes::Bytes),
+    target: &(MeshRow, bytes::Bytes),
 ) -> Result<Vec<u8>, ApiError> {
-    let load = |row: &MeshRow| {
-        let bytes = std::fs::read(files.mesh_path(&row.file_hash)).map_err(ApiError::internal)?;
+    let load = |(row, file): &(MeshRow, bytes::Bytes)| {
         let format = crate::mesh::io::MeshFormat::from_name(&row.format)
             .ok_or_else(|| ApiError::internal(format!("mesh {}: format {}", row.id, row.format)))?;
-        crate::service::ingest::read_clean(&bytes, format, &row.id).map_err(ApiError::internal)
+        crate::service::ingest::read_clean(file, format, &row.id).map_err(ApiError::internal)
     };
     let (s, t) = (load(source)?, load(target)?);
     let v: Value = serde_json::from_slice(result).map_err(ApiError::internal)?;
