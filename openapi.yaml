@@ -305,7 +305,7 @@ components:
                  request_timeout, route_not_found, method_not_allowed, mesh_not_found,
                  job_not_found, unknown_mesh, mesh_parse_error, invalid_mesh, mesh_too_large,
                  invalid_initial_map, invalid_functional_map, invalid_ground_truth, invalid_y_basis,
-                 invalid_options, idempotency_key_reused, mesh_in_use, result_not_ready,
+                 invalid_options, job_too_large, idempotency_key_reused, mesh_in_use, result_not_ready,
                  job_finished, queue_full, not_ready, internal]
         request_id: {type: string}
     Mesh:

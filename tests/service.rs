@@ -674,6 +674,22 @@ fn bad_inputs_get_problem_json_and_the_queue_is_bounded(env: &Env) {
         &json!({"source": aid, "target": bid, "options": {"k": 1000}}),
     );
     problem(&spec, "POST", "/v1/jobs", &r, 422, "invalid_options");
+    // Limits are checked before any work: fields = 1e11 (terabytes of field basis) is refused
+    // at once and the server goes on.
+    let t0 = Instant::now();
+    let r = s.post_json(
+        "/v1/jobs",
+        &json!({"source": aid, "target": bid, "options": {"k": 4, "fields": 100_000_000_000u64}}),
+    );
+    let took = t0.elapsed();
+    let p = problem(&spec, "POST", "/v1/jobs", &r, 422, "job_too_large");
+    assert!(
+        p["detail"].as_str().unwrap().contains("--max-fields"),
+        "{p}"
+    );
+    eprintln!("fields = 1e11 refused in {took:?}");
+    assert!(took < Duration::from_secs(1), "{took:?}");
+    assert_eq!(s.get("/healthz").status, 200);
     let r = s.req(
         "POST",
         "/v1/jobs",
@@ -1400,4 +1416,48 @@ fn api_and_workers_share_an_s3_blob_store() {
     let r = s.get("/readyz");
     assert_eq!(r.status, 503, "{}", r.text());
     assert!(r.text().contains("blob store"), "{}", r.text());
+}
+
+/// A job that aborts the process every time it runs (`--debug-abort-job`, SQLite): it is
+/// re-enqueued at the first two restarts and claimed first again; after its third start the
+/// next start-up fails it with `too_many_attempts` (attempts 3) and the job queued behind it
+/// runs.
+#[test]
+fn a_job_that_crashes_the_process_fails_after_three_attempts() {
+    let env = Env::sqlite();
+    let (poison, next) = {
+        let s = Server::start(&env, &["--max-concurrent-jobs", "0"]);
+        let (src, tgt) = pair();
+        let a = s.upload(&src);
+        let b = s.upload(&tgt);
+        let body = job_body(
+            a["id"].as_str().unwrap(),
+            b["id"].as_str().unwrap(),
+            src.n_vertices(),
+        );
+        (post_job(&s, &body), post_job(&s, &body))
+    };
+    for attempt in 1..=3 {
+        let mut s = Server::start(&env, &["--debug-abort-job", &poison]);
+        let t0 = Instant::now();
+        let st = loop {
+            if let Some(st) = s.child.try_wait().unwrap() {
+                break st;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "attempt {attempt}: no abort"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        assert!(!st.success(), "attempt {attempt}: {st:?}");
+    }
+    let s = Server::start(&env, &["--debug-abort-job", &poison]);
+    let j = s.wait_job(&poison, Duration::from_secs(10));
+    assert_eq!(j["status"], "failed", "{j}");
+    assert_eq!(j["error"]["code"], "too_many_attempts", "{j}");
+    assert_eq!(j["attempts"], 3);
+    let n = s.wait_job(&next, Duration::from_secs(240));
+    assert_eq!(n["status"], "succeeded", "{n}");
+    assert_eq!(n["attempts"], 1);
 }

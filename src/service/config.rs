@@ -40,8 +40,9 @@ pub struct WorkerConfig {
     /// put back in the queue by the next worker that looks.
     #[arg(long, env = "FLOWMATCH_LEASE_S")]
     pub lease_s: Option<f64>,
-    /// PostgreSQL only: a job whose lease expired after this many starts is failed with code
-    /// `too_many_attempts` instead of re-enqueued (default 3).
+    /// A job that has been started this many times without finishing (PostgreSQL: its lease
+    /// expired each time; SQLite: the process stopped during each, found at start-up) is failed
+    /// with code `too_many_attempts` instead of re-enqueued (default 3).
     #[arg(long, env = "FLOWMATCH_MAX_ATTEMPTS")]
     pub max_attempts: Option<i64>,
     /// Log format: `text` or `json` (one JSON object per line, with the request id).
@@ -57,6 +58,9 @@ pub struct WorkerConfig {
         hide = true
     )]
     pub debug_stage_delay_ms: u64,
+    /// Test aid: abort the process (as a crash would) when it starts the job with this id.
+    #[arg(long, env = "FLOWMATCH_DEBUG_ABORT_JOB", hide = true)]
+    pub debug_abort_job: Option<String>,
 }
 
 /// `serve --compute`: run jobs in this process, or leave them to `flowmatch worker` processes.
@@ -99,7 +103,39 @@ pub struct Config {
     #[arg(long, env = "FLOWMATCH_IDEMPOTENCY_TTL_S", default_value_t = 86_400)]
     pub idempotency_ttl_s: u64,
     #[command(flatten)]
+    pub limits: JobLimits,
+    #[command(flatten)]
     pub worker: WorkerConfig,
+}
+
+/// Limits of one job, checked at `POST /v1/jobs` before it is queued (422 `job_too_large`,
+/// naming the limit): caps on options, and an estimate of the job's memory from the mesh sizes
+/// ([`JobLimits::estimate_bytes`]).
+#[derive(clap::Args, Debug, Clone)]
+pub struct JobLimits {
+    /// Largest `options.k` (basis size) a job may ask for.
+    #[arg(long, env = "FLOWMATCH_MAX_K", default_value_t = 500)]
+    pub max_k: usize,
+    /// Largest `options.fields` (vector fields of the flow basis).
+    #[arg(long, env = "FLOWMATCH_MAX_FIELDS", default_value_t = 1000)]
+    pub max_fields: usize,
+    /// Largest `options.max_iters` (optimiser iterations).
+    #[arg(long, env = "FLOWMATCH_MAX_ITERS", default_value_t = 10_000)]
+    pub max_iters: usize,
+    /// Largest estimated memory of one job in bytes (default 8 GiB).
+    #[arg(long, env = "FLOWMATCH_MAX_JOB_BYTES", default_value_t = 8 << 30)]
+    pub max_job_bytes: u64,
+}
+
+impl Default for JobLimits {
+    fn default() -> Self {
+        JobLimits {
+            max_k: 500,
+            max_fields: 1000,
+            max_iters: 10_000,
+            max_job_bytes: 8 << 30,
+        }
+    }
 }
 
 impl WorkerConfig {
@@ -117,6 +153,7 @@ impl WorkerConfig {
             max_attempts: None,
             log_format: "text".into(),
             debug_stage_delay_ms: 0,
+            debug_abort_job: None,
         }
     }
 
@@ -152,10 +189,9 @@ impl WorkerConfig {
             ));
         }
         let sqlite = Backend::of_url(&self.database_url()) == Backend::Sqlite;
-        if sqlite && (self.lease_s.is_some() || self.max_attempts.is_some()) {
+        if sqlite && self.lease_s.is_some() {
             return Err(
-                "--lease-s and --max-attempts apply to a PostgreSQL store only \
-                 (SQLite has one process and no leases)"
+                "--lease-s applies to a PostgreSQL store only (SQLite has one process and no leases)"
                     .into(),
             );
         }
@@ -189,6 +225,7 @@ impl Config {
             read_timeout_s: 30,
             request_timeout_s: 60,
             idempotency_ttl_s: 86_400,
+            limits: JobLimits::default(),
             worker: WorkerConfig::with_data_dir(data_dir),
         }
     }

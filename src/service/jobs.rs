@@ -198,6 +198,10 @@ impl Executor {
     async fn run_job(self: &Arc<Self>, job: JobRow) {
         let id = job.id.clone();
         tracing::info!(attempt = job.attempts, "job started");
+        if self.config.debug_abort_job.as_deref() == Some(id.as_str()) {
+            tracing::error!(job_id = %id, "--debug-abort-job: aborting the process");
+            std::process::abort();
+        }
         self.telemetry.jobs_started.fetch_add(1, Ordering::Relaxed);
         let running = Arc::new(Running {
             cancel: CancelToken::new(),

@@ -39,7 +39,7 @@ use tower_http::compression::CompressionLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::{DefaultOnFailure, DefaultOnResponse, TraceLayer};
 
-pub use config::{Compute, Config, WorkerConfig};
+pub use config::{Compute, Config, JobLimits, WorkerConfig};
 
 /// Errors of service start-up.
 #[derive(Debug, thiserror::Error)]
@@ -105,14 +105,21 @@ impl Parts {
             })?
             .with_key_ttl(key_ttl_s);
         if let store::Store::Sqlite(s) = &store {
-            let requeued = s
-                .requeue_processing()
+            let (requeued, failed) = s
+                .requeue_processing(config.max_attempts())
                 .await
                 .map_err(|source| ServeError::Database { url, source })?;
             if requeued > 0 {
                 tracing::info!(
                     requeued,
                     "re-enqueued jobs interrupted by the previous shutdown"
+                );
+            }
+            if failed > 0 {
+                tracing::warn!(
+                    failed,
+                    max_attempts = config.max_attempts(),
+                    "failed jobs whose process stopped during each of their attempts (too_many_attempts)"
                 );
             }
         }

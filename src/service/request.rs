@@ -2,6 +2,7 @@
 //! [`PipelineInput`]. Unknown fields are refused everywhere. Indices are 0-based and refer to the
 //! *cleaned* meshes (the vertex and face counts reported by `GET /v1/meshes/{id}`).
 
+use super::config::JobLimits;
 use super::errors::{ApiError, Code};
 use crate::mesh::Mesh;
 use crate::pipeline::{GroundTruth, InitialMap, PipelineInput, PipelineOptions};
@@ -80,6 +81,33 @@ pub struct PairsJson {
     pub target: Vec<u32>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target_sym: Option<Vec<u32>>,
+}
+
+const GIB: f64 = (1u64 << 30) as f64;
+
+impl JobLimits {
+    /// Estimated peak memory in bytes of a job on meshes of counts `s`, `t` (f64: no overflow
+    /// for any request). Per mesh of n vertices and f faces (e ~ 1.5 f edges), the terms that
+    /// grow with the options: the basis and the block Lanczos workspace, 8 n (3k + 24) (or the
+    /// dense solver's 3 n^2 doubles when n < 2k + 24, where the pipeline picks it); on the
+    /// target, the `fields` Hodge fields (3 doubles per face each) and their edge-space solve
+    /// (3 e doubles each), and the operators D_V (`fields` k x k matrices); plus a fixed
+    /// 64 doubles per vertex and face for the meshes, geometry and maps.
+    pub fn estimate_bytes(s: Counts, t: Counts, k: usize, fields: usize) -> f64 {
+        let (k, fields) = (k as f64, fields as f64);
+        let basis = |c: Counts| {
+            let n = c.vertices as f64;
+            if n < 2.0 * k + 24.0 {
+                3.0 * n * n
+            } else {
+                n * (3.0 * k + 24.0)
+            }
+        };
+        let f = t.faces as f64;
+        let field_basis = fields * (3.0 * f + 3.0 * 1.5 * f) + fields * k * k;
+        let fixed = 64.0 * (s.vertices + s.faces + t.vertices + t.faces) as f64;
+        8.0 * (basis(s) + basis(t) + field_basis + fixed)
+    }
 }
 
 /// Vertex and face counts of a stored (cleaned) mesh.
@@ -172,6 +200,39 @@ impl JobRequest {
             };
             ApiError::new(code, e.message)
         })
+    }
+
+    /// The service's limits ([`JobLimits`]): option caps, then the memory estimate, checked
+    /// from the counts alone (nothing is allocated or computed). `Err` is 422 `job_too_large`
+    /// naming the limit and its flag.
+    pub fn check_limits(&self, s: Counts, t: Counts, l: &JobLimits) -> Result<(), ApiError> {
+        let o = self.options();
+        let too_large = |m: String| Err(ApiError::new(Code::JobTooLarge, m));
+        for (name, value, max, flag) in [
+            ("k", o.k, l.max_k, "--max-k"),
+            ("fields", o.fields, l.max_fields, "--max-fields"),
+            ("max_iters", o.max_iters, l.max_iters, "--max-iters"),
+        ] {
+            if value > max {
+                return too_large(format!(
+                    "options.{name} = {value} exceeds this service's limit of {max} ({flag})"
+                ));
+            }
+        }
+        let bytes = JobLimits::estimate_bytes(s, t, o.k, o.fields);
+        if bytes > l.max_job_bytes as f64 {
+            return too_large(format!(
+                "the job would need about {:.1} GiB (source {} vertices, target {} vertices, \
+                 k = {}, fields = {}); this service's limit is {:.1} GiB (--max-job-bytes)",
+                bytes / GIB,
+                s.vertices,
+                t.vertices,
+                o.k,
+                o.fields,
+                l.max_job_bytes as f64 / GIB
+            ));
+        }
+        Ok(())
     }
 
     /// The pipeline input for the loaded (cleaned) meshes; [`JobRequest::validate`] has passed.
@@ -273,6 +334,66 @@ mod tests {
         let stored = serde_json::to_string(&r).unwrap();
         let o: StoredOptions = serde_json::from_str(&stored).unwrap();
         assert_eq!(o.options.unwrap().k, 3);
+    }
+
+    /// Caps and the memory estimate refuse before any work, naming the limit; the estimate is
+    /// checked against a hand count and stays finite for absurd requests.
+    #[test]
+    fn limits_name_the_cap_or_the_memory_estimate() {
+        let l = JobLimits::default();
+        let small = Counts {
+            vertices: 2000,
+            faces: 3996,
+        };
+        let ok = req(serde_json::json!({"options": {"k": 100, "fields": 50}})).unwrap();
+        ok.check_limits(small, small, &l).unwrap();
+        for (opts, needle) in [
+            (
+                serde_json::json!({"k": 501}),
+                "options.k = 501 exceeds this service's limit of 500 (--max-k)",
+            ),
+            (
+                serde_json::json!({"fields": 100000000000u64}),
+                "options.fields = 100000000000 exceeds this service's limit of 1000 (--max-fields)",
+            ),
+            (serde_json::json!({"max_iters": 10001}), "(--max-iters)"),
+        ] {
+            let r = req(serde_json::json!({ "options": opts })).unwrap();
+            let e = r.check_limits(small, small, &l).unwrap_err();
+            assert_eq!(e.code, Code::JobTooLarge);
+            assert!(e.detail.contains(needle), "{}", e.detail);
+        }
+        // k near n on a 200k-vertex mesh: the dense solver's 3 n^2 doubles, ~1 TB.
+        let big = Counts {
+            vertices: 200_000,
+            faces: 399_996,
+        };
+        let near = req(serde_json::json!({"options": {"k": 450}})).unwrap();
+        near.check_limits(big, big, &l).unwrap();
+        let l2 = JobLimits {
+            max_k: 250_000,
+            ..JobLimits::default()
+        };
+        let r = req(serde_json::json!({"options": {"k": 199_990}})).unwrap();
+        let e = r.check_limits(big, big, &l2).unwrap_err();
+        assert_eq!(e.code, Code::JobTooLarge);
+        assert!(e.detail.contains("(--max-job-bytes)"), "{}", e.detail);
+        // Hand count for k = 10, fields = 5 on 100-vertex, 196-face meshes (sparse path:
+        // 100 >= 2 * 10 + 24): bases 2 * 100 * 54, fields 5 * 196 * 7.5 + 5 * 100, fixed
+        // 64 * 592.
+        let c = Counts {
+            vertices: 100,
+            faces: 196,
+        };
+        let want = 8.0 * (2.0 * 100.0 * 54.0 + 5.0 * 196.0 * 7.5 + 500.0 + 64.0 * 592.0);
+        assert_eq!(JobLimits::estimate_bytes(c, c, 10, 5), want);
+        // Dense path below 2k + 24 vertices.
+        let d = JobLimits::estimate_bytes(c, c, 40, 5);
+        assert_eq!(
+            d,
+            8.0 * (2.0 * 3.0 * 1e4 + 5.0 * 196.0 * 7.5 + 5.0 * 1600.0 + 64.0 * 592.0)
+        );
+        assert!(JobLimits::estimate_bytes(big, big, usize::MAX, usize::MAX).is_finite());
     }
 
     #[test]

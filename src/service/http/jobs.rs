@@ -104,6 +104,7 @@ pub async fn create(
     let s = mesh(req.source.clone()).await?;
     let t = mesh(req.target.clone()).await?;
     req.validate(counts(&s), counts(&t))?;
+    req.check_limits(counts(&s), counts(&t), &app.config.limits)?;
     // A replay of a known key is answered even when the queue is full.
     let known = match &key {
         Some(k) => app.store.job_by_key(k).await?.is_some(),

@@ -368,13 +368,28 @@ impl SqliteStore {
             .map(|_| ())
     }
 
-    /// Start-up: every job left `processing` goes back to `enqueued`. Returns how many.
-    pub async fn requeue_processing(&self) -> Result<u64, sqlx::Error> {
-        let r = sqlx::query("UPDATE jobs SET status = ?, started_at = NULL WHERE status = ?")
-            .bind(JobStatus::Enqueued)
-            .bind(JobStatus::Processing)
-            .execute(&self.pool)
-            .await?;
-        Ok(r.rows_affected())
+    /// Start-up: every job left `processing` goes back to `enqueued`, or, once it has been
+    /// started `max_attempts` times (its process stopped during each: a job that crashes the
+    /// process), to `failed` with code `too_many_attempts`. Returns (re-enqueued, failed).
+    pub async fn requeue_processing(&self, max_attempts: i64) -> Result<(u64, u64), sqlx::Error> {
+        let rows: Vec<JobStatus> = sqlx::query_scalar(sql!(
+            "UPDATE jobs SET \
+             status = CASE WHEN attempts >= ?1 THEN ?2 ELSE ?3 END, \
+             started_at = CASE WHEN attempts >= ?1 THEN started_at ELSE NULL END, \
+             finished_at = CASE WHEN attempts >= ?1 THEN {NOW} ELSE NULL END, \
+             error_code = CASE WHEN attempts >= ?1 THEN ?4 ELSE NULL END, \
+             error_message = CASE WHEN attempts >= ?1 THEN 'the job was started ' || attempts || \
+                 ' times and the service stopped during each; it is not retried' ELSE NULL END \
+             WHERE status = ?5 RETURNING status"
+        ))
+        .bind(max_attempts)
+        .bind(JobStatus::Failed)
+        .bind(JobStatus::Enqueued)
+        .bind(Code::TooManyAttempts.as_str())
+        .bind(JobStatus::Processing)
+        .fetch_all(&self.pool)
+        .await?;
+        let failed = rows.iter().filter(|s| **s == JobStatus::Failed).count() as u64;
+        Ok((rows.len() as u64 - failed, failed))
     }
 }

@@ -71,7 +71,7 @@ async fn queue_claims_in_order_and_requeues_after_crash() {
                 let Store::Sqlite(s) = Store::open(&url).await.unwrap() else {
                     unreachable!()
                 };
-                assert_eq!(s.requeue_processing().await.unwrap(), 1);
+                assert_eq!(s.requeue_processing(3).await.unwrap(), (1, 0));
                 Store::Sqlite(s)
             }
             pg => {
