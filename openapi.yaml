@@ -416,7 +416,7 @@ components:
             k_final: {type: [integer, "null"], minimum: 1, description: final size (default null = k)}
             final_iterations: {type: integer, minimum: 0, description: passes at the final size (default 2)}
             rings: {type: integer, minimum: 0, description: search radius in target vertex rings (default 2)}
-            dirichlet: {type: number, minimum: 0, description: weight mu of the smoothed-coordinate channel (default 1)}
+            dirichlet: {type: number, minimum: 0, description: weight mu of the smoothed-coordinate (Dirichlet) channel; 0 = plain spectral projection (default 0)}
             smoothing: {type: number, minimum: 0, description: smoothing time in squared mean edge lengths (default 1)}
             untangle: {type: integer, minimum: 0, description: maximum passes of the barrier untangler after the refinement (default 10; 0 = none)}
             start:

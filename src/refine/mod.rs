@@ -22,6 +22,9 @@
 //! coordinate weight is `w^2 = mu * sum_{i<k} lambda_M,i / (2 area_M)`: a displacement h moves the
 //! spectral part by about `h^2 sum lambda_i / (2 area)` (since `∫|grad phi_i|^2 = lambda_i`), so
 //! `mu = 1` weighs both parts alike. `tau = smoothing * hbar^2` with `hbar` the mean source edge.
+//! The default is `mu = 0` (plain spectral projection): from the point-map starts the smoothed
+//! images pull points off their NN positions (FAUST-5k: own mean error 0.0148 at mu = 0, 0.0151
+//! at 0.3, 0.0159 at 1; TOSCA-5k and SCAPE equal within 1-2%; `docs/results/refine_dirichlet.md`).
 //!
 //! Untangling after the passes: the barrier untangler of `crate::flow::untangle` (per source
 //! one-ring, the image of the centre moves on the target towards the position maximising the
@@ -114,7 +117,7 @@ impl Default for RefineOptions {
             k_final: None,
             final_iterations: 2,
             rings: 2,
-            dirichlet: 1.0,
+            dirichlet: 0.0,
             smoothing: 1.0,
             untangle: 10,
             start: RefineStart::Best,
