@@ -128,10 +128,13 @@ fn refinement_recovers_the_identity_with_the_true_c_and_by_zoomout() {
     assert_eq!(r.flipped_initial, flips0);
     assert_eq!(r.flipped_final, 0);
 
-    // ZoomOut re-estimation at the full size (no C given)
+    // ZoomOut re-estimation at the full size (no C given), with the Dirichlet channel: on this
+    // coarse pair the plain projection (mu = 0, the default) drifts to 1.26 e0 (the pipeline
+    // refines only from k = refine.min_k = 100 on).
     let zo = RefineOptions {
         k0: k,
         final_iterations: 4,
+        dirichlet: 1.0,
         ..Default::default()
     };
     let r = refine(&n, &bn, &m, &bm, &t0, None, None, &zo, &cancel).unwrap();
