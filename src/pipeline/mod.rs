@@ -42,8 +42,11 @@ pub struct PipelineInput {
     pub initial_map: Option<InitialMap>,
     /// Functional map C (k_N x k_M); when absent it is estimated from descriptors.
     pub functional_map: Option<faer::Mat<f64>>,
-    /// Optional basis Y_p of Eq. (8) (k_M x p).
+    /// Optional basis Y_p of Eq. (8) (k_M x p); when absent and `model` is given, the model's.
     pub y_basis: Option<faer::Mat<f64>>,
+    /// A learned model (`crate::learn::model`): C is the fit of Eq. (2) with its weights D
+    /// (unless C is given) and Y_p defaults to its subspace. Its k must be `options.k`.
+    pub model: Option<Arc<crate::learn::model::Model>>,
     pub ground_truth: Option<GroundTruth>,
     pub options: PipelineOptions,
 }
@@ -121,11 +124,24 @@ pub fn run(
     let (src, tgt) = (&*input.source, &*input.target);
     validate_input(input)?;
     let mut rec = Recorder::new(progress, cancel);
+    // Topology, face frames and adjacency of both meshes, built once for the stages that use them.
+    let (geom_n, geom_m) = (MeshGeometry::new(src), MeshGeometry::new(tgt));
 
     let (basis_n, basis_m) = stages::eigenbases(src, tgt, opts.k, bases, &mut rec)?;
 
     // C from the descriptors (or the given C), whose point map guides BIM.
+    let y_basis = input
+        .y_basis
+        .clone()
+        .or_else(|| input.model.as_ref().map(|m| m.y_basis_mat()));
     let first = match input.functional_map.clone() {
+        None if input.model.is_some() => {
+            let model = input
+                .model
+                .as_deref()
+                .ok_or_else(|| PipelineError::InvalidInput("model: missing".to_string()))?;
+            functional_map::supervised_estimate(src, &basis_n, tgt, &basis_m, model, &mut rec)?
+        }
         Some(c) => {
             rec.at(Stage::FunctionalMap, 0.0)?;
             let map = stages::nn_baseline(c.as_ref(), &basis_n, &basis_m, &mut rec)?;
@@ -148,7 +164,7 @@ pub fn run(
     };
     let t0_points = stages::initial_map(
         src,
-        tgt,
+        &geom_m,
         input.initial_map.as_ref(),
         Some(&first[functional_map::least_energy(&first, &basis_n, &basis_m).0].map),
         &mut rec,
@@ -167,10 +183,8 @@ pub fn run(
     )?;
     let estimate = &chosen.estimates[chosen.chosen];
     let (c, nn) = (&estimate.c, &estimate.map);
-    // Topology and face frames of both meshes, built once for the stages that use them.
-    let (geom_n, geom_m) = (MeshGeometry::new(src), MeshGeometry::new(tgt));
     let (fields, ops) = stages::field_basis(&geom_m, &basis_m, opts, &mut rec)?;
-    let res = stages::optimise(c_t0, c, input.y_basis.clone(), ops, opts, &mut rec)?;
+    let res = stages::optimise(c_t0, c, y_basis, ops, opts, &mut rec)?;
     let (flowed, untangled) =
         stages::flow(&geom_n, &geom_m, &fields, &res.x, &t0_points, &mut rec)?;
 
@@ -178,9 +192,9 @@ pub fn run(
         Some(why) => (None, RefineReport::Skipped { skipped: why }),
         None => {
             let (r, candidates) = stages::refine(
-                src,
+                &geom_n,
                 &basis_n,
-                tgt,
+                &geom_m,
                 &basis_m,
                 &flowed,
                 &chosen,
@@ -200,8 +214,8 @@ pub fn run(
 
     let metrics = if opts.metrics {
         stages::metrics(
-            src,
-            tgt,
+            &geom_n,
+            &geom_m,
             input.ground_truth.as_ref(),
             &flowed,
             untangled,
