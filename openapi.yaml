@@ -382,7 +382,8 @@ components:
                  request_timeout, route_not_found, method_not_allowed, mesh_not_found,
                  job_not_found, unknown_mesh, mesh_parse_error, invalid_mesh, mesh_too_large,
                  invalid_initial_map, invalid_functional_map, invalid_ground_truth, invalid_y_basis,
-                 invalid_options, idempotency_key_reused, mesh_in_use, result_not_ready, result_unavailable,
+                 invalid_options, job_too_large, idempotency_key_reused, mesh_in_use, result_not_ready,
+                 result_unavailable,
                  job_finished, queue_full, not_ready, internal]
         request_id: {type: string}
     Mesh:
@@ -493,7 +494,7 @@ components:
             k_final: {type: [integer, "null"], minimum: 1, description: final size (default null = k)}
             final_iterations: {type: integer, minimum: 0, description: passes at the final size (default 2)}
             rings: {type: integer, minimum: 0, description: search radius in target vertex rings (default 2)}
-            dirichlet: {type: number, minimum: 0, description: weight mu of the smoothed-coordinate channel (default 1)}
+            dirichlet: {type: number, minimum: 0, description: weight mu of the smoothed-coordinate (Dirichlet) channel; 0 = plain spectral projection (default 0)}
             smoothing: {type: number, minimum: 0, description: smoothing time in squared mean edge lengths (default 1)}
             untangle: {type: integer, minimum: 0, description: maximum passes of the barrier untangler after the refinement (default 10; 0 = none)}
             start:
