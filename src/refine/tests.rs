@@ -203,15 +203,20 @@ fn invalid_refine_inputs_are_named() {
     ));
     // a setup factorised for one smoothing refuses options that need another
     let (gn, gm) = (MeshGeometry::new(&n), MeshGeometry::new(&m));
-    let setup = RefineSetup::new(&gn, &gm, &bn, &bm, &RefineOptions::default()).unwrap();
+    let smoothed = RefineOptions {
+        dirichlet: 1.0,
+        smoothing: 1.0,
+        ..Default::default()
+    };
+    let setup = RefineSetup::new(&gn, &gm, &bn, &bm, &smoothed).unwrap();
     for o in [
         RefineOptions {
             smoothing: 2.0,
-            ..Default::default()
+            ..smoothed.clone()
         },
         RefineOptions {
             dirichlet: 0.0,
-            ..Default::default()
+            ..smoothed.clone()
         },
     ] {
         assert!(matches!(
@@ -219,6 +224,12 @@ fn invalid_refine_inputs_are_named() {
             Err(RefineError::InvalidOption(_))
         ));
     }
+    // and one without a smoother (the default mu = 0) refuses options that need one
+    let plain = RefineSetup::new(&gn, &gm, &bn, &bm, &RefineOptions::default()).unwrap();
+    assert!(matches!(
+        plain.refine(&t0, None, None, &smoothed, &c),
+        Err(RefineError::InvalidOption(_))
+    ));
     let short = &t0[..10];
     assert!(matches!(
         refine(
