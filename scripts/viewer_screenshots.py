@@ -27,6 +27,13 @@ import time
 import urllib.request
 
 
+def repo_relative(arg):
+    """An absolute path argument rewritten relative to the repository (records name no machine folders)."""
+    if os.path.isabs(arg):
+        return os.path.relpath(arg, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    return arg
+
+
 def http(method, url, body=None, ctype="application/json"):
     data = None
     if body is not None:
@@ -163,7 +170,7 @@ def main():
             shots[name] = driver.js("return window.__viewer.stats;")
         load = open("/proc/loadavg").read().split()[:3]
         out = {
-            "command": "scripts/viewer_screenshots.py " + " ".join(sys.argv[1:]),
+            "command": "scripts/viewer_screenshots.py " + " ".join(repo_relative(a) for a in sys.argv[1:]),
             "pair": a.pair,
             "job_seconds": job_s,
             "time_to_interactive_ms": [round(t) for t in times],
