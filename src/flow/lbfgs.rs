@@ -61,6 +61,26 @@ fn ginf(g: &[f64]) -> f64 {
     g.iter().fold(0.0f64, |m, v| m.max(v.abs()))
 }
 
+/// The stop tests at the top of an iteration, in order: gradient (`g` the free gradient),
+/// iteration count, cancel.
+fn stop_before_step(
+    g: &[f64],
+    f: f64,
+    iters: usize,
+    opts: &LbfgsOptions,
+    canceled: &dyn Fn() -> bool,
+) -> Option<StopReason> {
+    if ginf(g) <= opts.gtol * f.abs().max(1.0) {
+        Some(StopReason::GradientTolerance)
+    } else if iters >= opts.max_iters {
+        Some(StopReason::MaxIterations)
+    } else if canceled() {
+        Some(StopReason::Canceled)
+    } else {
+        None
+    }
+}
+
 /// `H g` by the two-loop recursion over the pairs `(s, y)` (oldest first), `H_0 = gamma I`
 /// with `gamma = s.y / y.y` of the newest pair (`1 / |g|` without history).
 fn two_loop(g: &[f64], hist_s: &[Vec<f64>], hist_y: &[Vec<f64>]) -> Vec<f64> {
@@ -126,14 +146,8 @@ pub fn minimize<E>(
     let mut hist_y: Vec<Vec<f64>> = Vec::new();
     let mut iters = 0;
     let stop = loop {
-        if ginf(&g) <= opts.gtol * f.abs().max(1.0) {
-            break StopReason::GradientTolerance;
-        }
-        if iters >= opts.max_iters {
-            break StopReason::MaxIterations;
-        }
-        if canceled() {
-            break StopReason::Canceled;
+        if let Some(r) = stop_before_step(&g, f, iters, opts, canceled) {
+            break r;
         }
         let q = two_loop(&g, &hist_s, &hist_y);
         let mut d: Vec<f64> = q.iter().map(|v| -v).collect();
@@ -231,14 +245,8 @@ pub fn minimize_bounded<E>(
             .zip(&held)
             .map(|(gj, h)| if *h { 0.0 } else { *gj })
             .collect();
-        if ginf(&free_g) <= opts.gtol * f.abs().max(1.0) {
-            break StopReason::GradientTolerance;
-        }
-        if iters >= opts.max_iters {
-            break StopReason::MaxIterations;
-        }
-        if canceled() {
-            break StopReason::Canceled;
+        if let Some(r) = stop_before_step(&free_g, f, iters, opts, canceled) {
+            break r;
         }
         let q = two_loop(&free_g, &hist_s, &hist_y);
         let mut d: Vec<f64> = q

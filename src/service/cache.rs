@@ -558,6 +558,35 @@ mod tests {
         assert_eq!(b2.mass, b.mass);
     }
 
+    /// Caches `a` and `b` (two processes) ask for the same k = 10 basis at once: one solve over
+    /// both, one read from disk (or the blob store).
+    fn race_for_one_basis(
+        caches: [(Arc<BasisCache>, Arc<AtomicUsize>); 2],
+        mesh: &Arc<Mesh>,
+    ) -> Vec<(Arc<Eigenbasis>, Source)> {
+        let counts: Vec<_> = caches.iter().map(|(_, n)| n.clone()).collect();
+        let handles: Vec<_> = caches
+            .into_iter()
+            .map(|(c, _)| {
+                let m = mesh.clone();
+                std::thread::spawn(move || c.get(&m, 10, &CancelToken::never()).unwrap())
+            })
+            .collect();
+        let got: Vec<_> = handles.into_iter().map(|h| h.join().unwrap()).collect();
+        assert_eq!(
+            counts
+                .iter()
+                .map(|n| n.load(Ordering::SeqCst))
+                .sum::<usize>(),
+            1,
+            "one solve over both processes"
+        );
+        let mut sources: Vec<_> = got.iter().map(|g| g.1).collect();
+        sources.sort_by_key(|s| *s as u8);
+        assert_eq!(sources, [Source::Disk, Source::Computed]);
+        got
+    }
+
     /// Two caches on one data directory stand for two processes (`flock` locks belong to open
     /// files, so they conflict within a process too): asked for the same basis at the same time,
     /// one computes it and the other reads it from disk.
@@ -567,22 +596,7 @@ mod tests {
         let mesh = Arc::new(icosphere(1));
         let (a, count_a) = counting_cache(on_dir(Files::open(dir.path()).unwrap()), 1 << 30);
         let (b, count_b) = counting_cache(on_dir(Files::open(dir.path()).unwrap()), 1 << 30);
-        let handles: Vec<_> = [a, b]
-            .into_iter()
-            .map(|c| {
-                let m = mesh.clone();
-                std::thread::spawn(move || c.get(&m, 10, &CancelToken::never()).unwrap())
-            })
-            .collect();
-        let got: Vec<_> = handles.into_iter().map(|h| h.join().unwrap()).collect();
-        assert_eq!(
-            count_a.load(Ordering::SeqCst) + count_b.load(Ordering::SeqCst),
-            1,
-            "one solve over both processes"
-        );
-        let mut sources: Vec<_> = got.iter().map(|g| g.1).collect();
-        sources.sort_by_key(|s| *s as u8);
-        assert_eq!(sources, [Source::Disk, Source::Computed]);
+        let got = race_for_one_basis([(a, count_a), (b, count_b)], &mesh);
         assert_eq!(got[0].0.evals, got[1].0.evals);
         // A process waiting for another's lock stops waiting when its job is canceled.
         let (c, _) = counting_cache(on_dir(Files::open(dir.path()).unwrap()), 1 << 30);
@@ -634,22 +648,7 @@ mod tests {
         };
         let mesh = Arc::new(icosphere(1));
         let ((a, count_a), (b, count_b)) = (process(), process());
-        let handles: Vec<_> = [a, b]
-            .into_iter()
-            .map(|c| {
-                let m = mesh.clone();
-                std::thread::spawn(move || c.get(&m, 10, &CancelToken::never()).unwrap())
-            })
-            .collect();
-        let got: Vec<_> = handles.into_iter().map(|h| h.join().unwrap()).collect();
-        assert_eq!(
-            count_a.load(Ordering::SeqCst) + count_b.load(Ordering::SeqCst),
-            1,
-            "one solve over both processes"
-        );
-        let mut sources: Vec<_> = got.iter().map(|g| g.1).collect();
-        sources.sort_by_key(|s| *s as u8);
-        assert_eq!(sources, [Source::Disk, Source::Computed]);
+        let got = race_for_one_basis([(a, count_a), (b, count_b)], &mesh);
         assert_eq!(got[0].0.evecs, got[1].0.evecs);
         // The object is in the bucket, under the prefix.
         let name = BasisCache::file_name(&got[0].0.key);

@@ -221,9 +221,16 @@ mod tests {
         (header, b[12 + h..].to_vec())
     }
 
-    fn array_f32(header: &Value, body: &[u8], name: &str) -> Vec<f32> {
+    /// Array `name` of the body as little-endian 4-byte values of `dtype`.
+    fn array<T>(
+        header: &Value,
+        body: &[u8],
+        name: &str,
+        dtype: &str,
+        le: fn([u8; 4]) -> T,
+    ) -> Vec<T> {
         let a = &header["arrays"][name];
-        assert_eq!(a["dtype"], "f32");
+        assert_eq!(a["dtype"], dtype);
         let len: usize = a["shape"]
             .as_array()
             .unwrap()
@@ -233,24 +240,16 @@ mod tests {
         let o = a["offset"].as_u64().unwrap() as usize;
         body[o..o + 4 * len]
             .chunks(4)
-            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+            .map(|c| le(c.try_into().unwrap()))
             .collect()
     }
 
+    fn array_f32(header: &Value, body: &[u8], name: &str) -> Vec<f32> {
+        array(header, body, name, "f32", f32::from_le_bytes)
+    }
+
     fn array_u32(header: &Value, body: &[u8], name: &str) -> Vec<u32> {
-        let a = &header["arrays"][name];
-        assert_eq!(a["dtype"], "u32");
-        let len: usize = a["shape"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|x| x.as_u64().unwrap() as usize)
-            .product();
-        let o = a["offset"].as_u64().unwrap() as usize;
-        body[o..o + 4 * len]
-            .chunks(4)
-            .map(|c| u32::from_le_bytes(c.try_into().unwrap()))
-            .collect()
+        array(header, body, name, "u32", u32::from_le_bytes)
     }
 
     fn result_of(m: &Mesh, with_errors: bool) -> Value {
