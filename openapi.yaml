@@ -338,6 +338,68 @@ paths:
         "400": {$ref: "#/components/responses/Problem"}
         "404": {$ref: "#/components/responses/Problem"}
         "409": {$ref: "#/components/responses/Problem"}
+  /v1/models:
+    post:
+      operationId: uploadModel
+      summary: Upload a learned model file (the bytes `flowmatch learn --out` writes).
+      description: |
+        The file is checked before it is stored: its header line
+        (`flowmatch-model <version> blake3=<hex>`), version, checksum and content (weights D
+        finite and >= 0, one per descriptor column; Y_p of k x p finite entries). A corrupted or
+        foreign file is refused with 422 `invalid_model`, whose detail says what is wrong.
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema: {type: string, format: binary}
+      responses:
+        "201":
+          description: The model was stored.
+          headers:
+            Location:
+              schema: {type: string}
+              description: URL of the new model.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Model"}
+        "400": {$ref: "#/components/responses/Problem"}
+        "413": {$ref: "#/components/responses/Problem"}
+        "415": {$ref: "#/components/responses/Problem"}
+        "422": {$ref: "#/components/responses/Problem"}
+    get:
+      operationId: listModels
+      summary: List models, oldest first.
+      parameters:
+        - $ref: "#/components/parameters/Limit"
+        - $ref: "#/components/parameters/Offset"
+      responses:
+        "200":
+          description: A page of models.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/ModelList"}
+        "400": {$ref: "#/components/responses/Problem"}
+  /v1/models/{id}:
+    parameters:
+      - $ref: "#/components/parameters/Id"
+    get:
+      operationId: getModel
+      summary: A model's description (descriptor options, k, p, D, training shapes and errors).
+      responses:
+        "200":
+          description: The model.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Model"}
+        "404": {$ref: "#/components/responses/Problem"}
+    delete:
+      operationId: deleteModel
+      summary: Delete a model (refused with 409 model_in_use while an enqueued or processing job names it).
+      responses:
+        "204":
+          description: Deleted.
+        "404": {$ref: "#/components/responses/Problem"}
+        "409": {$ref: "#/components/responses/Problem"}
 components:
   parameters:
     Id:
@@ -384,7 +446,8 @@ components:
                  invalid_initial_map, invalid_functional_map, invalid_ground_truth, invalid_y_basis,
                  invalid_options, job_too_large, idempotency_key_reused, mesh_in_use, result_not_ready,
                  result_unavailable,
-                 job_finished, queue_full, not_ready, internal]
+                 job_finished, queue_full, not_ready, internal, model_not_found, unknown_model,
+                 invalid_model, model_mismatch, model_in_use]
         request_id: {type: string}
     Mesh:
       type: object
@@ -538,25 +601,35 @@ components:
             - {type: string, enum: [identity]}
             - {$ref: "#/components/schemas/VertexMap"}
             - {$ref: "#/components/schemas/Pairs"}
+        model:
+          type: string
+          description: |
+            Id of an uploaded model (`/v1/models`), as `flowmatch match --model`: C is the fit of
+            Eq. (2) with the model's descriptor options and learned weights D (unless
+            `functional_map` is given), and the flow's objective is measured on the model's Y_p
+            (unless `y_basis` is given); the result's `functional_map.chosen` is `supervised`.
+            `options.k` must be the model's k: otherwise 422 `model_mismatch` naming both (an
+            unknown id is 422 `unknown_model`), answered before anything is queued.
         options: {$ref: "#/components/schemas/PipelineOptions"}
     JobStatus:
       type: string
       enum: [enqueued, processing, succeeded, failed, canceled]
     JobSummary:
       type: object
-      required: [id, status, source, target, enqueued_at, queue_position]
+      required: [id, status, source, target, model, enqueued_at, queue_position]
       properties:
         id: {type: string}
         status: {$ref: "#/components/schemas/JobStatus"}
         source: {type: string}
         target: {type: string}
+        model: {type: [string, "null"], description: the model the job uses (null for none)}
         enqueued_at: {type: string}
         queue_position:
           type: [integer, "null"]
           description: enqueued jobs ahead of this one (null unless enqueued)
     Job:
       type: object
-      required: [id, status, source, target, enqueued_at, queue_position, started_at,
+      required: [id, status, source, target, model, enqueued_at, queue_position, started_at,
                  finished_at, duration_s, attempts, stage, progress, error, canceled_by,
                  options, result]
       properties:
@@ -564,6 +637,7 @@ components:
         status: {$ref: "#/components/schemas/JobStatus"}
         source: {type: string}
         target: {type: string}
+        model: {type: [string, "null"], description: the model the job uses (null for none)}
         enqueued_at: {type: string}
         queue_position: {type: [integer, "null"]}
         started_at: {type: [string, "null"]}
@@ -593,7 +667,7 @@ components:
                 code:
                   type: string
                   enum: [invalid_input, initial_map_required, numerical_failure, canceled,
-                         mesh_unavailable, too_many_attempts, internal]
+                         mesh_unavailable, too_many_attempts, model_unavailable, internal]
                 message: {type: string}
         canceled_by: {type: [string, "null"], enum: [api, shutdown, null]}
         options:
@@ -606,6 +680,48 @@ components:
       required: [items, total, limit, offset]
       properties:
         items: {type: array, items: {$ref: "#/components/schemas/Job"}}
+        total: {type: integer, minimum: 0}
+        limit: {type: integer}
+        offset: {type: integer}
+    Model:
+      type: object
+      required: [id, created_at, file_size, file_hash, descriptors, k, alpha, weights_per,
+                 weights, p, y_eigenvalues, training, validation, errors, iterations, stop,
+                 links]
+      properties:
+        id: {type: string}
+        created_at: {type: string}
+        file_size: {type: integer, minimum: 0}
+        file_hash: {type: string, description: blake3 of the model file}
+        descriptors:
+          type: object
+          description: the descriptor options the weights belong to (a job computes these)
+        k: {type: integer, minimum: 1, description: basis size the model was learned at (a job's options.k must equal it)}
+        alpha: {type: number, minimum: 0, description: commutativity weight of Eq. (1)}
+        weights_per: {type: string, enum: [column, family]}
+        weights:
+          type: array
+          items: {type: number, minimum: 0}
+          description: diag(D), one weight per descriptor column (mean 1)
+        p: {type: integer, minimum: 1, description: dimension of Y_p (the file holds Y_p, k x p)}
+        y_eigenvalues: {type: array, items: {type: number}}
+        training: {type: array, items: {type: string}, description: names of the training shapes}
+        validation: {type: array, items: {type: string}}
+        errors:
+          type: object
+          description: mean ||C - C*||_F over the training and validation pairs, at uniform and learned weights
+        iterations: {type: integer, minimum: 0}
+        stop: {type: string}
+        links:
+          type: object
+          required: [self]
+          properties:
+            self: {type: string}
+    ModelList:
+      type: object
+      required: [items, total, limit, offset]
+      properties:
+        items: {type: array, items: {$ref: "#/components/schemas/Model"}}
         total: {type: integer, minimum: 0}
         limit: {type: integer}
         offset: {type: integer}

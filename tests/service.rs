@@ -1461,3 +1461,166 @@ fn a_job_that_crashes_the_process_fails_after_three_attempts() {
     assert_eq!(n["status"], "succeeded", "{n}");
     assert_eq!(n["attempts"], 1);
 }
+
+/// A valid model file for jobs at basis size `k` (the library's model type and codec): the
+/// default descriptors with uniform weights D (the supervised fit is then the plain Eq. (1) fit)
+/// and Y_p the first `p` coordinate functions.
+fn model_file(k: usize, p: usize) -> Vec<u8> {
+    use flowmatch::descriptors::DescriptorOptions;
+    use flowmatch::learn::model::{Model, ModelErrors, WeightsPer};
+    let descriptors = DescriptorOptions::default();
+    let q = descriptors.count();
+    Model {
+        descriptors,
+        k,
+        alpha: flowmatch::learn::LearnOptions::default().alpha,
+        weights_per: WeightsPer::Column,
+        weights: vec![1.0; q],
+        p,
+        y_basis: (0..k * p)
+            .map(|i| if i / p == i % p { 1.0 } else { 0.0 })
+            .collect(),
+        y_eigenvalues: vec![0.0; p],
+        training: vec!["capsule".into(), "bent capsule".into()],
+        validation: vec![],
+        errors: ModelErrors {
+            training_pairs: 2,
+            training_uniform: 1.0,
+            training: 1.0,
+            validation_pairs: 0,
+            validation_uniform: None,
+            validation: None,
+        },
+        iterations: 0,
+        stop: flowmatch::flow::lbfgs::StopReason::GradientTolerance,
+    }
+    .to_bytes()
+}
+
+both_stores!(models_upload_list_get_delete_and_jobs_use_them);
+/// `/v1/models`: upload (a corrupted or foreign file is 422 `invalid_model`), list, get; a job
+/// naming a model runs with it (the supervised C) and reports it; a model of another k is 422
+/// `model_mismatch` at POST; a model named by an unfinished job cannot be deleted.
+fn models_upload_list_get_delete_and_jobs_use_them(env: &Env) {
+    let spec = spec();
+    // The stage delay keeps the job unfinished while the delete is tried.
+    let s = Server::start(env, &["--debug-stage-delay-ms", "300"]);
+    let octet = [("content-type", "application/octet-stream")];
+    let file = model_file(20, 10);
+    let up = s.req("POST", "/v1/models", &octet, &file);
+    assert_eq!(up.status, 201, "{}", up.text());
+    conforms(&spec, "POST", "/v1/models", &up);
+    let m = up.json();
+    let mid = m["id"].as_str().unwrap().to_string();
+    assert_eq!(
+        up.header("location"),
+        Some(format!("/v1/models/{mid}").as_str())
+    );
+    assert_eq!((m["k"].as_u64(), m["p"].as_u64()), (Some(20), Some(10)));
+    assert_eq!(m["file_size"].as_u64(), Some(file.len() as u64));
+    assert!(
+        m.get("y_basis").is_none(),
+        "the view leaves Y_p to the file"
+    );
+    let got = s.get(&format!("/v1/models/{mid}"));
+    conforms(&spec, "GET", "/v1/models/{id}", &got);
+    assert_eq!(got.json(), m);
+    let list = s.get("/v1/models");
+    conforms(&spec, "GET", "/v1/models", &list);
+    assert_eq!(list.json()["total"], 1);
+    assert_eq!(list.json()["items"][0]["id"], mid.as_str());
+
+    // Corrupted (one changed digit in the body), truncated, foreign, wrong media type.
+    let mut bad = file.clone();
+    let at = bad.iter().rposition(|b| b.is_ascii_digit()).unwrap();
+    bad[at] = if bad[at] == b'1' { b'2' } else { b'1' };
+    for (bytes, needle) in [
+        (&bad[..], "checksum mismatch"),
+        (&file[..file.len() - 2], "checksum mismatch"),
+        (&off_bytes(&icosphere(0))[..], "not a flowmatch model file"),
+    ] {
+        let r = s.req("POST", "/v1/models", &octet, bytes);
+        let v = problem(&spec, "POST", "/v1/models", &r, 422, "invalid_model");
+        assert!(v["detail"].as_str().unwrap().contains(needle), "{v}");
+    }
+    let r = s.req(
+        "POST",
+        "/v1/models",
+        &[("content-type", "application/json")],
+        &file,
+    );
+    problem(
+        &spec,
+        "POST",
+        "/v1/models",
+        &r,
+        415,
+        "unsupported_media_type",
+    );
+    assert_eq!(s.get("/v1/models").json()["total"], 1);
+
+    let (src, tgt) = pair();
+    let a = s.upload(&src);
+    let b = s.upload(&tgt);
+    let (aid, bid) = (a["id"].as_str().unwrap(), b["id"].as_str().unwrap());
+    let mut body = job_body(aid, bid, src.n_vertices());
+    body["model"] = json!(mid);
+    // Another k: refused before anything is queued, naming both values.
+    let mut other_k = body.clone();
+    other_k["options"]["k"] = json!(30);
+    let r = s.post_json("/v1/jobs", &other_k);
+    let v = problem(&spec, "POST", "/v1/jobs", &r, 422, "model_mismatch");
+    let detail = v["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("k = 20") && detail.contains("options.k = 30"),
+        "{v}"
+    );
+    let mut unknown = body.clone();
+    unknown["model"] = json!("no-such-model");
+    let r = s.post_json("/v1/jobs", &unknown);
+    problem(&spec, "POST", "/v1/jobs", &r, 422, "unknown_model");
+    assert_eq!(s.get("/v1/jobs").json()["total"], 0);
+
+    let r = s.post_json("/v1/jobs", &body);
+    assert_eq!(r.status, 202, "{}", r.text());
+    conforms(&spec, "POST", "/v1/jobs", &r);
+    assert_eq!(r.json()["model"], mid.as_str());
+    let id = r.json()["id"].as_str().unwrap().to_string();
+    let d = s.req("DELETE", &format!("/v1/models/{mid}"), &[], b"");
+    problem(&spec, "DELETE", "/v1/models/{id}", &d, 409, "model_in_use");
+    let j = s.wait_job(&id, Duration::from_secs(240));
+    assert_eq!(j["status"], "succeeded", "{j}");
+    assert_eq!(j["model"], mid.as_str());
+    let res = s.get(&format!("/v1/jobs/{id}/result")).json();
+    assert_eq!(
+        res["functional_map"]["chosen"], "supervised",
+        "{}",
+        res["functional_map"]
+    );
+    assert_eq!(
+        res["map"]["face"].as_array().unwrap().len(),
+        src.n_vertices()
+    );
+
+    // Finished: the model can go; the job keeps naming it.
+    let d = s.req("DELETE", &format!("/v1/models/{mid}"), &[], b"");
+    assert_eq!(d.status, 204, "{}", d.text());
+    let g = s.get(&format!("/v1/models/{mid}"));
+    problem(&spec, "GET", "/v1/models/{id}", &g, 404, "model_not_found");
+    let d = s.req("DELETE", &format!("/v1/models/{mid}"), &[], b"");
+    problem(
+        &spec,
+        "DELETE",
+        "/v1/models/{id}",
+        &d,
+        404,
+        "model_not_found",
+    );
+    assert_eq!(s.get("/v1/models").json()["total"], 0);
+    assert_eq!(
+        s.get(&format!("/v1/jobs/{id}")).json()["model"],
+        mid.as_str()
+    );
+    let r = s.post_json("/v1/jobs", &body);
+    problem(&spec, "POST", "/v1/jobs", &r, 422, "unknown_model");
+}

@@ -67,6 +67,11 @@ pub struct Args {
     /// nearest covered source vertex).
     #[arg(long)]
     pub fmap_blend: Option<f64>,
+    /// A model from `flowmatch learn` (as `match --model`): the library methods' C is the fit
+    /// of Eq. (2) with its learned weights D, and the flow measures its objective on its Y_p;
+    /// `--k` must be the model's k. Exclusive with `--fmap-blend`.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
 }
 
 #[derive(Serialize)]
@@ -128,6 +133,18 @@ fn progress(done: usize, total: usize, what: &str) {
 
 pub fn run(args: Args) -> CliResult {
     let layout = Layout::detect(&args.dataset)?;
+    let model = args
+        .model
+        .as_deref()
+        .map(super::fmap::read_model)
+        .transpose()?;
+    if let Some(m) = &model {
+        m.fits(args.k, None)
+            .map_err(|e| format!("--model: {e} (--k {})", args.k))?;
+        if args.fmap_blend.is_some() {
+            return Err("--model and --fmap-blend are exclusive".into());
+        }
+    }
     let pairs_text = std::fs::read_to_string(&args.pairs)
         .map_err(|e| format!("{}: {e}", args.pairs.display()))?;
     let mut pairs: Vec<(String, String)> = Vec::new();
@@ -226,7 +243,15 @@ pub fn run(args: Args) -> CliResult {
             .fmap_blend
             .zip(dense.as_ref())
             .map(|(a, (g, s))| (a, g.as_slice(), s.as_slice()));
-        let lib = library_maps(&methods, &src.mesh, &tgt.mesh, init, args.k, blend)?;
+        let lib = library_maps(
+            &methods,
+            &src.mesh,
+            &tgt.mesh,
+            init,
+            args.k,
+            blend,
+            model.as_ref(),
+        )?;
         maps.extend(lib);
         let t0 = Instant::now();
         let refs: Vec<&[SurfacePoint]> = maps.iter().map(|(_, m, _)| m.as_slice()).collect();

@@ -93,6 +93,10 @@ impl BasisProvider for PairBases {
 /// - `flow` (with `initial` = T0) and `nn` (the NN conversion of C): one `pipeline::run` given
 ///   that C, those bases and T0 = `init` or Blended Intrinsic Maps computed here.
 ///
+/// With a learned `model` (`crate::learn::model`, as `match --model`): C is the fit of Eq. (2)
+/// with its descriptor options and weights D, and the flow measures its objective on its Y_p;
+/// `k` must be the model's k, and `blend` is refused with it.
+///
 /// The seconds of a method include the bases and C.
 pub fn library_maps(
     methods: &[String],
@@ -101,6 +105,7 @@ pub fn library_maps(
     init: Option<&[SurfacePoint]>,
     k: usize,
     blend: Option<(f64, &[u32], &[u32])>,
+    model: Option<&crate::learn::model::Model>,
 ) -> Result<Vec<(String, Vec<SurfacePoint>, f64)>, String> {
     use crate::pipeline::{InitialMap, PipelineInput, PipelineOptions, stages};
     if methods.is_empty() {
@@ -109,6 +114,12 @@ pub fn library_maps(
     let never = CancelToken::never();
     let mut rec = stages::Recorder::new(&|_, _| {}, &never);
     let has = |m: &str| methods.iter().any(|x| x == m);
+    if let Some(m) = model {
+        m.fits(k, None).map_err(|e| format!("model: {e}"))?;
+        if blend.is_some() {
+            return Err("a model and a ground-truth blend of C are exclusive".into());
+        }
+    }
     let t = Instant::now();
     let eo = EigenOptions::default();
     let (bn, bm) = rayon::join(
@@ -118,6 +129,15 @@ pub fn library_maps(
     let bn = Arc::new(bn.map_err(|e| format!("source basis: {e}"))?);
     let bm = Arc::new(bm.map_err(|e| format!("target basis: {e}"))?);
     let c = match blend {
+        None if model.is_some() => {
+            let m = model.ok_or("model: missing")?;
+            crate::pipeline::functional_map::supervised_estimate(
+                source, &bn, target, &bm, m, &mut rec,
+            )
+            .map_err(|e| format!("supervised functional map: {e}"))?
+            .swap_remove(0)
+            .c
+        }
         None => stages::descriptor_functional_map(source, &bn, target, &bm, &mut rec)
             .map_err(|e| format!("functional map: {e}"))?,
         Some((alpha, gt, sym)) => {
@@ -177,7 +197,7 @@ pub fn library_maps(
             bary: p.iter().map(|x| x.bary).collect(),
         }),
         functional_map: Some(c),
-        y_basis: None,
+        y_basis: model.map(|m| m.y_basis_mat()),
         model: None,
         ground_truth: None,
         options: PipelineOptions {
@@ -240,7 +260,7 @@ mod tests {
         // Same mesh on both sides: the descriptor C is diagonal-dominant and ZoomOut refines it
         // to the identity map (up to a few vertices near the symmetric ellipsoid's umbilics).
         let m = ellipsoid();
-        let out = library_maps(&["zoomout".to_string()], &m, &m, None, 20, None).unwrap();
+        let out = library_maps(&["zoomout".to_string()], &m, &m, None, 20, None, None).unwrap();
         assert_eq!(out.len(), 1);
         assert_eq!(out[0].0, "zoomout");
         let right = out[0]
@@ -254,5 +274,24 @@ mod tests {
             "{right} of {} vertices mapped to themselves",
             m.n_vertices()
         );
+    }
+
+    #[test]
+    fn a_model_gives_the_shared_c_and_must_fit_k() {
+        let m = crate::mesh::generate::icosphere(1);
+        let model = crate::learn::model::example_model(); // k = 6
+        let zoom = ["zoomout".to_string()];
+        let e = library_maps(&zoom, &m, &m, None, 20, None, Some(&model)).unwrap_err();
+        assert!(e.contains("k = 6") && e.contains("k = 20"), "{e}");
+        let gt: Vec<u32> = (0..m.n_vertices() as u32).collect();
+        let blend = Some((0.5, gt.as_slice(), gt.as_slice()));
+        let e = library_maps(&zoom, &m, &m, None, 6, blend, Some(&model)).unwrap_err();
+        assert!(e.contains("exclusive"), "{e}");
+        // With the model's k: the NN map of the supervised C (the model's 12 descriptor columns).
+        let nn = ["nn".to_string()];
+        let init = vertex_map_points(&m, &gt).unwrap();
+        let out = library_maps(&nn, &m, &m, Some(&init), 6, None, Some(&model)).unwrap();
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].1.len(), m.n_vertices());
     }
 }

@@ -2,8 +2,8 @@
 //! process of a deployment (the `object_store` crate).
 //!
 //! `--blob-store` selects it: absent, the data directory itself (today's layout: keys are the
-//! paths of [`super::files`], `meshes/<blake3>`, `results/<blake3>.json`, `bases/v2/<key>.bin`);
-//! `file:///DIR` another directory with that layout; `s3://BUCKET[/PREFIX]` an S3 bucket, or any
+//! paths of [`super::files`], `meshes/<blake3>`, `models/<blake3>`, `results/<blake3>.json`,
+//! `bases/v2/<key>.bin`); `file:///DIR` another directory with that layout; `s3://BUCKET[/PREFIX]` an S3 bucket, or any
 //! S3-compatible server, configured by the usual `AWS_*` variables (`AWS_ACCESS_KEY_ID`,
 //! `AWS_SECRET_ACCESS_KEY`, `AWS_REGION`, `AWS_SESSION_TOKEN`, `AWS_ENDPOINT_URL` for another
 //! server; an `http://` endpoint is allowed without `AWS_ALLOW_HTTP`).
@@ -73,6 +73,11 @@ pub struct Blobs {
 /// Key of an uploaded mesh file.
 pub fn mesh_key(file_hash: &str) -> String {
     format!("meshes/{}", super::files::safe(file_hash))
+}
+
+/// Key of an uploaded model file (`crate::learn::model`).
+pub fn model_key(file_hash: &str) -> String {
+    format!("models/{}", super::files::safe(file_hash))
 }
 
 /// Key of a result JSON.

@@ -7,7 +7,7 @@
 //!
 //! The catalogue also holds the codes of a failed or canceled job (`job.error.code`): the
 //! pipeline's (`invalid_input`, `initial_map_required`, `numerical_failure`, `canceled`), plus
-//! `mesh_unavailable`, `too_many_attempts` (PostgreSQL: the job's lease expired after its
+//! `mesh_unavailable`, `model_unavailable`, `too_many_attempts` (PostgreSQL: the job's lease expired after its
 //! `--max-attempts`-th start) and `internal` (a panic in a job). [`Code::PROBLEM`] lists the codes answered
 //! as problem+json (the `Problem` schema of `openapi.yaml`), [`Code::JOB`] those of a job (its
 //! `Job.error` schema); `internal` is in both. A job code's status is the one a synchronous answer
@@ -57,6 +57,12 @@ pub enum Code {
     Canceled,
     MeshUnavailable,
     TooManyAttempts,
+    ModelNotFound,
+    UnknownModel,
+    InvalidModel,
+    ModelMismatch,
+    ModelInUse,
+    ModelUnavailable,
 }
 
 impl Code {
@@ -98,6 +104,12 @@ impl Code {
         Code::Canceled,
         Code::MeshUnavailable,
         Code::TooManyAttempts,
+        Code::ModelNotFound,
+        Code::UnknownModel,
+        Code::InvalidModel,
+        Code::ModelMismatch,
+        Code::ModelInUse,
+        Code::ModelUnavailable,
     ];
 
     /// The codes a response can carry (`Problem.code` of `openapi.yaml`).
@@ -132,6 +144,11 @@ impl Code {
         Code::QueueFull,
         Code::NotReady,
         Code::Internal,
+        Code::ModelNotFound,
+        Code::UnknownModel,
+        Code::InvalidModel,
+        Code::ModelMismatch,
+        Code::ModelInUse,
     ];
 
     /// The codes of a failed or canceled job (`Job.error.code` of `openapi.yaml`).
@@ -142,6 +159,7 @@ impl Code {
         Code::Canceled,
         Code::MeshUnavailable,
         Code::TooManyAttempts,
+        Code::ModelUnavailable,
         Code::Internal,
     ];
 
@@ -284,6 +302,32 @@ impl Code {
                 S::INTERNAL_SERVER_ERROR,
                 "too_many_attempts",
                 "The job's worker stopped during each of its attempts",
+            ),
+            Code::ModelNotFound => (S::NOT_FOUND, "model_not_found", "Model not found"),
+            Code::UnknownModel => (
+                S::UNPROCESSABLE_ENTITY,
+                "unknown_model",
+                "The job refers to an unknown model",
+            ),
+            Code::InvalidModel => (
+                S::UNPROCESSABLE_ENTITY,
+                "invalid_model",
+                "Not a valid flowmatch model file",
+            ),
+            Code::ModelMismatch => (
+                S::UNPROCESSABLE_ENTITY,
+                "model_mismatch",
+                "The model does not fit the job",
+            ),
+            Code::ModelInUse => (
+                S::CONFLICT,
+                "model_in_use",
+                "The model is used by an unfinished job",
+            ),
+            Code::ModelUnavailable => (
+                S::CONFLICT,
+                "model_unavailable",
+                "The model of the job is no longer available",
             ),
         }
     }

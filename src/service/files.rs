@@ -1,7 +1,8 @@
 //! Content-addressed files in the data directory, written atomically.
 //!
-//! Layout: `meshes/<blake3>` (uploaded bytes), `results/<blake3>.json` (result JSON),
-//! `bases/v2/<key>.bin` (eigenbases, [`BASES`]), `tmp/` (uploads in progress). Every write goes
+//! Layout: `meshes/<blake3>` (uploaded bytes), `models/<blake3>` (model files),
+//! `results/<blake3>.json` (result JSON), `bases/v2/<key>.bin` (eigenbases, [`BASES`]), `tmp/`
+//! (uploads in progress). Every write goes
 //! to a file in `tmp/`, is fsynced, then renamed into place (and the directory fsynced), so a
 //! reader never sees a half-written file and a crash leaves at most a stray temporary file
 //! (removed at start-up).
@@ -27,7 +28,7 @@ impl Files {
     /// modified for [`STALE_TMP`] (the directory may be shared with running processes, whose
     /// writes in progress are younger).
     pub fn open(root: &Path) -> std::io::Result<Files> {
-        for d in ["meshes", "results", BASES, "tmp"] {
+        for d in ["meshes", "models", "results", BASES, "tmp"] {
             std::fs::create_dir_all(root.join(d))?;
         }
         for e in std::fs::read_dir(root.join("tmp"))?.flatten() {

@@ -15,7 +15,7 @@
 //! result object is written there (whole or not at all) before the job is marked `succeeded`, so a
 //! result is never half-written or lost.
 
-use super::blobs::{Blobs, mesh_key, result_key};
+use super::blobs::{Blobs, mesh_key, model_key, result_key};
 use super::cache::{BasisCache, JobBases};
 use super::config::WorkerConfig;
 use super::errors::Code;
@@ -27,6 +27,7 @@ use super::store::{JobRow, MeshRow, Store};
 use super::task::{CanceledBy, JobStatus};
 use super::telemetry::Telemetry;
 use crate::cancel::CancelToken;
+use crate::learn::model::Model;
 use crate::mesh::Mesh;
 use crate::mesh::io::MeshFormat;
 use crate::pipeline::{self, PipelineError, Stage};
@@ -44,6 +45,15 @@ pub struct Running {
     pub progress: Mutex<Option<(Stage, f64)>>,
     /// The lease was lost (PostgreSQL): another worker owns the job now.
     pub lost: AtomicBool,
+}
+
+/// What a job needs before it goes to its pool: its request, its meshes' rows and its model's
+/// file.
+struct Prepared {
+    req: JobRequest,
+    source: MeshRow,
+    target: MeshRow,
+    model: Option<bytes::Bytes>,
 }
 
 /// Why a job did not succeed: a code of [`Code::JOB`] and a message for `job.error`.
@@ -217,7 +227,7 @@ impl Executor {
             .leased()
             .then(|| tokio::spawn(self.clone().heartbeat(id.clone(), running.clone())));
         let outcome = match self.prepare(&job).await {
-            Ok((req, src, tgt)) => self.compute(req, src, tgt, running.clone()).await,
+            Ok(p) => self.compute(p, running.clone()).await,
             Err(f) => Err(f),
         };
         if let Some(h) = heartbeat {
@@ -292,7 +302,8 @@ impl Executor {
         }
     }
 
-    async fn prepare(&self, job: &JobRow) -> Result<(JobRequest, MeshRow, MeshRow), Failure> {
+    /// The stored request, the rows of its meshes, and the file of its model.
+    async fn prepare(&self, job: &JobRow) -> Result<Prepared, Failure> {
         let req: JobRequest = serde_json::from_str(&job.request)
             .map_err(|e| Failure::internal(format!("stored request is unreadable: {e}")))?;
         let get = |id: String| async move {
@@ -307,17 +318,52 @@ impl Executor {
         };
         let s = get(req.source.clone()).await?;
         let t = get(req.target.clone()).await?;
-        Ok((req, s, t))
+        let model = match &req.model {
+            Some(id) => Some(self.model_bytes(id).await?),
+            None => None,
+        };
+        Ok(Prepared {
+            req,
+            source: s,
+            target: t,
+            model,
+        })
+    }
+
+    /// The file of model `id`, from the blob store (a job's model cannot be deleted while the
+    /// job is enqueued or processing; this is for a store changed by hand).
+    async fn model_bytes(&self, id: &str) -> Result<bytes::Bytes, Failure> {
+        let gone = |m: String| Failure {
+            code: Code::ModelUnavailable,
+            message: format!("model {id}: {m}"),
+        };
+        let row = match self.store.get_model(id).await {
+            Ok(Some(r)) => r,
+            Ok(None) => return Err(gone("it no longer exists".into())),
+            Err(e) => return Err(Failure::internal(format!("database: {e}"))),
+        };
+        match self.blobs.get(&model_key(&row.file_hash)).await {
+            Ok(Some(b)) => Ok(b),
+            Ok(None) => Err(gone(format!(
+                "its file is missing from blob store {}",
+                self.blobs.name()
+            ))),
+            Err(e) => Err(gone(format!("cannot read its file: {e}"))),
+        }
     }
 
     /// Run the pipeline on a slot's rayon pool; returns the result object's hash and size.
     async fn compute(
         self: &Arc<Self>,
-        req: JobRequest,
-        src: MeshRow,
-        tgt: MeshRow,
+        prepared: Prepared,
         running: Arc<Running>,
     ) -> Result<(String, usize), Failure> {
+        let Prepared {
+            req,
+            source: src,
+            target: tgt,
+            model,
+        } = prepared;
         let pool = self.pools.lock().ok().and_then(|mut p| p.pop());
         let Some(pool) = pool else {
             return Err(Failure::internal("no free worker pool"));
@@ -341,7 +387,16 @@ impl Executor {
             let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                 let source = me.parse_mesh(&src, &src_bytes)?;
                 let target = me.parse_mesh(&tgt, &tgt_bytes)?;
-                me.execute(&req, source, target, &running)
+                let model = match (&req.model, &model) {
+                    (Some(id), Some(bytes)) => {
+                        Some(Arc::new(Model::from_bytes(bytes).map_err(|e| Failure {
+                            code: Code::ModelUnavailable,
+                            message: format!("model {id}: its stored file is unreadable: {e}"),
+                        })?))
+                    }
+                    _ => None,
+                };
+                me.execute(&req, source, target, model, &running)
             }));
             let _ = tx.send(r);
         });
@@ -381,11 +436,12 @@ impl Executor {
         req: &JobRequest,
         source: Mesh,
         target: Mesh,
+        model: Option<Arc<Model>>,
         running: &Running,
     ) -> Result<Vec<u8>, Failure> {
         let (source, target) = (Arc::new(source), Arc::new(target));
         let input = req
-            .to_input(source, target)
+            .to_input(source, target, model)
             .map_err(|e| Failure::of_pipeline(&PipelineError::InvalidInput(e.detail)))?;
         let bases = JobBases::new(&self.cache, &running.cancel);
         let delay = self.config.debug_stage_delay_ms;

@@ -4,6 +4,7 @@
 
 use super::config::JobLimits;
 use super::errors::{ApiError, Code};
+use crate::learn::model::Model;
 use crate::mesh::Mesh;
 use crate::pipeline::{GroundTruth, InitialMap, PipelineInput, PipelineOptions};
 use serde::{Deserialize, Serialize};
@@ -26,6 +27,11 @@ pub struct JobRequest {
     pub y_basis: Option<Vec<Vec<f64>>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ground_truth: Option<GroundTruthJson>,
+    /// Id of an uploaded model (`/v1/models`): C is the fit of Eq. (2) with its weights D
+    /// (unless `functional_map` is given) and Y_p its subspace (unless `y_basis` is given), as
+    /// `flowmatch match --model`; `options.k` must be the model's k.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub options: Option<PipelineOptions>,
 }
@@ -235,11 +241,13 @@ impl JobRequest {
         Ok(())
     }
 
-    /// The pipeline input for the loaded (cleaned) meshes; [`JobRequest::validate`] has passed.
+    /// The pipeline input for the loaded (cleaned) meshes and the job's model (the one `model`
+    /// names, read from its file); [`JobRequest::validate`] has passed.
     pub fn to_input(
         &self,
         source: Arc<Mesh>,
         target: Arc<Mesh>,
+        model: Option<Arc<Model>>,
     ) -> Result<PipelineInput, ApiError> {
         let maps = self.typed_maps()?;
         Ok(PipelineInput {
@@ -248,7 +256,7 @@ impl JobRequest {
             initial_map: maps.initial_map,
             functional_map: maps.functional_map,
             y_basis: maps.y_basis,
-            model: None,
+            model,
             ground_truth: maps.ground_truth,
             options: self.options(),
         })
@@ -326,7 +334,7 @@ mod tests {
     fn y_basis_reaches_the_pipeline_input_as_k_by_p() {
         let r = req(serde_json::json!({"y_basis": [[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]})).unwrap();
         let m = Arc::new(crate::mesh::generate::icosphere(0));
-        let input = r.to_input(m.clone(), m).unwrap();
+        let input = r.to_input(m.clone(), m, None).unwrap();
         let y = input.y_basis.unwrap();
         assert_eq!((y.nrows(), y.ncols()), (3, 2));
         assert_eq!(y[(2, 1)], 6.0);

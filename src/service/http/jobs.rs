@@ -8,7 +8,7 @@ use crate::service::blobs::{mesh_key, result_key};
 use crate::service::errors::{ApiError, Code};
 use crate::service::files::hash_bytes;
 use crate::service::request::{Counts, JobRequest, StoredOptions};
-use crate::service::store::{Inserted, JobRow, MeshRow, Store};
+use crate::service::store::{Inserted, JobRow, MeshRow, NewJob, Store};
 use crate::service::task::{CanceledBy, JobStatus};
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
@@ -43,6 +43,7 @@ async fn job_view(app: &App, row: &JobRow, full: bool) -> Result<Value, ApiError
         "status": row.status,
         "source": row.source_id,
         "target": row.target_id,
+        "model": row.model_id,
         "enqueued_at": row.enqueued_at,
         "queue_position": queue_position,
     });
@@ -105,6 +106,9 @@ pub async fn create(
     let t = mesh(req.target.clone()).await?;
     req.validate(counts(&s), counts(&t))?;
     req.check_limits(counts(&s), counts(&t), &app.config.limits)?;
+    if let Some(m) = &req.model {
+        super::models::model_for_job(&app, m, req.options().k).await?;
+    }
     // A replay of a known key is answered even when the queue is full.
     let known = match &key {
         Some(k) => app.store.job_by_key(k).await?.is_some(),
@@ -126,12 +130,21 @@ pub async fn create(
         return Err(e);
     }
     let id = uuid::Uuid::new_v4().to_string();
-    let inserted = app
-        .store
-        .insert_job(&id, &s.id, &t.id, &canonical, &request_hash, key.as_deref())
-        .await?;
-    let (row, replayed) = match inserted {
+    let new = NewJob {
+        model_id: req.model.as_deref(),
+        ..NewJob::new(&id, &s.id, &t.id, &canonical, &request_hash, key.as_deref())
+    };
+    let (row, replayed) = match app.store.insert_job(&new).await? {
         Inserted::New(r) => (r, false),
+        Inserted::ModelMissing => {
+            return Err(ApiError::new(
+                Code::UnknownModel,
+                format!(
+                    "model {:?} was deleted meanwhile",
+                    req.model.clone().unwrap_or_default()
+                ),
+            ));
+        }
         Inserted::Existing(r) if r.request_hash == request_hash => (r, true),
         Inserted::Existing(r) => {
             return Err(ApiError::new(

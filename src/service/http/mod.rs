@@ -1,4 +1,4 @@
-//! HTTP layer: handlers per resource ([`meshes`], [`jobs`], [`ops`] for health, readiness,
+//! HTTP layer: handlers per resource ([`meshes`], [`jobs`], [`models`], [`ops`] for health, readiness,
 //! metrics and the spec, [`viewer`] for the embedded web viewer), the extractors that turn rejections into problem+json ([`extract`]),
 //! and the route table [`route_table`], the single source of the router, compared with
 //! `openapi.yaml` by the tests.
@@ -6,6 +6,7 @@
 pub mod extract;
 pub mod jobs;
 pub mod meshes;
+pub mod models;
 pub mod ops;
 pub mod viewer;
 
@@ -42,6 +43,10 @@ pub fn route_table() -> Vec<(&'static str, &'static str, MethodRouter<AppState>)
         ("GET", "/v1/jobs/{id}", get(jobs::get_one)),
         ("POST", "/v1/jobs/{id}/cancel", post(jobs::cancel)),
         ("GET", "/v1/jobs/{id}/result", get(jobs::result)),
+        ("POST", "/v1/models", post(models::upload)),
+        ("GET", "/v1/models", get(models::list)),
+        ("GET", "/v1/models/{id}", get(models::get_one)),
+        ("DELETE", "/v1/models/{id}", delete(models::delete_one)),
     ]
 }
 

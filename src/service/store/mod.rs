@@ -1,4 +1,4 @@
-//! The store: meshes and jobs in SQLite (the default, [`sqlite`]) or PostgreSQL ([`postgres`],
+//! The store: meshes, jobs and models in SQLite (the default, [`sqlite`]) or PostgreSQL ([`postgres`],
 //! selected by a `postgres://` or `postgresql://` database URL). Both apply their own migrations
 //! (`migrations/sqlite/`, `migrations/postgres/`) at start-up and give the API the same rows:
 //! times are RFC 3339 UTC strings with milliseconds, durations seconds.
@@ -56,6 +56,67 @@ pub struct JobRow {
     /// SQLite, whose single process keeps them in memory).
     pub stage: Option<String>,
     pub progress: Option<f64>,
+    /// The model the job uses (`model` of its body).
+    pub model_id: Option<String>,
+}
+
+/// A job to insert ([`Store::insert_job`]).
+#[derive(Clone, Debug)]
+pub struct NewJob<'a> {
+    pub id: &'a str,
+    pub source_id: &'a str,
+    pub target_id: &'a str,
+    /// The canonical body (JSON) and its hash.
+    pub request: &'a str,
+    pub request_hash: &'a str,
+    pub idempotency_key: Option<&'a str>,
+    pub model_id: Option<&'a str>,
+}
+
+impl<'a> NewJob<'a> {
+    /// A job without a model.
+    pub fn new(
+        id: &'a str,
+        source_id: &'a str,
+        target_id: &'a str,
+        request: &'a str,
+        request_hash: &'a str,
+        idempotency_key: Option<&'a str>,
+    ) -> NewJob<'a> {
+        NewJob {
+            id,
+            source_id,
+            target_id,
+            request,
+            request_hash,
+            idempotency_key,
+            model_id: None,
+        }
+    }
+}
+
+/// An uploaded model: the file is in the blob store under its hash, `summary` is the model's
+/// description without D and Y_p (JSON, [`crate::service::http::models`]).
+#[derive(Clone, Debug, FromRow)]
+pub struct ModelRow {
+    pub id: String,
+    pub created_at: String,
+    pub file_hash: String,
+    pub file_size: i64,
+    pub k: i64,
+    pub p: i64,
+    pub summary: String,
+}
+
+/// Outcome of [`Store::delete_model`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Deleted {
+    /// No such row.
+    NotFound,
+    /// An enqueued or processing job uses it: not deleted.
+    InUse,
+    /// Deleted; `Some(hash)` when no other row refers to its file any more.
+    Done(Option<String>),
 }
 
 /// Outcome of [`Store::insert_job`].
@@ -63,6 +124,8 @@ pub enum Inserted {
     New(JobRow),
     /// A job with the same Idempotency-Key already exists.
     Existing(JobRow),
+    /// The job's model does not exist (deleted since it was looked up): not inserted.
+    ModelMissing,
 }
 
 /// Which database a URL names.
@@ -152,18 +215,25 @@ impl Store {
         each!(self, s => s.delete_mesh(id).await)
     }
 
-    pub async fn insert_job(
-        &self,
-        id: &str,
-        source_id: &str,
-        target_id: &str,
-        request: &str,
-        request_hash: &str,
-        idempotency_key: Option<&str>,
-    ) -> R<Inserted> {
-        each!(self, s => s
-            .insert_job(id, source_id, target_id, request, request_hash, idempotency_key)
-            .await)
+    pub async fn insert_job(&self, j: &NewJob<'_>) -> R<Inserted> {
+        each!(self, s => s.insert_job(j).await)
+    }
+
+    pub async fn insert_model(&self, m: &ModelRow) -> R<ModelRow> {
+        each!(self, s => s.insert_model(m).await)
+    }
+
+    pub async fn get_model(&self, id: &str) -> R<Option<ModelRow>> {
+        each!(self, s => s.get_model(id).await)
+    }
+
+    pub async fn list_models(&self, limit: i64, offset: i64) -> R<(Vec<ModelRow>, i64)> {
+        each!(self, s => s.list_models(limit, offset).await)
+    }
+
+    /// See [`sqlite::SqliteStore::delete_model`].
+    pub async fn delete_model(&self, id: &str) -> R<Deleted> {
+        each!(self, s => s.delete_model(id).await)
     }
 
     pub async fn job_by_key(&self, key: &str) -> R<Option<JobRow>> {

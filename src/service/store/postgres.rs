@@ -8,7 +8,7 @@
 //! Times are `timestamptz` and leave the database as RFC 3339 UTC strings with milliseconds
 //! (`fm_ts`).
 
-use super::{DEFAULT_KEY_TTL_S, Inserted, JobRow, MeshRow};
+use super::{DEFAULT_KEY_TTL_S, Deleted, Inserted, JobRow, MeshRow, ModelRow, NewJob};
 use crate::service::errors::Code;
 use crate::service::task::{CanceledBy, JobStatus};
 use sqlx::PgPool;
@@ -37,7 +37,9 @@ pub(super) const JOB_COLS: &str = "seq, id, status, source_id, target_id, reques
     idempotency_key, fm_ts(enqueued_at) AS enqueued_at, fm_ts(started_at) AS started_at, \
     fm_ts(finished_at) AS finished_at, attempts, error_code, error_message, canceled_by, \
     result_hash, result_size, EXTRACT(EPOCH FROM finished_at - started_at)::float8 AS duration_s, \
-    stage, progress";
+    stage, progress, model_id";
+
+const MODEL_COLS: &str = "id, fm_ts(created_at) AS created_at, file_hash, file_size, k, p, summary";
 
 /// Connections per process: the API's handlers and a worker's heartbeats share them.
 const MAX_CONNECTIONS: u32 = 16;
@@ -163,19 +165,93 @@ impl PgStore {
         Ok(Ok(Some(if others == 0 { Some(hash) } else { None })))
     }
 
+    // ---- models ----
+
+    pub async fn insert_model(&self, m: &ModelRow) -> Result<ModelRow, sqlx::Error> {
+        sqlx::query_as::<_, ModelRow>(sql!(
+            "INSERT INTO models (id, file_hash, file_size, k, p, summary) \
+             VALUES ($1, $2, $3, $4, $5, $6) RETURNING {MODEL_COLS}"
+        ))
+        .bind(&m.id)
+        .bind(&m.file_hash)
+        .bind(m.file_size)
+        .bind(m.k)
+        .bind(m.p)
+        .bind(&m.summary)
+        .fetch_one(&self.pool)
+        .await
+    }
+
+    pub async fn get_model(&self, id: &str) -> Result<Option<ModelRow>, sqlx::Error> {
+        sqlx::query_as::<_, ModelRow>(sql!("SELECT {MODEL_COLS} FROM models WHERE id = $1"))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await
+    }
+
+    /// A page of models, oldest first, and the total count.
+    pub async fn list_models(
+        &self,
+        limit: i64,
+        offset: i64,
+    ) -> Result<(Vec<ModelRow>, i64), sqlx::Error> {
+        let rows = sqlx::query_as::<_, ModelRow>(sql!(
+            "SELECT {MODEL_COLS} FROM models ORDER BY models.created_at, id LIMIT $1 OFFSET $2"
+        ))
+        .bind(limit)
+        .bind(offset)
+        .fetch_all(&self.pool)
+        .await?;
+        let total = sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM models")
+            .fetch_one(&self.pool)
+            .await?;
+        Ok((rows, total))
+    }
+
+    /// Delete a model unless an enqueued or processing job names it ([`Deleted::InUse`]). The
+    /// row is locked first (see [`Self::insert_job`]).
+    pub async fn delete_model(&self, id: &str) -> Result<Deleted, sqlx::Error> {
+        let mut tx = self.pool.begin().await?;
+        let hash = sqlx::query_scalar::<_, String>(
+            "SELECT file_hash FROM models WHERE id = $1 FOR UPDATE",
+        )
+        .bind(id)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(hash) = hash else {
+            return Ok(Deleted::NotFound);
+        };
+        let in_use = sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM jobs WHERE status IN ($2, $3) AND model_id = $1",
+        )
+        .bind(id)
+        .bind(JobStatus::Enqueued)
+        .bind(JobStatus::Processing)
+        .fetch_one(&mut *tx)
+        .await?;
+        if in_use > 0 {
+            return Ok(Deleted::InUse);
+        }
+        sqlx::query("DELETE FROM models WHERE id = $1")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        let others =
+            sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM models WHERE file_hash = $1")
+                .bind(&hash)
+                .fetch_one(&mut *tx)
+                .await?;
+        tx.commit().await?;
+        Ok(Deleted::Done((others == 0).then_some(hash)))
+    }
+
     // ---- jobs ----
 
-    /// Insert an enqueued job, or return the job that already has this Idempotency-Key.
-    pub async fn insert_job(
-        &self,
-        id: &str,
-        source_id: &str,
-        target_id: &str,
-        request: &str,
-        request_hash: &str,
-        idempotency_key: Option<&str>,
-    ) -> Result<Inserted, sqlx::Error> {
-        if let Some(key) = idempotency_key {
+    /// Insert an enqueued job, or return the job that already has this Idempotency-Key. The
+    /// job's model row is share-locked by the insert, so a concurrent [`Self::delete_model`]
+    /// either sees the job or has deleted the model first (then nothing is inserted).
+    pub async fn insert_job(&self, j: &NewJob<'_>) -> Result<Inserted, sqlx::Error> {
+        if let Some(key) = j.idempotency_key {
             // An expired key is forgotten: the request makes a new job.
             sqlx::query(
                 "UPDATE jobs SET idempotency_key = NULL WHERE idempotency_key = $1 \
@@ -191,21 +267,26 @@ impl PgStore {
         }
         let res = sqlx::query_as::<_, JobRow>(sql!(
             "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
-             idempotency_key) VALUES ($1, $2, $3, $4, $5, $6, $7) RETURNING {JOB_COLS}"
+             idempotency_key, model_id) \
+             SELECT $1, $2, $3, $4, $5, $6, $7, $8::text \
+             WHERE $8::text IS NULL OR EXISTS (SELECT 1 FROM models WHERE id = $8 FOR SHARE) \
+             RETURNING {JOB_COLS}"
         ))
-        .bind(id)
+        .bind(j.id)
         .bind(JobStatus::Enqueued)
-        .bind(source_id)
-        .bind(target_id)
-        .bind(request)
-        .bind(request_hash)
-        .bind(idempotency_key)
-        .fetch_one(&self.pool)
+        .bind(j.source_id)
+        .bind(j.target_id)
+        .bind(j.request)
+        .bind(j.request_hash)
+        .bind(j.idempotency_key)
+        .bind(j.model_id)
+        .fetch_optional(&self.pool)
         .await;
         match res {
-            Ok(j) => Ok(Inserted::New(j)),
+            Ok(Some(j)) => Ok(Inserted::New(j)),
+            Ok(None) => Ok(Inserted::ModelMissing),
             // Two requests with the same key raced: the other one won.
-            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => match idempotency_key {
+            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => match j.idempotency_key {
                 Some(key) => match self.job_by_key(key).await? {
                     Some(j) => Ok(Inserted::Existing(j)),
                     None => Err(sqlx::Error::Database(e)),

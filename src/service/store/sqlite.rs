@@ -6,7 +6,7 @@
 //! left `processing` by a crash are put back to `enqueued` by
 //! [`SqliteStore::requeue_processing`] at start-up.
 
-use super::{DEFAULT_KEY_TTL_S, Inserted, JobRow, MeshRow};
+use super::{DEFAULT_KEY_TTL_S, Deleted, Inserted, JobRow, MeshRow, ModelRow, NewJob};
 use crate::service::errors::Code;
 use crate::service::task::{CanceledBy, JobStatus};
 use sqlx::SqlitePool;
@@ -35,7 +35,7 @@ const JOB_COLS: &str = "seq, id, status, source_id, target_id, request, request_
     idempotency_key, enqueued_at, started_at, finished_at, attempts, error_code, error_message, \
     canceled_by, result_hash, result_size, \
     (julianday(finished_at) - julianday(started_at)) * 86400.0 AS duration_s, \
-    NULL AS stage, NULL AS progress";
+    NULL AS stage, NULL AS progress, model_id";
 
 impl SqliteStore {
     /// Connect (creating the SQLite file if needed) and apply the migrations.
@@ -161,19 +161,86 @@ impl SqliteStore {
         Ok(Ok(Some(if others == 0 { Some(hash) } else { None })))
     }
 
+    // ---- models ----
+
+    pub async fn insert_model(&self, m: &ModelRow) -> Result<ModelRow, sqlx::Error> {
+        sqlx::query_as::<_, ModelRow>(sql!(
+            "INSERT INTO models (id, created_at, file_hash, file_size, k, p, summary) \
+             VALUES (?, {NOW}, ?, ?, ?, ?, ?) RETURNING *"
+        ))
+        .bind(&m.id)
+        .bind(&m.file_hash)
+        .bind(m.file_size)
+        .bind(m.k)
+        .bind(m.p)
+        .bind(&m.summary)
+        .fetch_one(&self.pool)
+        .await
+    }
+
+    pub async fn get_model(&self, id: &str) -> Result<Option<ModelRow>, sqlx::Error> {
+        sqlx::query_as::<_, ModelRow>("SELECT * FROM models WHERE id = ?")
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await
+    }
+
+    /// A page of models, oldest first, and the total count.
+    pub async fn list_models(
+        &self,
+        limit: i64,
+        offset: i64,
+    ) -> Result<(Vec<ModelRow>, i64), sqlx::Error> {
+        let rows = sqlx::query_as::<_, ModelRow>(
+            "SELECT * FROM models ORDER BY created_at, id LIMIT ? OFFSET ?",
+        )
+        .bind(limit)
+        .bind(offset)
+        .fetch_all(&self.pool)
+        .await?;
+        let total = sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM models")
+            .fetch_one(&self.pool)
+            .await?;
+        Ok((rows, total))
+    }
+
+    /// Delete a model unless an enqueued or processing job names it ([`Deleted::InUse`]); a
+    /// finished job keeps its id (its result stays readable).
+    pub async fn delete_model(&self, id: &str) -> Result<Deleted, sqlx::Error> {
+        let mut tx = self.pool.begin().await?;
+        let in_use = sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM jobs WHERE status IN (?2, ?3) AND model_id = ?1",
+        )
+        .bind(id)
+        .bind(JobStatus::Enqueued)
+        .bind(JobStatus::Processing)
+        .fetch_one(&mut *tx)
+        .await?;
+        if in_use > 0 {
+            return Ok(Deleted::InUse);
+        }
+        let hash =
+            sqlx::query_scalar::<_, String>("DELETE FROM models WHERE id = ? RETURNING file_hash")
+                .bind(id)
+                .fetch_optional(&mut *tx)
+                .await?;
+        let Some(hash) = hash else {
+            return Ok(Deleted::NotFound);
+        };
+        let others =
+            sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM models WHERE file_hash = ?")
+                .bind(&hash)
+                .fetch_one(&mut *tx)
+                .await?;
+        tx.commit().await?;
+        Ok(Deleted::Done((others == 0).then_some(hash)))
+    }
+
     // ---- jobs ----
 
     /// Insert an enqueued job, or return the job that already has this Idempotency-Key.
-    pub async fn insert_job(
-        &self,
-        id: &str,
-        source_id: &str,
-        target_id: &str,
-        request: &str,
-        request_hash: &str,
-        idempotency_key: Option<&str>,
-    ) -> Result<Inserted, sqlx::Error> {
-        if let Some(key) = idempotency_key {
+    pub async fn insert_job(&self, j: &NewJob<'_>) -> Result<Inserted, sqlx::Error> {
+        if let Some(key) = j.idempotency_key {
             // An expired key is forgotten: the request makes a new job.
             sqlx::query(sql!(
                 "UPDATE jobs SET idempotency_key = NULL WHERE idempotency_key = ? \
@@ -187,24 +254,29 @@ impl SqliteStore {
                 return Ok(Inserted::Existing(j));
             }
         }
+        // One statement: a model deleted meanwhile is not referred to.
         let res = sqlx::query_as::<_, JobRow>(sql!(
             "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
-             idempotency_key, enqueued_at) VALUES (?, ?, ?, ?, ?, ?, ?, {NOW}) \
+             idempotency_key, model_id, enqueued_at) \
+             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, {NOW} \
+             WHERE ?8 IS NULL OR EXISTS (SELECT 1 FROM models WHERE id = ?8) \
              RETURNING {JOB_COLS}"
         ))
-        .bind(id)
+        .bind(j.id)
         .bind(JobStatus::Enqueued)
-        .bind(source_id)
-        .bind(target_id)
-        .bind(request)
-        .bind(request_hash)
-        .bind(idempotency_key)
-        .fetch_one(&self.pool)
+        .bind(j.source_id)
+        .bind(j.target_id)
+        .bind(j.request)
+        .bind(j.request_hash)
+        .bind(j.idempotency_key)
+        .bind(j.model_id)
+        .fetch_optional(&self.pool)
         .await;
         match res {
-            Ok(j) => Ok(Inserted::New(j)),
+            Ok(Some(j)) => Ok(Inserted::New(j)),
+            Ok(None) => Ok(Inserted::ModelMissing),
             // Two requests with the same key raced: the other one won.
-            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => match idempotency_key {
+            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => match j.idempotency_key {
                 Some(key) => match self.job_by_key(key).await? {
                     Some(j) => Ok(Inserted::Existing(j)),
                     None => Err(sqlx::Error::Database(e)),

@@ -36,18 +36,18 @@ async fn queue_claims_in_order_and_requeues_after_crash() {
         let store = Store::open(&url).await.unwrap();
         for i in 0..3 {
             let r = store
-                .insert_job(&format!("j{i}"), "s", "t", "{}", "h", None)
+                .insert_job(&NewJob::new(&format!("j{i}"), "s", "t", "{}", "h", None))
                 .await
                 .unwrap();
             assert!(matches!(r, Inserted::New(_)));
         }
         // Idempotency: the same key returns the same job.
         let a = store
-            .insert_job("k1", "s", "t", "{}", "h", Some("key"))
+            .insert_job(&NewJob::new("k1", "s", "t", "{}", "h", Some("key")))
             .await
             .unwrap();
         let b = store
-            .insert_job("k2", "s", "t", "{}", "h", Some("key"))
+            .insert_job(&NewJob::new("k2", "s", "t", "{}", "h", Some("key")))
             .await
             .unwrap();
         match (a, b) {
@@ -139,15 +139,16 @@ async fn idempotency_keys_expire_after_their_ttl() {
         let new_id = |r: Inserted| match r {
             Inserted::New(j) => Ok(j.id),
             Inserted::Existing(j) => Err(j.id),
+            Inserted::ModelMissing => panic!("no model was named"),
         };
         let a = store
-            .insert_job("a", "s", "t", "{}", "h", Some("k"))
+            .insert_job(&NewJob::new("a", "s", "t", "{}", "h", Some("k")))
             .await
             .unwrap();
         assert_eq!(new_id(a), Ok("a".to_string()));
         // Within the TTL: the same key finds job a.
         let b = store
-            .insert_job("b", "s", "t", "{}", "h", Some("k"))
+            .insert_job(&NewJob::new("b", "s", "t", "{}", "h", Some("k")))
             .await
             .unwrap();
         assert_eq!(new_id(b), Err("a".to_string()));
@@ -155,7 +156,7 @@ async fn idempotency_keys_expire_after_their_ttl() {
         // Expired: not found, and the same key now makes a new job; job a keeps its data.
         assert!(store.job_by_key("k").await.unwrap().is_none());
         let c = store
-            .insert_job("c", "s", "t", "{}", "other", Some("k"))
+            .insert_job(&NewJob::new("c", "s", "t", "{}", "other", Some("k")))
             .await
             .unwrap();
         assert_eq!(new_id(c), Ok("c".to_string()));
@@ -207,7 +208,7 @@ async fn meshes_list_in_creation_order_and_delete_refuses_while_used() {
             ["m2", "m3"]
         );
         store
-            .insert_job("j", "m3", "m1", "{}", "h", None)
+            .insert_job(&NewJob::new("j", "m3", "m1", "{}", "h", None))
             .await
             .unwrap();
         assert_eq!(store.delete_mesh("m3").await.unwrap(), Err(()));
@@ -220,6 +221,72 @@ async fn meshes_list_in_creation_order_and_delete_refuses_while_used() {
             Ok(Some(Some("h1".to_string())))
         );
         assert!(store.get_mesh("m1").await.unwrap().is_none());
+        store.close().await;
+    })
+    .await;
+}
+
+/// Models: a job names one; it cannot be deleted while the job is unfinished; a job naming a
+/// missing model is not inserted; the file is reported unreferenced with its last row.
+#[tokio::test]
+async fn models_in_use_are_kept_and_missing_models_are_not_named() {
+    on_both("models_in_use", |url| async move {
+        let store = Store::open(&url).await.unwrap();
+        let model = |id: &str, hash: &str| ModelRow {
+            id: id.into(),
+            created_at: String::new(),
+            file_hash: hash.into(),
+            file_size: 10,
+            k: 20,
+            p: 10,
+            summary: "{}".into(),
+        };
+        for (id, h) in [("a", "h1"), ("b", "h1")] {
+            let row = store.insert_model(&model(id, h)).await.unwrap();
+            assert_eq!((row.id.as_str(), row.k, row.p), (id, 20, 10));
+            assert!(row.created_at.ends_with('Z'));
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let (page, total) = store.list_models(10, 0).await.unwrap();
+        assert_eq!(total, 2);
+        assert_eq!(page[0].id, "a");
+        let named = NewJob {
+            model_id: Some("a"),
+            ..NewJob::new("j", "s", "t", "{}", "h", None)
+        };
+        let Inserted::New(j) = store.insert_job(&named).await.unwrap() else {
+            panic!("job not inserted")
+        };
+        assert_eq!(j.model_id.as_deref(), Some("a"));
+        let missing = NewJob {
+            model_id: Some("zz"),
+            ..NewJob::new("j2", "s", "t", "{}", "h", None)
+        };
+        assert!(matches!(
+            store.insert_job(&missing).await.unwrap(),
+            Inserted::ModelMissing
+        ));
+        assert!(store.get_job("j2").await.unwrap().is_none());
+        assert_eq!(store.delete_model("a").await.unwrap(), Deleted::InUse);
+        // b shares a's file: deleting it leaves the file referenced.
+        assert_eq!(store.delete_model("b").await.unwrap(), Deleted::Done(None));
+        assert_eq!(store.delete_model("b").await.unwrap(), Deleted::NotFound);
+        store.cancel_enqueued("j").await.unwrap();
+        assert_eq!(
+            store.delete_model("a").await.unwrap(),
+            Deleted::Done(Some("h1".into()))
+        );
+        assert!(store.get_model("a").await.unwrap().is_none());
+        assert_eq!(
+            store
+                .get_job("j")
+                .await
+                .unwrap()
+                .unwrap()
+                .model_id
+                .as_deref(),
+            Some("a")
+        );
         store.close().await;
     })
     .await;
@@ -239,7 +306,7 @@ async fn leases_carry_progress_and_cancel_and_expire_into_retries_then_failure()
     };
     for id in ["a", "b"] {
         store
-            .insert_job(id, "s", "t", "{}", "h", None)
+            .insert_job(&NewJob::new(id, "s", "t", "{}", "h", None))
             .await
             .unwrap();
     }
@@ -307,7 +374,7 @@ async fn leases_carry_progress_and_cancel_and_expire_into_retries_then_failure()
     assert!(b.finished_at.is_some() && b.stage.is_none());
     // A job that expires below the bound goes back to the queue.
     store
-        .insert_job("c", "s", "t", "{}", "h", None)
+        .insert_job(&NewJob::new("c", "s", "t", "{}", "h", None))
         .await
         .unwrap();
     assert_eq!(w1.claim().await.unwrap().unwrap().id, "c");

@@ -1,0 +1,196 @@
+//! `/v1/models`: learned models (issue 14). Upload a model file (the bytes `flowmatch learn
+//! --out` writes, `crate::learn::model`), list, get, delete. A job names a model by its id
+//! (`model` of the job body); a model is refused at upload when its header, version, checksum or
+//! content is wrong (422 `invalid_model`, naming what), and cannot be deleted while an enqueued
+//! or processing job names it (409 `model_in_use`).
+
+use super::extract::{ApiPath, ApiQuery};
+use super::{AppState, Page, json_response, with_location};
+use crate::learn::model::Model;
+use crate::service::App;
+use crate::service::blobs::model_key;
+use crate::service::errors::{ApiError, Code};
+use crate::service::files::hash_bytes;
+use crate::service::store::{Deleted, ModelRow};
+use axum::body::Body;
+use axum::extract::State;
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde_json::{Value, json};
+
+/// The model's description as stored in its row: the model without Y_p (k x p numbers; the
+/// file has them), with D (one weight per descriptor column) kept.
+pub fn summary(model: &Model) -> Result<Value, ApiError> {
+    let mut v = serde_json::to_value(model).map_err(ApiError::internal)?;
+    if let Value::Object(o) = &mut v {
+        o.remove("y_basis");
+    }
+    Ok(v)
+}
+
+fn model_view(row: &ModelRow) -> Value {
+    let mut v = json!({
+        "id": row.id,
+        "created_at": row.created_at,
+        "file_size": row.file_size,
+        "file_hash": row.file_hash,
+    });
+    if let Ok(Value::Object(s)) = serde_json::from_str::<Value>(&row.summary) {
+        for (k, x) in s {
+            v[k] = x;
+        }
+    }
+    v["links"] = json!({ "self": format!("/v1/models/{}", row.id) });
+    v
+}
+
+/// A model file is sent as `application/octet-stream` (or with no Content-Type).
+fn check_content_type(headers: &HeaderMap) -> Result<(), ApiError> {
+    let Some(ct) = headers.get(header::CONTENT_TYPE) else {
+        return Ok(());
+    };
+    let mime = ct
+        .to_str()
+        .unwrap_or("")
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    match mime.as_str() {
+        "" | "application/octet-stream" => Ok(()),
+        other => Err(ApiError::new(
+            Code::UnsupportedMediaType,
+            format!(
+                "Content-Type {other:?}: a model file is uploaded as application/octet-stream \
+                 (the bytes of `flowmatch learn --out`)"
+            ),
+        )),
+    }
+}
+
+/// `POST /v1/models`: read the file (at most `--max-json-bytes`), check it
+/// ([`Model::from_bytes`]: header, version, checksum, content), store it in the blob store under
+/// its hash, insert the row.
+pub async fn upload(
+    State(app): State<AppState>,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, ApiError> {
+    check_content_type(&headers)?;
+    let limit = app.config.max_json_bytes;
+    let bytes = axum::body::to_bytes(body, limit).await.map_err(|e| {
+        if std::error::Error::source(&e).is_some_and(|s| s.is::<http_body_util::LengthLimitError>())
+        {
+            ApiError::new(
+                Code::PayloadTooLarge,
+                format!("the model file exceeds the limit of {limit} bytes (--max-json-bytes)"),
+            )
+        } else {
+            ApiError::new(Code::InvalidRequest, format!("cannot read the body: {e}"))
+        }
+    })?;
+    let parse_bytes = bytes.clone();
+    let model = tokio::task::spawn_blocking(move || Model::from_bytes(&parse_bytes))
+        .await
+        .map_err(ApiError::internal)?
+        .map_err(|e| ApiError::new(Code::InvalidModel, e.to_string()))?;
+    let file_hash = hash_bytes(&bytes);
+    let file_size = bytes.len() as i64;
+    app.blobs
+        .put(&model_key(&file_hash), bytes)
+        .await
+        .map_err(ApiError::internal)?;
+    let row = ModelRow {
+        id: uuid::Uuid::new_v4().to_string(),
+        created_at: String::new(),
+        file_hash,
+        file_size,
+        k: model.k as i64,
+        p: model.p as i64,
+        summary: summary(&model)?.to_string(),
+    };
+    let row = app.store.insert_model(&row).await?;
+    let loc = format!("/v1/models/{}", row.id);
+    Ok(with_location(
+        json_response(StatusCode::CREATED, &model_view(&row)),
+        &loc,
+    ))
+}
+
+pub async fn list(
+    State(app): State<AppState>,
+    ApiQuery(page): ApiQuery<Page>,
+) -> Result<Response, ApiError> {
+    let (limit, offset) = page.get()?;
+    let (rows, total) = app.store.list_models(limit, offset).await?;
+    let items: Vec<Value> = rows.iter().map(model_view).collect();
+    Ok(json_response(
+        StatusCode::OK,
+        &json!({"items": items, "total": total, "limit": limit, "offset": offset}),
+    ))
+}
+
+async fn find_model(app: &App, id: &str) -> Result<ModelRow, ApiError> {
+    app.store
+        .get_model(id)
+        .await?
+        .ok_or_else(|| ApiError::new(Code::ModelNotFound, format!("no model with id {id:?}")))
+}
+
+pub async fn get_one(
+    State(app): State<AppState>,
+    ApiPath(id): ApiPath,
+) -> Result<Response, ApiError> {
+    let row = find_model(&app, &id).await?;
+    Ok(json_response(StatusCode::OK, &model_view(&row)))
+}
+
+/// `DELETE /v1/models/{id}`: refused with 409 `model_in_use` while an enqueued or processing
+/// job names the model (cancel the job, or wait for it); a finished job keeps naming it.
+pub async fn delete_one(
+    State(app): State<AppState>,
+    ApiPath(id): ApiPath,
+) -> Result<Response, ApiError> {
+    match app.store.delete_model(&id).await? {
+        Deleted::InUse => Err(ApiError::new(
+            Code::ModelInUse,
+            format!("model {id} is named by an enqueued or processing job"),
+        )),
+        Deleted::NotFound => Err(ApiError::new(
+            Code::ModelNotFound,
+            format!("no model with id {id:?}"),
+        )),
+        Deleted::Done(unreferenced) => {
+            if let Some(hash) = unreferenced
+                && let Err(e) = app.blobs.delete(&model_key(&hash)).await
+            {
+                tracing::warn!(error = %e, "cannot delete an unreferenced model file");
+            }
+            Ok(StatusCode::NO_CONTENT.into_response())
+        }
+    }
+}
+
+/// The model a job names, checked against the job's options before any work: the model must
+/// exist (422 `unknown_model`) and have been learned at the job's `options.k` (422
+/// `model_mismatch`, naming both values). The job body has no descriptor options of its own:
+/// the model's (checked at upload) are the ones the job computes.
+pub async fn model_for_job(app: &App, id: &str, k: usize) -> Result<ModelRow, ApiError> {
+    let row = app
+        .store
+        .get_model(id)
+        .await?
+        .ok_or_else(|| ApiError::new(Code::UnknownModel, format!("no model with id {id:?}")))?;
+    if row.k != k as i64 {
+        return Err(ApiError::new(
+            Code::ModelMismatch,
+            format!(
+                "model {id} was learned at k = {}, the job asks for options.k = {k}; \
+                 set options.k to {} or use a model learned at k = {k}",
+                row.k, row.k
+            ),
+        ));
+    }
+    Ok(row)
+}
