@@ -14,6 +14,9 @@ info:
     identifier: MIT OR Apache-2.0
 servers:
   - url: http://127.0.0.1:8080
+security:
+  - {}
+  - apiKey: []
 paths:
   /:
     get:
@@ -133,6 +136,7 @@ paths:
           model/x-ply:
             schema: {type: string, format: binary}
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "201":
           description: The mesh was stored.
           headers:
@@ -154,6 +158,7 @@ paths:
         - $ref: "#/components/parameters/Limit"
         - $ref: "#/components/parameters/Offset"
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "200":
           description: A page of meshes.
           content:
@@ -167,6 +172,7 @@ paths:
       operationId: getMesh
       summary: A mesh's validation report.
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "200":
           description: The mesh.
           content:
@@ -177,6 +183,7 @@ paths:
       operationId: deleteMesh
       summary: Delete a mesh (refused while an enqueued or processing job uses it).
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "204":
           description: Deleted.
         "404": {$ref: "#/components/responses/Problem"}
@@ -188,6 +195,7 @@ paths:
       operationId: getMeshFile
       summary: The uploaded file, byte for byte.
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "200":
           description: The file.
           headers:
@@ -217,6 +225,7 @@ paths:
           application/json:
             schema: {$ref: "#/components/schemas/JobRequest"}
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "202":
           description: Enqueued (or replayed for a known Idempotency-Key).
           headers:
@@ -251,6 +260,7 @@ paths:
         - $ref: "#/components/parameters/Limit"
         - $ref: "#/components/parameters/Offset"
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "200":
           description: A page of jobs.
           content:
@@ -264,6 +274,7 @@ paths:
       operationId: getJob
       summary: A job's status, progress, timestamps and error.
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "200":
           description: The job.
           content:
@@ -277,6 +288,7 @@ paths:
       operationId: cancelJob
       summary: Cancel an enqueued job at once, or ask a processing job to stop.
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "202":
           description: Canceled, or cancellation requested (poll the job).
           content:
@@ -323,6 +335,7 @@ paths:
           required: false
           schema: {type: string}
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "200":
           description: The result JSON (the same as `flowmatch match`).
           headers:
@@ -353,6 +366,7 @@ paths:
           application/octet-stream:
             schema: {type: string, format: binary}
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "201":
           description: The model was stored.
           headers:
@@ -373,6 +387,7 @@ paths:
         - $ref: "#/components/parameters/Limit"
         - $ref: "#/components/parameters/Offset"
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "200":
           description: A page of models.
           content:
@@ -386,6 +401,7 @@ paths:
       operationId: getModel
       summary: A model's description (descriptor options, k, p, D, training shapes and errors).
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "200":
           description: The model.
           content:
@@ -396,6 +412,7 @@ paths:
       operationId: deleteModel
       summary: Delete a model (refused with 409 model_in_use while an enqueued or processing job names it).
       responses:
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "204":
           description: Deleted.
         "404": {$ref: "#/components/responses/Problem"}
@@ -423,6 +440,26 @@ components:
       content:
         application/problem+json:
           schema: {$ref: "#/components/schemas/Problem"}
+    Unauthorized:
+      description: >-
+        With `--auth required`: no `Authorization: Bearer KEY` header, or an unknown or revoked
+        key (code unauthorized).
+      headers:
+        WWW-Authenticate:
+          schema: {type: string}
+      content:
+        application/problem+json:
+          schema: {$ref: "#/components/schemas/Problem"}
+  securitySchemes:
+    apiKey:
+      type: http
+      scheme: bearer
+      description: >-
+        An API key from `flowmatch keys create` (`fmk_` and 64 hex digits). Needed on every
+        `/v1/` route when the service runs with `--auth required` (its default on a
+        non-loopback address); every mesh, job and model belongs to the key that made it, and
+        another key's ids answer 404 (an admin key sees all). With `--auth off` (the default on
+        loopback) no key is needed.
   schemas:
     Status:
       type: object
@@ -447,7 +484,7 @@ components:
                  invalid_options, job_too_large, idempotency_key_reused, mesh_in_use, result_not_ready,
                  result_unavailable,
                  job_finished, queue_full, not_ready, internal, model_not_found, unknown_model,
-                 invalid_model, model_mismatch, model_in_use]
+                 invalid_model, model_mismatch, model_in_use, unauthorized]
         request_id: {type: string}
     Mesh:
       type: object

@@ -1624,3 +1624,206 @@ fn models_upload_list_get_delete_and_jobs_use_them(env: &Env) {
     let r = s.post_json("/v1/jobs", &body);
     problem(&spec, "POST", "/v1/jobs", &r, 422, "unknown_model");
 }
+
+/// `flowmatch keys ARGS` on the env's database; (stdout, stderr), asserting success.
+fn keys_cmd(env: &Env, args: &[&str]) -> (String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_flowmatch"))
+        .arg("keys")
+        .args(args)
+        .args(env.args().iter().take(4))
+        .env("FLOWMATCH_LOG", "warn")
+        .output()
+        .expect("run flowmatch keys");
+    let (o, e) = (
+        String::from_utf8_lossy(&out.stdout).to_string(),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    );
+    assert!(out.status.success(), "keys {args:?}: {e}");
+    (o, e)
+}
+
+both_stores!(api_keys_scope_meshes_jobs_and_models_to_their_owner);
+/// `--auth required`: no key or a bad or revoked one is 401; another owner's mesh, job or model
+/// is 404 (and unknown to a job body); lists show one's own rows; an admin key sees all;
+/// Idempotency-Keys are per owner. Jobs are queued, not run (`--max-concurrent-jobs 0`).
+fn api_keys_scope_meshes_jobs_and_models_to_their_owner(env: &Env) {
+    let spec = spec();
+    let key = |name: &str, admin: bool| {
+        let mut a = vec!["create", "--name", name];
+        if admin {
+            a.push("--admin");
+        }
+        let (out, err) = keys_cmd(env, &a);
+        let k = out.trim().to_string();
+        assert!(k.starts_with("fmk_") && k.len() == 68, "{out:?}");
+        // stderr: "created user key ID (name); ..."
+        let id = err.split_whitespace().nth(3).unwrap().to_string();
+        (k, id)
+    };
+    let (alice, _) = key("alice", false);
+    let (bob, bob_id) = key("bob", false);
+    let (root, _) = key("root", true);
+    let s = Server::start(env, &["--auth", "required", "--max-concurrent-jobs", "0"]);
+    let h = |k: &str| format!("Bearer {k}");
+    let (ha, hb, hr) = (h(&alice), h(&bob), h(&root));
+    let get = |path: &str, auth: &str| s.req("GET", path, &[("authorization", auth)], b"");
+
+    // No key, a malformed header, an unknown key: 401 problem+json with WWW-Authenticate.
+    let r = s.get("/v1/meshes");
+    problem(&spec, "GET", "/v1/meshes", &r, 401, "unauthorized");
+    assert!(r.header("www-authenticate").unwrap().starts_with("Bearer"));
+    for bad in ["Basic abc", "Bearer fmk_0000"] {
+        let r = get("/v1/jobs", bad);
+        problem(&spec, "GET", "/v1/jobs", &r, 401, "unauthorized");
+    }
+    assert_eq!(
+        s.get("/healthz").status,
+        200,
+        "operational routes stay open"
+    );
+
+    let up = |auth: &str, m: &Mesh| {
+        let r = s.req(
+            "POST",
+            "/v1/meshes",
+            &[("content-type", "model/x-off"), ("authorization", auth)],
+            &off_bytes(m),
+        );
+        assert_eq!(r.status, 201, "{}", r.text());
+        r.json()["id"].as_str().unwrap().to_string()
+    };
+    let (src, tgt) = pair();
+    let a1 = up(&ha, &src);
+    let a2 = up(&ha, &tgt);
+    let b1 = up(&hb, &src);
+    // Another owner's mesh is not found, by every route.
+    for (m, p) in [
+        ("GET", format!("/v1/meshes/{a1}")),
+        ("GET", format!("/v1/meshes/{a1}/file")),
+        ("DELETE", format!("/v1/meshes/{a1}")),
+    ] {
+        let r = s.req(m, &p, &[("authorization", &hb)], b"");
+        let pattern = if p.ends_with("/file") {
+            "/v1/meshes/{id}/file"
+        } else {
+            "/v1/meshes/{id}"
+        };
+        problem(&spec, m, pattern, &r, 404, "mesh_not_found");
+    }
+    let list = |path: &str, auth: &str| {
+        let r = get(path, auth);
+        assert_eq!(r.status, 200, "{}", r.text());
+        let v = r.json();
+        let ids: Vec<String> = v["items"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x["id"].as_str().unwrap().to_string())
+            .collect();
+        assert_eq!(v["total"], ids.len());
+        ids
+    };
+    assert_eq!(list("/v1/meshes", &ha), [a1.clone(), a2.clone()]);
+    assert_eq!(list("/v1/meshes", &hb), [b1.as_str()]);
+    assert_eq!(list("/v1/meshes", &hr).len(), 3);
+    assert_eq!(get(&format!("/v1/meshes/{a1}"), &hr).status, 200);
+
+    // Jobs: a job on another owner's mesh is refused as naming an unknown mesh.
+    let post = |auth: &str, body: &Value, idem: Option<&str>| {
+        let mut hs = vec![
+            ("content-type", "application/json"),
+            ("authorization", auth),
+        ];
+        if let Some(k) = idem {
+            hs.push(("idempotency-key", k));
+        }
+        s.req("POST", "/v1/jobs", &hs, body.to_string().as_bytes())
+    };
+    let n = src.n_vertices();
+    let r = post(&hb, &job_body(&a1, &b1, n), None);
+    problem(&spec, "POST", "/v1/jobs", &r, 422, "unknown_mesh");
+    let r = post(&ha, &job_body(&a1, &a2, n), Some("same"));
+    assert_eq!(r.status, 202, "{}", r.text());
+    let ja = r.json()["id"].as_str().unwrap().to_string();
+    // The same Idempotency-Key from another owner makes that owner's own job.
+    let r = post(&hb, &job_body(&b1, &b1, n), Some("same"));
+    assert_eq!(r.status, 202, "{}", r.text());
+    assert!(r.header("idempotent-replayed").is_none());
+    let jb = r.json()["id"].as_str().unwrap().to_string();
+    assert_ne!(ja, jb);
+    let r = post(&ha, &job_body(&a1, &a2, n), Some("same"));
+    assert_eq!(r.json()["id"], ja.as_str(), "alice's replay is hers");
+    for (m, p, pattern) in [
+        ("GET", format!("/v1/jobs/{ja}"), "/v1/jobs/{id}"),
+        (
+            "GET",
+            format!("/v1/jobs/{ja}/result"),
+            "/v1/jobs/{id}/result",
+        ),
+        (
+            "POST",
+            format!("/v1/jobs/{ja}/cancel"),
+            "/v1/jobs/{id}/cancel",
+        ),
+    ] {
+        let r = s.req(m, &p, &[("authorization", &hb)], b"");
+        problem(&spec, m, pattern, &r, 404, "job_not_found");
+    }
+    assert_eq!(
+        get(&format!("/v1/jobs/{ja}"), &ha).json()["status"],
+        "enqueued"
+    );
+    assert_eq!(list("/v1/jobs", &ha), [ja.as_str()]);
+    assert_eq!(list("/v1/jobs?status=enqueued", &hb), [jb.as_str()]);
+    assert_eq!(list("/v1/jobs", &hr), [ja.clone(), jb.clone()]);
+
+    // Models likewise.
+    let r = s.req(
+        "POST",
+        "/v1/models",
+        &[
+            ("content-type", "application/octet-stream"),
+            ("authorization", &ha),
+        ],
+        &model_file(20, 10),
+    );
+    assert_eq!(r.status, 201, "{}", r.text());
+    let ma = r.json()["id"].as_str().unwrap().to_string();
+    let r = get(&format!("/v1/models/{ma}"), &hb);
+    problem(&spec, "GET", "/v1/models/{id}", &r, 404, "model_not_found");
+    let r = s.req(
+        "DELETE",
+        &format!("/v1/models/{ma}"),
+        &[("authorization", &hb)],
+        b"",
+    );
+    problem(
+        &spec,
+        "DELETE",
+        "/v1/models/{id}",
+        &r,
+        404,
+        "model_not_found",
+    );
+    assert!(list("/v1/models", &hb).is_empty());
+    assert_eq!(list("/v1/models", &ha), [ma.as_str()]);
+    let mut body = job_body(&b1, &b1, n);
+    body["model"] = json!(ma);
+    let r = post(&hb, &body, None);
+    problem(&spec, "POST", "/v1/jobs", &r, 422, "unknown_model");
+
+    // A revoked key is refused from then on; its rows stay (the admin still sees them).
+    let (listed, _) = keys_cmd(env, &["list"]);
+    assert_eq!(listed.lines().count(), 3, "{listed}");
+    keys_cmd(env, &["revoke", &bob_id]);
+    let r = get("/v1/meshes", &hb);
+    problem(&spec, "GET", "/v1/meshes", &r, 401, "unauthorized");
+    let (listed, _) = keys_cmd(env, &["list"]);
+    assert!(
+        listed
+            .lines()
+            .any(|l| l.starts_with(&bob_id) && l.contains("revoked")),
+        "{listed}"
+    );
+    assert_eq!(get(&format!("/v1/jobs/{jb}"), &hr).status, 200);
+}

@@ -6,6 +6,7 @@ pub mod bench;
 pub mod bim;
 pub mod eval;
 pub mod fmap;
+pub mod keys;
 pub mod learn;
 pub mod matching;
 pub mod mesh_info;
@@ -33,6 +34,8 @@ pub struct Cli {
 pub enum Command {
     /// Run the HTTP matching service.
     Serve(serve::Args),
+    /// API keys of `serve --auth required`: create, list, revoke.
+    Keys(keys::Args),
     /// Compute jobs from a PostgreSQL queue shared with `serve --compute off` (no HTTP API).
     Worker(worker::Args),
     /// Print the validation report of a mesh as JSON.
@@ -57,6 +60,7 @@ pub fn run(cli: Cli) -> CliResult {
     match cli.command {
         Command::Serve(a) => serve::run(a),
         Command::Worker(a) => worker::run(a),
+        Command::Keys(a) => keys::run(a),
         Command::MeshInfo(a) => mesh_info::run(a),
         Command::Basis(a) => basis::run(a),
         Command::Fmap(a) => fmap::run(a),

@@ -3,6 +3,7 @@
 //! configuration. [`WorkerConfig`] is what computes jobs: all of `flowmatch worker`'s settings,
 //! and the part of `flowmatch serve`'s ([`Config::worker`]) its in-process executor uses.
 
+use super::auth::{AuthMode, is_loopback};
 use super::store::Backend;
 use std::path::PathBuf;
 
@@ -102,6 +103,17 @@ pub struct Config {
     /// 0 = forever). After that the same key makes a new job.
     #[arg(long, env = "FLOWMATCH_IDEMPOTENCY_TTL_S", default_value_t = 86_400)]
     pub idempotency_ttl_s: u64,
+    /// API keys on the `/v1/` routes: `required` (`Authorization: Bearer KEY`, keys from
+    /// `flowmatch keys create`; every mesh, job and model belongs to its key) or `off`. Default:
+    /// `off` when `--addr` is a loopback address (only this machine can connect), `required`
+    /// on any other address.
+    #[arg(long, env = "FLOWMATCH_AUTH", value_enum)]
+    pub auth: Option<AuthMode>,
+    /// Origins allowed to call the API from a browser (CORS), e.g.
+    /// `--cors-origin https://app.example.org`; repeat or comma-separate for several, `*` for
+    /// any. None: no CORS headers (same-origin pages only, like the embedded viewer).
+    #[arg(long, env = "FLOWMATCH_CORS_ORIGIN", value_delimiter = ',')]
+    pub cors_origin: Vec<String>,
     #[command(flatten)]
     pub limits: JobLimits,
     #[command(flatten)]
@@ -213,6 +225,15 @@ impl WorkerConfig {
 }
 
 impl Config {
+    /// `--auth`, or its default for `--addr` (`off` on loopback, `required` elsewhere).
+    pub fn auth_mode(&self) -> AuthMode {
+        self.auth.unwrap_or(if is_loopback(&self.addr) {
+            AuthMode::Off
+        } else {
+            AuthMode::Required
+        })
+    }
+
     /// Defaults, as `flowmatch serve` with no flags and no environment (but a free port).
     pub fn with_data_dir(data_dir: PathBuf) -> Config {
         Config {
@@ -225,6 +246,8 @@ impl Config {
             read_timeout_s: 30,
             request_timeout_s: 60,
             idempotency_ttl_s: 86_400,
+            auth: None,
+            cors_origin: Vec::new(),
             limits: JobLimits::default(),
             worker: WorkerConfig::with_data_dir(data_dir),
         }

@@ -63,6 +63,7 @@ pub enum Code {
     ModelMismatch,
     ModelInUse,
     ModelUnavailable,
+    Unauthorized,
 }
 
 impl Code {
@@ -110,6 +111,7 @@ impl Code {
         Code::ModelMismatch,
         Code::ModelInUse,
         Code::ModelUnavailable,
+        Code::Unauthorized,
     ];
 
     /// The codes a response can carry (`Problem.code` of `openapi.yaml`).
@@ -149,6 +151,7 @@ impl Code {
         Code::InvalidModel,
         Code::ModelMismatch,
         Code::ModelInUse,
+        Code::Unauthorized,
     ];
 
     /// The codes of a failed or canceled job (`Job.error.code` of `openapi.yaml`).
@@ -328,6 +331,11 @@ impl Code {
                 S::CONFLICT,
                 "model_unavailable",
                 "The model of the job is no longer available",
+            ),
+            Code::Unauthorized => (
+                S::UNAUTHORIZED,
+                "unauthorized",
+                "A valid API key is required",
             ),
         }
     }

@@ -2,7 +2,7 @@
 //! PostgreSQL feeding rayon worker pools, an eigenbasis cache, content-addressed files.
 //! `flowmatch serve`, and `flowmatch worker` ([`worker`]: the executor alone, on PostgreSQL).
 //!
-//! Modules: [`config`] (flags and `FLOWMATCH_*`), [`http`] (handlers per resource, route table),
+//! Modules: [`config`] (flags and `FLOWMATCH_*`), [`auth`] (API keys, owners), [`http`] (handlers per resource, route table),
 //! [`errors`] (the one error catalogue, RFC 9457), [`store`] (sqlx SQLite or PostgreSQL +
 //! migrations), [`queue`] (claims, leases, heartbeats, wake-ups), [`blobs`] (meshes, results and
 //! eigenbases in a directory or S3), [`files`] (the data directory, atomic files), [`jobs`] (executor), [`cache`]
@@ -10,6 +10,7 @@
 //! body).
 //! Middleware is assembled in one place, [`router`].
 
+pub mod auth;
 pub mod blobs;
 pub mod cache;
 pub mod config;
@@ -256,6 +257,10 @@ pub fn router(app: Arc<App>) -> Router {
         .layer(PropagateRequestIdLayer::x_request_id())
         .layer(CompressionLayer::new())
         .layer(axum::middleware::from_fn_with_state(app.clone(), request_context))
+        .layer(axum::middleware::from_fn_with_state(
+            app.clone(),
+            auth::authenticate,
+        ))
         .layer(CatchPanicLayer::custom(panic_response));
     r.fallback(http::route_not_found)
         .method_not_allowed_fallback(http::method_not_allowed)

@@ -4,12 +4,14 @@
 use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::{AppState, Page, json_response, with_location};
 use crate::service::App;
+use crate::service::auth::Caller;
 use crate::service::blobs::{mesh_key, result_key};
 use crate::service::errors::{ApiError, Code};
 use crate::service::files::hash_bytes;
 use crate::service::request::{Counts, JobRequest, StoredOptions};
 use crate::service::store::{Inserted, JobRow, MeshRow, NewJob, Store};
 use crate::service::task::{CanceledBy, JobStatus};
+use axum::Extension;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -83,10 +85,12 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
 
 pub async fn create(
     State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
     headers: HeaderMap,
     ApiJson(req): ApiJson<JobRequest>,
 ) -> Result<Response, ApiError> {
-    let key = idempotency_key(&headers)?;
+    // Stored per owner: another owner's equal key is another key.
+    let key = idempotency_key(&headers)?.map(|k| caller.scoped_key(&k));
     let canonical = serde_json::to_string(&req).map_err(ApiError::internal)?;
     let request_hash = hash_bytes(canonical.as_bytes());
     let counts = |m: &MeshRow| Counts {
@@ -94,11 +98,12 @@ pub async fn create(
         faces: m.faces as usize,
     };
     let mesh = |id: String| {
-        let app = app.clone();
+        let (app, caller) = (app.clone(), caller.clone());
         async move {
             app.store
                 .get_mesh(&id)
                 .await?
+                .filter(|m| caller.sees(m.owner.as_deref()))
                 .ok_or_else(|| ApiError::new(Code::UnknownMesh, format!("no mesh with id {id:?}")))
         }
     };
@@ -107,7 +112,7 @@ pub async fn create(
     req.validate(counts(&s), counts(&t))?;
     req.check_limits(counts(&s), counts(&t), &app.config.limits)?;
     if let Some(m) = &req.model {
-        super::models::model_for_job(&app, m, req.options().k).await?;
+        super::models::model_for_job(&app, &caller, m, req.options().k).await?;
     }
     // A replay of a known key is answered even when the queue is full.
     let known = match &key {
@@ -132,6 +137,7 @@ pub async fn create(
     let id = uuid::Uuid::new_v4().to_string();
     let new = NewJob {
         model_id: req.model.as_deref(),
+        owner: caller.owner.as_deref(),
         ..NewJob::new(&id, &s.id, &t.id, &canonical, &request_hash, key.as_deref())
     };
     let (row, replayed) = match app.store.insert_job(&new).await? {
@@ -180,6 +186,7 @@ pub struct JobListQuery {
 
 pub async fn list(
     State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
     ApiQuery(q): ApiQuery<JobListQuery>,
 ) -> Result<Response, ApiError> {
     let (limit, offset) = Page {
@@ -194,7 +201,10 @@ pub async fn list(
         ),
         None => None,
     };
-    let (rows, total) = app.store.list_jobs(status, limit, offset).await?;
+    let (rows, total) = app
+        .store
+        .list_jobs(caller.scope(), status, limit, offset)
+        .await?;
     let mut items = Vec::with_capacity(rows.len());
     for r in &rows {
         items.push(job_view(&app, r, true).await?);
@@ -205,18 +215,21 @@ pub async fn list(
     ))
 }
 
-async fn find_job(app: &App, id: &str) -> Result<JobRow, ApiError> {
+/// The job `id` if the caller may see it (another owner's job is not found).
+async fn find_job(app: &App, caller: &Caller, id: &str) -> Result<JobRow, ApiError> {
     app.store
         .get_job(id)
         .await?
+        .filter(|j| caller.sees(j.owner.as_deref()))
         .ok_or_else(|| ApiError::new(Code::JobNotFound, format!("no job with id {id:?}")))
 }
 
 pub async fn get_one(
     State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
     ApiPath(id): ApiPath,
 ) -> Result<Response, ApiError> {
-    let row = find_job(&app, &id).await?;
+    let row = find_job(&app, &caller, &id).await?;
     Ok(json_response(
         StatusCode::OK,
         &job_view(&app, &row, true).await?,
@@ -225,9 +238,10 @@ pub async fn get_one(
 
 pub async fn cancel(
     State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
     ApiPath(id): ApiPath,
 ) -> Result<Response, ApiError> {
-    let row = find_job(&app, &id).await?;
+    let row = find_job(&app, &caller, &id).await?;
     match row.status {
         JobStatus::Enqueued if app.store.cancel_enqueued(&id).await? => {}
         JobStatus::Enqueued | JobStatus::Processing => {
@@ -246,7 +260,7 @@ pub async fn cancel(
             ));
         }
     }
-    let row = find_job(&app, &id).await?;
+    let row = find_job(&app, &caller, &id).await?;
     Ok(json_response(
         StatusCode::ACCEPTED,
         &job_view(&app, &row, true).await?,
@@ -297,6 +311,7 @@ enum ResultFormat {
 
 pub async fn result(
     State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
     ApiPath(id): ApiPath,
     ApiQuery(q): ApiQuery<ResultQuery>,
     headers: HeaderMap,
@@ -311,7 +326,7 @@ pub async fn result(
             ));
         }
     };
-    let row = find_job(&app, &id).await?;
+    let row = find_job(&app, &caller, &id).await?;
     let (Some(hash), JobStatus::Succeeded) = (&row.result_hash, row.status) else {
         return Err(ApiError::new(
             Code::ResultNotReady,

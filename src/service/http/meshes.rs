@@ -4,10 +4,12 @@
 use super::extract::{ApiPath, ApiQuery};
 use super::{AppState, Page, json_response, with_location};
 use crate::service::App;
+use crate::service::auth::Caller;
 use crate::service::blobs::mesh_key;
 use crate::service::errors::{ApiError, Code};
 use crate::service::ingest::{self, IngestError, Limits, Parsed};
 use crate::service::store::MeshRow;
+use axum::Extension;
 use axum::body::Body;
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
@@ -46,6 +48,7 @@ fn mesh_view(row: &MeshRow) -> Value {
 /// `POST /v1/meshes`: the steps of [`ingest`], then the row.
 pub async fn upload(
     State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
     ApiQuery(q): ApiQuery<UploadQuery>,
     headers: HeaderMap,
     body: Body,
@@ -79,6 +82,7 @@ pub async fn upload(
         vertices: parsed.report.vertices as i64,
         faces: parsed.report.faces as i64,
         report: serde_json::to_string(&parsed.report).map_err(ApiError::internal)?,
+        owner: caller.owner.clone(),
     };
     let row = app.store.insert_mesh(&row).await?;
     app.telemetry.uploads.fetch_add(1, Ordering::Relaxed);
@@ -94,10 +98,11 @@ pub async fn upload(
 
 pub async fn list(
     State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
     ApiQuery(page): ApiQuery<Page>,
 ) -> Result<Response, ApiError> {
     let (limit, offset) = page.get()?;
-    let (rows, total) = app.store.list_meshes(limit, offset).await?;
+    let (rows, total) = app.store.list_meshes(caller.scope(), limit, offset).await?;
     let items: Vec<Value> = rows.iter().map(mesh_view).collect();
     Ok(json_response(
         StatusCode::OK,
@@ -105,23 +110,30 @@ pub async fn list(
     ))
 }
 
-async fn find_mesh(app: &App, id: &str) -> Result<MeshRow, ApiError> {
+/// The mesh `id` if the caller may see it (another owner's mesh is not found).
+async fn find_mesh(app: &App, caller: &Caller, id: &str) -> Result<MeshRow, ApiError> {
     app.store
         .get_mesh(id)
         .await?
+        .filter(|m| caller.sees(m.owner.as_deref()))
         .ok_or_else(|| ApiError::new(Code::MeshNotFound, format!("no mesh with id {id:?}")))
 }
 
 pub async fn get_one(
     State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
     ApiPath(id): ApiPath,
 ) -> Result<Response, ApiError> {
-    let row = find_mesh(&app, &id).await?;
+    let row = find_mesh(&app, &caller, &id).await?;
     Ok(json_response(StatusCode::OK, &mesh_view(&row)))
 }
 
-pub async fn file(State(app): State<AppState>, ApiPath(id): ApiPath) -> Result<Response, ApiError> {
-    let row = find_mesh(&app, &id).await?;
+pub async fn file(
+    State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
+    ApiPath(id): ApiPath,
+) -> Result<Response, ApiError> {
+    let row = find_mesh(&app, &caller, &id).await?;
     let bytes = app
         .blobs
         .get(&mesh_key(&row.file_hash))
@@ -155,8 +167,10 @@ pub async fn file(State(app): State<AppState>, ApiPath(id): ApiPath) -> Result<R
 
 pub async fn delete_one(
     State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
     ApiPath(id): ApiPath,
 ) -> Result<Response, ApiError> {
+    find_mesh(&app, &caller, &id).await?;
     match app.store.delete_mesh(&id).await? {
         Err(()) => Err(ApiError::new(
             Code::MeshInUse,

@@ -8,10 +8,12 @@ use super::extract::{ApiPath, ApiQuery};
 use super::{AppState, Page, json_response, with_location};
 use crate::learn::model::Model;
 use crate::service::App;
+use crate::service::auth::Caller;
 use crate::service::blobs::model_key;
 use crate::service::errors::{ApiError, Code};
 use crate::service::files::hash_bytes;
 use crate::service::store::{Deleted, ModelRow};
+use axum::Extension;
 use axum::body::Body;
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
@@ -74,6 +76,7 @@ fn check_content_type(headers: &HeaderMap) -> Result<(), ApiError> {
 /// its hash, insert the row.
 pub async fn upload(
     State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
     headers: HeaderMap,
     body: Body,
 ) -> Result<Response, ApiError> {
@@ -109,6 +112,7 @@ pub async fn upload(
         k: model.k as i64,
         p: model.p as i64,
         summary: summary(&model)?.to_string(),
+        owner: caller.owner.clone(),
     };
     let row = app.store.insert_model(&row).await?;
     let loc = format!("/v1/models/{}", row.id);
@@ -120,10 +124,11 @@ pub async fn upload(
 
 pub async fn list(
     State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
     ApiQuery(page): ApiQuery<Page>,
 ) -> Result<Response, ApiError> {
     let (limit, offset) = page.get()?;
-    let (rows, total) = app.store.list_models(limit, offset).await?;
+    let (rows, total) = app.store.list_models(caller.scope(), limit, offset).await?;
     let items: Vec<Value> = rows.iter().map(model_view).collect();
     Ok(json_response(
         StatusCode::OK,
@@ -131,18 +136,21 @@ pub async fn list(
     ))
 }
 
-async fn find_model(app: &App, id: &str) -> Result<ModelRow, ApiError> {
+/// The model `id` if the caller may see it (another owner's model is not found).
+async fn find_model(app: &App, caller: &Caller, id: &str) -> Result<ModelRow, ApiError> {
     app.store
         .get_model(id)
         .await?
+        .filter(|m| caller.sees(m.owner.as_deref()))
         .ok_or_else(|| ApiError::new(Code::ModelNotFound, format!("no model with id {id:?}")))
 }
 
 pub async fn get_one(
     State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
     ApiPath(id): ApiPath,
 ) -> Result<Response, ApiError> {
-    let row = find_model(&app, &id).await?;
+    let row = find_model(&app, &caller, &id).await?;
     Ok(json_response(StatusCode::OK, &model_view(&row)))
 }
 
@@ -150,8 +158,10 @@ pub async fn get_one(
 /// job names the model (cancel the job, or wait for it); a finished job keeps naming it.
 pub async fn delete_one(
     State(app): State<AppState>,
+    Extension(caller): Extension<Caller>,
     ApiPath(id): ApiPath,
 ) -> Result<Response, ApiError> {
+    find_model(&app, &caller, &id).await?;
     match app.store.delete_model(&id).await? {
         Deleted::InUse => Err(ApiError::new(
             Code::ModelInUse,
@@ -173,14 +183,20 @@ pub async fn delete_one(
 }
 
 /// The model a job names, checked against the job's options before any work: the model must
-/// exist (422 `unknown_model`) and have been learned at the job's `options.k` (422
+/// exist and be the caller's (422 `unknown_model`) and have been learned at the job's `options.k` (422
 /// `model_mismatch`, naming both values). The job body has no descriptor options of its own:
 /// the model's (checked at upload) are the ones the job computes.
-pub async fn model_for_job(app: &App, id: &str, k: usize) -> Result<ModelRow, ApiError> {
+pub async fn model_for_job(
+    app: &App,
+    caller: &Caller,
+    id: &str,
+    k: usize,
+) -> Result<ModelRow, ApiError> {
     let row = app
         .store
         .get_model(id)
         .await?
+        .filter(|m| caller.sees(m.owner.as_deref()))
         .ok_or_else(|| ApiError::new(Code::UnknownModel, format!("no model with id {id:?}")))?;
     if row.k != k as i64 {
         return Err(ApiError::new(

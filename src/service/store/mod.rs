@@ -30,6 +30,8 @@ pub struct MeshRow {
     pub vertices: i64,
     pub faces: i64,
     pub report: String,
+    /// The API key id that uploaded it (`None` with `--auth off`).
+    pub owner: Option<String>,
 }
 
 #[derive(Clone, Debug, FromRow)]
@@ -58,6 +60,8 @@ pub struct JobRow {
     pub progress: Option<f64>,
     /// The model the job uses (`model` of its body).
     pub model_id: Option<String>,
+    /// The API key id that posted it (`None` with `--auth off`).
+    pub owner: Option<String>,
 }
 
 /// A job to insert ([`Store::insert_job`]).
@@ -71,6 +75,7 @@ pub struct NewJob<'a> {
     pub request_hash: &'a str,
     pub idempotency_key: Option<&'a str>,
     pub model_id: Option<&'a str>,
+    pub owner: Option<&'a str>,
 }
 
 impl<'a> NewJob<'a> {
@@ -91,6 +96,7 @@ impl<'a> NewJob<'a> {
             request_hash,
             idempotency_key,
             model_id: None,
+            owner: None,
         }
     }
 }
@@ -106,6 +112,18 @@ pub struct ModelRow {
     pub k: i64,
     pub p: i64,
     pub summary: String,
+    /// The API key id that uploaded it (`None` with `--auth off`).
+    pub owner: Option<String>,
+}
+
+/// An API key as listed (never its text; the store keeps its hash only).
+#[derive(Clone, Debug, FromRow)]
+pub struct ApiKeyRow {
+    pub id: String,
+    pub name: String,
+    pub admin: bool,
+    pub created_at: String,
+    pub revoked_at: Option<String>,
 }
 
 /// Outcome of [`Store::delete_model`].
@@ -206,8 +224,14 @@ impl Store {
         each!(self, s => s.get_mesh(id).await)
     }
 
-    pub async fn list_meshes(&self, limit: i64, offset: i64) -> R<(Vec<MeshRow>, i64)> {
-        each!(self, s => s.list_meshes(limit, offset).await)
+    /// Lists take the caller's scope: `Some(owner)` lists that owner's rows, `None` all.
+    pub async fn list_meshes(
+        &self,
+        owner: Option<&str>,
+        limit: i64,
+        offset: i64,
+    ) -> R<(Vec<MeshRow>, i64)> {
+        each!(self, s => s.list_meshes(owner, limit, offset).await)
     }
 
     /// See [`sqlite::SqliteStore::delete_mesh`].
@@ -227,8 +251,39 @@ impl Store {
         each!(self, s => s.get_model(id).await)
     }
 
-    pub async fn list_models(&self, limit: i64, offset: i64) -> R<(Vec<ModelRow>, i64)> {
-        each!(self, s => s.list_models(limit, offset).await)
+    pub async fn list_models(
+        &self,
+        owner: Option<&str>,
+        limit: i64,
+        offset: i64,
+    ) -> R<(Vec<ModelRow>, i64)> {
+        each!(self, s => s.list_models(owner, limit, offset).await)
+    }
+
+    /// Store a key (its hash) for `keys create`.
+    pub async fn insert_key(
+        &self,
+        id: &str,
+        name: &str,
+        key_hash: &str,
+        admin: bool,
+    ) -> R<ApiKeyRow> {
+        each!(self, s => s.insert_key(id, name, key_hash, admin).await)
+    }
+
+    /// The key whose hash is `key_hash` (revoked or not).
+    pub async fn key_by_hash(&self, key_hash: &str) -> R<Option<ApiKeyRow>> {
+        each!(self, s => s.key_by_hash(key_hash).await)
+    }
+
+    /// Every key, oldest first.
+    pub async fn list_keys(&self) -> R<Vec<ApiKeyRow>> {
+        each!(self, s => s.list_keys().await)
+    }
+
+    /// Revoke an active key; `false` when there is none with this id.
+    pub async fn revoke_key(&self, id: &str) -> R<bool> {
+        each!(self, s => s.revoke_key(id).await)
     }
 
     /// See [`sqlite::SqliteStore::delete_model`].
@@ -246,11 +301,12 @@ impl Store {
 
     pub async fn list_jobs(
         &self,
+        owner: Option<&str>,
         status: Option<JobStatus>,
         limit: i64,
         offset: i64,
     ) -> R<(Vec<JobRow>, i64)> {
-        each!(self, s => s.list_jobs(status, limit, offset).await)
+        each!(self, s => s.list_jobs(owner, status, limit, offset).await)
     }
 
     pub async fn queue_position(&self, seq: i64) -> R<i64> {

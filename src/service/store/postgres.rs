@@ -8,7 +8,7 @@
 //! Times are `timestamptz` and leave the database as RFC 3339 UTC strings with milliseconds
 //! (`fm_ts`).
 
-use super::{DEFAULT_KEY_TTL_S, Deleted, Inserted, JobRow, MeshRow, ModelRow, NewJob};
+use super::{ApiKeyRow, DEFAULT_KEY_TTL_S, Deleted, Inserted, JobRow, MeshRow, ModelRow, NewJob};
 use crate::service::errors::Code;
 use crate::service::task::{CanceledBy, JobStatus};
 use sqlx::PgPool;
@@ -31,15 +31,19 @@ pub struct PgStore {
 }
 
 const MESH_COLS: &str = "id, fm_ts(created_at) AS created_at, format, file_hash, file_size, \
-    content_hash, vertices, faces, report";
+    content_hash, vertices, faces, report, owner";
 
 pub(super) const JOB_COLS: &str = "seq, id, status, source_id, target_id, request, request_hash, \
     idempotency_key, fm_ts(enqueued_at) AS enqueued_at, fm_ts(started_at) AS started_at, \
     fm_ts(finished_at) AS finished_at, attempts, error_code, error_message, canceled_by, \
     result_hash, result_size, EXTRACT(EPOCH FROM finished_at - started_at)::float8 AS duration_s, \
-    stage, progress, model_id";
+    stage, progress, model_id, owner";
 
-const MODEL_COLS: &str = "id, fm_ts(created_at) AS created_at, file_hash, file_size, k, p, summary";
+const MODEL_COLS: &str =
+    "id, fm_ts(created_at) AS created_at, file_hash, file_size, k, p, summary, owner";
+
+const KEY_COLS: &str =
+    "id, name, admin, fm_ts(created_at) AS created_at, fm_ts(revoked_at) AS revoked_at";
 
 /// Connections per process: the API's handlers and a worker's heartbeats share them.
 const MAX_CONNECTIONS: u32 = 16;
@@ -83,7 +87,8 @@ impl PgStore {
     pub async fn insert_mesh(&self, m: &MeshRow) -> Result<MeshRow, sqlx::Error> {
         sqlx::query_as::<_, MeshRow>(sql!(
             "INSERT INTO meshes (id, format, file_hash, file_size, content_hash, vertices, \
-             faces, report) VALUES ($1, $2, $3, $4, $5, $6, $7, $8) RETURNING {MESH_COLS}"
+             faces, report, owner) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9) \
+             RETURNING {MESH_COLS}"
         ))
         .bind(&m.id)
         .bind(&m.format)
@@ -93,6 +98,7 @@ impl PgStore {
         .bind(m.vertices)
         .bind(m.faces)
         .bind(&m.report)
+        .bind(&m.owner)
         .fetch_one(&self.pool)
         .await
     }
@@ -107,19 +113,25 @@ impl PgStore {
     /// A page of meshes, oldest first, and the total count.
     pub async fn list_meshes(
         &self,
+        owner: Option<&str>,
         limit: i64,
         offset: i64,
     ) -> Result<(Vec<MeshRow>, i64), sqlx::Error> {
         let rows = sqlx::query_as::<_, MeshRow>(sql!(
-            "SELECT {MESH_COLS} FROM meshes ORDER BY meshes.created_at, id LIMIT $1 OFFSET $2"
+            "SELECT {MESH_COLS} FROM meshes WHERE ($3::text IS NULL OR owner = $3) \
+             ORDER BY meshes.created_at, id LIMIT $1 OFFSET $2"
         ))
         .bind(limit)
         .bind(offset)
+        .bind(owner)
         .fetch_all(&self.pool)
         .await?;
-        let total = sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM meshes")
-            .fetch_one(&self.pool)
-            .await?;
+        let total = sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM meshes WHERE ($1::text IS NULL OR owner = $1)",
+        )
+        .bind(owner)
+        .fetch_one(&self.pool)
+        .await?;
         Ok((rows, total))
     }
 
@@ -169,8 +181,8 @@ impl PgStore {
 
     pub async fn insert_model(&self, m: &ModelRow) -> Result<ModelRow, sqlx::Error> {
         sqlx::query_as::<_, ModelRow>(sql!(
-            "INSERT INTO models (id, file_hash, file_size, k, p, summary) \
-             VALUES ($1, $2, $3, $4, $5, $6) RETURNING {MODEL_COLS}"
+            "INSERT INTO models (id, file_hash, file_size, k, p, summary, owner) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7) RETURNING {MODEL_COLS}"
         ))
         .bind(&m.id)
         .bind(&m.file_hash)
@@ -178,6 +190,7 @@ impl PgStore {
         .bind(m.k)
         .bind(m.p)
         .bind(&m.summary)
+        .bind(&m.owner)
         .fetch_one(&self.pool)
         .await
     }
@@ -192,19 +205,25 @@ impl PgStore {
     /// A page of models, oldest first, and the total count.
     pub async fn list_models(
         &self,
+        owner: Option<&str>,
         limit: i64,
         offset: i64,
     ) -> Result<(Vec<ModelRow>, i64), sqlx::Error> {
         let rows = sqlx::query_as::<_, ModelRow>(sql!(
-            "SELECT {MODEL_COLS} FROM models ORDER BY models.created_at, id LIMIT $1 OFFSET $2"
+            "SELECT {MODEL_COLS} FROM models WHERE ($3::text IS NULL OR owner = $3) \
+             ORDER BY models.created_at, id LIMIT $1 OFFSET $2"
         ))
         .bind(limit)
         .bind(offset)
+        .bind(owner)
         .fetch_all(&self.pool)
         .await?;
-        let total = sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM models")
-            .fetch_one(&self.pool)
-            .await?;
+        let total = sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM models WHERE ($1::text IS NULL OR owner = $1)",
+        )
+        .bind(owner)
+        .fetch_one(&self.pool)
+        .await?;
         Ok((rows, total))
     }
 
@@ -245,6 +264,52 @@ impl PgStore {
         Ok(Deleted::Done((others == 0).then_some(hash)))
     }
 
+    // ---- API keys ----
+
+    pub async fn insert_key(
+        &self,
+        id: &str,
+        name: &str,
+        key_hash: &str,
+        admin: bool,
+    ) -> Result<ApiKeyRow, sqlx::Error> {
+        sqlx::query_as::<_, ApiKeyRow>(sql!(
+            "INSERT INTO api_keys (id, name, key_hash, admin) VALUES ($1, $2, $3, $4) \
+             RETURNING {KEY_COLS}"
+        ))
+        .bind(id)
+        .bind(name)
+        .bind(key_hash)
+        .bind(admin)
+        .fetch_one(&self.pool)
+        .await
+    }
+
+    pub async fn key_by_hash(&self, key_hash: &str) -> Result<Option<ApiKeyRow>, sqlx::Error> {
+        sqlx::query_as::<_, ApiKeyRow>(sql!("SELECT {KEY_COLS} FROM api_keys WHERE key_hash = $1"))
+            .bind(key_hash)
+            .fetch_optional(&self.pool)
+            .await
+    }
+
+    pub async fn list_keys(&self) -> Result<Vec<ApiKeyRow>, sqlx::Error> {
+        sqlx::query_as::<_, ApiKeyRow>(sql!(
+            "SELECT {KEY_COLS} FROM api_keys ORDER BY api_keys.created_at, id"
+        ))
+        .fetch_all(&self.pool)
+        .await
+    }
+
+    pub async fn revoke_key(&self, id: &str) -> Result<bool, sqlx::Error> {
+        let r = sqlx::query(
+            "UPDATE api_keys SET revoked_at = now() WHERE id = $1 AND revoked_at IS NULL",
+        )
+        .bind(id)
+        .execute(&self.pool)
+        .await?;
+        Ok(r.rows_affected() == 1)
+    }
+
     // ---- jobs ----
 
     /// Insert an enqueued job, or return the job that already has this Idempotency-Key. The
@@ -267,8 +332,8 @@ impl PgStore {
         }
         let res = sqlx::query_as::<_, JobRow>(sql!(
             "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
-             idempotency_key, model_id) \
-             SELECT $1, $2, $3, $4, $5, $6, $7, $8::text \
+             idempotency_key, model_id, owner) \
+             SELECT $1, $2, $3, $4, $5, $6, $7, $8::text, $9 \
              WHERE $8::text IS NULL OR EXISTS (SELECT 1 FROM models WHERE id = $8 FOR SHARE) \
              RETURNING {JOB_COLS}"
         ))
@@ -280,6 +345,7 @@ impl PgStore {
         .bind(j.request_hash)
         .bind(j.idempotency_key)
         .bind(j.model_id)
+        .bind(j.owner)
         .fetch_optional(&self.pool)
         .await;
         match res {
@@ -319,23 +385,27 @@ impl PgStore {
     /// A page of jobs in queue order (optionally of one status) and the total count.
     pub async fn list_jobs(
         &self,
+        owner: Option<&str>,
         status: Option<JobStatus>,
         limit: i64,
         offset: i64,
     ) -> Result<(Vec<JobRow>, i64), sqlx::Error> {
         let rows = sqlx::query_as::<_, JobRow>(sql!(
             "SELECT {JOB_COLS} FROM jobs WHERE ($1::text IS NULL OR status = $1) \
-             ORDER BY seq LIMIT $2 OFFSET $3"
+             AND ($4::text IS NULL OR owner = $4) ORDER BY seq LIMIT $2 OFFSET $3"
         ))
         .bind(status)
         .bind(limit)
         .bind(offset)
+        .bind(owner)
         .fetch_all(&self.pool)
         .await?;
         let total = sqlx::query_scalar::<_, i64>(
-            "SELECT COUNT(*) FROM jobs WHERE ($1::text IS NULL OR status = $1)",
+            "SELECT COUNT(*) FROM jobs WHERE ($1::text IS NULL OR status = $1) \
+             AND ($2::text IS NULL OR owner = $2)",
         )
         .bind(status)
+        .bind(owner)
         .fetch_one(&self.pool)
         .await?;
         Ok((rows, total))

@@ -6,7 +6,7 @@
 //! left `processing` by a crash are put back to `enqueued` by
 //! [`SqliteStore::requeue_processing`] at start-up.
 
-use super::{DEFAULT_KEY_TTL_S, Deleted, Inserted, JobRow, MeshRow, ModelRow, NewJob};
+use super::{ApiKeyRow, DEFAULT_KEY_TTL_S, Deleted, Inserted, JobRow, MeshRow, ModelRow, NewJob};
 use crate::service::errors::Code;
 use crate::service::task::{CanceledBy, JobStatus};
 use sqlx::SqlitePool;
@@ -35,7 +35,7 @@ const JOB_COLS: &str = "seq, id, status, source_id, target_id, request, request_
     idempotency_key, enqueued_at, started_at, finished_at, attempts, error_code, error_message, \
     canceled_by, result_hash, result_size, \
     (julianday(finished_at) - julianday(started_at)) * 86400.0 AS duration_s, \
-    NULL AS stage, NULL AS progress, model_id";
+    NULL AS stage, NULL AS progress, model_id, owner";
 
 impl SqliteStore {
     /// Connect (creating the SQLite file if needed) and apply the migrations.
@@ -85,7 +85,7 @@ impl SqliteStore {
     pub async fn insert_mesh(&self, m: &MeshRow) -> Result<MeshRow, sqlx::Error> {
         sqlx::query_as::<_, MeshRow>(sql!(
             "INSERT INTO meshes (id, created_at, format, file_hash, file_size, content_hash, \
-             vertices, faces, report) VALUES (?, {NOW}, ?, ?, ?, ?, ?, ?, ?) RETURNING *"
+             vertices, faces, report, owner) VALUES (?, {NOW}, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING *"
         ))
         .bind(&m.id)
         .bind(&m.format)
@@ -95,6 +95,7 @@ impl SqliteStore {
         .bind(m.vertices)
         .bind(m.faces)
         .bind(&m.report)
+        .bind(&m.owner)
         .fetch_one(&self.pool)
         .await
     }
@@ -109,19 +110,25 @@ impl SqliteStore {
     /// A page of meshes, oldest first, and the total count.
     pub async fn list_meshes(
         &self,
+        owner: Option<&str>,
         limit: i64,
         offset: i64,
     ) -> Result<(Vec<MeshRow>, i64), sqlx::Error> {
         let rows = sqlx::query_as::<_, MeshRow>(
-            "SELECT * FROM meshes ORDER BY created_at, id LIMIT ? OFFSET ?",
+            "SELECT * FROM meshes WHERE (?1 IS NULL OR owner = ?1) \
+             ORDER BY created_at, id LIMIT ?2 OFFSET ?3",
         )
+        .bind(owner)
         .bind(limit)
         .bind(offset)
         .fetch_all(&self.pool)
         .await?;
-        let total = sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM meshes")
-            .fetch_one(&self.pool)
-            .await?;
+        let total = sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM meshes WHERE (?1 IS NULL OR owner = ?1)",
+        )
+        .bind(owner)
+        .fetch_one(&self.pool)
+        .await?;
         Ok((rows, total))
     }
 
@@ -165,8 +172,8 @@ impl SqliteStore {
 
     pub async fn insert_model(&self, m: &ModelRow) -> Result<ModelRow, sqlx::Error> {
         sqlx::query_as::<_, ModelRow>(sql!(
-            "INSERT INTO models (id, created_at, file_hash, file_size, k, p, summary) \
-             VALUES (?, {NOW}, ?, ?, ?, ?, ?) RETURNING *"
+            "INSERT INTO models (id, created_at, file_hash, file_size, k, p, summary, owner) \
+             VALUES (?, {NOW}, ?, ?, ?, ?, ?, ?) RETURNING *"
         ))
         .bind(&m.id)
         .bind(&m.file_hash)
@@ -174,6 +181,7 @@ impl SqliteStore {
         .bind(m.k)
         .bind(m.p)
         .bind(&m.summary)
+        .bind(&m.owner)
         .fetch_one(&self.pool)
         .await
     }
@@ -188,19 +196,25 @@ impl SqliteStore {
     /// A page of models, oldest first, and the total count.
     pub async fn list_models(
         &self,
+        owner: Option<&str>,
         limit: i64,
         offset: i64,
     ) -> Result<(Vec<ModelRow>, i64), sqlx::Error> {
         let rows = sqlx::query_as::<_, ModelRow>(
-            "SELECT * FROM models ORDER BY created_at, id LIMIT ? OFFSET ?",
+            "SELECT * FROM models WHERE (?1 IS NULL OR owner = ?1) \
+             ORDER BY created_at, id LIMIT ?2 OFFSET ?3",
         )
+        .bind(owner)
         .bind(limit)
         .bind(offset)
         .fetch_all(&self.pool)
         .await?;
-        let total = sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM models")
-            .fetch_one(&self.pool)
-            .await?;
+        let total = sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM models WHERE (?1 IS NULL OR owner = ?1)",
+        )
+        .bind(owner)
+        .fetch_one(&self.pool)
+        .await?;
         Ok((rows, total))
     }
 
@@ -236,6 +250,54 @@ impl SqliteStore {
         Ok(Deleted::Done((others == 0).then_some(hash)))
     }
 
+    // ---- API keys ----
+
+    pub async fn insert_key(
+        &self,
+        id: &str,
+        name: &str,
+        key_hash: &str,
+        admin: bool,
+    ) -> Result<ApiKeyRow, sqlx::Error> {
+        sqlx::query_as::<_, ApiKeyRow>(sql!(
+            "INSERT INTO api_keys (id, name, key_hash, admin, created_at) \
+             VALUES (?, ?, ?, ?, {NOW}) RETURNING id, name, admin, created_at, revoked_at"
+        ))
+        .bind(id)
+        .bind(name)
+        .bind(key_hash)
+        .bind(admin)
+        .fetch_one(&self.pool)
+        .await
+    }
+
+    pub async fn key_by_hash(&self, key_hash: &str) -> Result<Option<ApiKeyRow>, sqlx::Error> {
+        sqlx::query_as::<_, ApiKeyRow>(
+            "SELECT id, name, admin, created_at, revoked_at FROM api_keys WHERE key_hash = ?",
+        )
+        .bind(key_hash)
+        .fetch_optional(&self.pool)
+        .await
+    }
+
+    pub async fn list_keys(&self) -> Result<Vec<ApiKeyRow>, sqlx::Error> {
+        sqlx::query_as::<_, ApiKeyRow>(
+            "SELECT id, name, admin, created_at, revoked_at FROM api_keys ORDER BY created_at, id",
+        )
+        .fetch_all(&self.pool)
+        .await
+    }
+
+    pub async fn revoke_key(&self, id: &str) -> Result<bool, sqlx::Error> {
+        let r = sqlx::query(sql!(
+            "UPDATE api_keys SET revoked_at = {NOW} WHERE id = ? AND revoked_at IS NULL"
+        ))
+        .bind(id)
+        .execute(&self.pool)
+        .await?;
+        Ok(r.rows_affected() == 1)
+    }
+
     // ---- jobs ----
 
     /// Insert an enqueued job, or return the job that already has this Idempotency-Key.
@@ -257,8 +319,8 @@ impl SqliteStore {
         // One statement: a model deleted meanwhile is not referred to.
         let res = sqlx::query_as::<_, JobRow>(sql!(
             "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
-             idempotency_key, model_id, enqueued_at) \
-             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, {NOW} \
+             idempotency_key, model_id, owner, enqueued_at) \
+             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, {NOW} \
              WHERE ?8 IS NULL OR EXISTS (SELECT 1 FROM models WHERE id = ?8) \
              RETURNING {JOB_COLS}"
         ))
@@ -270,6 +332,7 @@ impl SqliteStore {
         .bind(j.request_hash)
         .bind(j.idempotency_key)
         .bind(j.model_id)
+        .bind(j.owner)
         .fetch_optional(&self.pool)
         .await;
         match res {
@@ -309,23 +372,27 @@ impl SqliteStore {
     /// A page of jobs in queue order (optionally of one status) and the total count.
     pub async fn list_jobs(
         &self,
+        owner: Option<&str>,
         status: Option<JobStatus>,
         limit: i64,
         offset: i64,
     ) -> Result<(Vec<JobRow>, i64), sqlx::Error> {
         let rows = sqlx::query_as::<_, JobRow>(sql!(
             "SELECT {JOB_COLS} FROM jobs WHERE (?1 IS NULL OR status = ?1) \
-             ORDER BY seq LIMIT ?2 OFFSET ?3"
+             AND (?4 IS NULL OR owner = ?4) ORDER BY seq LIMIT ?2 OFFSET ?3"
         ))
         .bind(status)
         .bind(limit)
         .bind(offset)
+        .bind(owner)
         .fetch_all(&self.pool)
         .await?;
         let total = sqlx::query_scalar::<_, i64>(
-            "SELECT COUNT(*) FROM jobs WHERE (?1 IS NULL OR status = ?1)",
+            "SELECT COUNT(*) FROM jobs WHERE (?1 IS NULL OR status = ?1) \
+             AND (?2 IS NULL OR owner = ?2)",
         )
         .bind(status)
+        .bind(owner)
         .fetch_one(&self.pool)
         .await?;
         Ok((rows, total))

@@ -109,7 +109,7 @@ async fn queue_claims_in_order_and_requeues_after_crash() {
         assert!(!store.cancel_enqueued("j1").await.unwrap());
         assert_eq!(store.count_status(JobStatus::Enqueued).await.unwrap(), 2);
         let (page, total) = store
-            .list_jobs(Some(JobStatus::Enqueued), 10, 0)
+            .list_jobs(None, Some(JobStatus::Enqueued), 10, 0)
             .await
             .unwrap();
         assert_eq!(total, 2);
@@ -192,6 +192,7 @@ async fn meshes_list_in_creation_order_and_delete_refuses_while_used() {
             vertices: 4,
             faces: 4,
             report: "{}".into(),
+            owner: (id == "m2").then(|| "alice".to_string()),
         };
         for (id, h) in [("m1", "h1"), ("m2", "h1"), ("m3", "h3")] {
             let row = store.insert_mesh(&mesh(id, h)).await.unwrap();
@@ -201,7 +202,13 @@ async fn meshes_list_in_creation_order_and_delete_refuses_while_used() {
             // Distinct creation times keep the order unambiguous.
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
-        let (page, total) = store.list_meshes(2, 1).await.unwrap();
+        // Scoped to an owner: only that owner's rows, and their count.
+        let (mine, total) = store.list_meshes(Some("alice"), 10, 0).await.unwrap();
+        assert_eq!(total, 1);
+        assert_eq!(mine[0].id, "m2");
+        assert_eq!(mine[0].owner.as_deref(), Some("alice"));
+        assert_eq!(store.list_meshes(Some("bob"), 10, 0).await.unwrap().1, 0);
+        let (page, total) = store.list_meshes(None, 2, 1).await.unwrap();
         assert_eq!(total, 3);
         assert_eq!(
             page.iter().map(|m| m.id.as_str()).collect::<Vec<_>>(),
@@ -240,6 +247,7 @@ async fn models_in_use_are_kept_and_missing_models_are_not_named() {
             k: 20,
             p: 10,
             summary: "{}".into(),
+            owner: Some(id.to_string()),
         };
         for (id, h) in [("a", "h1"), ("b", "h1")] {
             let row = store.insert_model(&model(id, h)).await.unwrap();
@@ -247,9 +255,11 @@ async fn models_in_use_are_kept_and_missing_models_are_not_named() {
             assert!(row.created_at.ends_with('Z'));
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
-        let (page, total) = store.list_models(10, 0).await.unwrap();
+        let (page, total) = store.list_models(None, 10, 0).await.unwrap();
         assert_eq!(total, 2);
         assert_eq!(page[0].id, "a");
+        let (page, total) = store.list_models(Some("b"), 10, 0).await.unwrap();
+        assert_eq!((total, page[0].id.as_str()), (1, "b"));
         let named = NewJob {
             model_id: Some("a"),
             ..NewJob::new("j", "s", "t", "{}", "h", None)
@@ -287,6 +297,58 @@ async fn models_in_use_are_kept_and_missing_models_are_not_named() {
                 .as_deref(),
             Some("a")
         );
+        store.close().await;
+    })
+    .await;
+}
+
+/// API keys: stored by hash, found by hash, listed, revoked once; jobs are listed per owner.
+#[tokio::test]
+async fn keys_are_found_by_hash_and_revoked_and_jobs_listed_per_owner() {
+    on_both("keys_and_owners", |url| async move {
+        let store = Store::open(&url).await.unwrap();
+        let a = store
+            .insert_key("ka", "alice", "hash-a", false)
+            .await
+            .unwrap();
+        assert_eq!((a.name.as_str(), a.admin), ("alice", false));
+        assert!(a.revoked_at.is_none() && a.created_at.ends_with('Z'));
+        store
+            .insert_key("kb", "root", "hash-b", true)
+            .await
+            .unwrap();
+        assert!(
+            store
+                .insert_key("kc", "dup", "hash-a", false)
+                .await
+                .is_err()
+        );
+        let found = store.key_by_hash("hash-b").await.unwrap().unwrap();
+        assert_eq!((found.id.as_str(), found.admin), ("kb", true));
+        assert!(store.key_by_hash("nope").await.unwrap().is_none());
+        assert!(store.revoke_key("ka").await.unwrap());
+        assert!(!store.revoke_key("ka").await.unwrap());
+        assert!(!store.revoke_key("zz").await.unwrap());
+        let keys = store.list_keys().await.unwrap();
+        assert_eq!(keys.len(), 2);
+        let ka = keys.iter().find(|k| k.id == "ka").unwrap();
+        assert!(ka.revoked_at.as_deref().is_some_and(|t| t.ends_with('Z')));
+        for (id, owner) in [("j1", Some("ka")), ("j2", Some("kb")), ("j3", None)] {
+            let j = NewJob {
+                owner,
+                ..NewJob::new(id, "s", "t", "{}", "h", None)
+            };
+            store.insert_job(&j).await.unwrap();
+        }
+        let (rows, total) = store.list_jobs(Some("ka"), None, 10, 0).await.unwrap();
+        assert_eq!((total, rows[0].id.as_str()), (1, "j1"));
+        assert_eq!(rows[0].owner.as_deref(), Some("ka"));
+        let (_, total) = store
+            .list_jobs(Some("kb"), Some(JobStatus::Enqueued), 10, 0)
+            .await
+            .unwrap();
+        assert_eq!(total, 1);
+        assert_eq!(store.list_jobs(None, None, 10, 0).await.unwrap().1, 3);
         store.close().await;
     })
     .await;
