@@ -1827,3 +1827,112 @@ fn api_keys_scope_meshes_jobs_and_models_to_their_owner(env: &Env) {
     );
     assert_eq!(get(&format!("/v1/jobs/{jb}"), &hr).status, 200);
 }
+
+/// CORS (`--cors-origin`): a browser's preflight from a listed origin passes without a key (even
+/// with `--auth required`), allowing Authorization and Idempotency-Key; answers expose Location,
+/// ETag, Retry-After and X-Request-Id; another origin gets no CORS headers; without
+/// `--cors-origin` there are none; an origin with a path is refused at start-up.
+#[test]
+fn cors_preflight_passes_and_headers_are_exposed() {
+    let env = Env::sqlite();
+    let (key, _) = keys_cmd(&env, &["create", "--name", "web"]);
+    let key = key.trim().to_string();
+    let origin = "https://app.example.org";
+    let s = Server::start(
+        &env,
+        &[
+            "--auth",
+            "required",
+            "--cors-origin",
+            &format!("{origin},http://localhost:3000"),
+        ],
+    );
+    let pre = s.req(
+        "OPTIONS",
+        "/v1/jobs",
+        &[
+            ("origin", origin),
+            ("access-control-request-method", "POST"),
+            (
+                "access-control-request-headers",
+                "authorization, content-type, idempotency-key",
+            ),
+        ],
+        b"",
+    );
+    assert_eq!(pre.status, 200, "{}", pre.text());
+    assert_eq!(pre.header("access-control-allow-origin"), Some(origin));
+    let methods = pre
+        .header("access-control-allow-methods")
+        .unwrap()
+        .to_ascii_lowercase();
+    assert!(
+        methods.contains("post") && methods.contains("delete"),
+        "{methods}"
+    );
+    let allowed = pre
+        .header("access-control-allow-headers")
+        .unwrap()
+        .to_ascii_lowercase();
+    for h in ["authorization", "content-type", "idempotency-key"] {
+        assert!(allowed.contains(h), "{h} not in {allowed}");
+    }
+    // A real request from the page: the key, and the headers the page may read.
+    let bearer = format!("Bearer {key}");
+    let up = s.req(
+        "POST",
+        "/v1/meshes",
+        &[
+            ("origin", origin),
+            ("authorization", &bearer),
+            ("content-type", "model/x-off"),
+        ],
+        &off_bytes(&icosphere(1)),
+    );
+    assert_eq!(up.status, 201, "{}", up.text());
+    assert_eq!(up.header("access-control-allow-origin"), Some(origin));
+    let exposed = up
+        .header("access-control-expose-headers")
+        .unwrap()
+        .to_ascii_lowercase();
+    for h in ["location", "etag", "retry-after", "x-request-id"] {
+        assert!(exposed.contains(h), "{h} not in {exposed}");
+    }
+    // Another origin: no CORS headers (the browser blocks the page).
+    let other = s.req(
+        "OPTIONS",
+        "/v1/jobs",
+        &[
+            ("origin", "https://evil.example"),
+            ("access-control-request-method", "POST"),
+        ],
+        b"",
+    );
+    assert!(other.header("access-control-allow-origin").is_none());
+    drop(s);
+    let plain = Server::start(&Env::sqlite(), &[]);
+    let r = plain.req(
+        "OPTIONS",
+        "/v1/jobs",
+        &[
+            ("origin", origin),
+            ("access-control-request-method", "POST"),
+        ],
+        b"",
+    );
+    assert!(r.header("access-control-allow-origin").is_none());
+    assert_eq!(r.status, 405);
+    let out = Command::new(env!("CARGO_BIN_EXE_flowmatch"))
+        .args([
+            "serve",
+            "--addr",
+            "127.0.0.1:0",
+            "--cors-origin",
+            "https://a.example/app",
+        ])
+        .args(Env::sqlite().args())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--cors-origin"));
+}

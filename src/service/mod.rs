@@ -38,6 +38,7 @@ use std::time::Duration;
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::compression::CompressionLayer;
+use tower_http::cors::{AllowOrigin, CorsLayer};
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::{DefaultOnFailure, DefaultOnResponse, TraceLayer};
 
@@ -168,6 +169,7 @@ impl App {
     /// executor has no job slots (jobs are left to `flowmatch worker` processes), which needs
     /// PostgreSQL.
     pub async fn open(config: Config) -> Result<Arc<App>, ServeError> {
+        cors_layer(&config.cors_origin).map_err(ServeError::InvalidConfig)?;
         let mut worker = config.worker.clone();
         if config.compute == Compute::Off {
             if store::Backend::of_url(&worker.database_url()) != store::Backend::Postgres {
@@ -262,11 +264,74 @@ pub fn router(app: Arc<App>) -> Router {
             auth::authenticate,
         ))
         .layer(CatchPanicLayer::custom(panic_response));
-    r.fallback(http::route_not_found)
+    let cors = cors_layer(&app.config.cors_origin);
+    let r = r
+        .fallback(http::route_not_found)
         .method_not_allowed_fallback(http::method_not_allowed)
         .layer(DefaultBodyLimit::max(app.config.max_json_bytes))
-        .layer(middleware)
-        .with_state(app)
+        .layer(middleware);
+    // Outermost: a preflight is answered before routing and authentication.
+    match cors {
+        Ok(Some(c)) => r.layer(c).with_state(app),
+        Ok(None) => r.with_state(app),
+        Err(e) => {
+            // App::open has checked the origins; a router built from an unchecked Config
+            // answers without CORS headers.
+            tracing::error!(error = %e, "CORS disabled");
+            r.with_state(app)
+        }
+    }
+}
+
+/// The CORS layer of `--cors-origin` (`None` without origins): the listed origins (or any with
+/// `*`) may call GET, POST and DELETE with `Authorization`, `Content-Type`, `Idempotency-Key`
+/// and `If-None-Match`, and read `Location`, `ETag`, `Retry-After` and `X-Request-Id`.
+/// Preflights are cached for an hour. An origin that is not a valid header value is an error.
+pub fn cors_layer(origins: &[String]) -> Result<Option<CorsLayer>, String> {
+    use axum::http::{HeaderName, HeaderValue, Method, header};
+    let origins: Vec<&str> = origins
+        .iter()
+        .map(|o| o.trim())
+        .filter(|o| !o.is_empty())
+        .collect();
+    if origins.is_empty() {
+        return Ok(None);
+    }
+    let allow = if origins.contains(&"*") {
+        AllowOrigin::any()
+    } else {
+        let mut list = Vec::with_capacity(origins.len());
+        for o in &origins {
+            let host = o
+                .strip_prefix("https://")
+                .or_else(|| o.strip_prefix("http://"));
+            if host.is_none_or(|h| h.is_empty() || h.contains('/')) {
+                return Err(format!(
+                    "--cors-origin {o:?}: an origin is scheme://host[:port] (no path), or *"
+                ));
+            }
+            list.push(HeaderValue::from_str(o).map_err(|e| format!("--cors-origin {o:?}: {e}"))?);
+        }
+        AllowOrigin::list(list)
+    };
+    Ok(Some(
+        CorsLayer::new()
+            .allow_origin(allow)
+            .allow_methods([Method::GET, Method::POST, Method::DELETE])
+            .allow_headers([
+                header::AUTHORIZATION,
+                header::CONTENT_TYPE,
+                header::IF_NONE_MATCH,
+                HeaderName::from_static("idempotency-key"),
+            ])
+            .expose_headers([
+                header::LOCATION,
+                header::ETAG,
+                header::RETRY_AFTER,
+                HeaderName::from_static("x-request-id"),
+            ])
+            .max_age(Duration::from_secs(3600)),
+    ))
 }
 
 /// Run the service until SIGINT/SIGTERM; prints `flowmatch listening on http://ADDR` to stdout.
