@@ -360,13 +360,45 @@ paths:
         (`flowmatch-model <version> blake3=<hex>`), version, checksum and content (weights D
         finite and >= 0, one per descriptor column; Y_p of k x p finite entries). A corrupted or
         foreign file is refused with 422 `invalid_model`, whose detail says what is wrong.
+        With `application/json`, the body is a training job instead: a model is learned from
+        uploaded meshes with known maps (every ordered pair), on the job queue like a matching
+        job (poll `/v1/jobs/{id}`: kind `learn`, stages `basis` — the shapes' bases and
+        descriptors —, `functional_map` — C* of the pairs —, `optimisation` — D — and
+        `metrics` — Y_p and the errors). Once it has succeeded the model is
+        `/v1/models/{job id}` (the job's `model` and `result`).
+      parameters:
+        - name: Idempotency-Key
+          in: header
+          required: false
+          description: For a training job, as on POST /v1/jobs.
+          schema: {type: string, minLength: 1, maxLength: 255, pattern: "^[!-~]+$"}
       requestBody:
         required: true
         content:
           application/octet-stream:
             schema: {type: string, format: binary}
+          application/json:
+            schema: {$ref: "#/components/schemas/TrainRequest"}
       responses:
         "401": {$ref: "#/components/responses/Unauthorized"}
+        "202":
+          description: A training job was enqueued (or replayed for a known Idempotency-Key).
+          headers:
+            Location:
+              schema: {type: string}
+            Retry-After:
+              schema: {type: string}
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/JobSummary"}
+        "503":
+          description: The queue is full.
+          headers:
+            Retry-After:
+              schema: {type: string}
+          content:
+            application/problem+json:
+              schema: {$ref: "#/components/schemas/Problem"}
         "201":
           description: The model was stored.
           headers:
@@ -648,33 +680,86 @@ components:
             `options.k` must be the model's k: otherwise 422 `model_mismatch` naming both (an
             unknown id is 422 `unknown_model`), answered before anything is queued.
         options: {$ref: "#/components/schemas/PipelineOptions"}
+    JobKind:
+      type: string
+      enum: [match, learn]
+      description: "match: POST /v1/jobs; learn: a training job (POST /v1/models with JSON)"
+    TrainRequest:
+      type: object
+      additionalProperties: false
+      required: [meshes, ground_truth]
+      properties:
+        meshes:
+          type: array
+          minItems: 2
+          maxItems: 16
+          items: {type: string}
+          description: ids of the training meshes; every ordered pair of them is a training pair
+        ground_truth:
+          description: >-
+            "identity" (the meshes share their vertices), or `template`: one list per mesh, all
+            of one length, entry l of each being that mesh's vertex at the same template point
+            (the .vts files of TOSCA and FAUST, 0-based); points are extended to every vertex by
+            the nearest covered vertex
+          anyOf:
+            - {type: string, enum: [identity]}
+            - type: object
+              additionalProperties: false
+              required: [template]
+              properties:
+                template:
+                  type: array
+                  items: {type: array, items: {type: integer, minimum: 0, maximum: 4294967295}}
+        k: {type: integer, minimum: 3, description: basis size (default 150; at most the fewest vertices)}
+        p: {type: integer, minimum: 1, description: dimension of Y_p (default 70; at most k)}
+        per_family: {type: boolean, description: one weight per descriptor family (default false)}
+        learn:
+          type: object
+          additionalProperties: false
+          description: the learning's options (defaults as flowmatch learn)
+          properties:
+            alpha: {type: number, minimum: 0}
+            regularisation: {type: number, minimum: 0}
+            max_iters: {type: integer, minimum: 0}
+            gtol: {type: number, minimum: 0}
+            groups: {type: "null", description: set by per_family}
     JobStatus:
       type: string
       enum: [enqueued, processing, succeeded, failed, canceled]
     JobSummary:
       type: object
-      required: [id, status, source, target, model, enqueued_at, queue_position]
+      required: [id, kind, status, source, target, model, enqueued_at, queue_position]
       properties:
         id: {type: string}
+        kind: {$ref: "#/components/schemas/JobKind"}
         status: {$ref: "#/components/schemas/JobStatus"}
         source: {type: string}
         target: {type: string}
-        model: {type: [string, "null"], description: the model the job uses (null for none)}
+        model:
+          type: [string, "null"]
+          description: >-
+            the model a matching job uses (null for none); for a training job, the model it
+            made (its own id) once it has succeeded
         enqueued_at: {type: string}
         queue_position:
           type: [integer, "null"]
           description: enqueued jobs ahead of this one (null unless enqueued)
     Job:
       type: object
-      required: [id, status, source, target, model, enqueued_at, queue_position, started_at,
+      required: [id, kind, status, source, target, model, enqueued_at, queue_position, started_at,
                  finished_at, duration_s, attempts, stage, progress, error, canceled_by,
                  options, result]
       properties:
         id: {type: string}
+        kind: {$ref: "#/components/schemas/JobKind"}
         status: {$ref: "#/components/schemas/JobStatus"}
         source: {type: string}
         target: {type: string}
-        model: {type: [string, "null"], description: the model the job uses (null for none)}
+        model:
+          type: [string, "null"]
+          description: >-
+            the model a matching job uses (null for none); for a training job, the model it
+            made (its own id) once it has succeeded
         enqueued_at: {type: string}
         queue_position: {type: [integer, "null"]}
         started_at: {type: [string, "null"]}
@@ -711,7 +796,11 @@ components:
           oneOf:
             - type: "null"
             - {$ref: "#/components/schemas/PipelineOptions"}
-        result: {type: [string, "null"], description: URL of the result once succeeded}
+        result:
+          type: [string, "null"]
+          description: >-
+            URL of the result once succeeded: /v1/jobs/{id}/result of a matching job, the model
+            /v1/models/{id} of a training job (whose result route answers 409 result_unavailable)
     JobList:
       type: object
       required: [items, total, limit, offset]

@@ -1546,7 +1546,7 @@ fn models_upload_list_get_delete_and_jobs_use_them(env: &Env) {
     let r = s.req(
         "POST",
         "/v1/models",
-        &[("content-type", "application/json")],
+        &[("content-type", "text/plain")],
         &file,
     );
     problem(
@@ -1935,4 +1935,124 @@ fn cors_preflight_passes_and_headers_are_exposed() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--cors-origin"));
+}
+
+both_stores!(a_training_job_learns_a_model_that_jobs_can_use);
+/// `POST /v1/models` with a JSON body: a training job on the queue (kind `learn`) over two
+/// uploaded poses with the identity map; once it has succeeded its model is
+/// `/v1/models/{job id}`, learned at the asked k and p from those meshes, and a matching job
+/// can use it. Bad training bodies are refused before anything is queued.
+fn a_training_job_learns_a_model_that_jobs_can_use(env: &Env) {
+    let spec = spec();
+    let s = Server::start(env, &[]);
+    let (src, tgt) = pair();
+    let a = s.upload(&src)["id"].as_str().unwrap().to_string();
+    let b = s.upload(&tgt)["id"].as_str().unwrap().to_string();
+    let other = s.upload(&icosphere(2))["id"].as_str().unwrap().to_string();
+    let train = |body: &Value| {
+        s.req(
+            "POST",
+            "/v1/models",
+            &[("content-type", "application/json")],
+            body.to_string().as_bytes(),
+        )
+    };
+    for (body, status, code) in [
+        (
+            json!({"meshes": [a], "ground_truth": "identity"}),
+            422,
+            "invalid_request",
+        ),
+        (
+            json!({"meshes": [a, other], "ground_truth": "identity", "k": 12, "p": 6}),
+            422,
+            "invalid_ground_truth",
+        ),
+        (
+            json!({"meshes": [a, b], "ground_truth": {"template": [[0, 1], [0]]}, "k": 12}),
+            422,
+            "invalid_ground_truth",
+        ),
+        (
+            json!({"meshes": [a, b], "ground_truth": "identity", "k": 100000}),
+            422,
+            "invalid_options",
+        ),
+        (
+            json!({"meshes": [a, b], "ground_truth": "identity", "k": 12, "p": 13}),
+            422,
+            "invalid_options",
+        ),
+        (
+            json!({"meshes": [a, "nope"], "ground_truth": "identity"}),
+            422,
+            "unknown_mesh",
+        ),
+        (
+            json!({"meshes": [a, b], "ground_truth": "identity", "colour": 1}),
+            422,
+            "unknown_field",
+        ),
+    ] {
+        let r = train(&body);
+        problem(&spec, "POST", "/v1/models", &r, status, code);
+    }
+    assert_eq!(s.get("/v1/jobs").json()["total"], 0);
+    let body = json!({
+        "meshes": [a, b],
+        "ground_truth": "identity",
+        "k": 20,
+        "p": 10,
+        "learn": {"max_iters": 15}
+    });
+    let r = train(&body);
+    assert_eq!(r.status, 202, "{}", r.text());
+    conforms(&spec, "POST", "/v1/models", &r);
+    let id = r.json()["id"].as_str().unwrap().to_string();
+    assert_eq!(r.json()["kind"], "learn");
+    assert_eq!(
+        r.header("location"),
+        Some(format!("/v1/jobs/{id}").as_str())
+    );
+    let j = s.wait_job(&id, Duration::from_secs(240));
+    assert_eq!(j["status"], "succeeded", "{j}");
+    conforms(
+        &spec,
+        "GET",
+        "/v1/jobs/{id}",
+        &s.get(&format!("/v1/jobs/{id}")),
+    );
+    assert_eq!(j["model"], id.as_str());
+    assert_eq!(j["result"], format!("/v1/models/{id}"));
+    let r = s.get(&format!("/v1/jobs/{id}/result"));
+    problem(
+        &spec,
+        "GET",
+        "/v1/jobs/{id}/result",
+        &r,
+        409,
+        "result_unavailable",
+    );
+    let m = s.get(&format!("/v1/models/{id}"));
+    conforms(&spec, "GET", "/v1/models/{id}", &m);
+    let m = m.json();
+    assert_eq!((m["k"].as_u64(), m["p"].as_u64()), (Some(20), Some(10)));
+    assert_eq!(m["training"], json!([a, b]));
+    assert_eq!(m["errors"]["training_pairs"], 2);
+    let (u, l) = (
+        m["errors"]["training_uniform"].as_f64().unwrap(),
+        m["errors"]["training"].as_f64().unwrap(),
+    );
+    assert!(l <= u * (1.0 + 1e-9), "learned {l} vs uniform {u}");
+    // The learned model serves a matching job.
+    let mut job = job_body(&a, &b, src.n_vertices());
+    job["model"] = json!(id);
+    let r = s.post_json("/v1/jobs", &job);
+    assert_eq!(r.status, 202, "{}", r.text());
+    let jid = r.json()["id"].as_str().unwrap().to_string();
+    let j = s.wait_job(&jid, Duration::from_secs(240));
+    assert_eq!(j["status"], "succeeded", "{j}");
+    assert_eq!(j["kind"], "match");
+    let res = s.get(&format!("/v1/jobs/{jid}/result")).json();
+    assert_eq!(res["functional_map"]["chosen"], "supervised");
 }

@@ -33,6 +33,7 @@
 //! Y_p by construction (see docs/design.md).
 
 pub mod model;
+pub mod train;
 
 use crate::cancel::{CancelToken, Canceled};
 use crate::flow::lbfgs::{LbfgsOptions, StopReason, minimize_bounded};

@@ -89,6 +89,250 @@ pub struct PairsJson {
     pub target_sym: Option<Vec<u32>>,
 }
 
+/// The body of a training job (`POST /v1/models` with `application/json`): learn a model
+/// (`crate::learn::train`) from uploaded meshes with known maps, every ordered pair of them.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TrainRequest {
+    /// Ids of the training meshes (2 to [`MAX_TRAINING_MESHES`]).
+    pub meshes: Vec<String>,
+    pub ground_truth: TrainGroundTruth,
+    /// Basis size (C is k x k); a job using the model must ask for the same k.
+    #[serde(default = "default_train_k")]
+    pub k: usize,
+    /// Dimension of Y_p.
+    #[serde(default = "default_train_p")]
+    pub p: usize,
+    /// One weight per descriptor family instead of one per column.
+    #[serde(default)]
+    pub per_family: bool,
+    /// alpha, regularisation, max_iters, gtol of the learning (`learn::LearnOptions`; defaults
+    /// as `flowmatch learn`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learn: Option<crate::learn::LearnOptions>,
+}
+
+/// A model's description as the API shows it (`GET /v1/models/{id}`, stored in its row): the
+/// model without Y_p (k x p numbers, which the file holds), with D kept.
+pub fn model_summary(model: &Model) -> serde_json::Value {
+    let mut v = serde_json::to_value(model).unwrap_or_default();
+    if let serde_json::Value::Object(o) = &mut v {
+        o.remove("y_basis");
+    }
+    v
+}
+
+/// Most meshes of one training job (the pairs grow as its square).
+pub const MAX_TRAINING_MESHES: usize = 16;
+
+fn default_train_k() -> usize {
+    150
+}
+
+fn default_train_p() -> usize {
+    70
+}
+
+/// The known maps of a training job.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum TrainGroundTruth {
+    /// `"identity"`: the meshes share their vertices (vertex i of each corresponds).
+    Named(GroundTruthName),
+    /// One list per mesh, all of one length: entry l of every list is the vertex of that mesh
+    /// at the same point of a common template (the `.vts` files of TOSCA and FAUST, 0-based).
+    Template(TemplateMaps),
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TemplateMaps {
+    pub template: Vec<Vec<u32>>,
+}
+
+impl TrainRequest {
+    /// The learning options with `groups` left to the training (`per_family`).
+    pub fn learn_options(&self) -> crate::learn::LearnOptions {
+        crate::learn::LearnOptions {
+            groups: None,
+            ..self.learn.clone().unwrap_or_default()
+        }
+    }
+
+    /// Checks against the meshes' counts and the service's limits, before any work: sizes and
+    /// ranges of the maps, k and p, the options, and the memory of the shapes' bases.
+    pub fn validate(&self, counts: &[Counts], l: &JobLimits) -> Result<(), ApiError> {
+        let bad = |code, m: String| Err(ApiError::new(code, m));
+        let n = self.meshes.len();
+        if !(2..=MAX_TRAINING_MESHES).contains(&n) {
+            return bad(
+                Code::InvalidRequest,
+                format!("meshes has {n} ids; a training job takes 2 to {MAX_TRAINING_MESHES}"),
+            );
+        }
+        match &self.ground_truth {
+            TrainGroundTruth::Named(GroundTruthName::Identity) => {
+                if let Some(i) = counts.iter().position(|c| c.vertices != counts[0].vertices) {
+                    return bad(
+                        Code::InvalidGroundTruth,
+                        format!(
+                            "identity needs meshes of one vertex count: meshes[0] has {}, \
+                             meshes[{i}] has {}",
+                            counts[0].vertices, counts[i].vertices
+                        ),
+                    );
+                }
+            }
+            TrainGroundTruth::Template(t) => {
+                if t.template.len() != n {
+                    return bad(
+                        Code::InvalidGroundTruth,
+                        format!("template has {} lists for {n} meshes", t.template.len()),
+                    );
+                }
+                let len = t.template[0].len();
+                if len == 0 {
+                    return bad(Code::InvalidGroundTruth, "template[0] is empty".into());
+                }
+                for (i, (list, c)) in t.template.iter().zip(counts).enumerate() {
+                    if list.len() != len {
+                        return bad(
+                            Code::InvalidGroundTruth,
+                            format!(
+                                "template[{i}] has {} entries but template[0] has {len}",
+                                list.len()
+                            ),
+                        );
+                    }
+                    if let Some((l, v)) = list
+                        .iter()
+                        .enumerate()
+                        .find(|(_, v)| **v as usize >= c.vertices)
+                    {
+                        return bad(
+                            Code::InvalidGroundTruth,
+                            format!(
+                                "template[{i}][{l}] = {v} is out of range (meshes[{i}] has {} \
+                                 vertices)",
+                                c.vertices
+                            ),
+                        );
+                    }
+                }
+            }
+        }
+        let min_n = counts.iter().map(|c| c.vertices).min().unwrap_or(0);
+        if self.k < 3 || self.k > min_n {
+            return bad(
+                Code::InvalidOptions,
+                format!(
+                    "k = {} must be in 3..={min_n} (the fewest vertices)",
+                    self.k
+                ),
+            );
+        }
+        if self.p == 0 || self.p > self.k {
+            return bad(
+                Code::InvalidOptions,
+                format!("p = {} must be in 1..={}", self.p, self.k),
+            );
+        }
+        if self.learn.as_ref().is_some_and(|l| l.groups.is_some()) {
+            return bad(
+                Code::InvalidOptions,
+                "learn.groups is not an option here: per_family ties the weights of a family"
+                    .into(),
+            );
+        }
+        let o = self.learn_options();
+        let ok = |x: f64| x.is_finite() && x >= 0.0;
+        if ![o.alpha, o.regularisation, o.gtol].into_iter().all(ok) {
+            return bad(
+                Code::InvalidOptions,
+                "learn.alpha, learn.regularisation and learn.gtol must be finite and >= 0".into(),
+            );
+        }
+        if self.k > l.max_k {
+            return bad(
+                Code::JobTooLarge,
+                format!(
+                    "k = {} exceeds this service's limit of {} (--max-k)",
+                    self.k, l.max_k
+                ),
+            );
+        }
+        if o.max_iters > l.max_iters {
+            return bad(
+                Code::JobTooLarge,
+                format!(
+                    "learn.max_iters = {} exceeds this service's limit of {} (--max-iters)",
+                    o.max_iters, l.max_iters
+                ),
+            );
+        }
+        // Every shape's basis is kept, as in a matching job (JobLimits::estimate_bytes).
+        let kf = self.k as f64;
+        let bytes: f64 = counts
+            .iter()
+            .map(|c| {
+                let v = c.vertices as f64;
+                let basis = if v < 2.0 * kf + 24.0 {
+                    3.0 * v * v
+                } else {
+                    v * (3.0 * kf + 24.0)
+                };
+                8.0 * (basis + 64.0 * (c.vertices + c.faces) as f64)
+            })
+            .sum();
+        if bytes > l.max_job_bytes as f64 {
+            return bad(
+                Code::JobTooLarge,
+                format!(
+                    "the training job would need about {:.1} GiB ({n} meshes, k = {}); this \
+                     service's limit is {:.1} GiB (--max-job-bytes)",
+                    bytes / GIB,
+                    self.k,
+                    l.max_job_bytes as f64 / GIB
+                ),
+            );
+        }
+        Ok(())
+    }
+
+    /// The dense known maps of every ordered pair of the (cleaned) `meshes`, in the order of
+    /// `self.meshes` (`validate` has passed); template points are extended to every vertex by
+    /// the nearest covered vertex (`eval::dataset::dense_ground_truth`).
+    pub fn known_maps(
+        &self,
+        meshes: &[&Mesh],
+    ) -> Result<Vec<crate::learn::train::KnownMap>, String> {
+        let mut out = Vec::new();
+        for (i, s) in meshes.iter().enumerate() {
+            for j in 0..meshes.len() {
+                if i == j {
+                    continue;
+                }
+                let gt = match &self.ground_truth {
+                    TrainGroundTruth::Named(GroundTruthName::Identity) => GroundTruth::Identity,
+                    TrainGroundTruth::Template(t) => GroundTruth::Pairs {
+                        source: t.template[i].clone(),
+                        target: t.template[j].clone(),
+                        target_sym: None,
+                    },
+                };
+                let (map, _) = crate::eval::dataset::dense_ground_truth(&gt, s)
+                    .map_err(|e| format!("meshes[{i}] -> meshes[{j}]: {e}"))?;
+                out.push(crate::learn::train::KnownMap {
+                    source: i,
+                    target: j,
+                    map,
+                });
+            }
+        }
+        Ok(out)
+    }
+}
+
 const GIB: f64 = (1u64 << 30) as f64;
 
 impl JobLimits {

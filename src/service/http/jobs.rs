@@ -40,12 +40,20 @@ async fn job_view(app: &App, row: &JobRow, full: bool) -> Result<Value, ApiError
         (Some(c), m) => json!({"code": c, "message": m.clone().unwrap_or_default()}),
         _ => Value::Null,
     };
+    let learn = row.kind == "learn";
+    // A training job's model has the job's id, once it has succeeded.
+    let model = match (learn, row.status) {
+        (true, JobStatus::Succeeded) => Some(row.id.clone()),
+        (true, _) => None,
+        (false, _) => row.model_id.clone(),
+    };
     let mut v = json!({
         "id": row.id,
+        "kind": row.kind,
         "status": row.status,
         "source": row.source_id,
         "target": row.target_id,
-        "model": row.model_id,
+        "model": model,
         "enqueued_at": row.enqueued_at,
         "queue_position": queue_position,
     });
@@ -59,17 +67,21 @@ async fn job_view(app: &App, row: &JobRow, full: bool) -> Result<Value, ApiError
         v["progress"] = json!(progress);
         v["error"] = error;
         v["canceled_by"] = json!(row.canceled_by);
-        v["options"] = json!(stored.map(|r| r.options.unwrap_or_default()));
-        v["result"] = if row.status == JobStatus::Succeeded {
-            json!(format!("/v1/jobs/{}/result", row.id))
-        } else {
+        v["options"] = if learn {
             Value::Null
+        } else {
+            json!(stored.map(|r| r.options.unwrap_or_default()))
+        };
+        v["result"] = match (learn, row.status) {
+            (true, JobStatus::Succeeded) => json!(format!("/v1/models/{}", row.id)),
+            (false, JobStatus::Succeeded) => json!(format!("/v1/jobs/{}/result", row.id)),
+            _ => Value::Null,
         };
     }
     Ok(v)
 }
 
-fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
+pub(super) fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     let Some(v) = headers.get("idempotency-key") else {
         return Ok(None);
     };
@@ -114,8 +126,20 @@ pub async fn create(
     if let Some(m) = &req.model {
         super::models::model_for_job(&app, &caller, m, req.options().k).await?;
     }
-    // A replay of a known key is answered even when the queue is full.
-    let known = match &key {
+    let id = uuid::Uuid::new_v4().to_string();
+    let new = NewJob {
+        model_id: req.model.as_deref(),
+        owner: caller.owner.as_deref(),
+        ..NewJob::new(&id, &s.id, &t.id, &canonical, &request_hash, key.as_deref())
+    };
+    enqueue(&app, &new).await
+}
+
+/// Insert a checked job (`job.idempotency_key` already scoped to its owner) unless the queue is
+/// full, and answer 202 with its summary, `Location` and `Retry-After`; a replay of a known
+/// Idempotency-Key is answered with its job even when the queue is full.
+pub(super) async fn enqueue(app: &AppState, job: &NewJob<'_>) -> Result<Response, ApiError> {
+    let known = match job.idempotency_key {
         Some(k) => app.store.job_by_key(k).await?.is_some(),
         None => false,
     };
@@ -134,24 +158,18 @@ pub async fn create(
         e.retry_after = Some(5);
         return Err(e);
     }
-    let id = uuid::Uuid::new_v4().to_string();
-    let new = NewJob {
-        model_id: req.model.as_deref(),
-        owner: caller.owner.as_deref(),
-        ..NewJob::new(&id, &s.id, &t.id, &canonical, &request_hash, key.as_deref())
-    };
-    let (row, replayed) = match app.store.insert_job(&new).await? {
+    let (row, replayed) = match app.store.insert_job(job).await? {
         Inserted::New(r) => (r, false),
         Inserted::ModelMissing => {
             return Err(ApiError::new(
                 Code::UnknownModel,
                 format!(
                     "model {:?} was deleted meanwhile",
-                    req.model.clone().unwrap_or_default()
+                    job.model_id.unwrap_or_default()
                 ),
             ));
         }
-        Inserted::Existing(r) if r.request_hash == request_hash => (r, true),
+        Inserted::Existing(r) if r.request_hash == job.request_hash => (r, true),
         Inserted::Existing(r) => {
             return Err(ApiError::new(
                 Code::IdempotencyKeyReused,
@@ -165,7 +183,7 @@ pub async fn create(
     if !replayed {
         app.executor.wake.notify_one();
     }
-    let view = job_view(&app, &row, false).await?;
+    let view = job_view(app, &row, false).await?;
     let loc = format!("/v1/jobs/{}", row.id);
     let mut resp = with_location(json_response(StatusCode::ACCEPTED, &view), &loc);
     resp.headers_mut()
@@ -327,6 +345,15 @@ pub async fn result(
         }
     };
     let row = find_job(&app, &caller, &id).await?;
+    if row.kind == "learn" {
+        return Err(ApiError::new(
+            Code::ResultUnavailable,
+            format!(
+                "job {id} is a training job: its result is the model /v1/models/{id} once it \
+                 has succeeded"
+            ),
+        ));
+    }
     let (Some(hash), JobStatus::Succeeded) = (&row.result_hash, row.status) else {
         return Err(ApiError::new(
             Code::ResultNotReady,

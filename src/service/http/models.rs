@@ -1,10 +1,11 @@
 //! `/v1/models`: learned models (issue 14). Upload a model file (the bytes `flowmatch learn
-//! --out` writes, `crate::learn::model`), list, get, delete. A job names a model by its id
+//! --out` writes, `crate::learn::model`) or post a training job over uploaded meshes
+//! (`crate::learn::train`, run on the job queue), list, get, delete. A job names a model by its id
 //! (`model` of the job body); a model is refused at upload when its header, version, checksum or
 //! content is wrong (422 `invalid_model`, naming what), and cannot be deleted while an enqueued
 //! or processing job names it (409 `model_in_use`).
 
-use super::extract::{ApiPath, ApiQuery};
+use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::{AppState, Page, json_response, with_location};
 use crate::learn::model::Model;
 use crate::service::App;
@@ -12,23 +13,15 @@ use crate::service::auth::Caller;
 use crate::service::blobs::model_key;
 use crate::service::errors::{ApiError, Code};
 use crate::service::files::hash_bytes;
-use crate::service::store::{Deleted, ModelRow};
+use crate::service::request::{Counts, TrainRequest, model_summary};
+use crate::service::store::{Deleted, ModelRow, NewJob};
 use axum::Extension;
 use axum::body::Body;
+use axum::extract::FromRequest;
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
-
-/// The model's description as stored in its row: the model without Y_p (k x p numbers; the
-/// file has them), with D (one weight per descriptor column) kept.
-pub fn summary(model: &Model) -> Result<Value, ApiError> {
-    let mut v = serde_json::to_value(model).map_err(ApiError::internal)?;
-    if let Value::Object(o) = &mut v {
-        o.remove("y_basis");
-    }
-    Ok(v)
-}
 
 fn model_view(row: &ModelRow) -> Value {
     let mut v = json!({
@@ -46,10 +39,17 @@ fn model_view(row: &ModelRow) -> Value {
     v
 }
 
-/// A model file is sent as `application/octet-stream` (or with no Content-Type).
-fn check_content_type(headers: &HeaderMap) -> Result<(), ApiError> {
+/// What a `POST /v1/models` body is, by its Content-Type: a model file
+/// (`application/octet-stream` or none) or a training request (`application/json`).
+#[derive(PartialEq)]
+enum Upload {
+    File,
+    Training,
+}
+
+fn upload_kind(headers: &HeaderMap) -> Result<Upload, ApiError> {
     let Some(ct) = headers.get(header::CONTENT_TYPE) else {
-        return Ok(());
+        return Ok(Upload::File);
     };
     let mime = ct
         .to_str()
@@ -60,27 +60,32 @@ fn check_content_type(headers: &HeaderMap) -> Result<(), ApiError> {
         .trim()
         .to_ascii_lowercase();
     match mime.as_str() {
-        "" | "application/octet-stream" => Ok(()),
+        "" | "application/octet-stream" => Ok(Upload::File),
+        "application/json" => Ok(Upload::Training),
         other => Err(ApiError::new(
             Code::UnsupportedMediaType,
             format!(
                 "Content-Type {other:?}: a model file is uploaded as application/octet-stream \
-                 (the bytes of `flowmatch learn --out`)"
+                 (the bytes of `flowmatch learn --out`), a training job as application/json"
             ),
         )),
     }
 }
 
-/// `POST /v1/models`: read the file (at most `--max-json-bytes`), check it
-/// ([`Model::from_bytes`]: header, version, checksum, content), store it in the blob store under
-/// its hash, insert the row.
+/// `POST /v1/models`: a model file (`application/octet-stream`: read, at most
+/// `--max-json-bytes`, checked by [`Model::from_bytes`] — header, version, checksum, content —
+/// stored in the blob store under its hash, 201 with the model), or a training job
+/// (`application/json`, [`TrainRequest`]: checked against the meshes and the limits, queued,
+/// 202 with the job; its model gets the job's id).
 pub async fn upload(
     State(app): State<AppState>,
     Extension(caller): Extension<Caller>,
     headers: HeaderMap,
     body: Body,
 ) -> Result<Response, ApiError> {
-    check_content_type(&headers)?;
+    if upload_kind(&headers)? == Upload::Training {
+        return train(app, caller, headers, body).await;
+    }
     let limit = app.config.max_json_bytes;
     let bytes = axum::body::to_bytes(body, limit).await.map_err(|e| {
         if std::error::Error::source(&e).is_some_and(|s| s.is::<http_body_util::LengthLimitError>())
@@ -111,7 +116,7 @@ pub async fn upload(
         file_size,
         k: model.k as i64,
         p: model.p as i64,
-        summary: summary(&model)?.to_string(),
+        summary: model_summary(&model).to_string(),
         owner: caller.owner.clone(),
     };
     let row = app.store.insert_model(&row).await?;
@@ -180,6 +185,55 @@ pub async fn delete_one(
             Ok(StatusCode::NO_CONTENT.into_response())
         }
     }
+}
+
+/// A training job (`POST /v1/models` with a JSON [`TrainRequest`]).
+async fn train(
+    app: AppState,
+    caller: Caller,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, ApiError> {
+    let req = axum::http::Request::builder()
+        .header(header::CONTENT_TYPE, "application/json")
+        .body(body)
+        .map_err(ApiError::internal)?;
+    let ApiJson(req) = ApiJson::<TrainRequest>::from_request(req, &()).await?;
+    let key = super::jobs::idempotency_key(&headers)?.map(|k| caller.scoped_key(&k));
+    let mut rows = Vec::with_capacity(req.meshes.len());
+    for id in &req.meshes {
+        let m = app
+            .store
+            .get_mesh(id)
+            .await?
+            .filter(|m| caller.sees(m.owner.as_deref()))
+            .ok_or_else(|| ApiError::new(Code::UnknownMesh, format!("no mesh with id {id:?}")))?;
+        rows.push(m);
+    }
+    let counts: Vec<Counts> = rows
+        .iter()
+        .map(|m| Counts {
+            vertices: m.vertices as usize,
+            faces: m.faces as usize,
+        })
+        .collect();
+    req.validate(&counts, &app.config.limits)?;
+    let canonical = serde_json::to_string(&req).map_err(ApiError::internal)?;
+    let request_hash = hash_bytes(canonical.as_bytes());
+    let id = uuid::Uuid::new_v4().to_string();
+    let job = NewJob {
+        owner: caller.owner.as_deref(),
+        kind: "learn",
+        ..NewJob::new(
+            &id,
+            &rows[0].id,
+            &rows[1].id,
+            &canonical,
+            &request_hash,
+            key.as_deref(),
+        )
+    };
+    super::jobs::enqueue(&app, &job).await
 }
 
 /// The model a job names, checked against the job's options before any work: the model must

@@ -62,6 +62,9 @@ pub struct JobRow {
     pub model_id: Option<String>,
     /// The API key id that posted it (`None` with `--auth off`).
     pub owner: Option<String>,
+    /// `match` (two meshes, `request` a [`crate::service::request::JobRequest`]) or `learn` (a
+    /// training job, `request` a [`crate::service::request::TrainRequest`]).
+    pub kind: String,
 }
 
 /// A job to insert ([`Store::insert_job`]).
@@ -76,10 +79,12 @@ pub struct NewJob<'a> {
     pub idempotency_key: Option<&'a str>,
     pub model_id: Option<&'a str>,
     pub owner: Option<&'a str>,
+    /// `match` or `learn` ([`JobRow::kind`]).
+    pub kind: &'a str,
 }
 
 impl<'a> NewJob<'a> {
-    /// A job without a model.
+    /// A matching job without a model or owner.
     pub fn new(
         id: &'a str,
         source_id: &'a str,
@@ -97,6 +102,7 @@ impl<'a> NewJob<'a> {
             idempotency_key,
             model_id: None,
             owner: None,
+            kind: "match",
         }
     }
 }

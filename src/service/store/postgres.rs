@@ -37,7 +37,7 @@ pub(super) const JOB_COLS: &str = "seq, id, status, source_id, target_id, reques
     idempotency_key, fm_ts(enqueued_at) AS enqueued_at, fm_ts(started_at) AS started_at, \
     fm_ts(finished_at) AS finished_at, attempts, error_code, error_message, canceled_by, \
     result_hash, result_size, EXTRACT(EPOCH FROM finished_at - started_at)::float8 AS duration_s, \
-    stage, progress, model_id, owner";
+    stage, progress, model_id, owner, kind";
 
 const MODEL_COLS: &str =
     "id, fm_ts(created_at) AS created_at, file_hash, file_size, k, p, summary, owner";
@@ -332,8 +332,8 @@ impl PgStore {
         }
         let res = sqlx::query_as::<_, JobRow>(sql!(
             "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
-             idempotency_key, model_id, owner) \
-             SELECT $1, $2, $3, $4, $5, $6, $7, $8::text, $9 \
+             idempotency_key, model_id, owner, kind) \
+             SELECT $1, $2, $3, $4, $5, $6, $7, $8::text, $9, $10 \
              WHERE $8::text IS NULL OR EXISTS (SELECT 1 FROM models WHERE id = $8 FOR SHARE) \
              RETURNING {JOB_COLS}"
         ))
@@ -346,6 +346,7 @@ impl PgStore {
         .bind(j.idempotency_key)
         .bind(j.model_id)
         .bind(j.owner)
+        .bind(j.kind)
         .fetch_optional(&self.pool)
         .await;
         match res {

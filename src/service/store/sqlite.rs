@@ -35,7 +35,7 @@ const JOB_COLS: &str = "seq, id, status, source_id, target_id, request, request_
     idempotency_key, enqueued_at, started_at, finished_at, attempts, error_code, error_message, \
     canceled_by, result_hash, result_size, \
     (julianday(finished_at) - julianday(started_at)) * 86400.0 AS duration_s, \
-    NULL AS stage, NULL AS progress, model_id, owner";
+    NULL AS stage, NULL AS progress, model_id, owner, kind";
 
 impl SqliteStore {
     /// Connect (creating the SQLite file if needed) and apply the migrations.
@@ -319,8 +319,8 @@ impl SqliteStore {
         // One statement: a model deleted meanwhile is not referred to.
         let res = sqlx::query_as::<_, JobRow>(sql!(
             "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
-             idempotency_key, model_id, owner, enqueued_at) \
-             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, {NOW} \
+             idempotency_key, model_id, owner, kind, enqueued_at) \
+             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, {NOW} \
              WHERE ?8 IS NULL OR EXISTS (SELECT 1 FROM models WHERE id = ?8) \
              RETURNING {JOB_COLS}"
         ))
@@ -333,6 +333,7 @@ impl SqliteStore {
         .bind(j.idempotency_key)
         .bind(j.model_id)
         .bind(j.owner)
+        .bind(j.kind)
         .fetch_optional(&self.pool)
         .await;
         match res {
