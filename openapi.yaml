@@ -789,7 +789,8 @@ components:
                 code:
                   type: string
                   enum: [invalid_input, initial_map_required, numerical_failure, canceled,
-                         mesh_unavailable, too_many_attempts, model_unavailable, internal]
+                         mesh_unavailable, too_many_attempts, model_unavailable, timeout,
+                         internal]
                 message: {type: string}
         canceled_by: {type: [string, "null"], enum: [api, shutdown, null]}
         options:

@@ -2056,3 +2056,45 @@ fn a_training_job_learns_a_model_that_jobs_can_use(env: &Env) {
     let res = s.get(&format!("/v1/jobs/{jid}/result")).json();
     assert_eq!(res["functional_map"]["chosen"], "supervised");
 }
+
+both_stores!(a_job_past_its_deadline_fails_with_timeout);
+/// `--job-timeout-s`: a job still running at its deadline (the stage delay keeps it running) is
+/// stopped and `failed` with code `timeout`; the next job runs.
+fn a_job_past_its_deadline_fails_with_timeout(env: &Env) {
+    let spec = spec();
+    let s = Server::start(
+        env,
+        &["--job-timeout-s", "1.5", "--debug-stage-delay-ms", "20000"],
+    );
+    let (src, tgt) = pair();
+    let a = s.upload(&src);
+    let b = s.upload(&tgt);
+    let body = job_body(
+        a["id"].as_str().unwrap(),
+        b["id"].as_str().unwrap(),
+        src.n_vertices(),
+    );
+    let t0 = Instant::now();
+    let id = post_job(&s, &body);
+    let j = s.wait_job(&id, Duration::from_secs(60));
+    let waited = t0.elapsed();
+    assert_eq!(j["status"], "failed", "{j}");
+    assert_eq!(j["error"]["code"], "timeout", "{j}");
+    assert!(
+        j["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("--job-timeout-s")
+    );
+    assert!(j["canceled_by"].is_null());
+    assert!(waited >= Duration::from_millis(1400), "{waited:?}");
+    assert!(waited < Duration::from_secs(15), "{waited:?}");
+    conforms(
+        &spec,
+        "GET",
+        "/v1/jobs/{id}",
+        &s.get(&format!("/v1/jobs/{id}")),
+    );
+    let next = post_job(&s, &body);
+    s.wait_status(&next, "processing", Duration::from_secs(30));
+}

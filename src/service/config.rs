@@ -46,6 +46,10 @@ pub struct WorkerConfig {
     /// with code `too_many_attempts` instead of re-enqueued (default 3).
     #[arg(long, env = "FLOWMATCH_MAX_ATTEMPTS")]
     pub max_attempts: Option<i64>,
+    /// Seconds a job may run (each attempt, from its start); past it the job is stopped and
+    /// `failed` with code `timeout`. Default: no deadline.
+    #[arg(long, env = "FLOWMATCH_JOB_TIMEOUT_S")]
+    pub job_timeout_s: Option<f64>,
     /// Log format: `text` or `json` (one JSON object per line, with the request id).
     #[arg(long, env = "FLOWMATCH_LOG_FORMAT", default_value = "text", value_parser = ["text", "json"])]
     pub log_format: String,
@@ -163,6 +167,7 @@ impl WorkerConfig {
             shutdown_grace_s: 10,
             lease_s: None,
             max_attempts: None,
+            job_timeout_s: None,
             log_format: "text".into(),
             debug_stage_delay_ms: 0,
             debug_abort_job: None,
@@ -198,6 +203,13 @@ impl WorkerConfig {
             return Err(format!(
                 "--max-attempts = {}: must be at least 1",
                 self.max_attempts()
+            ));
+        }
+        if let Some(t) = self.job_timeout_s
+            && !(t.is_finite() && t > 0.0)
+        {
+            return Err(format!(
+                "--job-timeout-s = {t}: must be a positive number of seconds"
             ));
         }
         let sqlite = Backend::of_url(&self.database_url()) == Backend::Sqlite;

@@ -7,7 +7,7 @@
 //!
 //! The catalogue also holds the codes of a failed or canceled job (`job.error.code`): the
 //! pipeline's (`invalid_input`, `initial_map_required`, `numerical_failure`, `canceled`), plus
-//! `mesh_unavailable`, `model_unavailable`, `too_many_attempts` (PostgreSQL: the job's lease expired after its
+//! `mesh_unavailable`, `model_unavailable`, `timeout` (`--job-timeout-s`), `too_many_attempts` (PostgreSQL: the job's lease expired after its
 //! `--max-attempts`-th start) and `internal` (a panic in a job). [`Code::PROBLEM`] lists the codes answered
 //! as problem+json (the `Problem` schema of `openapi.yaml`), [`Code::JOB`] those of a job (its
 //! `Job.error` schema); `internal` is in both. A job code's status is the one a synchronous answer
@@ -64,6 +64,7 @@ pub enum Code {
     ModelInUse,
     ModelUnavailable,
     Unauthorized,
+    Timeout,
 }
 
 impl Code {
@@ -112,6 +113,7 @@ impl Code {
         Code::ModelInUse,
         Code::ModelUnavailable,
         Code::Unauthorized,
+        Code::Timeout,
     ];
 
     /// The codes a response can carry (`Problem.code` of `openapi.yaml`).
@@ -163,6 +165,7 @@ impl Code {
         Code::MeshUnavailable,
         Code::TooManyAttempts,
         Code::ModelUnavailable,
+        Code::Timeout,
         Code::Internal,
     ];
 
@@ -331,6 +334,11 @@ impl Code {
                 S::CONFLICT,
                 "model_unavailable",
                 "The model of the job is no longer available",
+            ),
+            Code::Timeout => (
+                S::GATEWAY_TIMEOUT,
+                "timeout",
+                "The job ran longer than this service's deadline",
             ),
             Code::Unauthorized => (
                 S::UNAUTHORIZED,

@@ -47,6 +47,8 @@ pub struct Running {
     pub progress: Mutex<Option<(Stage, f64)>>,
     /// The lease was lost (PostgreSQL): another worker owns the job now.
     pub lost: AtomicBool,
+    /// The job's deadline (`--job-timeout-s`) passed: it was stopped, and fails with `timeout`.
+    pub timed_out: AtomicBool,
 }
 
 /// What a job needs before it goes to its pool: its request, its meshes' rows and its model's
@@ -220,10 +222,27 @@ impl Executor {
             canceled_by: Mutex::new(None),
             progress: Mutex::new(None),
             lost: AtomicBool::new(false),
+            timed_out: AtomicBool::new(false),
         });
         if let Ok(mut r) = self.running.lock() {
             r.insert(id.clone(), running.clone());
         }
+        // A cancel stored before the job was registered here (the API stores it first).
+        match self.store.cancel_requested(&id).await {
+            Ok(true) => {
+                self.cancel(&id, CanceledBy::Api);
+            }
+            Ok(false) => {}
+            Err(e) => tracing::warn!(job_id = %id, error = %e, "cannot read the cancel request"),
+        }
+        let deadline = self.config.job_timeout_s.map(|t| {
+            let r = running.clone();
+            tokio::spawn(async move {
+                tokio::time::sleep(Duration::from_secs_f64(t)).await;
+                r.timed_out.store(true, Ordering::SeqCst);
+                r.cancel.cancel();
+            })
+        });
         let heartbeat = self
             .queue
             .leased()
@@ -239,7 +258,21 @@ impl Executor {
         if let Some(h) = heartbeat {
             h.abort();
         }
+        if let Some(d) = deadline {
+            d.abort();
+        }
         let canceled_by = running.canceled_by.lock().ok().and_then(|c| *c);
+        let timed_out = running.timed_out.load(Ordering::SeqCst) && canceled_by.is_none();
+        let outcome = match outcome {
+            Err(f) if f.code == Code::Canceled && timed_out => Err(Failure {
+                code: Code::Timeout,
+                message: format!(
+                    "the job ran longer than this service's deadline of {} s (--job-timeout-s)",
+                    self.config.job_timeout_s.unwrap_or_default()
+                ),
+            }),
+            o => o,
+        };
         let res = match outcome {
             _ if running.lost.load(Ordering::SeqCst) => {
                 tracing::warn!(job_id = %id, "lease lost: another worker has the job; outcome not recorded");

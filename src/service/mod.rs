@@ -108,7 +108,7 @@ impl Parts {
             })?
             .with_key_ttl(key_ttl_s);
         if let store::Store::Sqlite(s) = &store {
-            let (requeued, failed) = s
+            let (requeued, failed, canceled) = s
                 .requeue_processing(config.max_attempts())
                 .await
                 .map_err(|source| ServeError::Database { url, source })?;
@@ -116,6 +116,12 @@ impl Parts {
                 tracing::info!(
                     requeued,
                     "re-enqueued jobs interrupted by the previous shutdown"
+                );
+            }
+            if canceled > 0 {
+                tracing::info!(
+                    canceled,
+                    "canceled jobs whose cancel was requested before the previous shutdown"
                 );
             }
             if failed > 0 {

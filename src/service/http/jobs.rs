@@ -9,7 +9,7 @@ use crate::service::blobs::{mesh_key, result_key};
 use crate::service::errors::{ApiError, Code};
 use crate::service::files::hash_bytes;
 use crate::service::request::{Counts, JobRequest, StoredOptions};
-use crate::service::store::{Inserted, JobRow, MeshRow, NewJob, Store};
+use crate::service::store::{Inserted, JobRow, MeshRow, NewJob};
 use crate::service::task::{CanceledBy, JobStatus};
 use axum::Extension;
 use axum::extract::State;
@@ -263,13 +263,12 @@ pub async fn cancel(
     match row.status {
         JobStatus::Enqueued if app.store.cancel_enqueued(&id).await? => {}
         JobStatus::Enqueued | JobStatus::Processing => {
-            // Claimed meanwhile, or running: signal the worker; it records `canceled`. A job
-            // running in this process is signalled at once; on PostgreSQL the request is also
-            // stored, and the worker process running the job reads it at its next heartbeat.
+            // Claimed meanwhile, or running: the request is stored first (a worker process
+            // reads it at its next heartbeat; an executor that registers the job after this
+            // reads it then; after a restart the job is recorded canceled), then a job running
+            // in this process is signalled at once; the executor records `canceled`.
+            app.store.request_cancel(&id).await?;
             app.executor.cancel(&id, CanceledBy::Api);
-            if let Store::Postgres(pg) = &app.store {
-                pg.request_cancel(&id).await?;
-            }
         }
         s @ (JobStatus::Succeeded | JobStatus::Failed | JobStatus::Canceled) => {
             return Err(ApiError::new(

@@ -104,6 +104,17 @@ impl PgStore {
         Ok(r.rows_affected() == 1)
     }
 
+    /// Was a cancel requested for job `id`?
+    pub async fn cancel_requested(&self, id: &str) -> R<bool> {
+        Ok(sqlx::query_scalar::<_, bool>(
+            "SELECT cancel_requested_at IS NOT NULL FROM jobs WHERE id = $1",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?
+        .unwrap_or(false))
+    }
+
     /// Take back every processing job whose lease has expired (see the module doc).
     pub async fn reap_expired(&self, max_attempts: i64) -> R<Reaped> {
         let rows = sqlx::query_scalar::<_, JobStatus>(

@@ -330,6 +330,16 @@ impl Store {
     pub async fn cancel_enqueued(&self, id: &str) -> R<bool> {
         each!(self, s => s.cancel_enqueued(id).await)
     }
+
+    /// Store a cancel request for a processing job (see [`sqlite::SqliteStore::request_cancel`]);
+    /// `true` when the job is processing.
+    pub async fn request_cancel(&self, id: &str) -> R<bool> {
+        each!(self, s => s.request_cancel(id).await)
+    }
+
+    pub async fn cancel_requested(&self, id: &str) -> R<bool> {
+        each!(self, s => s.cancel_requested(id).await)
+    }
 }
 
 #[cfg(test)]

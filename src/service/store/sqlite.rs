@@ -508,18 +508,30 @@ impl SqliteStore {
             .map(|_| ())
     }
 
-    /// Start-up: every job left `processing` goes back to `enqueued`, or, once it has been
-    /// started `max_attempts` times (its process stopped during each: a job that crashes the
-    /// process), to `failed` with code `too_many_attempts`. Returns (re-enqueued, failed).
-    pub async fn requeue_processing(&self, max_attempts: i64) -> Result<(u64, u64), sqlx::Error> {
+    /// Start-up: every job left `processing` goes back to `enqueued`; or, when a cancel was
+    /// requested while it ran ([`Self::request_cancel`]), to `canceled` (by the API); or, once
+    /// it has been started `max_attempts` times (its process stopped during each: a job that
+    /// crashes the process), to `failed` with code `too_many_attempts`. Returns (re-enqueued,
+    /// failed, canceled).
+    pub async fn requeue_processing(
+        &self,
+        max_attempts: i64,
+    ) -> Result<(u64, u64, u64), sqlx::Error> {
         let rows: Vec<JobStatus> = sqlx::query_scalar(sql!(
             "UPDATE jobs SET \
-             status = CASE WHEN attempts >= ?1 THEN ?2 ELSE ?3 END, \
-             started_at = CASE WHEN attempts >= ?1 THEN started_at ELSE NULL END, \
-             finished_at = CASE WHEN attempts >= ?1 THEN {NOW} ELSE NULL END, \
-             error_code = CASE WHEN attempts >= ?1 THEN ?4 ELSE NULL END, \
-             error_message = CASE WHEN attempts >= ?1 THEN 'the job was started ' || attempts || \
-                 ' times and the service stopped during each; it is not retried' ELSE NULL END \
+             status = CASE WHEN cancel_requested_at IS NOT NULL THEN ?6 \
+                 WHEN attempts >= ?1 THEN ?2 ELSE ?3 END, \
+             started_at = CASE WHEN cancel_requested_at IS NOT NULL OR attempts >= ?1 \
+                 THEN started_at ELSE NULL END, \
+             finished_at = CASE WHEN cancel_requested_at IS NOT NULL OR attempts >= ?1 \
+                 THEN {NOW} ELSE NULL END, \
+             error_code = CASE WHEN cancel_requested_at IS NOT NULL THEN ?7 \
+                 WHEN attempts >= ?1 THEN ?4 ELSE NULL END, \
+             error_message = CASE WHEN cancel_requested_at IS NOT NULL \
+                 THEN 'canceled: the cancel was requested while it ran, before the service stopped' \
+                 WHEN attempts >= ?1 THEN 'the job was started ' || attempts || \
+                 ' times and the service stopped during each; it is not retried' ELSE NULL END, \
+             canceled_by = CASE WHEN cancel_requested_at IS NOT NULL THEN ?8 ELSE NULL END \
              WHERE status = ?5 RETURNING status"
         ))
         .bind(max_attempts)
@@ -527,9 +539,39 @@ impl SqliteStore {
         .bind(JobStatus::Enqueued)
         .bind(Code::TooManyAttempts.as_str())
         .bind(JobStatus::Processing)
+        .bind(JobStatus::Canceled)
+        .bind(Code::Canceled.as_str())
+        .bind(CanceledBy::Api)
         .fetch_all(&self.pool)
         .await?;
-        let failed = rows.iter().filter(|s| **s == JobStatus::Failed).count() as u64;
-        Ok((rows.len() as u64 - failed, failed))
+        let count = |st| rows.iter().filter(|s| **s == st).count() as u64;
+        let (failed, canceled) = (count(JobStatus::Failed), count(JobStatus::Canceled));
+        Ok((rows.len() as u64 - failed - canceled, failed, canceled))
+    }
+
+    /// Ask for a processing job to stop; kept in the store, so that it is honoured after a
+    /// restart ([`Self::requeue_processing`]) and by an executor that registers the job after
+    /// the request ([`Self::cancel_requested`]). `true` when the job is processing.
+    pub async fn request_cancel(&self, id: &str) -> Result<bool, sqlx::Error> {
+        let r = sqlx::query(sql!(
+            "UPDATE jobs SET cancel_requested_at = COALESCE(cancel_requested_at, {NOW}) \
+             WHERE id = ? AND status = ?"
+        ))
+        .bind(id)
+        .bind(JobStatus::Processing)
+        .execute(&self.pool)
+        .await?;
+        Ok(r.rows_affected() == 1)
+    }
+
+    /// Was a cancel requested for job `id`?
+    pub async fn cancel_requested(&self, id: &str) -> Result<bool, sqlx::Error> {
+        Ok(sqlx::query_scalar::<_, bool>(
+            "SELECT cancel_requested_at IS NOT NULL FROM jobs WHERE id = ?",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?
+        .unwrap_or(false))
     }
 }

@@ -71,7 +71,7 @@ async fn queue_claims_in_order_and_requeues_after_crash() {
                 let Store::Sqlite(s) = Store::open(&url).await.unwrap() else {
                     unreachable!()
                 };
-                assert_eq!(s.requeue_processing(3).await.unwrap(), (1, 0));
+                assert_eq!(s.requeue_processing(3).await.unwrap(), (1, 0, 0));
                 Store::Sqlite(s)
             }
             pg => {
@@ -297,6 +297,56 @@ async fn models_in_use_are_kept_and_missing_models_are_not_named() {
                 .as_deref(),
             Some("a")
         );
+        store.close().await;
+    })
+    .await;
+}
+
+/// A cancel requested while a job is processing is stored: read back by `cancel_requested`,
+/// and honoured when its process stops before recording an outcome (SQLite: at the next
+/// start-up; PostgreSQL: when the expired lease is reaped), the job then `canceled` by the API.
+#[tokio::test]
+async fn cancel_requests_are_kept_and_honoured_after_a_crash() {
+    on_both("cancel_requests_kept", |url| async move {
+        let store = Store::open(&url).await.unwrap();
+        for id in ["c", "d"] {
+            store
+                .insert_job(&NewJob::new(id, "s", "t", "{}", "h", None))
+                .await
+                .unwrap();
+        }
+        let q = queue(&store, 0.3, 3);
+        assert!(
+            !store.request_cancel("c").await.unwrap(),
+            "not processing yet"
+        );
+        let c = q.claim().await.unwrap().unwrap();
+        assert_eq!(c.id, "c");
+        assert!(!store.cancel_requested("c").await.unwrap());
+        assert!(store.request_cancel("c").await.unwrap());
+        assert!(store.cancel_requested("c").await.unwrap());
+        assert!(!store.cancel_requested("d").await.unwrap());
+        let store = match store {
+            Store::Sqlite(s) => {
+                s.pool.close().await;
+                let Store::Sqlite(s) = Store::open(&url).await.unwrap() else {
+                    unreachable!()
+                };
+                assert_eq!(s.requeue_processing(3).await.unwrap(), (0, 0, 1));
+                Store::Sqlite(s)
+            }
+            pg => {
+                tokio::time::sleep(Duration::from_millis(400)).await;
+                pg
+            }
+        };
+        // The next claim is the other job: the canceled one is not run again.
+        let next = queue(&store, 10.0, 3).claim().await.unwrap().unwrap();
+        assert_eq!(next.id, "d");
+        let c = store.get_job("c").await.unwrap().unwrap();
+        assert_eq!(c.status, JobStatus::Canceled);
+        assert_eq!(c.canceled_by, Some(CanceledBy::Api));
+        assert_eq!(c.error_code.as_deref(), Some("canceled"));
         store.close().await;
     })
     .await;
