@@ -2098,3 +2098,33 @@ fn a_job_past_its_deadline_fails_with_timeout(env: &Env) {
     let next = post_job(&s, &body);
     s.wait_status(&next, "processing", Duration::from_secs(30));
 }
+
+/// A second `flowmatch serve` on the data directory of a running one (SQLite) refuses to start,
+/// naming the holder; once the first has stopped (even killed) the directory is free again.
+#[test]
+fn a_second_serve_on_the_same_data_directory_exits_naming_the_holder() {
+    let env = Env::sqlite();
+    let mut first = Server::start(&env, &[]);
+    let t0 = Instant::now();
+    let out = Command::new(env!("CARGO_BIN_EXE_flowmatch"))
+        .args(["serve", "--addr", "127.0.0.1:0"])
+        .args(env.args())
+        .output()
+        .unwrap();
+    assert!(t0.elapsed() < Duration::from_secs(20));
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    let pid = first.child.id().to_string();
+    assert!(
+        err.contains("is in use by another flowmatch serve") && err.contains(&pid),
+        "{err}"
+    );
+    assert_eq!(
+        first.get("/healthz").status,
+        200,
+        "the first one is unharmed"
+    );
+    first.kill();
+    let again = Server::start(&env, &[]);
+    assert_eq!(again.get("/healthz").status, 200);
+}

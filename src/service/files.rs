@@ -134,6 +134,54 @@ impl Files {
     }
 }
 
+/// An exclusive lock on a data directory (`flowmatch.lock` in it, holding the holder's process
+/// id), held while the value lives; the operating system releases it when the process ends,
+/// however it ends.
+#[derive(Debug)]
+pub struct DirLock {
+    _file: std::fs::File,
+}
+
+/// Name of the lock file in the data directory.
+pub const LOCK_FILE: &str = "flowmatch.lock";
+
+/// Take the exclusive lock of `root` (created if needed); `Err` names the holder when another
+/// process has it.
+pub fn lock_exclusive(root: &Path) -> Result<DirLock, String> {
+    let path = root.join(LOCK_FILE);
+    let io = |e: std::io::Error| format!("{}: {e}", path.display());
+    std::fs::create_dir_all(root).map_err(io)?;
+    let mut f = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(io)?;
+    match f.try_lock() {
+        Ok(()) => {
+            f.set_len(0).map_err(io)?;
+            writeln!(f, "{}", std::process::id()).map_err(io)?;
+            f.sync_all().map_err(io)?;
+            Ok(DirLock { _file: f })
+        }
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let holder = std::fs::read_to_string(&path)
+                .ok()
+                .map(|t| t.trim().to_string())
+                .filter(|t| !t.is_empty())
+                .unwrap_or_else(|| "unknown".into());
+            Err(format!(
+                "data directory {} is in use by another flowmatch serve (process {holder}, \
+                 lock {}); stop it, or give this one another --data-dir",
+                root.display(),
+                path.display()
+            ))
+        }
+        Err(std::fs::TryLockError::Error(e)) => Err(io(e)),
+    }
+}
+
 /// Keep only characters that are safe in a file name (hashes and keys are already hex/ascii).
 pub(crate) fn safe(s: &str) -> String {
     s.chars()

@@ -51,6 +51,9 @@ pub struct Running {
     pub timed_out: AtomicBool,
 }
 
+/// Tries to record a job's outcome (the waits between them 0.5 s, 1 s, 2 s, 4 s).
+const OUTCOME_ATTEMPTS: u32 = 5;
+
 /// What a job needs before it goes to its pool: its request, its meshes' rows and its model's
 /// file.
 struct Prepared {
@@ -273,19 +276,27 @@ impl Executor {
             }),
             o => o,
         };
-        let res = match outcome {
+        // The outcome, recorded with retries (a database that is briefly unreachable must not
+        // leave the job `processing` until the next start-up or lease expiry).
+        enum Record {
+            Nothing,
+            Succeed(String, i64),
+            HandBack,
+            Fail(JobStatus, Code, String, Option<CanceledBy>),
+        }
+        let record = match outcome {
             _ if running.lost.load(Ordering::SeqCst) => {
                 tracing::warn!(job_id = %id, "lease lost: another worker has the job; outcome not recorded");
-                Ok(true)
+                Record::Nothing
             }
             Ok((hash, size)) => {
                 tracing::info!(job_id = %id, "job succeeded");
                 self.telemetry.job_finished(JobStatus::Succeeded);
-                self.queue.succeed(&id, &hash, size as i64).await
+                Record::Succeed(hash, size as i64)
             }
             Err(f) if f.code == Code::Canceled && canceled_by == Some(CanceledBy::Shutdown) => {
                 tracing::info!(job_id = %id, "job interrupted by shutdown, re-enqueued");
-                self.queue.hand_back(&id).await
+                Record::HandBack
             }
             Err(f) => {
                 let status = if f.code == Code::Canceled {
@@ -297,7 +308,26 @@ impl Executor {
                 self.telemetry.job_finished(status);
                 let by = (status == JobStatus::Canceled)
                     .then_some(canceled_by.unwrap_or(CanceledBy::Api));
-                self.queue.fail(&id, status, f.code, &f.message, by).await
+                Record::Fail(status, f.code, f.message, by)
+            }
+        };
+        let mut attempt = 0;
+        let res = loop {
+            let r = match &record {
+                Record::Nothing => Ok(true),
+                Record::Succeed(hash, size) => self.queue.succeed(&id, hash, *size).await,
+                Record::HandBack => self.queue.hand_back(&id).await,
+                Record::Fail(status, code, message, by) => {
+                    self.queue.fail(&id, *status, *code, message, *by).await
+                }
+            };
+            attempt += 1;
+            match r {
+                Err(e) if attempt < OUTCOME_ATTEMPTS => {
+                    tracing::warn!(job_id = %id, error = %e, attempt, "cannot record the job outcome; retrying");
+                    tokio::time::sleep(Duration::from_millis(250 << attempt)).await;
+                }
+                r => break r,
             }
         };
         match res {

@@ -73,6 +73,8 @@ pub enum ServeError {
     NeedsPostgres(String),
     #[error("{0}")]
     InvalidConfig(String),
+    #[error("{0}")]
+    DataDirInUse(String),
 }
 
 /// What computes jobs, shared by `serve` and `worker`: files, blob store, store, cache, executor.
@@ -168,6 +170,8 @@ pub struct App {
     pub telemetry: Arc<telemetry::Telemetry>,
     pub executor: Arc<jobs::Executor>,
     pub shutting_down: AtomicBool,
+    /// SQLite: the exclusive lock of the data directory ([`files::lock_exclusive`]).
+    _lock: Option<files::DirLock>,
 }
 
 impl App {
@@ -187,6 +191,14 @@ impl App {
             }
             worker.max_concurrent_jobs = 0;
         }
+        // One process per SQLite store: a second one would re-enqueue the first one's running
+        // jobs at its start-up and run them twice. Taken before the database is opened.
+        // (PostgreSQL deployments share a data directory between processes by design.)
+        let lock = if store::Backend::of_url(&worker.database_url()) == store::Backend::Sqlite {
+            Some(files::lock_exclusive(&worker.data_dir).map_err(ServeError::DataDirInUse)?)
+        } else {
+            None
+        };
         let parts = Parts::open(&worker, config.idempotency_ttl_s as f64).await?;
         Ok(Arc::new(App {
             config,
@@ -197,6 +209,7 @@ impl App {
             telemetry: parts.telemetry,
             executor: parts.executor,
             shutting_down: AtomicBool::new(false),
+            _lock: lock,
         }))
     }
 }
