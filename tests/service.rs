@@ -2128,3 +2128,34 @@ fn a_second_serve_on_the_same_data_directory_exits_naming_the_holder() {
     let again = Server::start(&env, &[]);
     assert_eq!(again.get("/healthz").status, 200);
 }
+
+/// `--max-connections 1`: while one connection is open, a second is not served (it waits in the
+/// backlog); it is served once the first closes.
+#[test]
+fn connections_beyond_the_cap_wait_until_one_closes() {
+    let env = Env::sqlite();
+    let s = Server::start(&env, &["--max-connections", "1"]);
+    let idle = TcpStream::connect(&s.addr).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    let mut second = TcpStream::connect(&s.addr).unwrap();
+    second
+        .write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
+        .unwrap();
+    second
+        .set_read_timeout(Some(Duration::from_millis(800)))
+        .unwrap();
+    let mut buf = [0u8; 64];
+    let waited = second.read(&mut buf);
+    assert!(
+        matches!(&waited, Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut)),
+        "served while the cap was reached: {waited:?}"
+    );
+    drop(idle);
+    second
+        .set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    let mut out = Vec::new();
+    second.read_to_end(&mut out).unwrap();
+    let text = String::from_utf8_lossy(&out);
+    assert!(text.starts_with("HTTP/1.1 200"), "{text}");
+}

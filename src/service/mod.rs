@@ -387,7 +387,18 @@ pub async fn serve(config: Config) -> Result<(), ServeError> {
         .header_read_timeout(Duration::from_secs(app.config.read_timeout_s));
     let graceful = hyper_util::server::graceful::GracefulShutdown::new();
     let mut signal = std::pin::pin!(shutdown_signal());
+    // --max-connections: a permit per open connection, taken before the next accept.
+    let connections = Arc::new(tokio::sync::Semaphore::new(
+        app.config.max_connections.max(1),
+    ));
     loop {
+        let permit = tokio::select! {
+            p = connections.clone().acquire_owned() => match p {
+                Ok(p) => p,
+                Err(_) => break,
+            },
+            _ = &mut signal => break,
+        };
         tokio::select! {
             conn = listener.accept() => {
                 let (stream, _) = match conn {
@@ -408,6 +419,7 @@ pub async fn serve(config: Config) -> Result<(), ServeError> {
                 let fut = graceful.watch(conn);
                 tokio::spawn(async move {
                     let _ = fut.await;
+                    drop(permit);
                 });
             }
             _ = &mut signal => break,
