@@ -2159,3 +2159,44 @@ fn connections_beyond_the_cap_wait_until_one_closes() {
     let text = String::from_utf8_lossy(&out);
     assert!(text.starts_with("HTTP/1.1 200"), "{text}");
 }
+
+/// `--upload-timeout-s`: a client trickling an upload (a few bytes every 0.3 s: never idle for
+/// `--read-timeout-s`) is cut off at the total deadline with 408 `request_timeout`.
+#[test]
+fn a_trickling_upload_is_cut_off_at_its_deadline() {
+    let env = Env::sqlite();
+    let s = Server::start(&env, &["--upload-timeout-s", "2", "--read-timeout-s", "30"]);
+    let mut c = TcpStream::connect(&s.addr).unwrap();
+    c.write_all(
+        b"POST /v1/meshes HTTP/1.1\r\nHost: x\r\nContent-Type: model/x-off\r\n\
+          Content-Length: 100000\r\nConnection: close\r\n\r\nOFF\n",
+    )
+    .unwrap();
+    let mut writer = c.try_clone().unwrap();
+    let t0 = Instant::now();
+    let trickle = std::thread::spawn(move || {
+        for _ in 0..60 {
+            std::thread::sleep(Duration::from_millis(300));
+            if writer.write_all(b"0 ").is_err() {
+                break;
+            }
+        }
+    });
+    c.set_read_timeout(Some(Duration::from_secs(15))).unwrap();
+    let mut out = Vec::new();
+    let _ = c.read_to_end(&mut out);
+    let took = t0.elapsed();
+    let text = String::from_utf8_lossy(&out);
+    assert!(text.starts_with("HTTP/1.1 408"), "{text}");
+    assert!(
+        text.contains("request_timeout") && text.contains("--upload-timeout-s"),
+        "{text}"
+    );
+    assert!(
+        took >= Duration::from_millis(1800) && took < Duration::from_secs(10),
+        "{took:?}"
+    );
+    drop(c);
+    trickle.join().unwrap();
+    assert_eq!(s.get("/healthz").status, 200);
+}

@@ -100,6 +100,10 @@ pub struct Config {
     /// Seconds a client may take to send request headers, and between two body chunks.
     #[arg(long, env = "FLOWMATCH_READ_TIMEOUT_S", default_value_t = 30)]
     pub read_timeout_s: u64,
+    /// Seconds a mesh upload may take in total (a client sending a byte now and then, never
+    /// idle for `--read-timeout-s`, is cut off here with 408).
+    #[arg(long, env = "FLOWMATCH_UPLOAD_TIMEOUT_S", default_value_t = 900)]
+    pub upload_timeout_s: u64,
     /// Most client connections open at once; past it new connections wait in the listen
     /// backlog until one closes (idle ones close after `--read-timeout-s`).
     #[arg(long, env = "FLOWMATCH_MAX_CONNECTIONS", default_value_t = 1024)]
@@ -261,6 +265,7 @@ impl Config {
             max_vertices: 500_000,
             read_timeout_s: 30,
             max_connections: 1024,
+            upload_timeout_s: 900,
             request_timeout_s: 60,
             idempotency_ttl_s: 86_400,
             auth: None,

@@ -40,6 +40,8 @@ pub enum IngestError {
     TooLarge { max: u64 },
     #[error("no upload data received for {0} s")]
     Idle(u64),
+    #[error("the upload took longer than {0} s (--upload-timeout-s)")]
+    Deadline(u64),
     #[error("cannot read the body: {0}")]
     Body(String),
     #[error(
@@ -69,7 +71,7 @@ impl IngestError {
             IngestError::UnknownFormatName(_) => Code::InvalidQuery,
             IngestError::NotAMeshType(_) => Code::UnsupportedMediaType,
             IngestError::TooLarge { .. } => Code::PayloadTooLarge,
-            IngestError::Idle(_) => Code::RequestTimeout,
+            IngestError::Idle(_) | IngestError::Deadline(_) => Code::RequestTimeout,
             IngestError::Body(_) => Code::InvalidRequest,
             IngestError::UnrecognisedFormat | IngestError::Parse(_) => Code::MeshParseError,
             IngestError::TooManyVertices { .. } => Code::MeshTooLarge,
@@ -95,6 +97,8 @@ pub struct Limits {
     pub max_bytes: u64,
     /// Longest wait for the next chunk of the body.
     pub idle: Duration,
+    /// Longest time for the whole body (a client trickling bytes is cut off here).
+    pub total: Duration,
     /// Vertices of the mesh as read (before cleaning).
     pub max_vertices: usize,
 }
@@ -213,8 +217,13 @@ pub async fn receive(
     let mut file = tokio::fs::File::create(&tmp).await?;
     let mut hasher = blake3::Hasher::new();
     let mut body = body;
+    let deadline = tokio::time::Instant::now() + limits.total;
     loop {
-        let frame = match tokio::time::timeout(limits.idle, body.frame()).await {
+        let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+        let frame = match tokio::time::timeout(limits.idle.min(left), body.frame()).await {
+            Err(_) if left <= limits.idle => {
+                return Err(IngestError::Deadline(limits.total.as_secs()));
+            }
             Err(_) => return Err(IngestError::Idle(limits.idle.as_secs())),
             Ok(None) => break,
             Ok(Some(Err(e))) => return Err(IngestError::Body(e.to_string())),
@@ -350,6 +359,7 @@ mod tests {
         let limits = Limits {
             max_bytes: 8,
             idle: Duration::from_secs(5),
+            total: Duration::from_secs(60),
             max_vertices: 10,
         };
         let tmp_count = || std::fs::read_dir(dir.path().join("tmp")).unwrap().count();

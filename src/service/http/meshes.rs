@@ -57,6 +57,7 @@ pub async fn upload(
     let limits = Limits {
         max_bytes: app.config.max_upload_bytes,
         idle: Duration::from_secs(app.config.read_timeout_s),
+        total: Duration::from_secs(app.config.upload_timeout_s),
         max_vertices: app.config.max_vertices,
     };
     let received = ingest::receive(&app.files, &headers, body, &limits).await?;
