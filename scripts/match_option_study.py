@@ -8,6 +8,7 @@ USAGE
   python3 scripts/match_option_study.py --flowmatch target/release/flowmatch --data ../shared/data \
       --sets faust5,tosca16,scape71 --pairs 6 --work /tmp/study \
       --configs 'mu1={}' 'mu0={"refine": {"dirichlet": 0}}' --out docs/results/refine_dirichlet.md
+  (--only 'mesh069->mesh024' ...: just those pairs, after --pairs/--limit)
   (--render-only: rewrite the page from the runs in --work)
 
 A run is cached in WORK/CONFIG/SET/PAIR/match.json (with match.meta.json: binary sha256, load,
@@ -26,8 +27,10 @@ ap.add_argument("--data", required=True)
 ap.add_argument("--sets", default="faust5,tosca16")
 ap.add_argument("--pairs", type=int, default=0, help="first N pairs of each set (0 = all)")
 ap.add_argument("--limit", nargs="*", default=[], help="SET=N: first N pairs of that set (over --pairs)")
+ap.add_argument("--only", nargs="*", default=[], help="run only these pairs (SOURCE->TARGET names, any set)")
 ap.add_argument("--configs", nargs="+", required=True, help="'LABEL=options JSON' per configuration")
 ap.add_argument("--k", type=int, default=150)
+ap.add_argument("--jobs", type=int, default=1, help="pairs run at once")
 ap.add_argument("--work", required=True)
 ap.add_argument("--out", required=True)
 ap.add_argument("--render-only", action="store_true")
@@ -41,6 +44,11 @@ for label, js in CONFIGS:
 sets = q.make_sets(argparse.Namespace(data=a.data, workdir=a.work), a.sets.split(","))
 limits = {x.split("=", 1)[0]: int(x.split("=", 1)[1]) for x in a.limit}
 sets = {s: ps[:limits.get(s, a.pairs) or len(ps)] for s, ps in sets.items()}
+if a.only:
+    sets = {s: [p for p in ps if p["name"] in a.only] for s, ps in sets.items()}
+    unknown = set(a.only) - {p["name"] for ps in sets.values() for p in ps}
+    if unknown:
+        sys.exit(f"--only: no such pair in the sets: {sorted(unknown)}")
 binary_sha = q.sha256(a.flowmatch) if os.path.exists(a.flowmatch) else None
 
 
@@ -68,14 +76,23 @@ def run_pair(label, opts, set_name, p):
     return {"pair": p["name"], "t0": own.get("initial", {}).get("mean"), "flow": own.get("flow", {}).get("mean"),
             "final": final, "load": meta.get("load_start"), "binary": meta.get("binary_sha256"),
             "runs": ", ".join(f"{c['start']}{'' if c.get('fmap_candidate') is None else c['fmap_candidate']}"
-                              f" {c['energy']:.3g}" for c in cands)}
+                              f" {c['energy']:.3g}" + ("" if c.get("isometry") is None else f" ({c['isometry']:.4f})")
+                              for c in cands),
+            "fmaps": ", ".join(f"{c['origin']}{'' if c.get('orient_weight') is None else ' ' + str(c['orient_weight'])}"
+                               f" {c['zoomout_energy']:.3g}" + ("" if c.get("isometry") is None else f" ({c['isometry']:.4f})")
+                               for c in q.dig(res, ("functional_map", "candidates")) or []),
+            "chosen": q.dig(res, ("functional_map", "chosen"))}
 
 
 def f4(x):
     return "–" if x is None else f"{x:.4f}"
 
 
-rows = {(label, s): [run_pair(label, opts, s, p) for p in ps] for label, opts in CONFIGS for s, ps in sets.items()}
+from concurrent.futures import ThreadPoolExecutor  # noqa: E402
+with ThreadPoolExecutor(max_workers=max(1, a.jobs)) as pool:
+    futures = {(label, s): [pool.submit(run_pair, label, opts, s, p) for p in ps]
+               for label, opts in CONFIGS for s, ps in sets.items()}
+    rows = {key: [f.result() for f in fs] for key, fs in futures.items()}
 lines = ["# Match option study (issue 13)", "",
          "Written by `scripts/match_option_study.py`; do not edit by hand. Figures are flowmatch's own "
          "metrics of the final map (heat-method geodesic error / sqrt(target area) on 500 points, "
@@ -101,10 +118,13 @@ for s in sets:
             r = rows[(lbl, s)][i]
             cells.append(f"{f4(r['final']['mean'])} / {f4(r['final']['flipped'])}" if "final" in r else "failed")
         lines.append(f"| {p['name']} | " + " | ".join(cells) + " |")
-    lines += ["", "Refinement runs (start, functional-map candidate, energy under the chosen C) of the last configuration:", ""]
-    for r in rows[(CONFIGS[-1][0], s)]:
-        if "runs" in r:
-            lines.append(f"- {r['pair']}: {r['runs']}")
+    lines += ["", "Functional-map candidates (origin, orientation weight, ZoomOut energy, metric distortion) "
+              "and refinement runs (start, functional-map candidate, energy under the chosen C, metric "
+              "distortion), per configuration:", ""]
+    for lbl, _ in CONFIGS:
+        for r in rows[(lbl, s)]:
+            if "runs" in r:
+                lines.append(f"- {lbl} {r['pair']}: chosen {r['chosen']}; C: {r['fmaps']}; refine: {r['runs']}")
 os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
 open(a.out, "w").write("\n".join(lines) + "\n")
 print(a.out)

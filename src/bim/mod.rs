@@ -163,17 +163,22 @@ pub struct BimInfo {
     /// Pinched (non-manifold) vertices split before flattening.
     pub source_split_vertices: usize,
     pub target_split_vertices: usize,
-    /// A guide map was given (see [`blended_intrinsic_map_guided`]).
+    /// Guide maps were given (see [`blended_intrinsic_map_guided`]).
     pub guided: bool,
-    /// Best candidate agreement with the guide (fraction of samples).
+    /// Per guide: agreement with it (fraction of samples) of the top group over the candidates
+    /// that agree with it; the largest picks the guide below.
+    pub guide_agreements: Vec<f64>,
+    /// Index of the guide compared with plain BIM (the one of largest agreement).
+    pub guide_chosen: usize,
+    /// Best candidate agreement with that guide (fraction of samples).
     pub guide_best_candidate_agreement: f64,
-    /// Candidates left out of the guided selection for disagreeing with the guide.
+    /// Candidates left out of its guided selection for disagreeing with it.
     pub guide_dropped_candidates: usize,
-    /// Agreement with the guide (fraction of samples) of plain BIM's top group, and of the
-    /// top group over the candidates that agree with the guide.
+    /// Agreement with that guide (fraction of samples) of plain BIM's top group, and of the
+    /// top group over the candidates that agree with it.
     pub guide_plain_agreement: f64,
     pub guide_filtered_agreement: f64,
-    /// The guided selection replaced plain BIM's (see `BimOptions::guide_switch`).
+    /// The guided selection replaced plain BIM's (`BimOptions::guide_switch`, `guide_min`).
     pub guide_switched: bool,
     pub timings_s: Vec<(String, f64)>,
 }
@@ -185,6 +190,8 @@ pub struct BimResult {
     pub info: BimInfo,
     /// The blended map of every group (only with `BimOptions::all_group_maps`).
     pub group_maps: Vec<Vec<SurfacePoint>>,
+    /// When a guided selection replaced plain BIM's: plain BIM's map (its top group).
+    pub plain_map: Option<Vec<SurfacePoint>>,
 }
 
 /// Count source faces whose mapped triangle has a normal opposite to the target's normals at
@@ -213,7 +220,7 @@ pub fn blended_intrinsic_map(
     opts: &BimOptions,
     cancel: &CancelToken,
 ) -> Result<BimResult, BimError> {
-    blended_intrinsic_map_guided(source, target, opts, None, cancel)
+    blended_intrinsic_map_guided(source, target, opts, &[], cancel)
 }
 
 /// Fraction of the samples (with a located image and a guide entry) whose image lies within
@@ -238,30 +245,34 @@ fn guide_agreement(
     if n == 0 { 0.0 } else { hit as f64 / n as f64 }
 }
 
-/// [`blended_intrinsic_map`] steered by a rough guide map: `guide[v]` is a target vertex for
-/// every source vertex `v` (e.g. the nearest-neighbour conversion of a descriptor functional
-/// map). BIM's candidates are all orientation preserving, but on near-symmetric shapes
-/// (humans) a front/back-swapped set of candidates can be as conformal and as consistent as
-/// the right one; descriptors tell them apart although their pointwise maps are noisy.
+/// [`blended_intrinsic_map`] steered by rough guide maps: `guides[i][v]` is a target vertex
+/// for every source vertex `v` (e.g. the nearest-neighbour conversions of descriptor functional
+/// maps, best first). BIM's candidates are all orientation preserving, but on near-symmetric
+/// shapes (humans) a front/back-swapped set of candidates can be as conformal and as consistent
+/// as the right one; descriptors tell them apart although their pointwise maps are noisy.
 ///
-/// A sample agrees with the guide when its image is within `guide_radius` √Area(M) of the
-/// guide's image. Plain BIM's selection is made first; a second one is made over the
-/// candidates that agree at no fewer than `guide_keep` × the best candidate's fraction of the
-/// samples. The second replaces the first only when the first's top group agrees at fewer than
-/// `guide_switch` × the second's fraction, so that a guide with its own symmetric flips (NN maps
-/// flip left and right) leaves a good plain result alone. The output is still BIM's blend, so
-/// it stays continuous whatever the guide's tears.
+/// A sample agrees with a guide when its image is within `guide_radius` √Area(M) of the
+/// guide's image. Plain BIM's selection is made first; per guide, a second one is made over the
+/// candidates that agree with it at no fewer than `guide_keep` × the best candidate's fraction
+/// of the samples, and the guide whose second selection agrees with it best is kept (a guide
+/// with a tear no continuous map has, such as a body whose upper half is turned against its
+/// legs, is followed less far than a right one). Its selection replaces plain BIM's only when
+/// plain BIM's top group agrees with it at fewer than `guide_switch` × its fraction, so that a
+/// guide with its own symmetric flips (NN maps flip left and right) leaves a good plain result
+/// alone; plain BIM's map is then returned too (`BimResult::plain_map`): a guide that is right
+/// on half of the shape only can switch BIM either way, and the caller can compare the two.
+/// The output is still BIM's blend, so it stays continuous whatever the guides' tears.
 pub fn blended_intrinsic_map_guided(
     source: &Mesh,
     target: &Mesh,
     opts: &BimOptions,
-    guide: Option<&[u32]>,
+    guides: &[&[u32]],
     cancel: &CancelToken,
 ) -> Result<BimResult, BimError> {
-    if let Some(g) = guide {
+    for (i, g) in guides.iter().enumerate() {
         if g.len() != source.n_vertices() {
             return Err(BimError::InvalidGuide(format!(
-                "{} entries for a source of {} vertices",
+                "guide {i}: {} entries for a source of {} vertices",
                 g.len(),
                 source.n_vertices()
             )));
@@ -272,13 +283,13 @@ pub fn blended_intrinsic_map_guided(
             .find(|&(_, &t)| t as usize >= target.n_vertices())
         {
             return Err(BimError::InvalidGuide(format!(
-                "source vertex {v} goes to target vertex {t}, but the target has {} vertices",
+                "guide {i}: source vertex {v} goes to target vertex {t}, but the target has {} vertices",
                 target.n_vertices()
             )));
         }
     }
     let mut info = BimInfo {
-        guided: guide.is_some(),
+        guided: !guides.is_empty(),
         ..BimInfo::default()
     };
     let t0 = Instant::now();
@@ -322,7 +333,12 @@ pub fn blended_intrinsic_map_guided(
     let splats = blend::sample_splats(&src, &samples, cover_radius, opts.smoothing_sigma);
     // Blending matrix and compatible groups over the best `max_blend_candidates` of `pool`
     // (indices into `evals`, best first).
-    let select = |pool: &[usize]| {
+    type Selection<'a> = (
+        Vec<&'a candidates::Evaluated>,
+        faer::Mat<f64>,
+        Vec<Vec<usize>>,
+    );
+    let select = |pool: &[usize]| -> Selection<'_> {
         let maps: Vec<&candidates::Evaluated> = pool
             .iter()
             .take(opts.max_blend_candidates.max(1))
@@ -360,31 +376,47 @@ pub fn blended_intrinsic_map_guided(
     };
     let all: Vec<usize> = (0..evals.len()).collect();
     let (mut maps, mut bmat, mut groups) = select(&all);
-    if let Some(gd) = guide {
-        // Second pass over the candidates that agree with the guide; its top group replaces
-        // plain BIM's only when plain BIM's agrees markedly less (a symmetric swap), so that
-        // a guide with its own symmetric flips cannot spoil a good plain result.
-        let agree: Vec<f64> = evals
-            .par_iter()
-            .map(|e| guide_agreement(&e.image, &samples, gd, &tgt.mesh, guide_radius))
-            .collect();
-        let top = agree.iter().cloned().fold(0.0, f64::max);
-        let pool: Vec<usize> = all
-            .iter()
-            .copied()
-            .filter(|&i| agree[i] >= opts.guide_keep * top)
-            .collect();
-        info.guide_best_candidate_agreement = top;
-        info.guide_dropped_candidates = evals.len() - pool.len();
-        cancel.check()?;
-        let (maps2, bmat2, groups2) = select(&pool);
-        let plain = group_agreement(&maps, &groups[0], gd);
-        let filtered = group_agreement(&maps2, &groups2[0], gd);
-        info.guide_plain_agreement = plain;
-        info.guide_filtered_agreement = filtered;
-        if plain < opts.guide_switch * filtered {
-            info.guide_switched = true;
-            (maps, bmat, groups) = (maps2, bmat2, groups2);
+    // plain BIM's selection, kept when a guided one replaces it
+    let mut plain_sel: Option<(Vec<&candidates::Evaluated>, Vec<Vec<usize>>)> = None;
+    if !guides.is_empty() {
+        // Per guide, a second pass over the candidates that agree with it; the one of best
+        // agreement replaces plain BIM's only when it is followed far enough (`guide_min`) and
+        // plain BIM's agrees markedly less (a symmetric swap), so that a guide with its own
+        // symmetric flips cannot spoil a good plain result.
+        let mut best: Option<(usize, f64, f64, usize, Selection<'_>)> = None;
+        for (gi, gd) in guides.iter().enumerate() {
+            let agree: Vec<f64> = evals
+                .par_iter()
+                .map(|e| guide_agreement(&e.image, &samples, gd, &tgt.mesh, guide_radius))
+                .collect();
+            let top = agree.iter().cloned().fold(0.0, f64::max);
+            let pool: Vec<usize> = all
+                .iter()
+                .copied()
+                .filter(|&i| agree[i] >= opts.guide_keep * top)
+                .collect();
+            cancel.check()?;
+            let sel = select(&pool);
+            let filtered = group_agreement(&sel.0, &sel.2[0], gd);
+            info.guide_agreements.push(filtered);
+            if best.as_ref().is_none_or(|b| filtered > b.1) {
+                best = Some((gi, filtered, top, evals.len() - pool.len(), sel));
+            }
+        }
+        if let Some((gi, filtered, top, dropped, sel)) = best {
+            let plain = group_agreement(&maps, &groups[0], guides[gi]);
+            info.guide_chosen = gi;
+            info.guide_best_candidate_agreement = top;
+            info.guide_dropped_candidates = dropped;
+            info.guide_plain_agreement = plain;
+            info.guide_filtered_agreement = filtered;
+            if plain < opts.guide_switch * filtered {
+                info.guide_switched = true;
+                let plain_groups = std::mem::replace(&mut groups, sel.2);
+                let plain_maps = std::mem::replace(&mut maps, sel.0);
+                bmat = sel.1;
+                plain_sel = Some((plain_maps, plain_groups));
+            }
         }
     }
     info.blend_candidates = maps.len();
@@ -465,7 +497,10 @@ pub fn blended_intrinsic_map_guided(
         .filter(|&g| g < groups.len())
         .unwrap_or(best);
     info.chosen_group = best;
-    let dense = |g: &[usize], info: &mut BimInfo| -> Result<Vec<SurfacePoint>, BimError> {
+    let dense = |maps: &[&candidates::Evaluated],
+                 g: &[usize],
+                 info: &mut BimInfo|
+     -> Result<Vec<SurfacePoint>, BimError> {
         let gm: Vec<&candidates::Evaluated> = g.iter().map(|&i| maps[i]).collect();
         let results: Vec<(Option<SurfacePoint>, usize)> = (0..source.n_vertices())
             .into_par_iter()
@@ -494,13 +529,17 @@ pub fn blended_intrinsic_map_guided(
         }
         Ok(map)
     };
-    let map = dense(&groups[best], &mut info)?;
+    let map = dense(&maps, &groups[best], &mut info)?;
     info.flipped_faces = count_flipped_faces(source, target, &map);
+    let mut scratch = BimInfo::default();
+    let plain_map = match &plain_sel {
+        Some((pm, pg)) => Some(dense(pm, &pg[0], &mut scratch)?),
+        None => None,
+    };
     let mut group_maps = Vec::new();
     if opts.all_group_maps {
-        let mut scratch = BimInfo::default();
         for g in &groups {
-            group_maps.push(dense(g, &mut scratch)?);
+            group_maps.push(dense(&maps, g, &mut scratch)?);
         }
     }
     lap(&mut info, "blend", &mut t);
@@ -510,6 +549,7 @@ pub fn blended_intrinsic_map_guided(
         map,
         info,
         group_maps,
+        plain_map,
     })
 }
 

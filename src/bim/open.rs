@@ -128,15 +128,15 @@ fn face_components(mesh: &Mesh, topo: &Topology) -> usize {
     n
 }
 
-/// [`blended_intrinsic_map_guided`] for meshes that may have holes (module doc). `guide` (one
-/// target vertex per source vertex) refers to the real meshes. The result's map has one point
-/// per source vertex, on real target faces; `info.flipped_faces` is recounted on the real
+/// [`blended_intrinsic_map_guided`] for meshes that may have holes (module doc). `guides` (one
+/// target vertex per source vertex each) refer to the real meshes. The result's map has one
+/// point per source vertex, on real target faces; `info.flipped_faces` is recounted on the real
 /// meshes.
 pub fn blended_intrinsic_map_open(
     source: &Mesh,
     target: &Mesh,
     opts: &BimOptions,
-    guide: Option<&[u32]>,
+    guides: &[&[u32]],
     cancel: &CancelToken,
 ) -> Result<(BimResult, OpenInfo), BimError> {
     let (cs, info_s) = closed_copy(source, "source")?;
@@ -147,22 +147,22 @@ pub fn blended_intrinsic_map_open(
         images_moved_off_caps: 0,
     };
     if !info.capped() {
-        let r = blended_intrinsic_map_guided(source, target, opts, guide, cancel)?;
+        let r = blended_intrinsic_map_guided(source, target, opts, guides, cancel)?;
         return Ok((r, info));
     }
     let n = source.n_vertices();
-    let guide_ext: Option<Vec<u32>> = match guide {
-        Some(g) if g.len() == n => Some(extend_guide(&cs, g, n)),
-        Some(g) => {
+    let mut guides_ext: Vec<Vec<u32>> = Vec::with_capacity(guides.len());
+    for (i, g) in guides.iter().enumerate() {
+        if g.len() != n {
             return Err(BimError::InvalidGuide(format!(
-                "{} entries for a source of {n} vertices",
+                "guide {i}: {} entries for a source of {n} vertices",
                 g.len()
             )));
         }
-        None => None,
-    };
-    let mut r =
-        blended_intrinsic_map_guided(&cs.mesh, &ct.mesh, opts, guide_ext.as_deref(), cancel)?;
+        guides_ext.push(extend_guide(&cs, g, n));
+    }
+    let refs: Vec<&[u32]> = guides_ext.iter().map(|g| &g[..]).collect();
+    let mut r = blended_intrinsic_map_guided(&cs.mesh, &ct.mesh, opts, &refs, cancel)?;
     let back = |m: Vec<crate::mesh::SurfacePoint>, moved: &mut usize| {
         m.into_iter()
             .take(n)
@@ -182,6 +182,7 @@ pub fn blended_intrinsic_map_open(
         .into_iter()
         .map(|m| back(m, &mut ignore))
         .collect();
+    r.plain_map = r.plain_map.take().map(|m| back(m, &mut ignore));
     r.info.flipped_faces = count_flipped_faces(source, target, &r.map);
     Ok((r, info))
 }

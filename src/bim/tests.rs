@@ -144,7 +144,7 @@ fn a_noisy_guide_chooses_between_symmetric_maps() {
             &m,
             &target,
             &BimOptions::default(),
-            Some(&guide),
+            &[&guide],
             &CancelToken::never(),
         )
         .unwrap();
@@ -170,74 +170,88 @@ fn a_noisy_guide_chooses_between_symmetric_maps() {
         &m,
         &target,
         &BimOptions::default(),
-        Some(&identity[1..]),
+        &[&identity, &identity[1..]],
         &CancelToken::never(),
     );
     assert!(
-        matches!(&e, Err(BimError::InvalidGuide(r)) if r.contains(&format!("{}", n - 1))),
+        matches!(&e, Err(BimError::InvalidGuide(r)) if r.contains(&format!("guide 1: {} entries", n - 1))),
         "{e:?}"
     );
 }
 
+/// A guide with a tear (the upper half of the capsule mapped by the identity, the lower half by
+/// the half turn) cannot be followed as far by a continuous blend as a right guide: beside one
+/// it is not the guide chosen. When a guided selection replaces plain BIM's, plain BIM's map is
+/// returned too.
 #[test]
-fn pinched_vertex_is_split() {
-    // Two spheres glued at one vertex: Euler characteristic 3; splitting restores 4.
-    let a = generate::icosphere(1);
-    let n = a.n_vertices() as u32;
-    let top = a.vertices[0];
-    let mut v = a.vertices.clone();
-    v.extend(a.vertices[1..].iter().map(|p| {
-        [
-            -p[0] + 2.0 * top[0],
-            -p[1] + 2.0 * top[1],
-            -p[2] + 2.0 * top[2],
-        ]
-    }));
-    let mut f = a.faces.clone();
-    // mirrored copy: reverse orientation to stay outward; its vertex 0 is glued to vertex 0
-    f.extend(a.faces.iter().map(|t| {
-        let m = |u: u32| if u == 0 { 0 } else { u + n - 1 };
-        [m(t[0]), m(t[2]), m(t[1])]
-    }));
-    let glued = Mesh::new(v, f);
-    let topo = Topology::new(&glued);
-    let chi =
-        |m: &Mesh, t: &Topology| m.n_vertices() as i64 - t.n_edges() as i64 + m.n_faces() as i64;
-    assert_eq!(chi(&glued, &topo), 3);
-    let (split, k) = split_pinched_vertices(&glued, &topo);
-    assert_eq!(k, 1);
-    assert_eq!(chi(&split, &Topology::new(&split)), 4);
-    assert_eq!(split.faces.len(), glued.faces.len());
-}
-
-#[test]
-fn bim_refuses_non_genus_zero_and_honours_cancel() {
-    let torus = generate::torus(2.0, 0.5, 24, 12);
-    let sphere = generate::icosphere(2);
-    let e = blended_intrinsic_map(
-        &torus,
-        &sphere,
+fn a_torn_guide_loses_to_a_right_one_and_plain_bim_is_kept_beside_a_switch() {
+    let (m, turn) = half_turn_capsule();
+    let target = m.transformed(
+        generate::rotation([0.2, 0.9, -0.3], 0.7),
+        1.0,
+        [1.0, 0.0, 2.0],
+    );
+    let n = m.n_vertices();
+    let sa = target.area().sqrt();
+    let torn: Vec<u32> = (0..n)
+        .map(|v| {
+            if m.vertices[v][2] > 0.0 {
+                v as u32
+            } else {
+                turn[v]
+            }
+        })
+        .collect();
+    let identity: Vec<u32> = (0..n as u32).collect();
+    let never = CancelToken::never();
+    let plain =
+        blended_intrinsic_map_guided(&m, &target, &BimOptions::default(), &[], &never).unwrap();
+    let err = |map: &[SurfacePoint], truth: &[u32]| {
+        (0..n)
+            .map(|v| {
+                norm(sub(
+                    map[v].position(&target),
+                    target.vertices[truth[v] as usize],
+                )) / sa
+            })
+            .sum::<f64>()
+            / n as f64
+    };
+    // the right guide is the map plain BIM did not pick
+    let right = if err(&plain.map, &identity) < err(&plain.map, &turn) {
+        &turn
+    } else {
+        &identity
+    };
+    let mut rng = crate::linalg::Rng::new(11);
+    let noisy: Vec<u32> = right
+        .iter()
+        .map(|&t| {
+            if rng.below(10) < 3 {
+                rng.below(n) as u32
+            } else {
+                t
+            }
+        })
+        .collect();
+    let res = blended_intrinsic_map_guided(
+        &m,
+        &target,
         &BimOptions::default(),
-        &CancelToken::never(),
-    );
+        &[&torn, &noisy],
+        &never,
+    )
+    .unwrap();
+    eprintln!("both guides: {:?}", res.info);
+    assert_eq!(res.info.guide_agreements.len(), 2);
+    assert_eq!(res.info.guide_chosen, 1, "{:?}", res.info.guide_agreements);
+    assert!(res.info.guide_agreements[0] < res.info.guide_agreements[1]);
+    assert!(res.info.guide_switched);
+    let mean = err(&res.map, right);
     assert!(
-        matches!(e, Err(BimError::NotGenusZero { mesh: "source", .. })),
-        "{e:?}"
+        mean < 0.03,
+        "mean error {mean} against the right guide's map"
     );
-    let rect = generate::rectangle(1.0, 1.0, 4, 4);
-    let e = blended_intrinsic_map(
-        &sphere,
-        &rect,
-        &BimOptions::default(),
-        &CancelToken::never(),
-    );
-    assert!(
-        matches!(e, Err(BimError::NotGenusZero { mesh: "target", .. })),
-        "{e:?}"
-    );
-    let src = bumpy_capsule();
-    let stop = CancelToken::new();
-    stop.cancel();
-    let e = blended_intrinsic_map(&src, &src, &BimOptions::default(), &stop);
-    assert!(matches!(e, Err(BimError::Canceled(_))), "{e:?}");
+    assert_eq!(res.plain_map.as_deref(), Some(&plain.map[..]));
+    assert!(plain.plain_map.is_none());
 }

@@ -137,7 +137,7 @@ pub fn guided_bim(
         &src.mesh,
         &tgt.mesh,
         opts,
-        guide.as_deref(),
+        &guide.as_deref().into_iter().collect::<Vec<_>>(),
         &CancelToken::never(),
     )?;
     res.info.timings_s.insert(0, ("guide".into(), guide_s));

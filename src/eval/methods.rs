@@ -181,10 +181,11 @@ pub fn library_maps(
                 source,
                 &MeshGeometry::new(target),
                 None,
-                guide.as_deref(),
+                &guide.as_deref().into_iter().collect::<Vec<_>>(),
                 &mut rec,
             )
-            .map_err(|e| format!("Blended Intrinsic Maps (T0): {e}"))?;
+            .map_err(|e| format!("Blended Intrinsic Maps (T0): {e}"))?
+            .points;
             &bim
         }
     };

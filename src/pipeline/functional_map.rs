@@ -17,10 +17,20 @@
 //! (the same pair: 0.019 on all 5000 vertices, 0.087 on 3000 samples), hence
 //! [`ZOOMOUT_SAMPLES`] covers the 5k benchmark meshes whole.
 //!
+//! Choosing by energy alone (`options.choose_by = energy`) let a wrong basin win on 8 of the
+//! 71 SCAPE pairs (errors 0.16-0.50 at main 8b8ed39): descriptor candidates with the arms
+//! swapped, or the upper body turned front to back against the legs, had ZoomOut energies as
+//! low as the right ones. Such a map has a tear no continuous map has, so by default
+//! (`t0_agreement`) every descriptor candidate guides BIM, which keeps the guide its
+//! continuous blend follows best (`bim::BimOptions::guide_min`), and the candidates are then
+//! compared by energy only among those that agree with T0 ([`t0_agreement`],
+//! [`T0_AGREEMENT_SLACK`]); only those start the refinement (docs/results/guide_choice.md).
+//!
 //! The ZoomOut energy of `(C, T)` is the area-weighted mean over source vertices p of
 //! `|Phi_N[p, :k_N] - Phi_M[T(p), :k_M] C^T|^2` (the quantity ZoomOut's point step minimises;
 //! C is k_N x k_M, target to source, DESIGN.md §1). It needs no ground truth.
 
+use super::CandidateChoice;
 use super::stages::Recorder;
 use super::{PipelineError, Stage};
 use crate::cancel::Canceled;
@@ -28,7 +38,7 @@ use crate::fmap::{
     FmapError, FmapOptions, OrientedZoomOutOptions, ZoomOutOptions, ZoomOutSamples,
     both_descriptors, oriented_zoomout, zoomout_sampled,
 };
-use crate::mesh::{Mesh, SurfacePoint};
+use crate::mesh::{Mesh, SurfacePoint, norm, sub};
 use crate::spectral::Eigenbasis;
 use faer::{Mat, MatRef};
 use serde::Serialize;
@@ -74,12 +84,26 @@ pub struct FmapCandidate {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub family_weights: Option<[f64; 5]>,
     pub zoomout_energy: f64,
+    /// With `choose_by = t0_agreement`: the agreement of its point map with T0 ([`t0_agreement`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub t0_agreement: Option<f64>,
+    /// For a descriptor candidate that guided BIM: the agreement with it of BIM's top group
+    /// over the candidates that agree with it (`bim::BimInfo::guide_agreements`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bim_guide_agreement: Option<f64>,
 }
 
 /// `functional_map` of a result: which C the flow followed, and the candidates compared.
 #[derive(Clone, Debug, Serialize)]
 pub struct FunctionalMapReport {
     pub chosen: FmapOrigin,
+    /// The candidate (index into `candidates`) whose guided selection BIM used for T0; absent
+    /// when BIM kept its plain selection, or T0 was given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bim_guided_by: Option<usize>,
+    /// When a guide switched BIM's selection: which of BIM's two maps became T0, and why.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub initial_map_choice: Option<InitialMapChoice>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub candidates: Vec<FmapCandidate>,
 }
@@ -272,23 +296,68 @@ fn energy_of_rows(
     if area > 0.0 { total / area } else { f64::NAN }
 }
 
-/// The candidate of smallest ZoomOut energy (ties and NaN keep the earlier one).
-pub fn least_energy(
+/// ZoomOut energies of the candidates under their own C.
+pub fn energies(estimates: &[Estimate], basis_n: &Eigenbasis, basis_m: &Eigenbasis) -> Vec<f64> {
+    estimates
+        .iter()
+        .map(|e| zoomout_energy(e.c.as_ref(), &e.map, basis_n, basis_m))
+        .collect()
+}
+
+/// Index of the least energy among the candidates marked `allowed` (all when `None`); ties and
+/// NaN energies keep the earlier one; 0 when none is allowed.
+pub fn least_allowed(energies: &[f64], allowed: Option<&[bool]>) -> usize {
+    let mut best: Option<usize> = None;
+    for (i, &e) in energies.iter().enumerate() {
+        if allowed.is_none_or(|a| a[i]) && best.is_none_or(|b| e < energies[b]) {
+            best = Some(i);
+        }
+    }
+    best.unwrap_or(0)
+}
+
+/// BIM's guides among the descriptor candidates (indices, least energy first): all of them
+/// with `t0_agreement`, the least-energy one with `energy`.
+pub fn guides(
     estimates: &[Estimate],
     basis_n: &Eigenbasis,
     basis_m: &Eigenbasis,
-) -> (usize, Vec<f64>) {
-    let energies: Vec<f64> = estimates
-        .iter()
-        .map(|e| zoomout_energy(e.c.as_ref(), &e.map, basis_n, basis_m))
-        .collect();
-    let mut best = 0;
-    for (i, &e) in energies.iter().enumerate() {
-        if e < energies[best] {
-            best = i;
+    choice: CandidateChoice,
+) -> Vec<usize> {
+    let e = energies(estimates, basis_n, basis_m);
+    match choice {
+        CandidateChoice::Energy => vec![least_allowed(&e, None)],
+        CandidateChoice::T0Agreement => {
+            let mut order: Vec<usize> = (0..estimates.len()).collect();
+            order.sort_by(|&a, &b| e[a].total_cmp(&e[b]));
+            order
         }
     }
-    (best, energies)
+}
+
+/// A source vertex agrees with T0 when its image under `map` lies within this distance
+/// (× √Area of the target, 3-D chord) of T0's image: BIM's `guide_radius`.
+pub const T0_AGREEMENT_RADIUS: f64 = 0.1;
+
+/// A candidate may be the flow's C when its [`t0_agreement`] is at least the best one's minus
+/// this. Chosen on the 8 SCAPE pairs the energy rule got wrong and 4 it got right
+/// (docs/results/guide_choice.md): the wrong maps (arms swapped, upper body turned) agree at
+/// 0.43-0.83, the right ones at 0.93-1 (mesh013 -> mesh038: 0.834 against 0.932; 0.1 let it in).
+pub const T0_AGREEMENT_SLACK: f64 = 0.05;
+
+/// Area-weighted fraction of source vertices whose image under the vertex map `map` lies
+/// within [`T0_AGREEMENT_RADIUS`] √Area(M) of T0's image.
+pub fn t0_agreement(map: &[u32], t0: &[SurfacePoint], target: &Mesh, basis_n: &Eigenbasis) -> f64 {
+    let radius = T0_AGREEMENT_RADIUS * target.area().sqrt();
+    let (mut hit, mut total) = (0.0, 0.0);
+    for (p, (&v, q)) in map.iter().zip(t0).enumerate() {
+        let a = basis_n.mass.get(p).copied().unwrap_or(0.0);
+        total += a;
+        if norm(sub(target.vertices[v as usize], q.position(target))) <= radius {
+            hit += a;
+        }
+    }
+    if total > 0.0 { hit / total } else { 0.0 }
 }
 
 /// The functional maps of stage `functional_map` and the one the flow follows.
@@ -297,72 +366,157 @@ pub struct Chosen {
     pub estimates: Vec<Estimate>,
     /// Index of the C the flow follows.
     pub chosen: usize,
+    /// Which candidates may start the refinement (all but those that disagree with T0).
+    pub plausible: Vec<bool>,
 }
 
-/// Stage `functional_map`: the C the flow follows (module doc). `descriptor` holds the
-/// descriptor estimates; `c_t0` is T0's functional map (k x k).
-#[allow(clippy::too_many_arguments)]
-pub fn choose(
+/// How T0 was made from the descriptor candidates: the guides BIM was given (indices into the
+/// candidates) and BIM's info (absent for a given T0).
+pub struct T0Guidance<'a> {
+    pub guides: &'a [usize],
+    pub bim: Option<&'a crate::bim::BimInfo>,
+}
+
+/// Which of BIM's two maps is T0 when a guide switched BIM's selection (module doc): the one
+/// whose ZoomOut from its functional map reaches the smaller energy.
+#[derive(Clone, Debug, Serialize)]
+pub struct InitialMapChoice {
+    /// `guided` or `plain`.
+    pub kept: &'static str,
+    /// ZoomOut energy from the guided selection's map and from plain BIM's.
+    pub guided_zoomout_energy: f64,
+    pub plain_zoomout_energy: f64,
+}
+
+/// ZoomOut from the functional map `c_t0` of a T0 (on [`ZOOMOUT_SAMPLES`] samples): the
+/// `zoomout_of_initial_map` candidate, and its ZoomOut energy.
+pub fn zoomout_of_initial_map(
     source: &Mesh,
     target: &Mesh,
-    mut descriptor: Vec<Estimate>,
     c_t0: MatRef<'_, f64>,
     basis_n: &Eigenbasis,
     basis_m: &Eigenbasis,
+    rec: &mut Recorder<'_>,
+) -> Result<(Estimate, f64), PipelineError> {
+    rec.cancel.check()?;
+    let t = Instant::now();
+    let samples = ZoomOutSamples::farthest(source, target, ZOOMOUT_SAMPLES);
+    let z = zoomout_sampled(c_t0, basis_n, basis_m, &samples, &ZoomOutOptions::default())
+        .map_err(fmap_error)?;
+    rec.time("zoomout_t0", t);
+    let e = Estimate {
+        origin: FmapOrigin::ZoomoutOfInitialMap,
+        orient_weight: None,
+        family_weights: None,
+        c: z.c,
+        map: z.map,
+    };
+    let energy = zoomout_energy(e.c.as_ref(), &e.map, basis_n, basis_m);
+    Ok((e, energy))
+}
+
+/// Stage `functional_map`: the C the flow follows (module doc). `descriptor` holds the
+/// descriptor estimates; `t0` is T0 and `t0_zoomout` the ZoomOut from its functional map
+/// (absent when `zoomout_enabled` is false or C is given).
+#[allow(clippy::too_many_arguments)]
+pub fn choose(
+    mut descriptor: Vec<Estimate>,
+    t0: &[SurfacePoint],
+    target: &Mesh,
+    t0_zoomout: Option<Estimate>,
+    initial_map_choice: Option<InitialMapChoice>,
+    guidance: &T0Guidance<'_>,
+    basis_n: &Eigenbasis,
+    basis_m: &Eigenbasis,
     zoomout_enabled: bool,
+    choice: CandidateChoice,
     rec: &mut Recorder<'_>,
 ) -> Result<(Chosen, FunctionalMapReport), PipelineError> {
     rec.at(Stage::FunctionalMap, 0.0)?;
     let given = descriptor
         .iter()
         .any(|e| matches!(e.origin, FmapOrigin::Given | FmapOrigin::Supervised));
-    if !zoomout_enabled || given {
-        let report = FunctionalMapReport {
-            chosen: descriptor[0].origin,
-            candidates: Vec::new(),
-        };
-        rec.report(Stage::FunctionalMap, 1.0);
-        return Ok((
-            Chosen {
-                estimates: descriptor,
-                chosen: 0,
-            },
-            report,
-        ));
-    }
-    let t = Instant::now();
-    let samples = ZoomOutSamples::farthest(source, target, ZOOMOUT_SAMPLES);
-    let z = zoomout_sampled(c_t0, basis_n, basis_m, &samples, &ZoomOutOptions::default())
-        .map_err(fmap_error)?;
-    rec.time("zoomout_t0", t);
-    descriptor.push(Estimate {
-        origin: FmapOrigin::ZoomoutOfInitialMap,
-        orient_weight: None,
-        family_weights: None,
-        c: z.c,
-        map: z.map,
-    });
+    let t0_zoomout = match t0_zoomout {
+        Some(z) if zoomout_enabled && !given => z,
+        _ => {
+            let report = FunctionalMapReport {
+                chosen: descriptor[0].origin,
+                bim_guided_by: None,
+                initial_map_choice,
+                candidates: Vec::new(),
+            };
+            rec.report(Stage::FunctionalMap, 1.0);
+            let plausible = vec![true; descriptor.len()];
+            return Ok((
+                Chosen {
+                    estimates: descriptor,
+                    chosen: 0,
+                    plausible,
+                },
+                report,
+            ));
+        }
+    };
+    descriptor.push(t0_zoomout);
     rec.cancel.check()?;
-    let (chosen, energies) = least_energy(&descriptor, basis_n, basis_m);
+    let energies = energies(&descriptor, basis_n, basis_m);
+    let agreements: Option<Vec<f64>> = match choice {
+        CandidateChoice::Energy => None,
+        CandidateChoice::T0Agreement => Some(
+            descriptor
+                .iter()
+                .map(|e| t0_agreement(&e.map, t0, target, basis_n))
+                .collect(),
+        ),
+    };
+    let plausible: Vec<bool> = match &agreements {
+        None => vec![true; descriptor.len()],
+        Some(a) => {
+            let best = a.iter().copied().fold(0.0, f64::max);
+            a.iter().map(|&x| x >= best - T0_AGREEMENT_SLACK).collect()
+        }
+    };
+    let chosen = least_allowed(&energies, Some(&plausible));
+    // BIM's per-guide agreements, by candidate
+    let mut bim_agreement: Vec<Option<f64>> = vec![None; descriptor.len()];
+    let mut bim_guided_by = None;
+    if let Some(info) = guidance.bim {
+        for (gi, &cand) in guidance.guides.iter().enumerate() {
+            if let Some(slot) = bim_agreement.get_mut(cand) {
+                *slot = info.guide_agreements.get(gi).copied();
+            }
+        }
+        let kept_plain = initial_map_choice
+            .as_ref()
+            .is_some_and(|c| c.kept == "plain");
+        if info.guide_switched && !kept_plain {
+            bim_guided_by = guidance.guides.get(info.guide_chosen).copied();
+        }
+    }
     let candidates = descriptor
         .iter()
-        .zip(&energies)
-        .map(|(e, &zoomout_energy)| FmapCandidate {
+        .enumerate()
+        .map(|(i, e)| FmapCandidate {
             origin: e.origin,
             orient_weight: e.orient_weight,
             family_weights: e.family_weights,
-            zoomout_energy,
+            zoomout_energy: energies[i],
+            t0_agreement: agreements.as_ref().map(|a| a[i]),
+            bim_guide_agreement: bim_agreement[i],
         })
         .collect();
     rec.report(Stage::FunctionalMap, 1.0);
     let report = FunctionalMapReport {
         chosen: descriptor[chosen].origin,
+        bim_guided_by,
+        initial_map_choice,
         candidates,
     };
     Ok((
         Chosen {
             estimates: descriptor,
             chosen,
+            plausible,
         },
         report,
     ))
@@ -387,8 +541,7 @@ mod tests {
     use crate::spectral::{EigenOptions, compute_eigenbasis};
 
     #[test]
-    fn surface_energy_of_one_hot_points_is_the_vertex_energy_and_least_energy_picks_the_first_minimum()
-     {
+    fn surface_energy_of_one_hot_points_is_the_vertex_energy_and_the_choice_helpers() {
         let m = crate::mesh::generate::ellipsoid(2, [1.2, 0.8, 0.6]);
         let b =
             compute_eigenbasis(&m, 10, &EigenOptions::default(), &CancelToken::never()).unwrap();
@@ -427,7 +580,7 @@ mod tests {
             })
             .sum();
         assert!((one(&mid) - expect).abs() <= 1e-12 * expect.max(1e-300));
-        // least_energy: the identity wins; among equal energies the earlier one.
+        // least_allowed: the identity wins; among equal energies the earlier one.
         let id: Vec<u32> = (0..n).collect();
         let est = |map: &Vec<u32>| Estimate {
             origin: FmapOrigin::Given,
@@ -436,10 +589,26 @@ mod tests {
             c: Mat::identity(10, 10),
             map: map.clone(),
         };
-        let (i, e) = least_energy(&[est(&shifted), est(&id), est(&id)], &b, &b);
-        assert_eq!(i, 1);
+        let e = energies(&[est(&shifted), est(&id), est(&id)], &b, &b);
+        assert_eq!(least_allowed(&e, None), 1);
+        assert_eq!(least_allowed(&e, Some(&[true, false, true])), 2);
+        assert_eq!(least_allowed(&e, Some(&[false; 3])), 0);
         assert_eq!(e.len(), 3);
         assert!(e[1] < e[0] && e[1] == e[2]);
+        // t0_agreement: the identity agrees with itself everywhere, the shifted map where its
+        // images are within the radius only
+        let t0 = crate::correspondence::vertex_map_points(&m, &id).unwrap();
+        assert_eq!(t0_agreement(&id, &t0, &m, &b), 1.0);
+        let r = T0_AGREEMENT_RADIUS * m.area().sqrt();
+        let (mut hit, mut all) = (0.0, 0.0);
+        for (p, &q) in shifted.iter().enumerate() {
+            all += b.mass[p];
+            if norm(sub(m.vertices[q as usize], m.vertices[p])) <= r {
+                hit += b.mass[p];
+            }
+        }
+        let a = t0_agreement(&shifted, &t0, &m, &b);
+        assert!((a - hit / all).abs() < 1e-12 && a < 0.5, "{a}");
     }
 
     #[test]

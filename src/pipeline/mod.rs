@@ -17,7 +17,7 @@ mod validate;
 pub use crate::correspondence::{GroundTruth, InitialMap, MapOutput};
 pub use error::PipelineError;
 pub use functional_map::{FmapCandidate, FmapOrigin, FunctionalMapReport};
-pub use options::{FieldBasisKind, PipelineOptions};
+pub use options::{CandidateChoice, FieldBasisKind, PipelineOptions};
 pub use result::{
     Baseline, FlowMetrics, MatchMetrics, MatchResult, MeshSummary, ObjectiveReport, PerPointErrors,
     PointsOutput, RefineReport, Timings, VectorFieldReport, VertexBaseline,
@@ -162,23 +162,72 @@ pub fn run(
             &mut rec,
         )?,
     };
-    let t0_points = stages::initial_map(
+    let guides = functional_map::guides(&first, &basis_n, &basis_m, opts.choose_by);
+    let guide_maps: Vec<&[u32]> = guides.iter().map(|&i| &first[i].map[..]).collect();
+    let t0 = stages::initial_map(
         src,
         &geom_m,
         input.initial_map.as_ref(),
-        Some(&first[functional_map::least_energy(&first, &basis_n, &basis_m).0].map),
+        &guide_maps,
         &mut rec,
     )?;
-    // The C the flow follows: chosen between the descriptor C and ZoomOut of C_T0.
-    let c_t0 = functional_map::initial_map_fmap(&t0_points, tgt, &basis_n, &basis_m, opts.k)?;
+    // ZoomOut from T0's functional map; when a guide switched BIM's selection (with
+    // `choose_by = t0_agreement`), from plain BIM's map too, and T0 is the one of smaller
+    // ZoomOut energy (`functional_map` module doc).
+    let zoomout_t0 = opts.zoomout
+        && first
+            .iter()
+            .all(|e| !matches!(e.origin, FmapOrigin::Given | FmapOrigin::Supervised));
+    let mut t0_points = t0.points;
+    let mut c_t0 = functional_map::initial_map_fmap(&t0_points, tgt, &basis_n, &basis_m, opts.k)?;
+    let mut t0_zoomout = None;
+    let mut initial_map_choice = None;
+    if zoomout_t0 {
+        let (z, e) = functional_map::zoomout_of_initial_map(
+            src,
+            tgt,
+            c_t0.as_ref(),
+            &basis_n,
+            &basis_m,
+            &mut rec,
+        )?;
+        t0_zoomout = Some(z);
+        if let (Some(plain), CandidateChoice::T0Agreement) = (t0.plain_bim, opts.choose_by) {
+            let c_plain =
+                functional_map::initial_map_fmap(&plain, tgt, &basis_n, &basis_m, opts.k)?;
+            let (zp, ep) = functional_map::zoomout_of_initial_map(
+                src,
+                tgt,
+                c_plain.as_ref(),
+                &basis_n,
+                &basis_m,
+                &mut rec,
+            )?;
+            let keep_plain = ep < e;
+            initial_map_choice = Some(functional_map::InitialMapChoice {
+                kept: if keep_plain { "plain" } else { "guided" },
+                guided_zoomout_energy: e,
+                plain_zoomout_energy: ep,
+            });
+            if keep_plain {
+                (t0_points, c_t0, t0_zoomout) = (plain, c_plain, Some(zp));
+            }
+        }
+    }
     let (chosen, fmap_report) = functional_map::choose(
-        src,
-        tgt,
         first,
-        c_t0.as_ref(),
+        &t0_points,
+        tgt,
+        t0_zoomout,
+        initial_map_choice,
+        &functional_map::T0Guidance {
+            guides: &guides,
+            bim: t0.bim.as_ref(),
+        },
         &basis_n,
         &basis_m,
         opts.zoomout,
+        opts.choose_by,
         &mut rec,
     )?;
     let estimate = &chosen.estimates[chosen.chosen];

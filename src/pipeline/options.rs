@@ -13,6 +13,22 @@ pub enum FieldBasisKind {
     LaplaceBeltrami,
 }
 
+/// How the pipeline chooses between candidate maps of the same pair: BIM's guides, the C the
+/// flow follows, and the refinement starts (`pipeline::functional_map`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum CandidateChoice {
+    /// Every descriptor candidate guides BIM (the one a continuous blend follows best is kept);
+    /// the flow's C is the least-energy candidate among those whose point map agrees with T0
+    /// within `functional_map::T0_AGREEMENT_SLACK` of the best, and only those start the
+    /// refinement.
+    #[default]
+    T0Agreement,
+    /// The least ZoomOut energy alone: the least-energy descriptor candidate guides BIM, the
+    /// least-energy candidate is the flow's C, every candidate starts the refinement.
+    Energy,
+}
+
 /// Options of a matching job; every field has a default (serde `default`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -31,6 +47,8 @@ pub struct PipelineOptions {
     /// smaller ZoomOut energy is used. `false`: the plain k x k fit of Eq. (1). A given C is used
     /// as it is either way.
     pub zoomout: bool,
+    /// How candidate maps are chosen between ([`CandidateChoice`]).
+    pub choose_by: CandidateChoice,
     /// Compute the metrics (distortion, area ratios, errors when a ground truth is given).
     pub metrics: bool,
     /// Refinement of the flowed map (`crate::refine`); `refine.enabled = false` skips it.
@@ -46,6 +64,7 @@ impl Default for PipelineOptions {
             max_iters: 200,
             field_basis: FieldBasisKind::Hodge,
             zoomout: true,
+            choose_by: CandidateChoice::T0Agreement,
             metrics: true,
             refine: crate::refine::RefineOptions::default(),
         }

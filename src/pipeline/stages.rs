@@ -129,25 +129,39 @@ pub fn nn_baseline(
     Ok(nn)
 }
 
-/// T0 as target surface points: the given map, or Blended Intrinsic Maps guided by `guide`
-/// (genus 0; holes are capped on copies, with a warning).
+/// T0 from stage `initial_map`.
+pub struct InitialMapOut {
+    /// T0 as target surface points: the given map, or BIM's.
+    pub points: Vec<SurfacePoint>,
+    /// When a guide switched BIM's selection: plain BIM's map (`bim::BimResult::plain_map`).
+    pub plain_bim: Option<Vec<SurfacePoint>>,
+    /// BIM's info (absent for a given T0).
+    pub bim: Option<crate::bim::BimInfo>,
+}
+
+/// T0: the given map, or Blended Intrinsic Maps guided by `guides` (genus 0; holes are capped
+/// on copies, with a warning).
 pub fn initial_map(
     source: &Mesh,
     target: &MeshGeometry<'_>,
     given: Option<&InitialMap>,
-    guide: Option<&[u32]>,
+    guides: &[&[u32]],
     rec: &mut Recorder<'_>,
-) -> Result<Vec<SurfacePoint>, PipelineError> {
+) -> Result<InitialMapOut, PipelineError> {
     rec.at(Stage::InitialMap, 0.0)?;
-    let points = match given {
-        Some(init) => given_points(target, init)?,
+    let out = match given {
+        Some(init) => InitialMapOut {
+            points: given_points(target, init)?,
+            plain_bim: None,
+            bim: None,
+        },
         None => {
             let t = Instant::now();
             let (r, holes) = crate::bim::open::blended_intrinsic_map_open(
                 source,
                 target.mesh(),
                 &crate::bim::BimOptions::default(),
-                guide,
+                guides,
                 rec.cancel,
             )
             .map_err(|e| match e {
@@ -162,11 +176,15 @@ pub fn initial_map(
             })?;
             rec.time("initial_map", t);
             rec.warnings.extend(holes.warning());
-            r.map
+            InitialMapOut {
+                points: r.map,
+                plain_bim: r.plain_map,
+                bim: Some(r.info),
+            }
         }
     };
     rec.report(Stage::InitialMap, 1.0);
-    Ok(points)
+    Ok(out)
 }
 
 /// A given T0 as surface points (validated by [`super::validate_input`]), with the target's
@@ -351,7 +369,8 @@ pub struct RefineCandidate {
 }
 
 /// Refinement with all of C's frequencies (stage `refine`, `crate::refine`), from the flowed map,
-/// from the NN map of the chosen C, or from the flowed map and every distinct candidate's NN map
+/// from the NN map of the chosen C, or from the flowed map and every distinct plausible
+/// candidate's NN map (`Chosen::plausible`)
 /// ([`SAME_POINT_MAP`]) keeping the result of smallest energy under the chosen C (`opts.start`).
 /// Returns the kept result and the candidates in the order they ran. The runs share one
 /// [`RefineSetup`] (the job's geometry, the smoother factorised once).
@@ -373,13 +392,15 @@ pub fn refine(
         RefineStart::Flow => vec![None],
         RefineStart::Nn => vec![Some(fmaps.chosen)],
         RefineStart::Best => {
-            // the chosen C's point map first, then the other candidates' that differ from
-            // every point map already kept
+            // the chosen C's point map first, then the other plausible candidates' that differ
+            // from every point map already kept
             let mut kept: Vec<usize> = vec![fmaps.chosen];
             for j in 0..fmaps.estimates.len() {
-                let distinct = kept.iter().all(|&i| {
-                    agreement(&fmaps.estimates[i].map, &fmaps.estimates[j].map) < SAME_POINT_MAP
-                });
+                let plausible = fmaps.plausible.get(j).copied().unwrap_or(true);
+                let distinct = plausible
+                    && kept.iter().all(|&i| {
+                        agreement(&fmaps.estimates[i].map, &fmaps.estimates[j].map) < SAME_POINT_MAP
+                    });
                 if distinct {
                     kept.push(j);
                 }

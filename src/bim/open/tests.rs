@@ -32,7 +32,7 @@ fn holed_pair_error(sa: &[usize], ta: &[usize]) -> (f64, f64) {
         &src,
         &tgt,
         &BimOptions::default(),
-        None,
+        &[],
         &CancelToken::never(),
     )
     .unwrap();
@@ -94,14 +94,14 @@ fn closed_meshes_go_to_bim_unchanged_and_genus_is_named() {
     let full = super::super::tests::bumpy_capsule();
     let no = CancelToken::never();
     let (a, info) =
-        blended_intrinsic_map_open(&full, &full, &BimOptions::default(), None, &no).unwrap();
+        blended_intrinsic_map_open(&full, &full, &BimOptions::default(), &[], &no).unwrap();
     let b = super::super::blended_intrinsic_map(&full, &full, &BimOptions::default(), &no).unwrap();
     assert_eq!(a.map, b.map);
     assert!(!info.capped() && info.warning().is_none());
     // a torus with a hole is still genus 1
     let torus = generate::torus(2.0, 0.5, 24, 12);
     let (holed, _) = generate::punch_holes(&torus, &[torus.vertices[0]], 0.2);
-    let e = blended_intrinsic_map_open(&full, &holed, &BimOptions::default(), None, &no);
+    let e = blended_intrinsic_map_open(&full, &holed, &BimOptions::default(), &[], &no);
     match e {
         Err(BimError::NotGenusZero {
             mesh: "target",
@@ -129,7 +129,7 @@ fn closed_meshes_go_to_bim_unchanged_and_genus_is_named() {
             )
             .collect(),
     );
-    let e = blended_intrinsic_map_open(&two, &full, &BimOptions::default(), None, &no);
+    let e = blended_intrinsic_map_open(&two, &full, &BimOptions::default(), &[], &no);
     assert!(
         matches!(&e, Err(BimError::NotGenusZero { mesh: "source", reason }) if reason.contains("components")),
         "{e:?}"
