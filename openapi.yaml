@@ -606,6 +606,14 @@ components:
             by ZoomOut and ZoomOut of T0's functional map, by the
             smallest ZoomOut energy (see the result's functional_map); false: the plain k x k
             descriptor fit. A given functional_map is used as it is.
+        choose_by:
+          type: string
+          enum: [t0_agreement, energy]
+          description: >-
+            how candidate maps are chosen (default t0_agreement): every descriptor candidate
+            guides BIM, and the flow's C is the least-energy candidate among those whose point
+            map agrees with T0 (only those start the refinement); energy: the least ZoomOut
+            energy alone
         metrics: {type: boolean}
         refine:
           type: object
@@ -903,6 +911,22 @@ components:
             chosen:
               type: string
               enum: [given, descriptor_fit, oriented_zoomout, zoomout_of_initial_map, supervised]
+            bim_guided_by:
+              type: integer
+              minimum: 0
+              description: >-
+                index into candidates of the descriptor candidate whose guided selection BIM
+                used for T0; absent when T0 is plain BIM's or was given
+            initial_map_choice:
+              type: object
+              required: [kept, guided_zoomout_energy, plain_zoomout_energy]
+              description: >-
+                when a guide switched BIM's selection: which of BIM's two maps became T0 (the
+                one whose ZoomOut reached the smaller energy)
+              properties:
+                kept: {type: string, enum: [guided, plain]}
+                guided_zoomout_energy: {type: number}
+                plain_zoomout_energy: {type: number}
             candidates:
               type: array
               items:
@@ -920,6 +944,16 @@ components:
                     items: {type: number}
                     description: per-family descriptor weights of the fit (hks, wks, curvature, log_curvature, saliency), when not all 1
                   zoomout_energy: {type: number}
+                  t0_agreement:
+                    type: number
+                    minimum: 0
+                    maximum: 1
+                    description: area fraction of source vertices whose image is within 0.1 sqrt(area) of T0's (choose_by t0_agreement)
+                  bim_guide_agreement:
+                    type: number
+                    minimum: 0
+                    maximum: 1
+                    description: for a descriptor candidate that guided BIM, the fraction of BIM's samples at which its guided selection follows it
         baseline:
           type: object
           required: [nn]
