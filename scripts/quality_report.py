@@ -16,6 +16,10 @@ SETS (pairs in this order; `--pairs N` keeps the first N of each set)
   faust5       FAUST-5k, the first 5 pairs of test_pairs.txt with both shapes in 080-089.
   scape_cgt10  the first 10 SCAPE pairs with C = C_gt (scripts/cgt_distorted_t0.py) and BIM's T0
                (`flowmatch bim S T`), as scripts/refine_cgt_eval.py makes them.
+  scape_res5   the first 5 SCAPE pairs with the target subdivided once (1-to-4 midpoint, ~50k
+               vertices; generated in WORKDIR/res_generated): a pair of different resolutions. The
+               subdivision keeps the target's 12500 vertices first, so the ground truth is the
+               identity on the source's vertex ids (written as .vts files, no symmetric one).
   holes        TOSCA-5k victoria0 -> victoria10 (3 boundary loops) and a generated ellipsoid with
                two holes (scripts/icosphere.py level 4, faces deleted) matched to a rescaled copy:
                only flowmatch; the check is that it runs and its map is valid (the evaluator's
@@ -51,7 +55,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
 sys.path.insert(0, HERE)  # scripts/icosphere.py
 
-SETS = ["scape71", "tosca16", "faust5", "scape_cgt10", "holes"]
+SETS = ["scape71", "tosca16", "faust5", "scape_cgt10", "scape_res5", "holes"]
 TOOL_HINT = "pip install pyfmaps pygeodesic   (see ../shared/peers/README.md)"
 
 
@@ -171,6 +175,14 @@ def make_sets(a, names):
             out["scape71"] = [mk(s, t, "standard") for s, t in pairs]
         if "scape_cgt10" in names:
             out["scape_cgt10"] = [mk(s, t, "cgt") for s, t in pairs[:10]]
+    if "scape_res5" in names:
+        gen = os.path.join(a.workdir, "res_generated")
+        ident = os.path.join(gen, "identity_12500.vts")
+        out["scape_res5"] = [
+            {"name": f"{s}->{t}_sub1", "kind": "standard", "source": scape_mesh(s),
+             "target": os.path.join(gen, t + "_sub1.off"), "gt": {"vts": [ident, ident]},
+             "subdivide": {"mesh": scape_mesh(t), "out": os.path.join(gen, t + "_sub1.off"), "vts": ident}}
+            for s, t in pair_list(os.path.join(scape, "pairs_BIM71.txt"))[:5]]
     if "tosca16" in names:
         by_class = {}
         for s, t in pair_list(os.path.join(d, "tosca-5k", "test_pairs.txt")):
@@ -189,6 +201,44 @@ def make_sets(a, names):
                          "source": os.path.join(gen, "source.off"),
                          "target": os.path.join(gen, "target.off"), "gt": {"identity": True}}]
     return out
+
+
+def write_subdivided(spec):
+    """spec["mesh"] (OFF) subdivided once, 1-to-4 at edge midpoints, to spec["out"]: the original
+    vertices keep their ids, each edge's midpoint is appended in first-seen order. spec["vts"]:
+    the 1-based identity on the original vertex ids (the ground truth of the pair)."""
+    if os.path.exists(spec["out"]) and os.path.exists(spec["vts"]):
+        return
+    tok = open(spec["mesh"]).read().split()
+    if tok[0] != "OFF":
+        raise StepError(f"{spec['mesh']}: not an OFF file")
+    nv, nf = int(tok[1]), int(tok[2])
+    vals = tok[4:]
+    verts = [[float(x) for x in vals[3 * i:3 * i + 3]] for i in range(nv)]
+    faces = [[int(x) for x in vals[3 * nv + 4 * j + 1:3 * nv + 4 * j + 4]] for j in range(nf)]
+    mid = {}
+
+    def m(a, b):
+        key = (min(a, b), max(a, b))
+        if key not in mid:
+            mid[key] = len(verts)
+            verts.append([(verts[a][k] + verts[b][k]) / 2 for k in range(3)])
+        return mid[key]
+    out_faces = []
+    for a, b, c in faces:
+        ab, bc, ca = m(a, b), m(b, c), m(c, a)
+        out_faces += [(a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca)]
+    os.makedirs(os.path.dirname(spec["out"]), exist_ok=True)
+    lines = ["OFF", f"{len(verts)} {len(out_faces)} 0"]
+    lines += [" ".join(f"{x:.9g}" for x in v) for v in verts]
+    lines += ["3 " + " ".join(map(str, f)) for f in out_faces]
+    tmp = spec["out"] + ".tmp"
+    with open(tmp, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    os.replace(tmp, spec["out"])
+    with open(spec["vts"] + ".tmp", "w") as fh:
+        fh.write("\n".join(str(i + 1) for i in range(nv)) + "\n")
+    os.replace(spec["vts"] + ".tmp", spec["vts"])
 
 
 def write_holed_ellipsoids(folder):
@@ -351,7 +401,8 @@ def pyfm_step(p, ctx, rec, maps):
 def eval_step(p, w, ctx, rec, maps):
     a = ctx["args"]
     g = p["gt"]
-    gt = ["--gt-vts", g["vts"][0], g["vts"][1], "--gt-sym", g["vts"][2]] if "vts" in g else ["--gt", "identity"]
+    gt = (["--gt-vts", g["vts"][0], g["vts"][1]] + (["--gt-sym", g["vts"][2]] if len(g["vts"]) > 2 else [])
+          if "vts" in g else ["--gt", "identity"])
     maps_json, out = os.path.join(w, "maps.json"), os.path.join(w, "eval.json")
     with open(maps_json, "w") as f:
         json.dump(maps, f)
@@ -373,7 +424,8 @@ def process_pair(set_name, p, ctx):
     rec = {"pair": p["name"], "source": p["source"], "target": p["target"], "errors": [],
            "load_start": loadavg(), "started": now()}
     maps = {}
-    steps = [("generate", lambda: write_holed_ellipsoids(p["generated"]) if p.get("generated") else None),
+    steps = [("generate", lambda: write_holed_ellipsoids(p["generated"]) if p.get("generated") else
+              write_subdivided(p["subdivide"]) if p.get("subdivide") else None),
              ("flowmatch", lambda: flowmatch_step(p, w, ctx, rec, maps))]
     peer = p["kind"] != "holes" and set_name not in ctx["args"].no_peer
     if peer:
@@ -400,6 +452,8 @@ SET_TITLES = {
     "faust5": "FAUST-5k, the first 5 test pairs with both shapes in 080–089, dense `.vts` ground truth",
     "scape_cgt10": "SCAPE, first 10 pairs, C = C_gt (`scripts/cgt_distorted_t0.py`) and BIM's T0 "
                    "(`flowmatch bim S T`) given to `match --init --fmap`",
+    "scape_res5": "SCAPE, first 5 pairs, target subdivided once (1-to-4 midpoint, ~50k vertices): pairs of "
+                  "different resolution, identity ground truth on the source's vertex ids",
     "holes": "meshes with holes: TOSCA-5k victoria0 → victoria10 (3 boundary loops) and a generated "
              "ellipsoid with 2 holes → a rescaled copy (identity ground truth); flowmatch only",
 }
@@ -414,6 +468,7 @@ TARGETS = {  # issue 13 "Must show", for flowmatch's final map
     "tosca16": {"mean": LT_ZO, "stretch5": LT_ZO, "flipped": LT_ZO},
     "faust5": {"mean": LT_ZO, "stretch5": LT_ZO, "flipped": LT_ZO},
     "scape_cgt10": {"mean": ("≤ 0.005", lambda v, zo, gt: v <= 0.005), "stretch5": GT15, "flipped": GT15},
+    "scape_res5": {"mean": LT_ZO, "stretch5": LT_ZO, "flipped": LT_ZO},
     "holes": {},
 }
 METHODS = [("final", "flowmatch, final map"), ("flow", "flowmatch, flow only"), ("t0", "flowmatch, T0"),

@@ -114,32 +114,43 @@ fn half_turn_capsule() -> (Mesh, Vec<u32>) {
     (m, turn)
 }
 
-/// On a shape with an orientation-preserving symmetry, plain BIM may return either of the
-/// two good maps; a guide pointing at one of them (with 30 % of its entries replaced by
-/// random vertices) gets that one, whichever plain BIM picked.
-#[test]
-fn a_noisy_guide_chooses_between_symmetric_maps() {
+/// [`half_turn_capsule`], a rigidly moved copy of it, and its half turn.
+fn moved_half_turn_capsule() -> (Mesh, Mesh, Vec<u32>) {
     let (m, turn) = half_turn_capsule();
     let target = m.transformed(
         generate::rotation([0.2, 0.9, -0.3], 0.7),
         1.0,
         [1.0, 0.0, 2.0],
     );
+    (m, target, turn)
+}
+
+/// `map` with about 30 % of its entries replaced by random vertices (seeded).
+fn with_random_entries(map: &[u32], seed: u64) -> Vec<u32> {
+    let mut rng = crate::linalg::Rng::new(seed);
+    let n = map.len();
+    map.iter()
+        .map(|&t| {
+            if rng.below(10) < 3 {
+                rng.below(n) as u32
+            } else {
+                t
+            }
+        })
+        .collect()
+}
+
+/// On a shape with an orientation-preserving symmetry, plain BIM may return either of the
+/// two good maps; a guide pointing at one of them (with 30 % of its entries replaced by
+/// random vertices) gets that one, whichever plain BIM picked.
+#[test]
+fn a_noisy_guide_chooses_between_symmetric_maps() {
+    let (m, target, turn) = moved_half_turn_capsule();
     let n = m.n_vertices();
     let sa = target.area().sqrt();
     let identity: Vec<u32> = (0..n as u32).collect();
     for (name, truth) in [("identity", &identity), ("half turn", &turn)] {
-        let mut rng = crate::linalg::Rng::new(7);
-        let guide: Vec<u32> = truth
-            .iter()
-            .map(|&t| {
-                if rng.below(10) < 3 {
-                    rng.below(n) as u32
-                } else {
-                    t
-                }
-            })
-            .collect();
+        let guide = with_random_entries(truth, 7);
         let res = blended_intrinsic_map_guided(
             &m,
             &target,
@@ -185,12 +196,7 @@ fn a_noisy_guide_chooses_between_symmetric_maps() {
 /// returned too.
 #[test]
 fn a_torn_guide_loses_to_a_right_one_and_plain_bim_is_kept_beside_a_switch() {
-    let (m, turn) = half_turn_capsule();
-    let target = m.transformed(
-        generate::rotation([0.2, 0.9, -0.3], 0.7),
-        1.0,
-        [1.0, 0.0, 2.0],
-    );
+    let (m, target, turn) = moved_half_turn_capsule();
     let n = m.n_vertices();
     let sa = target.area().sqrt();
     let torn: Vec<u32> = (0..n)
@@ -223,17 +229,7 @@ fn a_torn_guide_loses_to_a_right_one_and_plain_bim_is_kept_beside_a_switch() {
     } else {
         &identity
     };
-    let mut rng = crate::linalg::Rng::new(11);
-    let noisy: Vec<u32> = right
-        .iter()
-        .map(|&t| {
-            if rng.below(10) < 3 {
-                rng.below(n) as u32
-            } else {
-                t
-            }
-        })
-        .collect();
+    let noisy = with_random_entries(right, 11);
     let res = blended_intrinsic_map_guided(
         &m,
         &target,
