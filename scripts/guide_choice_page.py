@@ -54,6 +54,12 @@ pairs = [p for p in before if p in after]
 if not pairs:
     sys.exit(f"no pair of {a.before} has a match JSON under {set_dir}")
 f4 = lambda x: "–" if x is None else f"{x:.4f}"
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def rel(x):
+    """A path argument relative to the repository (the page names no machine folder)."""
+    return os.path.relpath(x, REPO) if os.path.isabs(x) and os.path.exists(x) else x
 rows = []
 for p in pairs:
     b, r = final_of(before[p]), after[p]
@@ -70,7 +76,7 @@ lines = [
     "Written by `scripts/guide_choice_page.py`; do not edit by hand. Errors are flowmatch's own metric "
     "of the final map (heat-method geodesic error / sqrt(target area) on 500 points, as "
     "`scripts/quality_report.py` records it), so both columns are measured alike.", "",
-    "- Command: `python3 scripts/guide_choice_page.py " + " ".join(shlex.quote(x) for x in sys.argv[1:]) + "`",
+    "- Command: `python3 scripts/guide_choice_page.py " + " ".join(shlex.quote(rel(x)) for x in sys.argv[1:]) + "`",
     f"- Before: {a.before_label} (`choose_by = energy` behaviour: the least-energy descriptor candidate "
     "guides BIM, the least-energy candidate is the flow's C, every candidate starts the refinement).",
     "- After: the match JSONs of the quality run in the workdir (default `choose_by = t0_agreement`); "
