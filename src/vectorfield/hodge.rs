@@ -10,8 +10,10 @@
 //!   their Whitney face vectors are exactly the P1 gradients `grad phi_i / sqrt(lambda_i)`;
 //! - **co-exact** forms `w = M1^{-1} d1^T u / sqrt(mu)` for the dual (|F|) problem
 //!   `S u = mu A_F u`, `S = d1 M1^{-1} d1^T`, `A_F = diag(A_t)` (u = `*2 psi` per face).
-//!   Solved by shift-invert subspace iteration: `(S + sigma A_F) x = b` is the sparse SPD |E| x |E|
-//!   system `(M1 + d1^T (sigma A_F)^{-1} d1) y = d1^T (sigma A_F)^{-1} b`, `x = (sigma A_F)^{-1}(b - d1 y)`.
+//!   Solved by the shift-invert block Lanczos of the eigenbasis (`dual.rs`): `(S + sigma A_F) x = b`
+//!   is the sparse SPD |E| x |E| system `(M1 + d1^T (sigma A_F)^{-1} d1) y = d1^T (sigma A_F)^{-1} b`,
+//!   `x = (sigma A_F)^{-1}(b - d1 y)`; the constants of closed face components (the kernel of S)
+//!   are deflated, and the forms follow the eigenbasis's sign convention (probes on face ids).
 //!
 //! The two families are merged by eigenvalue (the whole spectrum of `K_w` is their union, tested
 //! against a dense solve). Face vectors are the Whitney interpolants at the barycentre.
@@ -22,12 +24,14 @@
 //! (`D_V` of the face vectors, not a skew-symmetrised one) so that the optimised functional map is
 //! the one of the flow that is actually traced.
 
+mod dual;
+
 use super::{FaceField, FieldBasis, face_gradient};
 use crate::cancel::CancelToken;
-use crate::linalg::{Rng, SparseLlt, assemble, mm};
+use crate::linalg::mm;
 use crate::mesh::{FaceFrames, Mesh, MeshGeometry, Topology};
 use crate::spectral::Eigenbasis;
-use faer::{Mat, MatRef, Side};
+use faer::{Mat, MatRef};
 use sprs::TriMat;
 
 /// Failures of the Hodge basis.
@@ -42,6 +46,8 @@ pub enum HodgeError {
         "the dual eigenproblem did not converge in {iterations} iterations (residual {residual:.2e})"
     )]
     NoConvergence { iterations: usize, residual: f64 },
+    #[error("the dual eigenproblem's block Lanczos failed: {0}")]
+    Lanczos(String),
     #[error("dense eigen decomposition failed: {0}")]
     Dense(String),
     #[error(transparent)]
@@ -77,15 +83,18 @@ pub fn whitney_mass_triplets(mesh: &Mesh, topo: &Topology, frames: &FaceFrames) 
     t
 }
 
-/// `d1^T x` for per-face columns x (|F| x q) -> per-edge (|E| x q).
-fn d1t(topo: &Topology, x: &Mat<f64>) -> Mat<f64> {
+/// `d1^T x` for per-face columns x (|F| x q) -> per-edge (|E| x q), one column at a time (each
+/// entry sums its faces in face order, as before).
+fn d1t(topo: &Topology, x: MatRef<'_, f64>) -> Mat<f64> {
     let mut out = Mat::<f64>::zeros(topo.n_edges(), x.ncols());
-    for f in 0..topo.face_edges.len() {
-        for c in 0..3 {
-            let e = topo.face_edges[f][c] as usize;
-            let s = topo.face_edge_signs[f][c] as f64;
-            for j in 0..x.ncols() {
-                out[(e, j)] += s * x[(f, j)];
+    for j in 0..x.ncols() {
+        let xc = x.col(j);
+        let oc = out.col_as_slice_mut(j);
+        for f in 0..topo.face_edges.len() {
+            let v = xc[f];
+            for c in 0..3 {
+                let e = topo.face_edges[f][c] as usize;
+                oc[e] += topo.face_edge_signs[f][c] as f64 * v;
             }
         }
     }
@@ -142,8 +151,11 @@ fn mm2(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
 }
 
 /// Co-exact spectrum: the `q` smallest non-zero pairs of `S u = mu A_F u`, returned as
-/// `(mu, w)` with `w = M1^{-1} d1^T u / sqrt(mu)` (M1-normalised 1-forms, |E| each).
-/// `cancel` is polled once per subspace iteration ([`HodgeError::Canceled`]).
+/// `(mu, w)` with `w = M1^{-1} d1^T u / sqrt(mu)` (M1-normalised 1-forms, |E| each), mu
+/// ascending. Solved by shift-invert block Lanczos in the basis convention of the eigenbasis
+/// (probes on face ids: the signs and the rotation inside degenerate eigenspaces are fixed), or
+/// by [`coexact_eigenforms_subspace`] when the mesh is too small for the Krylov basis.
+/// `cancel` is polled once per block ([`HodgeError::Canceled`]).
 pub fn coexact_eigenforms(
     mesh: &Mesh,
     topo: &Topology,
@@ -151,147 +163,34 @@ pub fn coexact_eigenforms(
     q: usize,
     cancel: &CancelToken,
 ) -> Result<Vec<(f64, Vec<f64>)>, HodgeError> {
-    let nf = mesh.n_faces();
-    let ne = topo.n_edges();
-    let area: f64 = frames.areas.iter().sum();
-    let closed = topo
-        .edge_faces
-        .iter()
-        .all(|e| e[1] != crate::mesh::topology::NO_FACE);
-    let q = q.min(nf.saturating_sub(if closed { 2 } else { 1 }));
+    let dual = dual::Dual::new(mesh, topo, frames)?;
+    let q = q.min(mesh.n_faces().saturating_sub(dual.kernel_dim() + 1));
     if q == 0 {
         return Ok(Vec::new());
     }
-    let sigma = 1.0 / area;
-    let m1_trip = whitney_mass_triplets(mesh, topo, frames);
-    let mut k_trip = TriMat::with_capacity((ne, ne), 2 * m1_trip.nnz());
-    for (&v, (i, j)) in m1_trip.triplet_iter() {
-        k_trip.add_triplet(i, j, v);
+    if dual::lanczos_fits(&dual, q) {
+        dual::lanczos(&dual, q, cancel)
+    } else {
+        dual::subspace(&dual, q, cancel)
     }
-    for f in 0..nf {
-        let w = 1.0 / (sigma * frames.areas[f]);
-        for c in 0..3 {
-            for c2 in 0..3 {
-                let s = (topo.face_edge_signs[f][c] * topo.face_edge_signs[f][c2]) as f64;
-                k_trip.add_triplet(
-                    topo.face_edges[f][c] as usize,
-                    topo.face_edges[f][c2] as usize,
-                    s * w,
-                );
-            }
-        }
+}
+
+/// [`coexact_eigenforms`] by shift-invert subspace iteration with Rayleigh-Ritz (the solver
+/// before the Lanczos one; signs follow its pseudo-random start block, not the basis
+/// convention). For small meshes and as a reference.
+pub fn coexact_eigenforms_subspace(
+    mesh: &Mesh,
+    topo: &Topology,
+    frames: &FaceFrames,
+    q: usize,
+    cancel: &CancelToken,
+) -> Result<Vec<(f64, Vec<f64>)>, HodgeError> {
+    let dual = dual::Dual::new(mesh, topo, frames)?;
+    let q = q.min(mesh.n_faces().saturating_sub(dual.kernel_dim() + 1));
+    if q == 0 {
+        return Ok(Vec::new());
     }
-    let fact = |trip: &TriMat<f64>, which: &'static str| {
-        SparseLlt::new(&assemble(trip)).map_err(|e| HodgeError::Factorization {
-            which,
-            message: e.to_string(),
-        })
-    };
-    let kf = fact(&k_trip, "shifted dual")?;
-    let m1f = fact(&m1_trip, "Whitney mass")?;
-    let af = &frames.areas;
-    // T x = (S + sigma A_F)^{-1} A_F x, column by column (so the two halves of a block run in
-    // parallel with the same arithmetic as one call).
-    let apply_t_cols = |x: MatRef<'_, f64>| -> Mat<f64> {
-        let b = Mat::from_fn(nf, x.ncols(), |f, j| af[f] * x[(f, j)]);
-        let sb = Mat::from_fn(nf, x.ncols(), |f, j| b[(f, j)] / (sigma * af[f]));
-        let mut y = d1t(topo, &sb);
-        kf.solve_in_place(y.as_mut());
-        let dy = d1(topo, &y);
-        Mat::from_fn(nf, x.ncols(), |f, j| {
-            (b[(f, j)] - dy[(f, j)]) / (sigma * af[f])
-        })
-    };
-    let apply_t = |x: &Mat<f64>| by_column_halves(x.as_ref(), apply_t_cols);
-    let deflate = |x: &mut Mat<f64>| {
-        if closed {
-            // remove the constant (kernel of S): A_F-orthogonal projection
-            for j in 0..x.ncols() {
-                let s: f64 = (0..nf).map(|f| af[f] * x[(f, j)]).sum::<f64>() / area;
-                for f in 0..nf {
-                    x[(f, j)] -= s;
-                }
-            }
-        }
-    };
-    // A_F-orthonormalise columns (Cholesky QR twice).
-    let orth = |x: &Mat<f64>| -> Result<Mat<f64>, HodgeError> {
-        let mut x = x.clone();
-        for _ in 0..2 {
-            let ax = Mat::from_fn(nf, x.ncols(), |f, j| af[f] * x[(f, j)]);
-            let g = mm2(x.transpose(), ax.as_ref());
-            let evd = g
-                .self_adjoint_eigen(Side::Lower)
-                .map_err(|e| HodgeError::Dense(format!("{e:?}")))?;
-            let s = evd.S().column_vector();
-            let u = evd.U();
-            let smax = (0..s.nrows()).map(|i| s[i]).fold(0.0f64, f64::max);
-            let inv = Mat::from_fn(u.nrows(), u.ncols(), |i, j| {
-                u[(i, j)] / s[j].max(1e-14 * smax).sqrt()
-            });
-            x = mm2(x.as_ref(), inv.as_ref());
-        }
-        Ok(x)
-    };
-    let p = (2 * q).max(q + 10).min(nf.saturating_sub(1)).max(q);
-    // deterministic start: smooth-ish pseudo-random block
-    let mut rng = Rng::lcg(0x9E3779B97F4A7C15);
-    let mut x = Mat::from_fn(nf, p, |_, _| rng.uniform() - 0.5);
-    deflate(&mut x);
-    x = orth(&x)?;
-    let tol = 1e-9;
-    let max_iter = 500;
-    let mut last_res = f64::INFINITY;
-    for it in 0..max_iter {
-        cancel.check()?;
-        let mut z = apply_t(&x);
-        deflate(&mut z);
-        // Rayleigh-Ritz on span(x): H = X^T A_F T X (T is A_F-self-adjoint)
-        let az = Mat::from_fn(nf, p, |f, j| af[f] * z[(f, j)]);
-        let h = mm2(x.transpose(), az.as_ref());
-        let h = Mat::from_fn(p, p, |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
-        let evd = h
-            .self_adjoint_eigen(Side::Lower)
-            .map_err(|e| HodgeError::Dense(format!("{e:?}")))?;
-        // descending theta = ascending mu
-        let order: Vec<usize> = (0..p).rev().collect();
-        let qm = Mat::from_fn(p, p, |i, j| evd.U()[(i, order[j])]);
-        let theta: Vec<f64> = order.iter().map(|&j| evd.S()[j]).collect();
-        let (xr, zr) = rayon::join(
-            || mm(x.as_ref(), qm.as_ref()),
-            || mm(z.as_ref(), qm.as_ref()),
-        );
-        // residual of the q wanted pairs: ||T x - theta x||_A / theta
-        let mut res = 0.0f64;
-        for j in 0..q {
-            let r: f64 = (0..nf)
-                .map(|f| af[f] * (zr[(f, j)] - theta[j] * xr[(f, j)]).powi(2))
-                .sum::<f64>()
-                .sqrt();
-            res = res.max(r / theta[j].abs().max(1e-300));
-        }
-        last_res = res;
-        if res < tol || it + 1 == max_iter {
-            if res >= tol {
-                break;
-            }
-            let mut out = Vec::with_capacity(q);
-            let u = xr.subcols(0, q).to_owned();
-            let mut w = d1t(topo, &u);
-            m1f.solve_in_place(w.as_mut());
-            for j in 0..q {
-                let mu = 1.0 / theta[j] - sigma;
-                let s = 1.0 / mu.max(1e-300).sqrt();
-                out.push((mu, (0..ne).map(|e| s * w[(e, j)]).collect()));
-            }
-            return Ok(out);
-        }
-        x = orth(&zr)?;
-    }
-    Err(HodgeError::NoConvergence {
-        iterations: max_iter,
-        residual: last_res,
-    })
+    dual::subspace(&dual, q, cancel)
 }
 
 /// The first `n` Hodge eigen-fields (exact and co-exact merged by eigenvalue), one vector per face.
@@ -352,6 +251,7 @@ mod tests {
     use crate::mesh::generate;
     use crate::spectral::{EigenOptions, compute_eigenbasis, cotangent_stiffness, lumped_mass};
     use crate::vectorfield::{operators, skew_defect};
+    use faer::Side;
 
     fn ellipsoid(sub: usize) -> Mesh {
         generate::ellipsoid(sub, [1.0, 0.8, 0.6])
@@ -447,6 +347,42 @@ mod tests {
             assert!(r.norm_l2() < 1e-7 * (&kw * &wv).norm_l2());
             let nrm = (wv.transpose() * &m1 * &wv)[(0, 0)];
             assert!((nrm - 1.0).abs() < 1e-8);
+        }
+    }
+
+    #[test]
+    fn lanczos_and_subspace_iteration_agree_and_the_lanczos_signs_follow_the_probes() {
+        let m = ellipsoid(3);
+        let topo = Topology::new(&m);
+        let fr = FaceFrames::new(&m);
+        let never = CancelToken::never();
+        let a = coexact_eigenforms(&m, &topo, &fr, 24, &never).unwrap();
+        let b = coexact_eigenforms_subspace(&m, &topo, &fr, 24, &never).unwrap();
+        assert_eq!(a.len(), 24);
+        assert_eq!(b.len(), 24);
+        let m1 = dense_m1(&m, &topo, &fr);
+        for (j, ((mu_a, wa), (mu_b, wb))) in a.iter().zip(&b).enumerate() {
+            assert!(
+                (mu_a - mu_b).abs() < 1e-8 * mu_a,
+                "pair {j}: {mu_a} vs {mu_b}"
+            );
+            // same form up to sign: |<wa, wb>_M1| = 1 (the ellipsoid's spectrum is simple)
+            let (va, vb) = (
+                Mat::from_fn(wa.len(), 1, |e, _| wa[e]),
+                Mat::from_fn(wb.len(), 1, |e, _| wb[e]),
+            );
+            let c = (va.transpose() * &m1 * &vb)[(0, 0)];
+            assert!((c.abs() - 1.0).abs() < 1e-6, "pair {j}: <wa, wb> = {c}");
+        }
+        // The Lanczos forms are in the basis convention: u_j = *2 d1 w_j... checked through
+        // <u_j, probe_0>_{A_F} > 0 with u = mu^{1/2} (d1 w) / A_F (d1 M1^{-1} d1^T u = mu A_F u).
+        for (mu, w) in &a {
+            let wv = Mat::from_fn(w.len(), 1, |e, _| w[e]);
+            let dw = d1(&topo, &wv);
+            let s: f64 = (0..m.n_faces())
+                .map(|f| dw[(f, 0)] * crate::spectral::eigen::probe(f, 0))
+                .sum();
+            assert!(s * mu.sqrt() > 0.0);
         }
     }
 

@@ -33,7 +33,7 @@ pub(super) fn clusters(evals: &[f64], start: usize, tol: f64) -> Vec<(usize, usi
 }
 
 /// Rotate each cluster of `phi`'s columns (from `start` on) to the basis convention.
-pub(super) fn canonicalize(
+pub(crate) fn canonicalize(
     phi: &mut Mat<f64>,
     evals: &[f64],
     mass: &[f64],

@@ -3,15 +3,20 @@
 
 use super::{EigenStats, SpectralError};
 use crate::cancel::CancelToken;
-use crate::linalg::{SparseLlt, cholqr_pass, dot, hash_uniform, symmetric_evd};
+use crate::linalg::{cholqr_pass, dot, hash_uniform, symmetric_evd};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 use std::time::Instant;
 
-/// The problem and the parameters of one run.
-pub(super) struct LanczosSetup<'a> {
-    pub llt: &'a SparseLlt,
-    pub sqrt_a: &'a [f64],
+/// The problem and the parameters of one run: the symmetric positive semi-definite operator `M`
+/// (n x n, applied in place to a block of columns, e.g. `A^{1/2} K^{-1} A^{1/2}` of the
+/// shift-invert Laplace-Beltrami problem or of the dual problem of the Hodge basis), whose `nw`
+/// largest eigenvalues orthogonal to the kernel block `z` are wanted.
+pub(crate) struct LanczosSetup<'a> {
+    /// Dimension of the operator.
+    pub n: usize,
+    /// `x <- M x` for a block `x` (n x b); the same arithmetic per column whatever the block.
+    pub apply: &'a (dyn Fn(MatMut<'_, f64>) + Sync),
     /// Kernel basis (u coordinates), orthonormal.
     pub z: MatRef<'a, f64>,
     pub nw: usize,
@@ -202,13 +207,16 @@ fn orthonormalize_block(
     (r, true)
 }
 
-/// Returns `(theta descending, u = Ritz vectors (n x nw), cut_in_cluster)`.
-pub(super) fn block_lanczos(
+/// Returns `(theta descending, u = Ritz vectors (n x nw), cut_in_cluster)`. `stats.sigma` is
+/// the shift of the reported eigenvalues `lambda = sigma + 1 / theta` (used to decide
+/// `cut_in_cluster`); `stats` also receives the counts and the operator / orthogonalisation /
+/// Rayleigh-Ritz times.
+pub(crate) fn block_lanczos(
     s: &LanczosSetup<'_>,
     cancel: &CancelToken,
     stats: &mut EigenStats,
 ) -> Result<(Vec<f64>, Mat<f64>, bool), SpectralError> {
-    let n = s.sqrt_a.len();
+    let n = s.n;
     let c = s.z.ncols();
     let (b, m_max, nw) = (s.b, s.m_max, s.nw);
     // V = [Z | Krylov basis (m_max + b columns)]; H indexes Krylov columns only.
@@ -231,15 +239,9 @@ pub(super) fn block_lanczos(
     loop {
         cancel.check()?;
         // W = A^{1/2} K^{-1} A^{1/2} X for the last block X.
-        let x = v.subcols(c + nexp, b);
         let t = Instant::now();
-        let mut w = Mat::from_fn(n, b, |i, j| s.sqrt_a[i] * x[(i, j)]);
-        s.llt.solve_in_place(w.as_mut());
-        for j in 0..b {
-            for i in 0..n {
-                w[(i, j)] *= s.sqrt_a[i];
-            }
-        }
+        let mut w = v.subcols(c + nexp, b).to_owned();
+        (s.apply)(w.as_mut());
         stats.block_applications += 1;
         stats.op_s += t.elapsed().as_secs_f64();
         let t = Instant::now();

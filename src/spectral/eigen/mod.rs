@@ -60,8 +60,9 @@ use sprs::CsMat;
 use std::time::Instant;
 
 mod canonical;
-mod lanczos;
+pub(crate) mod lanczos;
 
+pub(crate) use canonical::canonicalize as canonicalize_columns;
 pub use canonical::probe;
 
 /// Which eigensolver [`compute_eigenbasis`] uses.
@@ -345,9 +346,23 @@ pub fn solve_generalized(
             stats.factor_s = t.elapsed().as_secs_f64();
             cancel.check()?;
             let t = Instant::now();
+            // M u = A^{1/2} K^{-1} A^{1/2} u
+            let apply = |mut w: faer::MatMut<'_, f64>| {
+                for j in 0..w.ncols() {
+                    for (i, s) in sqrt_a.iter().enumerate() {
+                        w[(i, j)] *= s;
+                    }
+                }
+                llt.solve_in_place(w.as_mut());
+                for j in 0..w.ncols() {
+                    for (i, s) in sqrt_a.iter().enumerate() {
+                        w[(i, j)] *= s;
+                    }
+                }
+            };
             let lz = LanczosSetup {
-                llt: &llt,
-                sqrt_a: &sqrt_a,
+                n,
+                apply: &apply,
                 z: z.as_ref(),
                 nw,
                 b,
