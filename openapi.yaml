@@ -1003,4 +1003,11 @@ components:
           properties:
             basis_cache_hits: {type: integer, minimum: 0}
             basis_cache_misses: {type: integer, minimum: 0}
+            field_cache_hits:
+              type: integer
+              minimum: 0
+              description: >-
+                1 when the target's vector-field basis and its operators came from an earlier
+                job on the same target (same eigenbasis, field_basis and fields), else 0
+            field_cache_misses: {type: integer, minimum: 0}
         warnings: {type: array, items: {type: string}}

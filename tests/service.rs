@@ -949,6 +949,7 @@ fn walkthrough_and_concurrent_jobs_share_bases(env: &Env) {
             .collect()
     });
     let mut misses = 0;
+    let (mut field_misses, mut maps) = (0, Vec::new());
     for id in &ids {
         let j = s.wait_job(id, Duration::from_secs(240));
         assert_eq!(j["status"], "succeeded", "{j}");
@@ -967,6 +968,13 @@ fn walkthrough_and_concurrent_jobs_share_bases(env: &Env) {
         );
         assert!(h + m >= 2, "both meshes' bases were asked for: {t}");
         misses += m;
+        let (fh, fm) = (
+            t["field_cache_hits"].as_u64().unwrap(),
+            t["field_cache_misses"].as_u64().unwrap(),
+        );
+        assert_eq!(fh + fm, 1, "one field set per job: {t}");
+        field_misses += fm;
+        maps.push((v["map"].clone(), v["vector_field"].clone()));
         let err = mean_identity_error(&v, &tgt);
         assert!(
             err < 0.02,
@@ -1000,8 +1008,11 @@ fn walkthrough_and_concurrent_jobs_share_bases(env: &Env) {
         assert_eq!(plain, res.body);
         assert!(gz.body.len() < res.body.len());
     }
-    // Two meshes, two jobs: each basis computed once, the other request a hit.
+    // Two meshes, two jobs: each basis computed once, the other request a hit; the target's
+    // field set computed once, and the job that reused it gives the same map and field.
     assert_eq!(misses, 2);
+    assert_eq!(field_misses, 1);
+    assert_eq!(maps[0], maps[1]);
     let m = s.get("/metrics").text();
     assert_eq!(metric(&m, "flowmatch_basis_cache_misses_total"), 2.0);
     assert_eq!(

@@ -27,6 +27,7 @@ pub use validate::{InputError, InputField, InputParts, MeshCounts, check_parts, 
 use crate::cancel::CancelToken;
 use crate::mesh::{Mesh, MeshGeometry};
 use crate::spectral::{EigenOptions, Eigenbasis, SpectralError, compute_eigenbasis};
+use crate::vectorfield::FieldBasis;
 use serde::{Deserialize, Serialize};
 use stages::Recorder;
 use std::sync::Arc;
@@ -82,9 +83,42 @@ impl Stage {
     }
 }
 
-/// Where eigenbases come from. `cache_hit` tells whether the basis was already available.
+/// A target's vector-field basis and the operators `D_i` of its fields in the target's
+/// eigenbasis (k x k each; stage `vector_field_basis`).
+#[derive(Clone, Debug)]
+pub struct FieldSet {
+    pub fields: FieldBasis,
+    pub operators: Vec<faer::Mat<f64>>,
+}
+
+impl FieldSet {
+    /// Memory held (face vectors, eigenvalues, operators), in bytes.
+    pub fn bytes(&self) -> u64 {
+        let faces: usize = self.fields.fields.iter().map(|f| f.len()).sum();
+        let ops: usize = self.operators.iter().map(|d| d.nrows() * d.ncols()).sum();
+        ((3 * faces + 2 * self.fields.len() + ops) * 8) as u64
+    }
+}
+
+/// Where eigenbases (and field bases) come from. `cache_hit` tells whether the basis was already
+/// available.
 pub trait BasisProvider: Sync {
     fn basis(&self, mesh: &Mesh, k: usize) -> Result<(Arc<Eigenbasis>, bool), SpectralError>;
+
+    /// The field set of the target whose eigenbasis is `basis`, `kind` with `n` fields, made by
+    /// `compute` (deterministic in its inputs, so a provider may keep it per
+    /// (`basis.key`, `kind`, `n`)); the bool tells whether it is a kept copy. The default
+    /// computes it every time.
+    fn field_set(
+        &self,
+        basis: &Eigenbasis,
+        kind: FieldBasisKind,
+        n: usize,
+        compute: &dyn Fn() -> Result<FieldSet, PipelineError>,
+    ) -> Result<(Arc<FieldSet>, bool), PipelineError> {
+        let _ = (basis, kind, n);
+        Ok((Arc::new(compute()?), false))
+    }
 }
 
 /// Computes every basis afresh (the CLI).
@@ -232,10 +266,17 @@ pub fn run(
     )?;
     let estimate = &chosen.estimates[chosen.chosen];
     let (c, nn) = (&estimate.c, &estimate.map);
-    let (fields, ops) = stages::field_basis(&geom_m, &basis_m, opts, &mut rec)?;
-    let res = stages::optimise(c_t0, c, y_basis, ops, opts, &mut rec)?;
-    let (flowed, untangled) =
-        stages::flow(&geom_n, &geom_m, &fields, &res.x, &t0_points, &mut rec)?;
+    let field_set = stages::field_basis(&geom_m, &basis_m, opts, bases, &mut rec)?;
+    let fields = &field_set.fields;
+    let res = stages::optimise(
+        c_t0,
+        c,
+        y_basis,
+        field_set.operators.clone(),
+        opts,
+        &mut rec,
+    )?;
+    let (flowed, untangled) = stages::flow(&geom_n, &geom_m, fields, &res.x, &t0_points, &mut rec)?;
 
     let (refined, refine_report) = match stages::refine_skipped(opts) {
         Some(why) => (None, RefineReport::Skipped { skipped: why }),
@@ -298,7 +339,7 @@ pub fn run(
         vector_field: VectorFieldReport {
             basis: opts.field_basis,
             coefficients: res.x,
-            eigenvalues: fields.eigenvalues,
+            eigenvalues: fields.eigenvalues.clone(),
         },
         objective: ObjectiveReport {
             initial: res.initial_f,

@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 /// Which vector-field basis spans the flow's field (issue 4).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum FieldBasisKind {
     /// Eigen-1-forms of the Hodge Laplacian (Fisher et al. 2007).

@@ -157,7 +157,9 @@ pub struct FlowMetrics {
     pub untangle: UntangleInfo,
 }
 
-/// Seconds per stage (`"total"` included), and the service's basis-cache counts.
+/// Seconds per stage (`"total"` included), and the service's cache counts: eigenbases (two per
+/// job) and the target's field set (one per job: `field_cache_hits` is 1 when the field basis
+/// and its operators came from an earlier job).
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Timings {
     #[serde(flatten)]
@@ -166,6 +168,10 @@ pub struct Timings {
     pub basis_cache_hits: Option<u64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub basis_cache_misses: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub field_cache_hits: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub field_cache_misses: Option<u64>,
 }
 
 impl Timings {

@@ -7,7 +7,7 @@
 
 use super::options::FieldBasisKind;
 use super::result::{FlowMetrics, MatchMetrics, PerPointErrors};
-use super::{BasisProvider, InitialMap, PipelineError, PipelineOptions, Stage};
+use super::{BasisProvider, FieldSet, InitialMap, PipelineError, PipelineOptions, Stage};
 use crate::cancel::{CancelToken, Canceled};
 use crate::flow::lbfgs::{LbfgsOptions, LbfgsResult, StopReason, minimize};
 use crate::flow::objective::Objective;
@@ -206,41 +206,51 @@ fn given_points(
     })
 }
 
-/// The flow's field basis on the target and its operators D_i (stage `vector_field_basis`).
+/// The flow's field basis on the target and its operators D_i (stage `vector_field_basis`),
+/// through `bases` (the service's cache returns the set of an earlier job on the same target,
+/// eigenbasis and field options; the CLI computes it).
 pub fn field_basis(
     target: &MeshGeometry<'_>,
     basis_m: &Eigenbasis,
     opts: &PipelineOptions,
+    bases: &dyn BasisProvider,
     rec: &mut Recorder<'_>,
-) -> Result<(FieldBasis, Vec<Mat<f64>>), PipelineError> {
+) -> Result<Arc<FieldSet>, PipelineError> {
     rec.at(Stage::VectorFieldBasis, 0.0)?;
     let t = Instant::now();
-    let fields = match opts.field_basis {
-        FieldBasisKind::LaplaceBeltrami => {
-            crate::vectorfield::lb_field_basis(target, basis_m, opts.fields)
-        }
-        FieldBasisKind::Hodge => {
-            crate::vectorfield::hodge::hodge_field_basis(target, basis_m, opts.fields, rec.cancel)
-                .map_err(|e| match e {
+    let compute = || -> Result<FieldSet, PipelineError> {
+        let fields = match opts.field_basis {
+            FieldBasisKind::LaplaceBeltrami => {
+                crate::vectorfield::lb_field_basis(target, basis_m, opts.fields)
+            }
+            FieldBasisKind::Hodge => crate::vectorfield::hodge::hodge_field_basis(
+                target,
+                basis_m,
+                opts.fields,
+                rec.cancel,
+            )
+            .map_err(|e| match e {
                 crate::vectorfield::hodge::HodgeError::Canceled(_) => {
                     PipelineError::Canceled(Canceled)
                 }
                 e => PipelineError::numerical("vector_field_basis", e),
-            })?
-        }
+            })?,
+        };
+        rec.at(Stage::VectorFieldBasis, 0.5)?;
+        let operators = crate::vectorfield::operators(target, basis_m, &fields, rec.cancel)?;
+        Ok(FieldSet { fields, operators })
     };
-    if fields.len() < opts.fields {
+    let (set, _cached) = bases.field_set(basis_m, opts.field_basis, opts.fields, &compute)?;
+    if set.fields.len() < opts.fields {
         rec.warnings.push(format!(
             "only {} vector fields available (requested {}): the basis is too small",
-            fields.len(),
+            set.fields.len(),
             opts.fields
         ));
     }
-    rec.at(Stage::VectorFieldBasis, 0.5)?;
-    let ops = crate::vectorfield::operators(target, basis_m, &fields, rec.cancel)?;
     rec.time("vector_field_basis", t);
     rec.report(Stage::VectorFieldBasis, 1.0);
-    Ok((fields, ops))
+    Ok(set)
 }
 
 /// Eq. (8) minimised by L-BFGS from a = 0 (stage `optimisation`). `c_t0` is T0's functional map,

@@ -20,10 +20,11 @@
 //! Lookups block (`Handle::block_on`): the cache is called from jobs' rayon threads only.
 
 use super::blobs::{Blobs, basis_key};
+use super::field_cache::{FieldCache, field_key};
 use super::files::Files;
 use crate::cancel::CancelToken;
 use crate::mesh::Mesh;
-use crate::pipeline::BasisProvider;
+use crate::pipeline::{BasisProvider, FieldBasisKind, FieldSet, PipelineError};
 use crate::spectral::{
     EigenOptions, Eigenbasis, EigenbasisKey, SpectralError, compute_eigenbasis, eigen::OPERATOR_ID,
 };
@@ -440,24 +441,37 @@ pub fn basis_bytes(b: &Eigenbasis) -> u64 {
     ((b.n() * b.k() + b.n() + b.k()) * 8) as u64
 }
 
-/// The [`BasisProvider`] handed to one job: the shared cache plus a tally of this job's hits and
-/// misses (reported in the result's timings).
+/// The [`BasisProvider`] handed to one job: the shared caches plus a tally of this job's hits
+/// and misses (reported in the result's timings).
 pub struct JobBases<'a> {
     pub cache: &'a BasisCache,
+    /// The field-set cache ([`JobBases::with_fields`]; none: computed by every job).
+    pub fields: Option<&'a FieldCache>,
     /// The job's cancel flag (the pipeline's).
     pub cancel: &'a CancelToken,
     pub hits: AtomicU64,
     pub misses: AtomicU64,
+    pub field_hits: AtomicU64,
+    pub field_misses: AtomicU64,
 }
 
 impl<'a> JobBases<'a> {
     pub fn new(cache: &'a BasisCache, cancel: &'a CancelToken) -> Self {
         JobBases {
             cache,
+            fields: None,
             cancel,
             hits: AtomicU64::new(0),
             misses: AtomicU64::new(0),
+            field_hits: AtomicU64::new(0),
+            field_misses: AtomicU64::new(0),
         }
+    }
+
+    /// Field sets through `fields`.
+    pub fn with_fields(mut self, fields: &'a FieldCache) -> Self {
+        self.fields = Some(fields);
+        self
     }
 }
 
@@ -471,6 +485,26 @@ impl BasisProvider for JobBases<'_> {
             self.misses.fetch_add(1, Ordering::Relaxed);
         }
         Ok((b, hit))
+    }
+
+    fn field_set(
+        &self,
+        basis: &Eigenbasis,
+        kind: FieldBasisKind,
+        n: usize,
+        compute: &dyn Fn() -> Result<FieldSet, PipelineError>,
+    ) -> Result<(Arc<FieldSet>, bool), PipelineError> {
+        let (set, hit) = match self.fields {
+            Some(fc) => fc.get(field_key(basis, kind, n), self.cancel, compute)?,
+            None => (Arc::new(compute()?), false),
+        };
+        let tally = if hit {
+            &self.field_hits
+        } else {
+            &self.field_misses
+        };
+        tally.fetch_add(1, Ordering::Relaxed);
+        Ok((set, hit))
     }
 }
 

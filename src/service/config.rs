@@ -33,6 +33,10 @@ pub struct WorkerConfig {
     /// In-memory eigenbasis cache budget in bytes (LRU).
     #[arg(long, env = "FLOWMATCH_CACHE_BYTES", default_value_t = 1 << 30)]
     pub cache_bytes: u64,
+    /// In-memory budget in bytes of the targets' field sets (vector-field basis + operators
+    /// D_i, reused by later jobs on the same target; LRU; 0 keeps none).
+    #[arg(long, env = "FLOWMATCH_FIELD_CACHE_BYTES", default_value_t = 1 << 29)]
+    pub field_cache_bytes: u64,
     /// On shutdown, seconds to let running jobs finish before they are re-enqueued.
     #[arg(long, env = "FLOWMATCH_SHUTDOWN_GRACE_S", default_value_t = 10)]
     pub shutdown_grace_s: u64,
@@ -172,6 +176,7 @@ impl WorkerConfig {
             workers: None,
             max_concurrent_jobs: 1,
             cache_bytes: 1 << 30,
+            field_cache_bytes: 1 << 29,
             shutdown_grace_s: 10,
             lease_s: None,
             max_attempts: None,

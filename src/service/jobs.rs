@@ -19,6 +19,7 @@ use super::blobs::{Blobs, mesh_key, model_key, result_key};
 use super::cache::{BasisCache, JobBases};
 use super::config::WorkerConfig;
 use super::errors::Code;
+use super::field_cache::FieldCache;
 use super::files::hash_bytes;
 use super::ingest::read_clean;
 use super::queue::{Beat, Queue};
@@ -98,6 +99,8 @@ pub struct Executor {
     pub queue: Queue,
     pub blobs: Blobs,
     pub cache: Arc<BasisCache>,
+    /// Field sets of targets (vector-field basis + operators), in memory.
+    pub field_cache: FieldCache,
     pub telemetry: Arc<Telemetry>,
     pub config: WorkerConfig,
     pub running: Mutex<HashMap<String, Arc<Running>>>,
@@ -129,6 +132,7 @@ impl Executor {
             store,
             blobs,
             cache,
+            field_cache: FieldCache::new(config.field_cache_bytes),
             telemetry,
             config,
             running: Mutex::new(HashMap::new()),
@@ -514,7 +518,7 @@ impl Executor {
         let input = req
             .to_input(source, target, model)
             .map_err(|e| Failure::of_pipeline(&PipelineError::InvalidInput(e.detail)))?;
-        let bases = JobBases::new(&self.cache, &running.cancel);
+        let bases = JobBases::new(&self.cache, &running.cancel).with_fields(&self.field_cache);
         let delay = self.config.debug_stage_delay_ms;
         let stage_start: Mutex<Option<(Stage, Instant)>> = Mutex::new(None);
         let progress = |stage: Stage, fraction: f64| {
@@ -554,6 +558,8 @@ impl Executor {
         let misses = bases.misses.load(Ordering::Relaxed);
         result.timings_s.basis_cache_hits = Some(hits);
         result.timings_s.basis_cache_misses = Some(misses);
+        result.timings_s.field_cache_hits = Some(bases.field_hits.load(Ordering::Relaxed));
+        result.timings_s.field_cache_misses = Some(bases.field_misses.load(Ordering::Relaxed));
         let bytes = serde_json::to_vec(&result)
             .map_err(|e| Failure::internal(format!("cannot serialise the result: {e}")))?;
         Ok(bytes)

@@ -15,6 +15,7 @@ pub mod blobs;
 pub mod cache;
 pub mod config;
 pub mod errors;
+pub mod field_cache;
 pub mod files;
 pub mod http;
 pub mod ingest;
