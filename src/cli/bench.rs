@@ -8,6 +8,7 @@ pub mod eigen;
 pub mod flow;
 pub mod fmap;
 pub mod metrics;
+pub mod pipeline;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -27,6 +28,8 @@ pub enum Which {
     Metrics(metrics::Args),
     /// Blended Intrinsic Maps.
     Bim(bim::Args),
+    /// A whole matching job, stage by stage (seconds, peak memory), against pyFM's pipeline.
+    Pipeline(pipeline::Args),
 }
 
 pub fn run(args: Args) -> CliResult {
@@ -36,5 +39,6 @@ pub fn run(args: Args) -> CliResult {
         Which::Flow(a) => flow::run(a),
         Which::Metrics(a) => metrics::run(a),
         Which::Bim(a) => bim::run(a),
+        Which::Pipeline(a) => pipeline::run(a),
     }
 }

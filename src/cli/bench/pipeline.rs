@@ -1,0 +1,273 @@
+//! `flowmatch bench pipeline SOURCE TARGET [--subdivide N] [--k 150] [--fields 50] [--cached]
+//! [--peer peers/pyfm_baseline.py | --no-peer]`: one whole `flowmatch match` job (default
+//! options) with the seconds and the peak resident memory of every stage, and in the same
+//! invocation pyFM's pipeline (eigenbases, descriptors, fit, ZoomOut 30 -> k;
+//! `pyfm_baseline.py --zoomout`) on the same meshes.
+//!
+//! `--subdivide N` applies N 1-to-4 midpoint subdivisions to both meshes first (12.5k -> 50k ->
+//! 200k vertices for SCAPE); the meshes given to the peer are written as OFF files to the work
+//! directory, so both sides see the same meshes. `--cached` runs the job a second time with the
+//! eigenbases and the target's field set of the first run kept, as the service's second job on
+//! the same meshes.
+//!
+//! Peak memory per stage: at each stage change the process's high-water mark is reset (`5` written
+//! to `/proc/self/clear_refs`) and read (`VmHWM`) when the stage ends, so each figure is that
+//! stage's own peak (resident memory held from earlier stages included). The peer's peak is
+//! `/usr/bin/time -f %M` of its process. Prints one JSON object.
+
+use super::eigen::peak_rss_bytes;
+use crate::cancel::CancelToken;
+use crate::cli::CliResult;
+use crate::mesh::Mesh;
+use crate::mesh::generate::subdivide_midpoint;
+use crate::mesh::io::{MeshFormat, load_mesh, write_mesh};
+use crate::pipeline::{
+    BasisProvider, DirectBasis, FieldBasisKind, FieldSet, GroundTruth, PipelineError,
+    PipelineInput, PipelineOptions, Stage, run as run_job,
+};
+use crate::service::field_cache::{FieldCache, field_key};
+use crate::spectral::{Eigenbasis, SpectralError};
+use serde_json::{Value, json};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Source mesh (.obj, .off, .ply).
+    pub source: PathBuf,
+    /// Target mesh.
+    pub target: PathBuf,
+    /// Apply this many 1-to-4 midpoint subdivisions to both meshes first.
+    #[arg(long, default_value_t = 0)]
+    pub subdivide: usize,
+    #[arg(long, default_value_t = 150)]
+    pub k: usize,
+    #[arg(long, default_value_t = 50)]
+    pub fields: usize,
+    /// Also report geodesic errors against the identity (meshes of the same connectivity).
+    #[arg(long)]
+    pub identity: bool,
+    /// Run the job a second time reusing the first run's eigenbases and field set.
+    #[arg(long)]
+    pub cached: bool,
+    /// The pyFM pipeline script (peers/pyfm_baseline.py of the shared peers).
+    #[arg(long, default_value = "../shared/peers/pyfm_baseline.py")]
+    pub peer: PathBuf,
+    /// Skip the peer.
+    #[arg(long)]
+    pub no_peer: bool,
+    /// Python interpreter for the peer.
+    #[arg(long, default_value = "python3")]
+    pub python: String,
+    /// Directory for the peer's meshes and output (default: a fresh one under the temp dir).
+    #[arg(long)]
+    pub work_dir: Option<PathBuf>,
+    /// Write our result JSON here as well.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Eigenbases and field sets kept in memory across runs (the service's caches, one process).
+struct Kept {
+    bases: Mutex<HashMap<(String, usize), Arc<Eigenbasis>>>,
+    fields: FieldCache,
+}
+
+impl BasisProvider for Kept {
+    fn basis(&self, mesh: &Mesh, k: usize) -> Result<(Arc<Eigenbasis>, bool), SpectralError> {
+        let key = (mesh.content_hash(), k);
+        if let Some(b) = self.bases.lock().ok().and_then(|g| g.get(&key).cloned()) {
+            return Ok((b, true));
+        }
+        let (b, _) = DirectBasis.basis(mesh, k)?;
+        if let Ok(mut g) = self.bases.lock() {
+            g.insert(key, b.clone());
+        }
+        Ok((b, false))
+    }
+
+    fn field_set(
+        &self,
+        basis: &Eigenbasis,
+        kind: FieldBasisKind,
+        n: usize,
+        compute: &dyn Fn() -> Result<FieldSet, PipelineError>,
+    ) -> Result<(Arc<FieldSet>, bool), PipelineError> {
+        self.fields
+            .get(field_key(basis, kind, n), &CancelToken::never(), compute)
+    }
+}
+
+/// Resets the high-water mark of this process's resident memory (Linux `clear_refs` 5).
+fn reset_peak() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+/// One timed job: the result JSON, per-stage (seconds between stage changes, peak RSS bytes).
+fn timed_job(input: &PipelineInput, bases: &dyn BasisProvider) -> Result<(Value, Value), String> {
+    let marks: Mutex<Vec<(Stage, Instant, Option<u64>)>> = Mutex::new(Vec::new());
+    let resettable = reset_peak();
+    let close = |v: &mut Vec<(Stage, Instant, Option<u64>)>| {
+        if let Some(last) = v.last_mut() {
+            last.2 = peak_rss_bytes();
+        }
+    };
+    let progress = |s: Stage, _f: f64| {
+        if let Ok(mut v) = marks.lock()
+            && v.last().map(|m| m.0) != Some(s)
+        {
+            close(&mut v);
+            if resettable {
+                reset_peak();
+            }
+            v.push((s, Instant::now(), None));
+        }
+    };
+    let t = Instant::now();
+    let result =
+        run_job(input, bases, &progress, &CancelToken::never()).map_err(|e| e.to_string())?;
+    let total = t.elapsed().as_secs_f64();
+    let mut v = marks.into_inner().map_err(|_| "stage marks poisoned")?;
+    close(&mut v);
+    let end = Instant::now();
+    let stages: Vec<Value> = v
+        .iter()
+        .enumerate()
+        .map(|(i, (s, t0, peak))| {
+            let t1 = v.get(i + 1).map_or(end, |m| m.1);
+            json!({
+                "stage": s.as_str(),
+                "seconds": (t1 - *t0).as_secs_f64(),
+                "peak_rss_bytes": peak,
+            })
+        })
+        .collect();
+    let res = serde_json::to_value(&result).map_err(|e| e.to_string())?;
+    let mean_error = res["metrics"]["refine"]["geodesic_error"]["mean"].clone();
+    Ok((
+        res,
+        json!({
+            "wall_s": total,
+            "stages": stages,
+            "timings_s": result.timings_s,
+            "peak_rss_is_per_stage": resettable,
+            "mean_error": mean_error,
+        }),
+    ))
+}
+
+/// Runs `peer` on the two OFF files: its JSON (with our wall time and peak RSS added).
+fn run_peer(args: &Args, dir: &std::path::Path, s: &PathBuf, t: &PathBuf) -> Result<Value, String> {
+    let out = dir.join("pyfm.json");
+    let rss = dir.join("pyfm.rss");
+    let t0 = Instant::now();
+    let status = std::process::Command::new("/usr/bin/time")
+        .arg("-f")
+        .arg("%M")
+        .arg("-o")
+        .arg(&rss)
+        .arg(&args.python)
+        .arg(&args.peer)
+        .arg(s)
+        .arg(t)
+        .args(["--k", &args.k.to_string(), "--zoomout", "--out"])
+        .arg(&out)
+        // the peer's progress lines go to our stderr: stdout is the JSON object
+        .stdout(std::process::Stdio::from(std::io::stderr()))
+        .status()
+        .map_err(|e| format!("cannot run {}: {e}", args.peer.display()))?;
+    let wall = t0.elapsed().as_secs_f64();
+    if !status.success() {
+        return Err(format!("{} failed: {status}", args.peer.display()));
+    }
+    let text = std::fs::read_to_string(&out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let v: Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", out.display()))?;
+    let peak_kb: Option<u64> = std::fs::read_to_string(&rss)
+        .ok()
+        .and_then(|x| x.lines().last().and_then(|l| l.trim().parse().ok()));
+    Ok(json!({
+        "script": args.peer.display().to_string(),
+        "wall_s": wall,
+        "timings_s": v["timings_s"],
+        "peak_rss_bytes": peak_kb.map(|k| k * 1024),
+    }))
+}
+
+pub fn run(args: Args) -> CliResult {
+    let mut meshes = Vec::new();
+    for p in [&args.source, &args.target] {
+        let mut m = load_mesh(p, None)?.mesh;
+        for _ in 0..args.subdivide {
+            m = subdivide_midpoint(&m);
+        }
+        meshes.push(m);
+    }
+    let tgt = meshes.pop().ok_or("no target")?;
+    let src = meshes.pop().ok_or("no source")?;
+    let dir = match &args.work_dir {
+        Some(d) => d.clone(),
+        None => {
+            std::env::temp_dir().join(format!("flowmatch-bench-pipeline-{}", std::process::id()))
+        }
+    };
+    std::fs::create_dir_all(&dir)?;
+    let (sp, tp) = (dir.join("source.off"), dir.join("target.off"));
+    if !args.no_peer {
+        write_mesh(&sp, &src, Some(MeshFormat::Off))?;
+        write_mesh(&tp, &tgt, Some(MeshFormat::Off))?;
+    }
+    let input = PipelineInput {
+        source: Arc::new(src),
+        target: Arc::new(tgt),
+        initial_map: None,
+        functional_map: None,
+        y_basis: None,
+        model: None,
+        ground_truth: args.identity.then_some(GroundTruth::Identity),
+        options: PipelineOptions {
+            k: args.k,
+            fields: args.fields,
+            ..Default::default()
+        },
+    };
+    let kept = Kept {
+        bases: Mutex::new(HashMap::new()),
+        fields: FieldCache::new(u64::MAX),
+    };
+    let (res, cold) = timed_job(&input, &kept)?;
+    if let Some(p) = &args.out {
+        std::fs::write(p, serde_json::to_vec(&res)?)?;
+    }
+    let cached = if args.cached {
+        Some(timed_job(&input, &kept)?.1)
+    } else {
+        None
+    };
+    let peer = if args.no_peer {
+        None
+    } else {
+        Some(run_peer(&args, &dir, &sp, &tp)?)
+    };
+    let ratio = |ours: &Value| {
+        peer.as_ref()
+            .and_then(|p| Some(ours["wall_s"].as_f64()? / p["wall_s"].as_f64()?))
+    };
+    let out = json!({
+        "source": args.source.display().to_string(),
+        "target": args.target.display().to_string(),
+        "subdivide": args.subdivide,
+        "vertices": [input.source.n_vertices(), input.target.n_vertices()],
+        "k": args.k,
+        "fields": args.fields,
+        "threads": rayon::current_num_threads(),
+        "cold": cold,
+        "cached": cached,
+        "pyfm": peer,
+        "ratio_cold_over_pyfm": ratio(&cold),
+        "ratio_cached_over_pyfm": cached.as_ref().and_then(ratio),
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}
