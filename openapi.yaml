@@ -919,14 +919,31 @@ components:
                 used for T0; absent when T0 is plain BIM's or was given
             initial_map_choice:
               type: object
-              required: [kept, guided_zoomout_energy, plain_zoomout_energy]
+              required: [kept, candidates]
               description: >-
-                when a guide switched BIM's selection: which of BIM's two maps became T0 (the
-                one whose ZoomOut reached the smaller energy)
+                when BIM's selections gave more than one map (choose_by t0_agreement): every T0
+                candidate with the energy its ZoomOut reached, and which became T0 (the least)
               properties:
-                kept: {type: string, enum: [guided, plain]}
-                guided_zoomout_energy: {type: number}
-                plain_zoomout_energy: {type: number}
+                kept: {type: integer, minimum: 0, description: index into candidates of T0}
+                candidates:
+                  type: array
+                  description: BIM's result first, then its other selections' maps
+                  items:
+                    type: object
+                    required: [selection, zoomout_energy]
+                    properties:
+                      selection:
+                        type: object
+                        required: [kind]
+                        description: >-
+                          the BIM selection the map is the top group of: plain (over every
+                          candidate), guided (index = the guiding descriptor candidate, into
+                          functional_map.candidates) or plain_group (index = group of plain
+                          BIM's selection, eigenvector order)
+                        properties:
+                          kind: {type: string, enum: [plain, guided, plain_group]}
+                          index: {type: integer, minimum: 0}
+                      zoomout_energy: {type: number}
             candidates:
               type: array
               items:

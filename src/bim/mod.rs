@@ -106,6 +106,9 @@ pub struct BimOptions {
     /// 71 SCAPE pairs every pair with a ratio below 0.92 gained from the switch (8 swaps among
     /// them), and the pairs above 0.96 gained or lost a few thousandths either way.
     pub guide_switch: f64,
+    /// With guides: also return plain BIM's groups 1..=this (after the top one) as
+    /// alternatives (`BimResult::alternatives`).
+    pub alternative_groups: usize,
 }
 
 impl Default for BimOptions {
@@ -131,6 +134,7 @@ impl Default for BimOptions {
             guide_radius: 0.1,
             guide_keep: 0.5,
             guide_switch: 0.95,
+            alternative_groups: 0,
         }
     }
 }
@@ -183,15 +187,39 @@ pub struct BimInfo {
     pub timings_s: Vec<(String, f64)>,
 }
 
+/// Which selection of [`blended_intrinsic_map_guided`] a map is the top group of.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind", content = "index")]
+pub enum BimSelection {
+    /// Plain BIM's selection over every candidate.
+    Plain,
+    /// The selection over the candidates that agree with guide i.
+    Guided(usize),
+    /// Group g (> 0, eigenvector order) of plain BIM's selection (`BimOptions::alternative_groups`).
+    PlainGroup(usize),
+}
+
+/// A blended map BIM did not return as its result (`BimResult::alternatives`).
+#[derive(Clone, Debug)]
+pub struct AlternativeMap {
+    pub selection: BimSelection,
+    pub map: Vec<SurfacePoint>,
+}
+
 /// The dense map (one target surface point per source vertex) and its info.
 #[derive(Clone, Debug)]
 pub struct BimResult {
     pub map: Vec<SurfacePoint>,
+    /// Which selection `map` is the top group of.
+    pub selection: BimSelection,
     pub info: BimInfo,
     /// The blended map of every group (only with `BimOptions::all_group_maps`).
     pub group_maps: Vec<Vec<SurfacePoint>>,
-    /// When a guided selection replaced plain BIM's: plain BIM's map (its top group).
-    pub plain_map: Option<Vec<SurfacePoint>>,
+    /// With guides: the top group of every other selection (plain BIM's, each guide's), one map
+    /// per distinct group of candidates, none equal to `map`'s; then plain BIM's next groups
+    /// (`BimOptions::alternative_groups`). A guide right on half of the body can switch BIM
+    /// either way, so the caller may choose among them (`pipeline::functional_map`).
+    pub alternatives: Vec<AlternativeMap>,
 }
 
 /// Count source faces whose mapped triangle has a normal opposite to the target's normals at
@@ -376,15 +404,19 @@ pub fn blended_intrinsic_map_guided(
     };
     let all: Vec<usize> = (0..evals.len()).collect();
     let (mut maps, mut bmat, mut groups) = select(&all);
-    // plain BIM's selection, kept when a guided one replaces it
-    let mut plain_sel: Option<(Vec<&candidates::Evaluated>, Vec<Vec<usize>>)> = None;
+    let mut selection = BimSelection::Plain;
+    // The selections not returned: plain BIM's (after a switch) and every guide's but the one
+    // that switched, as (which, maps, top group).
+    let mut others: Vec<(BimSelection, Vec<&candidates::Evaluated>, Vec<usize>)> = Vec::new();
+    // plain BIM's next groups (`BimOptions::alternative_groups`)
+    let mut plain_rest = Vec::new();
     if !guides.is_empty() {
         // Per guide, a second pass over the candidates that agree with it; the one of best
         // agreement replaces plain BIM's only when it is followed far enough (`guide_min`) and
         // plain BIM's agrees markedly less (a symmetric swap), so that a guide with its own
         // symmetric flips cannot spoil a good plain result.
-        let mut best: Option<(usize, f64, f64, usize, Selection<'_>)> = None;
-        for (gi, gd) in guides.iter().enumerate() {
+        let mut per_guide: Vec<(f64, usize, Selection<'_>)> = Vec::with_capacity(guides.len());
+        for gd in guides {
             let agree: Vec<f64> = evals
                 .par_iter()
                 .map(|e| guide_agreement(&e.image, &samples, gd, &tgt.mesh, guide_radius))
@@ -399,23 +431,44 @@ pub fn blended_intrinsic_map_guided(
             let sel = select(&pool);
             let filtered = group_agreement(&sel.0, &sel.2[0], gd);
             info.guide_agreements.push(filtered);
-            if best.as_ref().is_none_or(|b| filtered > b.1) {
-                best = Some((gi, filtered, top, evals.len() - pool.len(), sel));
+            per_guide.push((top, evals.len() - pool.len(), sel));
+        }
+        let mut gi = 0;
+        for (i, &a) in info.guide_agreements.iter().enumerate() {
+            if a > info.guide_agreements[gi] {
+                gi = i;
             }
         }
-        if let Some((gi, filtered, top, dropped, sel)) = best {
-            let plain = group_agreement(&maps, &groups[0], guides[gi]);
-            info.guide_chosen = gi;
-            info.guide_best_candidate_agreement = top;
-            info.guide_dropped_candidates = dropped;
-            info.guide_plain_agreement = plain;
-            info.guide_filtered_agreement = filtered;
-            if plain < opts.guide_switch * filtered {
+        let filtered = info.guide_agreements[gi];
+        let plain = group_agreement(&maps, &groups[0], guides[gi]);
+        info.guide_chosen = gi;
+        info.guide_best_candidate_agreement = per_guide[gi].0;
+        info.guide_dropped_candidates = per_guide[gi].1;
+        info.guide_plain_agreement = plain;
+        info.guide_filtered_agreement = filtered;
+        let switch = plain < opts.guide_switch * filtered;
+        for (i, (_, _, sel)) in per_guide.into_iter().enumerate() {
+            let (sel_maps, sel_bmat, sel_groups) = sel;
+            if switch && i == gi {
                 info.guide_switched = true;
-                let plain_groups = std::mem::replace(&mut groups, sel.2);
-                let plain_maps = std::mem::replace(&mut maps, sel.0);
-                bmat = sel.1;
-                plain_sel = Some((plain_maps, plain_groups));
+                selection = BimSelection::Guided(gi);
+                let plain_groups = std::mem::replace(&mut groups, sel_groups);
+                let plain_maps = std::mem::replace(&mut maps, sel_maps);
+                bmat = sel_bmat;
+                for g in (1..plain_groups.len()).take(opts.alternative_groups) {
+                    plain_rest.push((
+                        BimSelection::PlainGroup(g),
+                        plain_maps.clone(),
+                        plain_groups[g].clone(),
+                    ));
+                }
+                others.insert(
+                    0,
+                    (BimSelection::Plain, plain_maps, plain_groups[0].clone()),
+                );
+            } else {
+                let top = sel_groups[0].clone();
+                others.push((BimSelection::Guided(i), sel_maps, top));
             }
         }
     }
@@ -532,10 +585,30 @@ pub fn blended_intrinsic_map_guided(
     let map = dense(&maps, &groups[best], &mut info)?;
     info.flipped_faces = count_flipped_faces(source, target, &map);
     let mut scratch = BimInfo::default();
-    let plain_map = match &plain_sel {
-        Some((pm, pg)) => Some(dense(pm, &pg[0], &mut scratch)?),
-        None => None,
-    };
+    // One alternative per distinct group of candidates (a blend depends on its members only).
+    let members =
+        |m: &[&candidates::Evaluated], g: &[usize]| -> Vec<*const candidates::Evaluated> {
+            g.iter().map(|&i| m[i] as *const _).collect()
+        };
+    let mut seen = vec![members(&maps, &groups[best])];
+    if !guides.is_empty() && selection == BimSelection::Plain {
+        for g in (1..groups.len()).take(opts.alternative_groups) {
+            plain_rest.push((BimSelection::PlainGroup(g), maps.clone(), groups[g].clone()));
+        }
+    }
+    others.append(&mut plain_rest);
+    let mut alternatives = Vec::new();
+    for (which, m, g) in &others {
+        let key = members(m, g);
+        if seen.contains(&key) {
+            continue;
+        }
+        seen.push(key);
+        alternatives.push(AlternativeMap {
+            selection: *which,
+            map: dense(m, g, &mut scratch)?,
+        });
+    }
     let mut group_maps = Vec::new();
     if opts.all_group_maps {
         for g in &groups {
@@ -547,9 +620,10 @@ pub fn blended_intrinsic_map_guided(
         .push(("total".into(), t0.elapsed().as_secs_f64()));
     Ok(BimResult {
         map,
+        selection,
         info,
         group_maps,
-        plain_map,
+        alternatives,
     })
 }
 

@@ -182,7 +182,9 @@ pub fn blended_intrinsic_map_open(
         .into_iter()
         .map(|m| back(m, &mut ignore))
         .collect();
-    r.plain_map = r.plain_map.take().map(|m| back(m, &mut ignore));
+    for alt in &mut r.alternatives {
+        alt.map = back(std::mem::take(&mut alt.map), &mut ignore);
+    }
     r.info.flipped_faces = count_flipped_faces(source, target, &r.map);
     Ok((r, info))
 }

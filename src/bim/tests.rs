@@ -195,7 +195,7 @@ fn a_noisy_guide_chooses_between_symmetric_maps() {
 /// it is not the guide chosen. When a guided selection replaces plain BIM's, plain BIM's map is
 /// returned too.
 #[test]
-fn a_torn_guide_loses_to_a_right_one_and_plain_bim_is_kept_beside_a_switch() {
+fn a_torn_guide_loses_to_a_right_one_and_the_other_selections_are_kept_beside_a_switch() {
     let (m, target, turn) = moved_half_turn_capsule();
     let n = m.n_vertices();
     let sa = target.area().sqrt();
@@ -248,6 +248,17 @@ fn a_torn_guide_loses_to_a_right_one_and_plain_bim_is_kept_beside_a_switch() {
         mean < 0.03,
         "mean error {mean} against the right guide's map"
     );
-    assert_eq!(res.plain_map.as_deref(), Some(&plain.map[..]));
-    assert!(plain.plain_map.is_none());
+    assert_eq!(res.selection, BimSelection::Guided(1));
+    // plain BIM's map comes first among the alternatives; the torn guide's selection, when it
+    // differs from both, after it; never the returned map again
+    assert_eq!(res.alternatives[0].selection, BimSelection::Plain);
+    assert_eq!(res.alternatives[0].map, plain.map);
+    assert!(res.alternatives.len() <= 2);
+    for alt in &res.alternatives[1..] {
+        assert_eq!(alt.selection, BimSelection::Guided(0));
+        assert_ne!(alt.map, res.map);
+        assert_ne!(alt.map, plain.map);
+    }
+    assert_eq!(plain.selection, BimSelection::Plain);
+    assert!(plain.alternatives.is_empty());
 }

@@ -182,6 +182,7 @@ pub fn library_maps(
                 &MeshGeometry::new(target),
                 None,
                 &guide.as_deref().into_iter().collect::<Vec<_>>(),
+                0,
                 &mut rec,
             )
             .map_err(|e| format!("Blended Intrinsic Maps (T0): {e}"))?

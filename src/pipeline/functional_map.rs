@@ -33,7 +33,9 @@
 use super::CandidateChoice;
 use super::stages::Recorder;
 use super::{PipelineError, Stage};
+use crate::bim::BimSelection;
 use crate::cancel::Canceled;
+use crate::descriptors::Descriptors;
 use crate::fmap::{
     FmapError, FmapOptions, OrientedZoomOutOptions, ZoomOutOptions, ZoomOutSamples,
     both_descriptors, oriented_zoomout, zoomout_sampled,
@@ -91,19 +93,22 @@ pub struct FmapCandidate {
     /// over the candidates that agree with it (`bim::BimInfo::guide_agreements`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bim_guide_agreement: Option<f64>,
+    /// With a ground truth: `t0_choice::gt_chord_error` of its point map (a diagnostic).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gt_chord_error: Option<f64>,
 }
 
 /// `functional_map` of a result: which C the flow followed, and the candidates compared.
 #[derive(Clone, Debug, Serialize)]
 pub struct FunctionalMapReport {
     pub chosen: FmapOrigin,
-    /// The candidate (index into `candidates`) whose guided selection BIM used for T0; absent
-    /// when BIM kept its plain selection, or T0 was given.
+    /// The candidate (index into `candidates`) whose guided selection is T0; absent when T0 is
+    /// plain BIM's, or was given.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bim_guided_by: Option<usize>,
-    /// When a guide switched BIM's selection: which of BIM's two maps became T0, and why.
+    /// When BIM's selections gave several maps: which one became T0, and why.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub initial_map_choice: Option<InitialMapChoice>,
+    pub initial_map_choice: Option<super::t0_choice::InitialMapChoice>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub candidates: Vec<FmapCandidate>,
 }
@@ -126,7 +131,8 @@ fn fmap_error(e: FmapError) -> PipelineError {
     }
 }
 
-/// Stage `descriptors`: C from the descriptors, and its point map (module doc).
+/// Stage `descriptors`: C from the descriptors, and its point map (module doc); with `zoomout`,
+/// the descriptors too (source, target).
 pub fn descriptor_estimate(
     source: &Mesh,
     basis_n: &Eigenbasis,
@@ -134,8 +140,9 @@ pub fn descriptor_estimate(
     basis_m: &Eigenbasis,
     zoomout: bool,
     rec: &mut Recorder<'_>,
-) -> Result<Vec<Estimate>, PipelineError> {
+) -> Result<(Vec<Estimate>, Option<(Descriptors, Descriptors)>), PipelineError> {
     rec.at(Stage::Descriptors, 0.0)?;
+    let mut descriptors = None;
     let est = if zoomout {
         let t = Instant::now();
         let fo = FmapOptions::default();
@@ -183,6 +190,7 @@ pub fn descriptor_estimate(
             });
         }
         rec.time("zoomout", t);
+        descriptors = Some((dn, dm));
         est
     } else {
         let c = super::stages::descriptor_functional_map(source, basis_n, target, basis_m, rec)?;
@@ -196,7 +204,7 @@ pub fn descriptor_estimate(
         }]
     };
     rec.report(Stage::Descriptors, 1.0);
-    Ok(est)
+    Ok((est, descriptors))
 }
 
 /// Stage `descriptors` with a learned model (`crate::learn::model`): the k x k fit of the
@@ -371,22 +379,16 @@ pub struct Chosen {
 }
 
 /// How T0 was made from the descriptor candidates: the guides BIM was given (indices into the
-/// candidates) and BIM's info (absent for a given T0).
+/// candidates), BIM's info and which of BIM's selections T0 is (absent for a given T0).
 pub struct T0Guidance<'a> {
     pub guides: &'a [usize],
     pub bim: Option<&'a crate::bim::BimInfo>,
+    pub selection: Option<BimSelection>,
 }
 
-/// Which of BIM's two maps is T0 when a guide switched BIM's selection (module doc): the one
-/// whose ZoomOut from its functional map reaches the smaller energy.
-#[derive(Clone, Debug, Serialize)]
-pub struct InitialMapChoice {
-    /// `guided` or `plain`.
-    pub kept: &'static str,
-    /// ZoomOut energy from the guided selection's map and from plain BIM's.
-    pub guided_zoomout_energy: f64,
-    pub plain_zoomout_energy: f64,
-}
+/// Plain BIM's groups after the top one that are also T0 candidates with `choose_by =
+/// t0_agreement` (`t0_choice::InitialMapChoice`).
+pub const T0_ALTERNATIVE_GROUPS: usize = 0;
 
 /// ZoomOut from the functional map `c_t0` of a T0 (on [`ZOOMOUT_SAMPLES`] samples): the
 /// `zoomout_of_initial_map` candidate, and its ZoomOut energy.
@@ -424,7 +426,7 @@ pub fn choose(
     t0: &[SurfacePoint],
     target: &Mesh,
     t0_zoomout: Option<Estimate>,
-    initial_map_choice: Option<InitialMapChoice>,
+    initial_map_choice: Option<super::t0_choice::InitialMapChoice>,
     guidance: &T0Guidance<'_>,
     basis_n: &Eigenbasis,
     basis_m: &Eigenbasis,
@@ -486,11 +488,8 @@ pub fn choose(
                 *slot = info.guide_agreements.get(gi).copied();
             }
         }
-        let kept_plain = initial_map_choice
-            .as_ref()
-            .is_some_and(|c| c.kept == "plain");
-        if info.guide_switched && !kept_plain {
-            bim_guided_by = guidance.guides.get(info.guide_chosen).copied();
+        if let Some(BimSelection::Guided(gi)) = guidance.selection {
+            bim_guided_by = guidance.guides.get(gi).copied();
         }
     }
     let candidates = descriptor
@@ -503,6 +502,7 @@ pub fn choose(
             zoomout_energy: energies[i],
             t0_agreement: agreements.as_ref().map(|a| a[i]),
             bim_guide_agreement: bim_agreement[i],
+            gt_chord_error: None,
         })
         .collect();
     rec.report(Stage::FunctionalMap, 1.0);

@@ -12,6 +12,7 @@ pub mod functional_map;
 mod options;
 mod result;
 pub mod stages;
+pub mod t0_choice;
 mod validate;
 
 pub use crate::correspondence::{GroundTruth, InitialMap, MapOutput};
@@ -168,24 +169,27 @@ pub fn run(
         .y_basis
         .clone()
         .or_else(|| input.model.as_ref().map(|m| m.y_basis_mat()));
-    let first = match input.functional_map.clone() {
+    let (first, descriptors) = match input.functional_map.clone() {
         None if input.model.is_some() => {
             let model = input
                 .model
                 .as_deref()
                 .ok_or_else(|| PipelineError::InvalidInput("model: missing".to_string()))?;
-            functional_map::supervised_estimate(src, &basis_n, tgt, &basis_m, model, &mut rec)?
+            let est =
+                functional_map::supervised_estimate(src, &basis_n, tgt, &basis_m, model, &mut rec)?;
+            (est, None)
         }
         Some(c) => {
             rec.at(Stage::FunctionalMap, 0.0)?;
             let map = stages::nn_baseline(c.as_ref(), &basis_n, &basis_m, &mut rec)?;
-            vec![functional_map::Estimate {
+            let est = vec![functional_map::Estimate {
                 origin: FmapOrigin::Given,
                 orient_weight: None,
                 family_weights: None,
                 c,
                 map,
-            }]
+            }];
+            (est, None)
         }
         None => functional_map::descriptor_estimate(
             src,
@@ -198,65 +202,54 @@ pub fn run(
     };
     let guides = functional_map::guides(&first, &basis_n, &basis_m, opts.choose_by);
     let guide_maps: Vec<&[u32]> = guides.iter().map(|&i| &first[i].map[..]).collect();
+    let choose_t0 = opts.choose_by == CandidateChoice::T0Agreement;
     let t0 = stages::initial_map(
         src,
         &geom_m,
         input.initial_map.as_ref(),
         &guide_maps,
+        if choose_t0 {
+            functional_map::T0_ALTERNATIVE_GROUPS
+        } else {
+            0
+        },
         &mut rec,
     )?;
-    // ZoomOut from T0's functional map; when a guide switched BIM's selection (with
-    // `choose_by = t0_agreement`), from plain BIM's map too, and T0 is the one of smaller
-    // ZoomOut energy (`functional_map` module doc).
+    // ZoomOut from T0's functional map; with `choose_by = t0_agreement`, from each of BIM's
+    // other selections' maps too, and T0 is the one of least ZoomOut energy (`t0_choice`).
     let zoomout_t0 = opts.zoomout
         && first
             .iter()
             .all(|e| !matches!(e.origin, FmapOrigin::Given | FmapOrigin::Supervised));
-    let mut t0_points = t0.points;
-    let mut c_t0 = functional_map::initial_map_fmap(&t0_points, tgt, &basis_n, &basis_m, opts.k)?;
-    let mut t0_zoomout = None;
-    let mut initial_map_choice = None;
-    if zoomout_t0 {
-        let (z, e) = functional_map::zoomout_of_initial_map(
-            src,
-            tgt,
-            c_t0.as_ref(),
-            &basis_n,
-            &basis_m,
-            &mut rec,
-        )?;
-        t0_zoomout = Some(z);
-        if let (Some(plain), CandidateChoice::T0Agreement) = (t0.plain_bim, opts.choose_by) {
-            let c_plain =
-                functional_map::initial_map_fmap(&plain, tgt, &basis_n, &basis_m, opts.k)?;
-            let (zp, ep) = functional_map::zoomout_of_initial_map(
-                src,
-                tgt,
-                c_plain.as_ref(),
-                &basis_n,
-                &basis_m,
-                &mut rec,
-            )?;
-            let keep_plain = ep < e;
-            initial_map_choice = Some(functional_map::InitialMapChoice {
-                kept: if keep_plain { "plain" } else { "guided" },
-                guided_zoomout_energy: e,
-                plain_zoomout_energy: ep,
-            });
-            if keep_plain {
-                (t0_points, c_t0, t0_zoomout) = (plain, c_plain, Some(zp));
-            }
-        }
-    }
+    let pick = t0_choice::choose_initial_map(
+        t0.points,
+        t0.selection,
+        t0.alternatives,
+        zoomout_t0,
+        opts.choose_by,
+        &t0_choice::ChoiceContext {
+            source: src,
+            target: tgt,
+            basis_n: &basis_n,
+            basis_m: &basis_m,
+            k: opts.k,
+            guides: &guides,
+            descriptors: descriptors.as_ref(),
+            ground_truth: input.ground_truth.as_ref(),
+        },
+        &mut rec,
+    )?;
+    let (t0_points, c_t0, t0_zoomout) = (pick.points, pick.c_t0, pick.zoomout);
     let (chosen, fmap_report) = functional_map::choose(
         first,
         &t0_points,
         tgt,
         t0_zoomout,
-        initial_map_choice,
+        pick.choice,
         &functional_map::T0Guidance {
             guides: &guides,
             bim: t0.bim.as_ref(),
+            selection: pick.selection,
         },
         &basis_n,
         &basis_m,
@@ -264,6 +257,14 @@ pub fn run(
         opts.choose_by,
         &mut rec,
     )?;
+    let mut fmap_report = fmap_report;
+    if let Some(gt) = input.ground_truth.as_ref() {
+        for (c, e) in fmap_report.candidates.iter_mut().zip(&chosen.estimates) {
+            c.gt_chord_error = t0_choice::gt_chord_error(gt, e.map.len(), tgt, |p| {
+                tgt.vertices[e.map[p] as usize]
+            });
+        }
+    }
     let estimate = &chosen.estimates[chosen.chosen];
     let (c, nn) = (&estimate.c, &estimate.map);
     let field_set = stages::field_basis(&geom_m, &basis_m, opts, bases, &mut rec)?;

@@ -53,10 +53,9 @@ impl<'a> Recorder<'a> {
         (self.progress)(stage, fraction);
     }
 
-    /// Records the seconds since `t` under `name`.
+    /// Adds the seconds since `t` to `name` (a stage run several times sums its runs).
     pub fn time(&mut self, name: &str, t: Instant) {
-        self.seconds
-            .insert(name.to_string(), t.elapsed().as_secs_f64());
+        *self.seconds.entry(name.to_string()).or_insert(0.0) += t.elapsed().as_secs_f64();
     }
 }
 
@@ -133,26 +132,31 @@ pub fn nn_baseline(
 pub struct InitialMapOut {
     /// T0 as target surface points: the given map, or BIM's.
     pub points: Vec<SurfacePoint>,
-    /// When a guide switched BIM's selection: plain BIM's map (`bim::BimResult::plain_map`).
-    pub plain_bim: Option<Vec<SurfacePoint>>,
+    /// Which of BIM's selections T0 is (absent for a given T0).
+    pub selection: Option<crate::bim::BimSelection>,
+    /// BIM's other selections' maps (`bim::BimResult::alternatives`).
+    pub alternatives: Vec<crate::bim::AlternativeMap>,
     /// BIM's info (absent for a given T0).
     pub bim: Option<crate::bim::BimInfo>,
 }
 
 /// T0: the given map, or Blended Intrinsic Maps guided by `guides` (genus 0; holes are capped
-/// on copies, with a warning).
+/// on copies, with a warning), returning plain BIM's next `alternative_groups` groups among its
+/// alternatives.
 pub fn initial_map(
     source: &Mesh,
     target: &MeshGeometry<'_>,
     given: Option<&InitialMap>,
     guides: &[&[u32]],
+    alternative_groups: usize,
     rec: &mut Recorder<'_>,
 ) -> Result<InitialMapOut, PipelineError> {
     rec.at(Stage::InitialMap, 0.0)?;
     let out = match given {
         Some(init) => InitialMapOut {
             points: given_points(target, init)?,
-            plain_bim: None,
+            selection: None,
+            alternatives: Vec::new(),
             bim: None,
         },
         None => {
@@ -160,7 +164,10 @@ pub fn initial_map(
             let (r, holes) = crate::bim::open::blended_intrinsic_map_open(
                 source,
                 target.mesh(),
-                &crate::bim::BimOptions::default(),
+                &crate::bim::BimOptions {
+                    alternative_groups,
+                    ..crate::bim::BimOptions::default()
+                },
                 guides,
                 rec.cancel,
             )
@@ -178,7 +185,8 @@ pub fn initial_map(
             rec.warnings.extend(holes.warning());
             InitialMapOut {
                 points: r.map,
-                plain_bim: r.plain_map,
+                selection: Some(r.selection),
+                alternatives: r.alternatives,
                 bim: Some(r.info),
             }
         }

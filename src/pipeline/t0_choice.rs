@@ -1,0 +1,288 @@
+//! Which of BIM's maps is T0 (issue 13). With `choose_by = t0_agreement`, BIM's result and its
+//! alternatives (`bim::BimResult::alternatives`: plain BIM's selection and each guide's) are T0
+//! candidates; ZoomOut runs from each one's functional map, and T0 is the candidate whose
+//! ZoomOut point map has the least [`descriptor_discrepancy`] (how far the descriptors of a
+//! source vertex are from those of its image; no ground truth needed). Without descriptors (a
+//! learned model, or `zoomout: false`) there are no alternatives.
+//!
+//! Why not ZoomOut's energy: a map turned front to back (a half turn about the body's axis,
+//! orientation-preserving as every BIM map is) is as isometric at low frequencies as the right
+//! one, and on SCAPE it often reaches the smaller energy (mesh025 -> mesh058: 7.04 against the
+//! right map's 7.81; mesh032 -> mesh046: 4.92 against 5.17), while its descriptor discrepancy is
+//! 5-6x the right one's (0.35 against 0.061, 0.34 against 0.057): curvature, saliency and the
+//! short-time heat kernel see the face, chest and toes land on the back. Chosen on 12 SCAPE
+//! pairs (the 8 the energy rule got wrong at main 8b8ed39, the 2 the T0-agreement rule broke,
+//! and 2 others); figures in docs/results/guide_choice.md.
+//!
+//! [`gt_chord_error`]: with a ground truth, the mean 3-D distance from each image to the true
+//! one, / √Area(M), reported per candidate; a diagnostic that never takes part in a choice.
+
+use super::functional_map::{self, Estimate};
+use super::stages::Recorder;
+use super::{CandidateChoice, PipelineError};
+use crate::bim::{AlternativeMap, BimSelection};
+use crate::correspondence::GroundTruth;
+use crate::descriptors::Descriptors;
+use crate::mesh::{Mesh, SurfacePoint, norm, sub};
+use crate::spectral::Eigenbasis;
+use faer::Mat;
+use serde::Serialize;
+
+/// Which of BIM's maps is T0 (module doc).
+#[derive(Clone, Debug, Serialize)]
+pub struct InitialMapChoice {
+    /// Index into `candidates` of the one kept: the least `descriptor_discrepancy`.
+    pub kept: usize,
+    /// BIM's result first, then its alternatives.
+    pub candidates: Vec<InitialMapCandidate>,
+}
+
+/// One T0 candidate of [`InitialMapChoice`].
+#[derive(Clone, Debug, Serialize)]
+pub struct InitialMapCandidate {
+    /// The BIM selection it is the top group of; a guided one names its guide by the index of
+    /// the descriptor candidate in `FunctionalMapReport::candidates`.
+    pub selection: BimSelection,
+    /// ZoomOut energy reached from its functional map.
+    pub zoomout_energy: f64,
+    /// [`descriptor_discrepancy`] of the ZoomOut's point map.
+    pub descriptor_discrepancy: f64,
+    /// With a ground truth: [`gt_chord_error`] of the candidate T0 itself.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gt_chord_error: Option<f64>,
+}
+
+/// T0 with its functional map C_T0 and the ZoomOut from C_T0 (the `zoomout_of_initial_map`
+/// candidate) and that ZoomOut's energy.
+pub struct InitialMapPick {
+    pub points: Vec<SurfacePoint>,
+    pub selection: Option<BimSelection>,
+    pub c_t0: Mat<f64>,
+    pub zoomout: Option<Estimate>,
+    pub choice: Option<InitialMapChoice>,
+}
+
+/// What the choice needs besides the maps.
+pub struct ChoiceContext<'a> {
+    pub source: &'a Mesh,
+    pub target: &'a Mesh,
+    pub basis_n: &'a Eigenbasis,
+    pub basis_m: &'a Eigenbasis,
+    pub k: usize,
+    /// BIM's guides as indices of the descriptor candidates (to report guided selections).
+    pub guides: &'a [usize],
+    pub descriptors: Option<&'a (Descriptors, Descriptors)>,
+    pub ground_truth: Option<&'a GroundTruth>,
+}
+
+/// T0 among `t0` (BIM's result, of `selection`) and `alternatives` (module doc). With
+/// `zoomout` false no ZoomOut runs and T0 is `t0`; with `choice = energy`, no alternatives or no
+/// descriptors, one ZoomOut runs from `t0` and T0 is `t0`.
+pub fn choose_initial_map(
+    t0: Vec<SurfacePoint>,
+    selection: Option<BimSelection>,
+    alternatives: Vec<AlternativeMap>,
+    zoomout: bool,
+    choice: CandidateChoice,
+    cx: &ChoiceContext<'_>,
+    rec: &mut Recorder<'_>,
+) -> Result<InitialMapPick, PipelineError> {
+    let fmap_of = |points: &[SurfacePoint]| {
+        functional_map::initial_map_fmap(points, cx.target, cx.basis_n, cx.basis_m, cx.k)
+    };
+    let c_t0 = fmap_of(&t0)?;
+    if !zoomout {
+        return Ok(InitialMapPick {
+            points: t0,
+            selection,
+            c_t0,
+            zoomout: None,
+            choice: None,
+        });
+    }
+    let zoomout_of = |c: &Mat<f64>, rec: &mut Recorder<'_>| {
+        functional_map::zoomout_of_initial_map(
+            cx.source,
+            cx.target,
+            c.as_ref(),
+            cx.basis_n,
+            cx.basis_m,
+            rec,
+        )
+    };
+    let (z, e) = zoomout_of(&c_t0, rec)?;
+    let mut pick = InitialMapPick {
+        points: t0,
+        selection,
+        c_t0,
+        zoomout: Some(z),
+        choice: None,
+    };
+    let Some(selection) = selection else {
+        return Ok(pick);
+    };
+    let Some((dn, dm)) = cx.descriptors else {
+        return Ok(pick);
+    };
+    if choice != CandidateChoice::T0Agreement || alternatives.is_empty() {
+        return Ok(pick);
+    }
+    // guides are reported by their index among the functional-map candidates
+    let reported = |s: BimSelection| match s {
+        BimSelection::Guided(g) => BimSelection::Guided(cx.guides.get(g).copied().unwrap_or(g)),
+        other => other,
+    };
+    let describe =
+        |s: BimSelection, points: &[SurfacePoint], e: f64, z: &Estimate| InitialMapCandidate {
+            selection: reported(s),
+            zoomout_energy: e,
+            descriptor_discrepancy: descriptor_discrepancy(dn, dm, &z.map, cx.basis_n),
+            gt_chord_error: cx.ground_truth.and_then(|gt| {
+                gt_chord_error(gt, points.len(), cx.target, |p| {
+                    points[p].position(cx.target)
+                })
+            }),
+        };
+    let mut report = InitialMapChoice {
+        kept: 0,
+        candidates: vec![describe(
+            selection,
+            &pick.points,
+            e,
+            pick.zoomout.as_ref().ok_or_else(|| {
+                PipelineError::numerical("initial_map", "ZoomOut from T0 did not run")
+            })?,
+        )],
+    };
+    let mut best = report.candidates[0].descriptor_discrepancy;
+    for alt in alternatives {
+        rec.cancel.check()?;
+        let c_alt = fmap_of(&alt.map)?;
+        let (za, ea) = zoomout_of(&c_alt, rec)?;
+        let cand = describe(alt.selection, &alt.map, ea, &za);
+        let d = cand.descriptor_discrepancy;
+        report.candidates.push(cand);
+        if d < best {
+            best = d;
+            report.kept = report.candidates.len() - 1;
+            pick.points = alt.map;
+            pick.selection = Some(alt.selection);
+            pick.c_t0 = c_alt;
+            pick.zoomout = Some(za);
+        }
+    }
+    pick.choice = Some(report);
+    Ok(pick)
+}
+
+/// Area-weighted mean over source vertices p of `|D_N[p, :] - D_M[map[p], :]|^2` (rows of the
+/// normalised descriptors, `descriptors::compute_descriptors`), for the vertex map `map`
+/// source -> target. 0 for a map that preserves every descriptor.
+pub fn descriptor_discrepancy(
+    dn: &Descriptors,
+    dm: &Descriptors,
+    map: &[u32],
+    basis_n: &Eigenbasis,
+) -> f64 {
+    let (a, b) = (dn.values.as_ref(), dm.values.as_ref());
+    let q = a.ncols().min(b.ncols());
+    let (mut total, mut area) = (0.0, 0.0);
+    for (p, &t) in map.iter().enumerate().take(a.nrows()) {
+        let (w, t) = (basis_n.mass.get(p).copied().unwrap_or(0.0), t as usize);
+        if t >= b.nrows() {
+            continue;
+        }
+        let d: f64 = (0..q).map(|j| (a[(p, j)] - b[(t, j)]).powi(2)).sum();
+        total += w * d;
+        area += w;
+    }
+    if area > 0.0 { total / area } else { f64::NAN }
+}
+
+/// Mean over the ground truth's source vertices (every vertex, or the listed ones) of the 3-D
+/// distance from `image(p)` to the true image, / √Area(target); `None` when the ground truth
+/// does not fit `n` source vertices.
+pub fn gt_chord_error(
+    gt: &GroundTruth,
+    n: usize,
+    target: &Mesh,
+    image: impl Fn(usize) -> [f64; 3],
+) -> Option<f64> {
+    let pairs: Vec<(usize, usize)> = match gt {
+        GroundTruth::Identity => (0..n).map(|p| (p, p)).collect(),
+        GroundTruth::VertexMap(v) => v
+            .iter()
+            .enumerate()
+            .map(|(p, &t)| (p, t as usize))
+            .collect(),
+        GroundTruth::Pairs { source, target, .. } => source
+            .iter()
+            .zip(target)
+            .map(|(&s, &t)| (s as usize, t as usize))
+            .collect(),
+    };
+    let nt = target.n_vertices();
+    if pairs.is_empty() || pairs.iter().any(|&(p, t)| p >= n || t >= nt) {
+        return None;
+    }
+    let sum: f64 = pairs
+        .iter()
+        .map(|&(p, t)| norm(sub(image(p), target.vertices[t])))
+        .sum();
+    Some(sum / pairs.len() as f64 / target.area().sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cancel::CancelToken;
+    use crate::descriptors::DescriptorOptions;
+    use crate::spectral::{EigenOptions, compute_eigenbasis};
+
+    #[test]
+    fn descriptor_discrepancy_is_zero_for_the_identity_and_the_chord_error_counts_by_hand() {
+        let m = crate::mesh::generate::ellipsoid(2, [1.2, 0.8, 0.6]);
+        let never = CancelToken::never();
+        let b = compute_eigenbasis(&m, 20, &EigenOptions::default(), &never).unwrap();
+        let d =
+            crate::descriptors::compute_descriptors(&m, &b, &DescriptorOptions::default(), &never)
+                .unwrap();
+        let n = m.n_vertices();
+        let id: Vec<u32> = (0..n as u32).collect();
+        assert_eq!(descriptor_discrepancy(&d, &d, &id, &b), 0.0);
+        // one vertex sent elsewhere adds a_p |D[p] - D[q]|^2 / area
+        let mut wrong = id.clone();
+        wrong[0] = 7;
+        let by_hand: f64 = (0..d.values.ncols())
+            .map(|j| (d.values[(0, j)] - d.values[(7, j)]).powi(2))
+            .sum::<f64>()
+            * b.mass[0]
+            / b.mass.iter().sum::<f64>();
+        let got = descriptor_discrepancy(&d, &d, &wrong, &b);
+        assert!(
+            (got - by_hand).abs() <= 1e-12 * by_hand && got > 0.0,
+            "{got} {by_hand}"
+        );
+        // chord error: the identity 0; vertex 0 on vertex 7 adds |x0 - x7| / n / sqrt(area)
+        let pos = |map: &[u32]| {
+            let map = map.to_vec();
+            move |p: usize| m.vertices[map[p] as usize]
+        };
+        assert_eq!(
+            gt_chord_error(&GroundTruth::Identity, n, &m, pos(&id)),
+            Some(0.0)
+        );
+        let e = gt_chord_error(&GroundTruth::Identity, n, &m, pos(&wrong)).unwrap();
+        let expect = norm(sub(m.vertices[7], m.vertices[0])) / n as f64 / m.area().sqrt();
+        assert!((e - expect).abs() < 1e-15, "{e} {expect}");
+        let pairs = GroundTruth::Pairs {
+            source: vec![0, 1],
+            target: vec![0, 1],
+            target_sym: None,
+        };
+        let e2 = gt_chord_error(&pairs, n, &m, pos(&wrong)).unwrap();
+        assert!((e2 - expect * n as f64 / 2.0).abs() < 1e-15);
+        let bad = GroundTruth::VertexMap(vec![0; n + 1]);
+        assert_eq!(gt_chord_error(&bad, n, &m, pos(&id)), None);
+    }
+}
