@@ -922,7 +922,7 @@ components:
               required: [kept, candidates]
               description: >-
                 when BIM's selections gave more than one map (choose_by t0_agreement): every T0
-                candidate with the energy its ZoomOut reached, and which became T0 (the least)
+                candidate, and which became T0 (the least descriptor_discrepancy)
               properties:
                 kept: {type: integer, minimum: 0, description: index into candidates of T0}
                 candidates:
@@ -930,7 +930,7 @@ components:
                   description: BIM's result first, then its other selections' maps
                   items:
                     type: object
-                    required: [selection, zoomout_energy]
+                    required: [selection, zoomout_energy, descriptor_discrepancy]
                     properties:
                       selection:
                         type: object
@@ -944,6 +944,19 @@ components:
                           kind: {type: string, enum: [plain, guided, plain_group]}
                           index: {type: integer, minimum: 0}
                       zoomout_energy: {type: number}
+                      descriptor_discrepancy:
+                        type: number
+                        minimum: 0
+                        description: >-
+                          area-weighted mean over source vertices of the squared distance between
+                          the normalised descriptors of a vertex and of its image under the
+                          ZoomOut point map; T0 is the candidate of least value
+                      gt_chord_error:
+                        type: number
+                        minimum: 0
+                        description: >-
+                          with a ground truth: mean 3-D distance of the candidate's images to the
+                          true ones / sqrt(target area) (a diagnostic, not used by the choice)
             candidates:
               type: array
               items:
@@ -971,6 +984,10 @@ components:
                     minimum: 0
                     maximum: 1
                     description: for a descriptor candidate that guided BIM, the fraction of BIM's samples at which its guided selection follows it
+                  gt_chord_error:
+                    type: number
+                    minimum: 0
+                    description: with a ground truth, mean 3-D distance of its point map's images to the true ones / sqrt(target area) (a diagnostic)
         baseline:
           type: object
           required: [nn]

@@ -1,18 +1,20 @@
 #!/usr/bin/env python3
-"""Candidate choice by agreement with T0 (issue 13): docs/results/guide_choice.md.
+"""Choice of T0 and of the flow's C (issue 13): docs/results/guide_choice.md.
 
 Reads the match JSONs of a `quality_report.py` run (WORKDIR/SET/PAIR/match.json, made with the
-default `choose_by = t0_agreement`) and the set's JSON of an earlier report made with the
-energy-only rule (`--before`, e.g. `git show 8b8ed39:docs/results/quality/scape71.json`), and
-writes, per set: the pairs whose final error is above `--wrong` in either run (before / after,
-flowmatch's own heat-method metric of the final map, as `quality_report.py` records it), then
-for the listed pairs the candidates' ZoomOut energies, agreements with T0 and BIM guide
-agreements, which map became T0 and which C the flow followed.
+default `choose_by = t0_agreement`) and the set's JSON of an earlier report (`--before`, e.g.
+`git show cf241b8:docs/results/quality/scape71.json`), and writes, per set: the pairs whose
+final error is above `--wrong` in either run (before / after, flowmatch's own heat-method metric
+of the final map, as `quality_report.py` records it); for those pairs BIM's T0 candidates
+(ZoomOut energy / descriptor discrepancy / ground-truth chord error) and the functional-map
+candidates (ZoomOut energy / T0 agreement / BIM guide agreement); and over every pair with
+several T0 candidates, how often the least descriptor discrepancy (the rule) and the least
+ZoomOut energy (the rule before) pick the candidate of least ground-truth chord error.
 
 USAGE
   git show 8b8ed39:docs/results/quality/scape71.json > /tmp/scape71_before.json
   python3 scripts/guide_choice_page.py --workdir /tmp/quality --set scape71 \
-      --before /tmp/scape71_before.json --before-label 'main 8b8ed39 (energy)' \
+      --before /tmp/scape71_before.json --before-label 'main cf241b8' \
       --out docs/results/guide_choice.md
 """
 import argparse, json, os, shlex, statistics, sys
@@ -68,26 +70,49 @@ mean_b = statistics.mean(x[1] for x in rows if x[1] is not None)
 mean_a = statistics.mean(x[2] for x in rows if x[2] is not None)
 wrong_b = [x for x in rows if x[1] is not None and x[1] > a.wrong]
 wrong_a = [x for x in rows if x[2] is not None and x[2] > a.wrong]
-switched = [x for x in rows if (x[4]["functional_map"].get("initial_map_choice") is not None)]
-kept_plain = [x for x in switched if x[4]["functional_map"]["initial_map_choice"]["kept"] == "plain"]
+choices = [x[4]["functional_map"]["initial_map_choice"] for x in rows
+           if x[4]["functional_map"].get("initial_map_choice") is not None]
+
+
+def argmin(cands, key):
+    return min(range(len(cands)), key=lambda i: cands[i][key])
+
+
+def oracle_hits(key):
+    """Pairs where the least `key` is the candidate of least ground-truth chord error (ties
+    within 0.005 count as hits: two near-identical maps)."""
+    hits = 0
+    for ch in choices:
+        c = ch["candidates"]
+        if any(x.get("gt_chord_error") is None for x in c):
+            continue
+        best = min(x["gt_chord_error"] for x in c)
+        hits += c[argmin(c, key)]["gt_chord_error"] <= best + 0.005
+    return hits
+
+
+with_gt = sum(all(x.get("gt_chord_error") is not None for x in ch["candidates"]) for ch in choices)
+not_first = sum(ch["kept"] != 0 for ch in choices)
 
 lines = [
-    "# Candidate choice by agreement with T0 (issue 13)", "",
+    "# Choice of T0 and of the flow's C (issue 13)", "",
     "Written by `scripts/guide_choice_page.py`; do not edit by hand. Errors are flowmatch's own metric "
     "of the final map (heat-method geodesic error / sqrt(target area) on 500 points, as "
     "`scripts/quality_report.py` records it), so both columns are measured alike.", "",
     "- Command: `python3 scripts/guide_choice_page.py " + " ".join(shlex.quote(rel(x)) for x in sys.argv[1:]) + "`",
-    f"- Before: {a.before_label} (`choose_by = energy` behaviour: the least-energy descriptor candidate "
-    "guides BIM, the least-energy candidate is the flow's C, every candidate starts the refinement).",
+    f"- Before: {a.before_label}.",
     "- After: the match JSONs of the quality run in the workdir (default `choose_by = t0_agreement`); "
     f"binary and commit in docs/results/quality/{a.set}.json.", "",
     f"| {a.set} | pairs | mean final | pairs above {a.wrong} |", "|---|---|---|---|",
     f"| before | {len(rows)} | {mean_b:.4f} | {len(wrong_b)} |",
     f"| after | {len(rows)} | {mean_a:.4f} | {len(wrong_a)} |", "",
-    f"A guide switched BIM's selection on {len(switched)} pairs; plain BIM's map was kept as T0 on "
-    f"{len(kept_plain)} of them (its ZoomOut energy was the smaller).", "",
+    f"BIM's selections gave more than one map on {len(choices)} pairs; T0 is not BIM's own result on "
+    f"{not_first} of them. Of the {with_gt} with a ground truth, the least descriptor discrepancy "
+    f"(the rule) picks the candidate of least ground-truth chord error (within 0.005) on "
+    f"{oracle_hits('descriptor_discrepancy')}; the least ZoomOut energy would on "
+    f"{oracle_hits('zoomout_energy')}.", "",
     f"## Pairs above {a.wrong} before or after", "",
-    "| pair | before final | after T0 | after final | chosen C | T0 kept | candidates: energy / T0 agreement / BIM guide agreement |",
+    "| pair | before final | after T0 | after final | chosen C | T0 candidates: ZoomOut energy / descriptor discrepancy / GT chord error (kept in bold) | C candidates: energy / T0 agreement / BIM guide agreement |",
     "|---|---|---|---|---|---|---|",
 ]
 for p, b, fin, t0, r in rows:
@@ -99,8 +124,12 @@ for p, b, fin, t0, r in rows:
         f"{c['zoomout_energy']:.2f} / {f4(c.get('t0_agreement'))} / {f4(c.get('bim_guide_agreement'))}"
         for c in fm.get("candidates", []))
     choice = fm.get("initial_map_choice")
-    kept = "–" if choice is None else (
-        f"{choice['kept']} ({choice['guided_zoomout_energy']:.2f} guided, {choice['plain_zoomout_energy']:.2f} plain)")
+
+    def t0c(i, c):
+        sel = c["selection"]["kind"] + ("" if c["selection"].get("index") is None else f" {c['selection']['index']}")
+        txt = f"{sel}: {c['zoomout_energy']:.2f} / {c['descriptor_discrepancy']:.3f} / {f4(c.get('gt_chord_error'))}"
+        return f"**{txt}**" if i == choice["kept"] else txt
+    kept = "–" if choice is None else "; ".join(t0c(i, c) for i, c in enumerate(choice["candidates"]))
     lines.append(f"| {p} | {f4(b)} | {f4(t0)} | {f4(fin)} | {fm['chosen']} | {kept} | {cands} |")
 lines += ["", "## Every pair", "", "| pair | before final | after final |", "|---|---|---|"]
 lines += [f"| {p} | {f4(b)} | {f4(fin)} |" for p, b, fin, _, _ in rows]

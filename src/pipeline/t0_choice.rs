@@ -264,9 +264,10 @@ mod tests {
             "{got} {by_hand}"
         );
         // chord error: the identity 0; vertex 0 on vertex 7 adds |x0 - x7| / n / sqrt(area)
+        let mesh = &m;
         let pos = |map: &[u32]| {
             let map = map.to_vec();
-            move |p: usize| m.vertices[map[p] as usize]
+            move |p: usize| mesh.vertices[map[p] as usize]
         };
         assert_eq!(
             gt_chord_error(&GroundTruth::Identity, n, &m, pos(&id)),
