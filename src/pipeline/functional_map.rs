@@ -131,6 +131,9 @@ fn fmap_error(e: FmapError) -> PipelineError {
     }
 }
 
+/// The descriptors of the source and of the target.
+pub type BothDescriptors = (Descriptors, Descriptors);
+
 /// Stage `descriptors`: C from the descriptors, and its point map (module doc); with `zoomout`,
 /// the descriptors too (source, target).
 pub fn descriptor_estimate(
@@ -140,7 +143,7 @@ pub fn descriptor_estimate(
     basis_m: &Eigenbasis,
     zoomout: bool,
     rec: &mut Recorder<'_>,
-) -> Result<(Vec<Estimate>, Option<(Descriptors, Descriptors)>), PipelineError> {
+) -> Result<(Vec<Estimate>, Option<BothDescriptors>), PipelineError> {
     rec.at(Stage::Descriptors, 0.0)?;
     let mut descriptors = None;
     let est = if zoomout {
