@@ -1,18 +1,22 @@
 //! Which of BIM's maps is T0 (issue 13). With `choose_by = t0_agreement`, BIM's result and its
 //! alternatives (`bim::BimResult::alternatives`: plain BIM's selection and each guide's) are T0
-//! candidates; ZoomOut runs from each one's functional map, and T0 is the candidate whose
-//! ZoomOut point map has the least [`descriptor_discrepancy`] (how far the descriptors of a
-//! source vertex are from those of its image; no ground truth needed). Without descriptors (a
-//! learned model, or `zoomout: false`) there are no alternatives.
+//! candidates; ZoomOut runs from each one's functional map, and T0 is, among the candidates whose
+//! ZoomOut point map has a [`descriptor_discrepancy`] (how far the descriptors of a source vertex
+//! are from those of its image; no ground truth needed) within [`DESCRIPTOR_SLACK`] of the least,
+//! the one of least ZoomOut energy. Without descriptors (a learned model, or `zoomout: false`)
+//! there are no alternatives.
 //!
 //! Why not ZoomOut's energy: a map turned front to back (a half turn about the body's axis,
 //! orientation-preserving as every BIM map is) is as isometric at low frequencies as the right
 //! one, and on SCAPE it often reaches the smaller energy (mesh025 -> mesh058: 7.04 against the
 //! right map's 7.81; mesh032 -> mesh046: 4.92 against 5.17), while its descriptor discrepancy is
 //! 5-6x the right one's (0.35 against 0.061, 0.34 against 0.057): curvature, saliency and the
-//! short-time heat kernel see the face, chest and toes land on the back. Chosen on 12 SCAPE
-//! pairs (the 8 the energy rule got wrong at main 8b8ed39, the 2 the T0-agreement rule broke,
-//! and 2 others); figures in docs/results/guide_choice.md.
+//! short-time heat kernel see the face, chest and toes land on the back. Where the discrepancies
+//! are close, they do not tell the maps apart and the energy does better (TOSCA victoria0 ->
+//! victoria10, with holes: 1.3e-4 for a map at ground-truth chord error 0.18, 1.4e-4 for one at
+//! 0.07, whose energy is the smaller). Chosen on 12 SCAPE pairs (the 8 the energy rule got wrong
+//! at main 8b8ed39, the 2 the T0-agreement rule broke, and 2 others) and the TOSCA16, FAUST5
+//! and holes pairs; figures in docs/results/guide_choice.md.
 //!
 //! [`gt_chord_error`]: with a ground truth, the mean 3-D distance from each image to the true
 //! one, / √Area(M), reported per candidate; a diagnostic that never takes part in a choice.
@@ -28,10 +32,16 @@ use crate::spectral::Eigenbasis;
 use faer::Mat;
 use serde::Serialize;
 
+/// A T0 candidate is compared by ZoomOut energy when its [`descriptor_discrepancy`] is at most
+/// `1 + DESCRIPTOR_SLACK` times the least. Over the pairs it was chosen on (module doc), a wrong
+/// map's ratio was never below 1.33 and a right one's never above 1.03.
+pub const DESCRIPTOR_SLACK: f64 = 0.2;
+
 /// Which of BIM's maps is T0 (module doc).
 #[derive(Clone, Debug, Serialize)]
 pub struct InitialMapChoice {
-    /// Index into `candidates` of the one kept: the least `descriptor_discrepancy`.
+    /// Index into `candidates` of the one kept: the least `zoomout_energy` among those whose
+    /// `descriptor_discrepancy` is within [`DESCRIPTOR_SLACK`] of the least.
     pub kept: usize,
     /// BIM's result first, then its alternatives.
     pub candidates: Vec<InitialMapCandidate>,
@@ -154,25 +164,42 @@ pub fn choose_initial_map(
             })?,
         )],
     };
-    let mut best = report.candidates[0].descriptor_discrepancy;
+    let mut others = Vec::with_capacity(alternatives.len());
     for alt in alternatives {
         rec.cancel.check()?;
         let c_alt = fmap_of(&alt.map)?;
         let (za, ea) = zoomout_of(&c_alt, rec)?;
-        let cand = describe(alt.selection, &alt.map, ea, &za);
-        let d = cand.descriptor_discrepancy;
-        report.candidates.push(cand);
-        if d < best {
-            best = d;
-            report.kept = report.candidates.len() - 1;
-            pick.points = alt.map;
-            pick.selection = Some(alt.selection);
-            pick.c_t0 = c_alt;
-            pick.zoomout = Some(za);
-        }
+        report
+            .candidates
+            .push(describe(alt.selection, &alt.map, ea, &za));
+        others.push((alt, c_alt, za));
+    }
+    report.kept = kept_candidate(&report.candidates);
+    if report.kept > 0 {
+        let (alt, c_alt, za) = others.swap_remove(report.kept - 1);
+        pick.points = alt.map;
+        pick.selection = Some(alt.selection);
+        pick.c_t0 = c_alt;
+        pick.zoomout = Some(za);
     }
     pick.choice = Some(report);
     Ok(pick)
+}
+
+/// Index of the T0 candidate kept ([`InitialMapChoice::kept`]); ties keep the earlier one.
+pub fn kept_candidate(candidates: &[InitialMapCandidate]) -> usize {
+    let least = candidates
+        .iter()
+        .map(|c| c.descriptor_discrepancy)
+        .fold(f64::INFINITY, f64::min);
+    let mut kept: Option<usize> = None;
+    for (i, c) in candidates.iter().enumerate() {
+        let close = c.descriptor_discrepancy <= (1.0 + DESCRIPTOR_SLACK) * least;
+        if close && kept.is_none_or(|k| c.zoomout_energy < candidates[k].zoomout_energy) {
+            kept = Some(i);
+        }
+    }
+    kept.unwrap_or(0)
 }
 
 /// Area-weighted mean over source vertices p of `|D_N[p, :] - D_M[map[p], :]|^2` (rows of the
@@ -285,5 +312,23 @@ mod tests {
         assert!((e2 - expect * n as f64 / 2.0).abs() < 1e-15);
         let bad = GroundTruth::VertexMap(vec![0; n + 1]);
         assert_eq!(gt_chord_error(&bad, n, &m, pos(&id)), None);
+    }
+
+    #[test]
+    fn the_least_energy_among_the_close_descriptor_discrepancies_is_kept() {
+        let cand = |zoomout_energy, descriptor_discrepancy| InitialMapCandidate {
+            selection: BimSelection::Plain,
+            zoomout_energy,
+            descriptor_discrepancy,
+            gt_chord_error: None,
+        };
+        // a front/back turn: the least energy, but 5x the discrepancy
+        assert_eq!(kept_candidate(&[cand(7.04, 0.35), cand(7.81, 0.061)]), 1);
+        // close discrepancies (within 20 %): the energy decides
+        assert_eq!(kept_candidate(&[cand(1.23, 0.130), cand(1.11, 0.140)]), 1);
+        assert_eq!(kept_candidate(&[cand(1.0, 0.100), cand(0.9, 0.121)]), 0);
+        // ties keep the earlier one
+        assert_eq!(kept_candidate(&[cand(1.0, 0.1), cand(1.0, 0.1)]), 0);
+        assert_eq!(kept_candidate(&[cand(2.0, 0.1)]), 0);
     }
 }
