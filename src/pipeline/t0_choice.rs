@@ -121,22 +121,17 @@ pub fn choose_initial_map(
         )
     };
     let (z, e) = zoomout_of(&c_t0, rec)?;
-    let mut pick = InitialMapPick {
-        points: t0,
-        selection,
-        c_t0,
-        zoomout: Some(z),
-        choice: None,
+    let (Some(first), Some((dn, dm)), CandidateChoice::T0Agreement, false) =
+        (selection, cx.descriptors, choice, alternatives.is_empty())
+    else {
+        return Ok(InitialMapPick {
+            points: t0,
+            selection,
+            c_t0,
+            zoomout: Some(z),
+            choice: None,
+        });
     };
-    let Some(selection) = selection else {
-        return Ok(pick);
-    };
-    let Some((dn, dm)) = cx.descriptors else {
-        return Ok(pick);
-    };
-    if choice != CandidateChoice::T0Agreement || alternatives.is_empty() {
-        return Ok(pick);
-    }
     // guides are reported by their index among the functional-map candidates
     let reported = |s: BimSelection| match s {
         BimSelection::Guided(g) => BimSelection::Guided(cx.guides.get(g).copied().unwrap_or(g)),
@@ -155,14 +150,14 @@ pub fn choose_initial_map(
         };
     let mut report = InitialMapChoice {
         kept: 0,
-        candidates: vec![describe(
-            selection,
-            &pick.points,
-            e,
-            pick.zoomout.as_ref().ok_or_else(|| {
-                PipelineError::numerical("initial_map", "ZoomOut from T0 did not run")
-            })?,
-        )],
+        candidates: vec![describe(first, &t0, e, &z)],
+    };
+    let mut pick = InitialMapPick {
+        points: t0,
+        selection,
+        c_t0,
+        zoomout: Some(z),
+        choice: None,
     };
     let mut others = Vec::with_capacity(alternatives.len());
     for alt in alternatives {

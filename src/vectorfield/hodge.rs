@@ -163,11 +163,9 @@ pub fn coexact_eigenforms(
     q: usize,
     cancel: &CancelToken,
 ) -> Result<Vec<(f64, Vec<f64>)>, HodgeError> {
-    let dual = dual::Dual::new(mesh, topo, frames)?;
-    let q = q.min(mesh.n_faces().saturating_sub(dual.kernel_dim() + 1));
-    if q == 0 {
+    let Some((dual, q)) = dual_problem(mesh, topo, frames, q)? else {
         return Ok(Vec::new());
-    }
+    };
     if dual::lanczos_fits(&dual, q) {
         dual::lanczos(&dual, q, cancel)
     } else {
@@ -185,12 +183,23 @@ pub fn coexact_eigenforms_subspace(
     q: usize,
     cancel: &CancelToken,
 ) -> Result<Vec<(f64, Vec<f64>)>, HodgeError> {
+    let Some((dual, q)) = dual_problem(mesh, topo, frames, q)? else {
+        return Ok(Vec::new());
+    };
+    dual::subspace(&dual, q, cancel)
+}
+
+/// The dual problem and the number of co-exact forms it has room for (at most `q`); `None`
+/// when that is 0.
+fn dual_problem<'a>(
+    mesh: &'a Mesh,
+    topo: &'a Topology,
+    frames: &'a FaceFrames,
+    q: usize,
+) -> Result<Option<(dual::Dual<'a>, usize)>, HodgeError> {
     let dual = dual::Dual::new(mesh, topo, frames)?;
     let q = q.min(mesh.n_faces().saturating_sub(dual.kernel_dim() + 1));
-    if q == 0 {
-        return Ok(Vec::new());
-    }
-    dual::subspace(&dual, q, cancel)
+    Ok((q > 0).then_some((dual, q)))
 }
 
 /// The first `n` Hodge eigen-fields (exact and co-exact merged by eigenvalue), one vector per face.
