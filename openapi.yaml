@@ -117,7 +117,10 @@ paths:
       description: |
         The format comes from the `format` query parameter, else from `Content-Type`
         (`model/obj`, `model/x-off`, `model/x-ply`), else it is sniffed from the bytes
-        (`application/octet-stream`, `text/plain` or no Content-Type).
+        (`application/octet-stream`, `text/plain` or no Content-Type). The reader stops at the
+        first vertex or face over `--max-vertices` / `--max-faces` (OFF and PLY at a header
+        announcing more): 422 `mesh_too_large` naming the count, the limit and its flag. At most
+        `--max-concurrent-parses` uploads are parsed at once; others wait for a slot.
       parameters:
         - name: format
           in: query

@@ -2211,3 +2211,78 @@ fn a_trickling_upload_is_cut_off_at_its_deadline() {
     trickle.join().unwrap();
     assert_eq!(s.get("/healthz").status, 200);
 }
+
+/// `--max-faces` / `--max-vertices` are enforced while the upload is parsed (422
+/// `mesh_too_large` naming the count, the limit and its flag), and `--max-concurrent-parses 1`
+/// makes a second upload wait for the first one's parse slot (`--debug-parse-delay-ms` holds
+/// each slot 1.5 s): the second is answered after both parses, the gauge
+/// `flowmatch_upload_parses_waiting` shows it waiting meanwhile.
+#[test]
+fn uploads_are_capped_while_parsed_and_wait_for_a_parse_slot() {
+    let spec = spec();
+    let env = Env::sqlite();
+    let s = Server::start(
+        &env,
+        &[
+            "--max-faces",
+            "79",
+            "--max-concurrent-parses",
+            "1",
+            "--debug-parse-delay-ms",
+            "1500",
+        ],
+    );
+    let off = write_mesh_bytes(&icosphere(1), MeshFormat::Off);
+    let r = s.req(
+        "POST",
+        "/v1/meshes",
+        &[("content-type", "model/x-off")],
+        &off,
+    );
+    let p = problem(&spec, "POST", "/v1/meshes", &r, 422, "mesh_too_large");
+    assert_eq!(
+        p["detail"],
+        "upload: line 2: the header announces 80 faces; the limit is 79 faces (--max-faces)"
+    );
+    let small = write_mesh_bytes(&icosphere(0), MeshFormat::Off);
+    let t0 = Instant::now();
+    let uploads: Vec<_> = (0..2)
+        .map(|_| {
+            let (addr, body) = (s.addr.clone(), small.clone());
+            std::thread::spawn(move || {
+                let r = request(
+                    &addr,
+                    "POST",
+                    "/v1/meshes",
+                    &[("content-type", "model/x-off")],
+                    &body,
+                );
+                (r.status, t0.elapsed())
+            })
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(700));
+    let waiting = metric(&s.get("/metrics").text(), "flowmatch_upload_parses_waiting");
+    assert_eq!(
+        waiting, 1.0,
+        "one upload parses, the other waits for the slot"
+    );
+    let mut took: Vec<Duration> = uploads
+        .into_iter()
+        .map(|u| {
+            let (status, t) = u.join().unwrap();
+            assert_eq!(status, 201);
+            t
+        })
+        .collect();
+    took.sort();
+    assert!(took[0] >= Duration::from_millis(1400), "{took:?}");
+    assert!(
+        took[1] >= Duration::from_millis(2900),
+        "the second parse ran after the first: {took:?}"
+    );
+    assert_eq!(
+        metric(&s.get("/metrics").text(), "flowmatch_upload_parses_waiting"),
+        0.0
+    );
+}

@@ -98,9 +98,18 @@ pub struct Config {
     /// Maximum size of a JSON request body in bytes (job creation).
     #[arg(long, env = "FLOWMATCH_MAX_JSON_BYTES", default_value_t = 64 << 20)]
     pub max_json_bytes: usize,
-    /// Maximum number of vertices of an uploaded mesh (after cleaning).
+    /// Maximum number of vertices of an uploaded mesh, as read (the reader stops at the first
+    /// vertex over it; OFF and PLY at a header announcing more).
     #[arg(long, env = "FLOWMATCH_MAX_VERTICES", default_value_t = 500_000)]
     pub max_vertices: usize,
+    /// Maximum number of faces (triangles, after fan triangulation of polygons) of an uploaded
+    /// mesh, enforced while it is read like `--max-vertices`.
+    #[arg(long, env = "FLOWMATCH_MAX_FACES", default_value_t = 1_500_000)]
+    pub max_faces: usize,
+    /// Uploads parsed at the same time (each holds its file in memory while it is read and
+    /// validated; more wait for a slot, their bodies already on disk). Default 2.
+    #[arg(long, env = "FLOWMATCH_MAX_CONCURRENT_PARSES", default_value_t = 2)]
+    pub max_concurrent_parses: usize,
     /// Seconds a client may take to send request headers, and between two body chunks.
     #[arg(long, env = "FLOWMATCH_READ_TIMEOUT_S", default_value_t = 30)]
     pub read_timeout_s: u64,
@@ -130,6 +139,15 @@ pub struct Config {
     /// any. None: no CORS headers (same-origin pages only, like the embedded viewer).
     #[arg(long, env = "FLOWMATCH_CORS_ORIGIN", value_delimiter = ',')]
     pub cors_origin: Vec<String>,
+    /// Test aid: sleep this many milliseconds in every upload's parse slot (0 = off), to
+    /// observe `--max-concurrent-parses`.
+    #[arg(
+        long,
+        env = "FLOWMATCH_DEBUG_PARSE_DELAY_MS",
+        default_value_t = 0,
+        hide = true
+    )]
+    pub debug_parse_delay_ms: u64,
     #[command(flatten)]
     pub limits: JobLimits,
     #[command(flatten)]
@@ -268,6 +286,8 @@ impl Config {
             max_upload_bytes: 512 << 20,
             max_json_bytes: 64 << 20,
             max_vertices: 500_000,
+            max_faces: 1_500_000,
+            max_concurrent_parses: 2,
             read_timeout_s: 30,
             max_connections: 1024,
             upload_timeout_s: 900,
@@ -275,6 +295,7 @@ impl Config {
             idempotency_ttl_s: 86_400,
             auth: None,
             cors_origin: Vec::new(),
+            debug_parse_delay_ms: 0,
             limits: JobLimits::default(),
             worker: WorkerConfig::with_data_dir(data_dir),
         }

@@ -223,7 +223,7 @@ impl Code {
             Code::MeshTooLarge => (
                 S::UNPROCESSABLE_ENTITY,
                 "mesh_too_large",
-                "The mesh has more vertices than allowed",
+                "The mesh has more vertices or faces than allowed",
             ),
             Code::InvalidInitialMap => (
                 S::UNPROCESSABLE_ENTITY,

@@ -3,8 +3,10 @@
 //! 1. [`declared_format`]: the format named by the `format` query parameter or the Content-Type;
 //! 2. [`receive`]: stream the body to a temporary file under a size limit and an idle timeout,
 //!    hashing it (BLAKE3 of the bytes: the file's content address);
-//! 3. [`parse`] (blocking): recognise the format, read, refuse too many vertices, validate and
-//!    clean (DESIGN.md §2.1), and hash the cleaned mesh ([`Mesh::content_hash`]);
+//! 3. [`parse`] (blocking, under the service's parse semaphore): recognise the format, read
+//!    with the vertex and face caps (the reader stops at the first element over a cap, OFF and
+//!    PLY at a header announcing more), validate and clean (DESIGN.md §2.1), and hash the
+//!    cleaned mesh ([`Mesh::content_hash`]);
 //! 4. [`Received::commit`]: move the file into the blob store (content-addressed).
 //!
 //! The handler inserts the row. [`read_clean`] (read + validate) is also how a job loads a
@@ -14,7 +16,10 @@ use super::blobs::{BlobError, Blobs, mesh_key};
 use super::errors::{ApiError, Code};
 use super::files::Files;
 use crate::mesh::Mesh;
-use crate::mesh::io::{MeshFormat, MeshIoError, ReadMesh, read_mesh_bytes, sniff_format};
+use crate::mesh::io::{
+    MeshFormat, MeshIoError, ReadLimits, ReadMesh, read_mesh_bytes, read_mesh_bytes_with,
+    sniff_format,
+};
 use crate::mesh::validate::{
     CleanMesh, ValidationError, ValidationOptions, ValidationReport, validate_and_clean,
 };
@@ -50,8 +55,9 @@ pub enum IngestError {
     UnrecognisedFormat,
     #[error("{0}")]
     Parse(MeshIoError),
-    #[error("the mesh has {vertices} vertices; the limit is {max}")]
-    TooManyVertices { vertices: usize, max: usize },
+    /// Over `--max-vertices` or `--max-faces`: the reader stopped there.
+    #[error("{0} (--max-{what})", what = over_limit_what(.0))]
+    OverLimit(MeshIoError),
     #[error("{0}")]
     Invalid(ValidationError),
     /// A failure of the data directory (an internal error).
@@ -74,7 +80,7 @@ impl IngestError {
             IngestError::Idle(_) | IngestError::Deadline(_) => Code::RequestTimeout,
             IngestError::Body(_) => Code::InvalidRequest,
             IngestError::UnrecognisedFormat | IngestError::Parse(_) => Code::MeshParseError,
-            IngestError::TooManyVertices { .. } => Code::MeshTooLarge,
+            IngestError::OverLimit(_) => Code::MeshTooLarge,
             IngestError::Invalid(_) => Code::InvalidMesh,
             IngestError::Io(_) | IngestError::Blob(_) | IngestError::Task(_) => Code::Internal,
         }
@@ -90,6 +96,13 @@ impl From<IngestError> for ApiError {
     }
 }
 
+fn over_limit_what(e: &MeshIoError) -> &'static str {
+    match e {
+        MeshIoError::OverLimit { what, .. } => what,
+        _ => "vertices",
+    }
+}
+
 /// Limits of one upload (from the service's `Config`).
 #[derive(Clone, Copy, Debug)]
 pub struct Limits {
@@ -99,8 +112,8 @@ pub struct Limits {
     pub idle: Duration,
     /// Longest time for the whole body (a client trickling bytes is cut off here).
     pub total: Duration,
-    /// Vertices of the mesh as read (before cleaning).
-    pub max_vertices: usize,
+    /// Vertices and faces (triangles) of the mesh as read (before cleaning).
+    pub read: ReadLimits,
 }
 
 /// Step 1: the format given by the `format` query parameter, else by a mesh Content-Type;
@@ -254,22 +267,20 @@ pub struct Parsed {
     pub content_hash: String,
 }
 
-/// Step 3 (blocking): format (declared, else sniffed), read, vertex limit, validate and clean.
+/// Step 3 (blocking): format (declared, else sniffed), read under the vertex and face caps,
+/// validate and clean.
 pub fn parse(
     bytes: &[u8],
     declared: Option<MeshFormat>,
-    max_vertices: usize,
+    limits: &ReadLimits,
 ) -> Result<Parsed, IngestError> {
     let format = declared
         .or_else(|| sniff_format(bytes))
         .ok_or(IngestError::UnrecognisedFormat)?;
-    let read = read_mesh_bytes(bytes, format, "upload").map_err(IngestError::Parse)?;
-    if read.mesh.n_vertices() > max_vertices {
-        return Err(IngestError::TooManyVertices {
-            vertices: read.mesh.n_vertices(),
-            max: max_vertices,
-        });
-    }
+    let read = read_mesh_bytes_with(bytes, format, "upload", limits).map_err(|e| match e {
+        MeshIoError::OverLimit { .. } => IngestError::OverLimit(e),
+        e => IngestError::Parse(e),
+    })?;
     let clean = clean(read)?;
     Ok(Parsed {
         format,
@@ -332,23 +343,49 @@ mod tests {
     fn parse_names_each_refusal_and_hashes_the_cleaned_mesh() {
         let mesh = icosphere(1);
         let off = write_mesh_bytes(&mesh, MeshFormat::Off);
-        let p = parse(&off, None, 1000).unwrap();
+        let caps = |v: usize, f: usize| ReadLimits {
+            max_vertices: v,
+            max_faces: f,
+        };
+        let p = parse(&off, None, &caps(1000, 1000)).unwrap();
         assert_eq!(p.format, MeshFormat::Off);
         assert_eq!(p.report.vertices, 42);
         assert_eq!(p.content_hash, mesh.content_hash());
         let stored = read_clean(&off, MeshFormat::Off, "m").unwrap();
         assert_eq!(stored.content_hash(), p.content_hash);
-        let e = parse(b"\x00\x01 not a mesh", None, 1000).unwrap_err();
+        let e = parse(b"\x00\x01 not a mesh", None, &caps(1000, 1000)).unwrap_err();
         assert!(matches!(e, IngestError::UnrecognisedFormat));
         assert_eq!(e.code(), Code::MeshParseError);
-        let e = parse(b"OFF\n3 1 0\n0 0 0\n", Some(MeshFormat::Off), 1000).unwrap_err();
+        let e = parse(
+            b"OFF\n3 1 0\n0 0 0\n",
+            Some(MeshFormat::Off),
+            &caps(1000, 1000),
+        )
+        .unwrap_err();
         assert!(matches!(e, IngestError::Parse(_)), "{e:?}");
-        let e = parse(&off, None, 41).unwrap_err();
+        let e = parse(&off, None, &caps(41, 1000)).unwrap_err();
         assert_eq!(e.code(), Code::MeshTooLarge);
-        assert_eq!(e.to_string(), "the mesh has 42 vertices; the limit is 41");
+        assert_eq!(
+            e.to_string(),
+            "upload: line 2: the header announces 42 vertices; the limit is 41 vertices \
+             (--max-vertices)"
+        );
+        let e = parse(&off, None, &caps(1000, 79)).unwrap_err();
+        assert_eq!(e.code(), Code::MeshTooLarge);
+        assert_eq!(
+            e.to_string(),
+            "upload: line 2: the header announces 80 faces; the limit is 79 faces (--max-faces)"
+        );
+        let obj = write_mesh_bytes(&mesh, MeshFormat::Obj);
+        let e = parse(&obj, None, &caps(41, 1000)).unwrap_err();
+        // The OBJ reader stops at the 42nd vertex (line 43, after the comment line).
+        assert_eq!(
+            e.to_string(),
+            "upload: line 43: more than 41 vertices; the limit is 41 vertices (--max-vertices)"
+        );
         // Two triangles sharing an edge with opposite orientation: not orientable.
         let bad = b"OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n3 1 2 3\n";
-        let e = parse(bad, None, 1000).unwrap_err();
+        let e = parse(bad, None, &caps(1000, 1000)).unwrap_err();
         assert_eq!(e.code(), Code::InvalidMesh, "{e}");
     }
 
@@ -360,7 +397,7 @@ mod tests {
             max_bytes: 8,
             idle: Duration::from_secs(5),
             total: Duration::from_secs(60),
-            max_vertices: 10,
+            read: ReadLimits::default(),
         };
         let tmp_count = || std::fs::read_dir(dir.path().join("tmp")).unwrap().count();
         let r = receive(&files, &HeaderMap::new(), Body::from("12345678"), &limits)

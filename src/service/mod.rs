@@ -171,6 +171,8 @@ pub struct App {
     pub telemetry: Arc<telemetry::Telemetry>,
     pub executor: Arc<jobs::Executor>,
     pub shutting_down: AtomicBool,
+    /// Slots of `--max-concurrent-parses`: an upload is read and parsed holding one.
+    pub parse_slots: tokio::sync::Semaphore,
     /// SQLite: the exclusive lock of the data directory ([`files::lock_exclusive`]).
     _lock: Option<files::DirLock>,
 }
@@ -201,6 +203,7 @@ impl App {
             None
         };
         let parts = Parts::open(&worker, config.idempotency_ttl_s as f64).await?;
+        let parse_slots = tokio::sync::Semaphore::new(config.max_concurrent_parses.max(1));
         Ok(Arc::new(App {
             config,
             store: parts.store,
@@ -210,6 +213,7 @@ impl App {
             telemetry: parts.telemetry,
             executor: parts.executor,
             shutting_down: AtomicBool::new(false),
+            parse_slots,
             _lock: lock,
         }))
     }

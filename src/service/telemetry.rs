@@ -20,6 +20,8 @@ pub struct Telemetry {
     pub stage_seconds: Mutex<BTreeMap<String, (u64, f64)>>,
     pub uploads: AtomicU64,
     pub upload_bytes: AtomicU64,
+    /// Uploads received and waiting for a parse slot (`--max-concurrent-parses`).
+    pub upload_parses_waiting: AtomicU64,
 }
 
 impl Telemetry {
@@ -257,6 +259,17 @@ pub fn render(m: &Telemetry, s: &Snapshot) -> String {
         o,
         "flowmatch_upload_bytes_total {}",
         m.upload_bytes.load(Ordering::Relaxed)
+    );
+    header(
+        &mut o,
+        "flowmatch_upload_parses_waiting",
+        "gauge",
+        "Uploads received and waiting for a parse slot (--max-concurrent-parses).",
+    );
+    let _ = writeln!(
+        o,
+        "flowmatch_upload_parses_waiting {}",
+        m.upload_parses_waiting.load(Ordering::Relaxed)
     );
     header(
         &mut o,

@@ -14,6 +14,11 @@
 //! errors (except OBJ relative indices `-1` = last vertex, which the OBJ format defines).
 //! Topological checks are [`super::validate`]'s job.
 //!
+//! [`ReadLimits`] caps the vertices and faces (triangles, after fan triangulation) a reader
+//! accepts: OFF and PLY refuse a header that announces more before reading the body, OBJ (whose
+//! counts are not announced) and polygons that triangulate into more stop at the first element
+//! over the limit, with [`MeshIoError::OverLimit`].
+//!
 //! This is the only part of `mesh` that touches files.
 
 use super::Mesh;
@@ -200,6 +205,17 @@ pub enum MeshIoError {
         location: Location,
         what: String,
     },
+    /// More vertices or faces than [`ReadLimits`] allows; the reader stopped there.
+    #[error("{name}: {location}: {found}; the limit is {limit} {what}")]
+    OverLimit {
+        name: String,
+        location: Location,
+        /// `"vertices"` or `"faces"`.
+        what: &'static str,
+        /// What was found, e.g. `the header announces 1000 vertices`.
+        found: String,
+        limit: usize,
+    },
 }
 
 impl MeshIoError {
@@ -218,7 +234,68 @@ impl MeshIoError {
             MeshIoError::NegativeIndex { .. } => "negative_index",
             MeshIoError::TooFewCorners { .. } => "too_few_corners",
             MeshIoError::TrailingData { .. } => "trailing_data",
+            MeshIoError::OverLimit { .. } => "over_limit",
         }
+    }
+}
+
+/// Most vertices and faces (triangles, after fan triangulation) a reader accepts; the default
+/// is no limit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ReadLimits {
+    pub max_vertices: usize,
+    pub max_faces: usize,
+}
+
+impl Default for ReadLimits {
+    fn default() -> Self {
+        ReadLimits {
+            max_vertices: usize::MAX,
+            max_faces: usize::MAX,
+        }
+    }
+}
+
+impl ReadLimits {
+    /// `Err` when a header announces more than `limit` elements (`what`: `"vertices"` or
+    /// `"faces"`); faces are polygons there, each at least one triangle.
+    pub(crate) fn check_announced(
+        limit: usize,
+        announced: u64,
+        what: &'static str,
+        name: &str,
+        location: Location,
+    ) -> Result<(), MeshIoError> {
+        if announced > limit as u64 {
+            return Err(MeshIoError::OverLimit {
+                name: name.to_string(),
+                location,
+                what,
+                found: format!("the header announces {announced} {what}"),
+                limit,
+            });
+        }
+        Ok(())
+    }
+
+    /// `Err` when `count` elements read so far exceed `limit`.
+    pub(crate) fn check_count(
+        limit: usize,
+        count: usize,
+        what: &'static str,
+        name: &str,
+        location: Location,
+    ) -> Result<(), MeshIoError> {
+        if count > limit {
+            return Err(MeshIoError::OverLimit {
+                name: name.to_string(),
+                location,
+                what,
+                found: format!("more than {limit} {what}"),
+                limit,
+            });
+        }
+        Ok(())
     }
 }
 
@@ -251,10 +328,20 @@ pub fn read_mesh_bytes(
     format: MeshFormat,
     name: &str,
 ) -> Result<ReadMesh, MeshIoError> {
+    read_mesh_bytes_with(bytes, format, name, &ReadLimits::default())
+}
+
+/// [`read_mesh_bytes`] that stops at the first vertex or face over `limits`.
+pub fn read_mesh_bytes_with(
+    bytes: &[u8],
+    format: MeshFormat,
+    name: &str,
+    limits: &ReadLimits,
+) -> Result<ReadMesh, MeshIoError> {
     match format {
-        MeshFormat::Off => off::read_off(bytes, name),
-        MeshFormat::Obj => obj::read_obj(bytes, name),
-        MeshFormat::Ply => ply::read_ply(bytes, name),
+        MeshFormat::Off => off::read_off_with(bytes, name, limits),
+        MeshFormat::Obj => obj::read_obj_with(bytes, name, limits),
+        MeshFormat::Ply => ply::read_ply_with(bytes, name, limits),
     }
 }
 

@@ -14,7 +14,7 @@
 //! The tests check this reader against `tobj` on the same files (same triangles).
 
 use super::text::{Lines, parse_f64};
-use super::{Location, MeshFormat, MeshIoError, ReadMesh, push_fan};
+use super::{Location, MeshFormat, MeshIoError, ReadLimits, ReadMesh, push_fan};
 use crate::mesh::Mesh;
 use std::fmt::Write as _;
 
@@ -57,6 +57,16 @@ const IGNORED: &[&str] = &[
 
 /// Read an OBJ file. See the module documentation.
 pub fn read_obj(bytes: &[u8], name: &str) -> Result<ReadMesh, MeshIoError> {
+    read_obj_with(bytes, name, &ReadLimits::default())
+}
+
+/// [`read_obj`] under `limits`: stops at the first vertex line, or the face line whose
+/// triangles, over the limit.
+pub fn read_obj_with(
+    bytes: &[u8],
+    name: &str,
+    limits: &ReadLimits,
+) -> Result<ReadMesh, MeshIoError> {
     let nm = || name.to_string();
     let syntax = |line: usize, element: &str, index: usize, message: String| MeshIoError::Syntax {
         name: nm(),
@@ -123,6 +133,13 @@ pub fn read_obj(bytes: &[u8], name: &str) -> Result<ReadMesh, MeshIoError> {
                     p = [p[0] / w, p[1] / w, p[2] / w];
                 }
                 vertices.push(p);
+                ReadLimits::check_count(
+                    limits.max_vertices,
+                    vertices.len(),
+                    "vertices",
+                    name,
+                    Location::Line(l),
+                )?;
             }
             "f" | "fo" => {
                 let fi = n_polys;
@@ -188,6 +205,13 @@ pub fn read_obj(bytes: &[u8], name: &str) -> Result<ReadMesh, MeshIoError> {
                     poly_tris += count - 2;
                 }
                 push_fan(&mut faces, &idx);
+                ReadLimits::check_count(
+                    limits.max_faces,
+                    faces.len(),
+                    "faces",
+                    name,
+                    Location::Line(l),
+                )?;
             }
             "l" | "p" => ignored_lp += 1,
             k if IGNORED.contains(&k) => {}

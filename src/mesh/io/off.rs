@@ -9,7 +9,7 @@
 //! One element per line (the common practice), which lets errors name the line.
 
 use super::text::{Lines, parse_f64};
-use super::{Location, MeshFormat, MeshIoError, ReadMesh, capped_capacity, push_fan};
+use super::{Location, MeshFormat, MeshIoError, ReadLimits, ReadMesh, capped_capacity, push_fan};
 use crate::mesh::Mesh;
 use std::fmt::Write as _;
 
@@ -55,6 +55,16 @@ pub(crate) fn parse_off_keyword(kw: &str) -> Option<OffKeyword> {
 
 /// Read an ASCII OFF file. See the module documentation for the accepted syntax.
 pub fn read_off(bytes: &[u8], name: &str) -> Result<ReadMesh, MeshIoError> {
+    read_off_with(bytes, name, &ReadLimits::default())
+}
+
+/// [`read_off`] under `limits`: a header announcing more vertices or faces is refused before
+/// the body is read, and polygons triangulating into more faces stop the reader.
+pub fn read_off_with(
+    bytes: &[u8],
+    name: &str,
+    limits: &ReadLimits,
+) -> Result<ReadMesh, MeshIoError> {
     let nm = || name.to_string();
     let header = |line: usize, message: String| MeshIoError::Header {
         name: nm(),
@@ -141,6 +151,9 @@ pub fn read_off(bytes: &[u8], name: &str) -> Result<ReadMesh, MeshIoError> {
     if let Some(e) = counts.get(2) {
         parse_count(e, "edge")?;
     }
+    let at_counts = Location::Line(counts_line);
+    ReadLimits::check_announced(limits.max_vertices, nv, "vertices", name, at_counts)?;
+    ReadLimits::check_announced(limits.max_faces, nf, "faces", name, at_counts)?;
     let need = 3 + if kw.normals { 3 } else { 0 } + if kw.texcoords { 2 } else { 0 };
     let truncated = |element: &str, index: u64, announced: u64| MeshIoError::Truncated {
         name: nm(),
@@ -267,6 +280,13 @@ pub fn read_off(bytes: &[u8], name: &str) -> Result<ReadMesh, MeshIoError> {
             poly_tris += n - 2;
         }
         push_fan(&mut faces, &idx);
+        ReadLimits::check_count(
+            limits.max_faces,
+            faces.len(),
+            "faces",
+            name,
+            Location::Line(l),
+        )?;
     }
     match lines.next() {
         None => {}

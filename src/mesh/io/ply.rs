@@ -12,7 +12,7 @@
 
 mod header;
 
-use super::{Location, MeshIoError, PlyEncoding, ReadMesh, capped_capacity, push_fan};
+use super::{Location, MeshIoError, PlyEncoding, ReadLimits, ReadMesh, capped_capacity, push_fan};
 use crate::mesh::Mesh;
 use header::{Enc, Header, Prop, Ty, parse_header};
 use std::fmt::Write as _;
@@ -154,7 +154,33 @@ impl Src for Binary<'_> {
 
 /// Read a PLY file. See the module documentation.
 pub fn read_ply(bytes: &[u8], name: &str) -> Result<ReadMesh, MeshIoError> {
+    read_ply_with(bytes, name, &ReadLimits::default())
+}
+
+/// [`read_ply`] under `limits`: a header announcing more vertices or faces is refused before
+/// the body is read, and polygons triangulating into more faces stop the reader.
+pub fn read_ply_with(
+    bytes: &[u8],
+    name: &str,
+    limits: &ReadLimits,
+) -> Result<ReadMesh, MeshIoError> {
     let h = parse_header(bytes, name)?;
+    let at_header = Location::Line(h.lines);
+    for el in &h.elements {
+        match el.name.as_str() {
+            "vertex" => ReadLimits::check_announced(
+                limits.max_vertices,
+                el.count,
+                "vertices",
+                name,
+                at_header,
+            )?,
+            "face" => {
+                ReadLimits::check_announced(limits.max_faces, el.count, "faces", name, at_header)?
+            }
+            _ => {}
+        }
+    }
     let body = &bytes[h.body..];
     match h.enc {
         Enc::Ascii => {
@@ -164,7 +190,7 @@ pub fn read_ply(bytes: &[u8], name: &str) -> Result<ReadMesh, MeshIoError> {
                 line: h.lines + 1,
                 tok_line: h.lines + 1,
             };
-            read_body(&h, &mut s, name, body.len())
+            read_body(&h, &mut s, name, body.len(), limits)
         }
         Enc::Le | Enc::Be => {
             let mut s = Binary {
@@ -173,7 +199,7 @@ pub fn read_ply(bytes: &[u8], name: &str) -> Result<ReadMesh, MeshIoError> {
                 val_start: h.body,
                 big: h.enc == Enc::Be,
             };
-            read_body(&h, &mut s, name, body.len())
+            read_body(&h, &mut s, name, body.len(), limits)
         }
     }
 }
@@ -183,6 +209,7 @@ fn read_body(
     src: &mut dyn Src,
     name: &str,
     body_len: usize,
+    limits: &ReadLimits,
 ) -> Result<ReadMesh, MeshIoError> {
     let nm = || name.to_string();
     let herr = |message: String| MeshIoError::Header {
@@ -247,6 +274,11 @@ fn read_body(
             faces.reserve(capped_capacity(el.count, body_len, 4));
         } else {
             skipped.push(format!("{} ({})", el.name, el.count));
+        }
+        if el.props.is_empty() {
+            // Nothing to read: without this, `element x 18446744073709551615` and no
+            // property would loop for ever over empty elements.
+            continue;
         }
         for i in 0..el.count {
             let conv = |e: SrcErr, src: &dyn Src| match e {
@@ -361,6 +393,7 @@ fn read_body(
                     poly_tris += corners - 2;
                 }
                 push_fan(&mut faces, &idx);
+                ReadLimits::check_count(limits.max_faces, faces.len(), "faces", name, face_loc)?;
             }
         }
     }

@@ -1121,3 +1121,110 @@ fn mutated_files_are_refused_or_valid() {
     // Most mutations of a consistent file are detected.
     assert!(refused > 300, "{refused} of 600 refused");
 }
+
+/// [`ReadLimits`]: every reader stops at the first vertex or face over a cap (OFF and PLY at a
+/// header announcing more), naming the count, the limit and the place; at the caps exactly the
+/// mesh is read.
+#[test]
+fn read_limits_stop_each_reader_early() {
+    let mesh = generate::icosphere(1); // 42 vertices, 80 faces
+    let at = |v: usize, f: usize| ReadLimits {
+        max_vertices: v,
+        max_faces: f,
+    };
+    for format in [MeshFormat::Off, MeshFormat::Obj, MeshFormat::Ply] {
+        let bytes = write_mesh_bytes(&mesh, format);
+        let ok = read_mesh_bytes_with(&bytes, format, "m", &at(42, 80)).unwrap();
+        assert_eq!(ok.mesh.n_vertices(), 42);
+        assert_eq!(ok.mesh.n_faces(), 80);
+        for (limits, what, limit) in [(at(41, 80), "vertices", 41), (at(42, 79), "faces", 79)] {
+            let e = read_mesh_bytes_with(&bytes, format, "m", &limits).unwrap_err();
+            let MeshIoError::OverLimit {
+                what: w,
+                limit: l,
+                location,
+                ..
+            } = &e
+            else {
+                panic!("{format}: {e}");
+            };
+            assert_eq!((*w, *l), (what, limit), "{format}: {e}");
+            assert_eq!(e.code(), "over_limit");
+            let text = e.to_string();
+            assert!(
+                text.ends_with(&format!("the limit is {limit} {what}")),
+                "{text}"
+            );
+            match format {
+                // Refused at the header (line 2: the counts; the PLY header ends at line 10).
+                MeshFormat::Off => {
+                    assert_eq!(*location, Location::Line(2), "{text}");
+                    assert!(text.contains("the header announces"), "{text}");
+                }
+                MeshFormat::Ply => {
+                    assert_eq!(*location, Location::Line(10), "{text}");
+                    assert!(text.contains("the header announces"), "{text}");
+                }
+                // OBJ: the 42nd vertex is on line 43 (after a comment), the 80th face on 123.
+                MeshFormat::Obj => {
+                    let line = if what == "vertices" { 43 } else { 123 };
+                    assert_eq!(*location, Location::Line(line), "{text}");
+                    assert!(
+                        text.contains(&format!("more than {limit} {what}")),
+                        "{text}"
+                    );
+                }
+            }
+        }
+    }
+    // A polygon counts as its triangles: one quad is 2 faces, over a cap of 1 although the
+    // header announces 1 face.
+    let quad = "OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n";
+    let e = read_mesh_bytes_with(quad.as_bytes(), MeshFormat::Off, "q", &at(4, 1)).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "q: line 7: more than 1 faces; the limit is 1 faces"
+    );
+    let quad_ply = b"ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\n\
+        property float y\nproperty float z\nelement face 1\n\
+        property list uchar int vertex_indices\nend_header\n\
+        0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n";
+    let e = read_mesh_bytes_with(quad_ply, MeshFormat::Ply, "q", &at(4, 1)).unwrap_err();
+    assert!(
+        matches!(e, MeshIoError::OverLimit { what: "faces", .. }),
+        "{e}"
+    );
+    // A header announcing 10^12 vertices is refused at the header under a cap, before the
+    // body (which does not exist) is looked at.
+    let e = read_mesh_bytes_with(
+        b"OFF\n1000000000000 1 0\n",
+        MeshFormat::Off,
+        "h",
+        &at(500_000, 1_000_000),
+    )
+    .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "h: line 2: the header announces 1000000000000 vertices; the limit is 500000 vertices"
+    );
+}
+
+/// A PLY element without properties and an enormous count has nothing to read: it is skipped
+/// at once (it used to loop over 2^64 empty elements).
+#[test]
+fn ply_element_without_properties_is_skipped_at_once() {
+    let b = b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
+        property float z\nelement nothing 18446744073709551615\nelement face 1\n\
+        property list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n";
+    let t0 = std::time::Instant::now();
+    let r = ply(b).unwrap();
+    assert!(t0.elapsed() < std::time::Duration::from_secs(1));
+    assert_eq!((r.mesh.n_vertices(), r.mesh.n_faces()), (3, 1));
+    assert!(
+        r.warnings
+            .iter()
+            .any(|w| w.contains("nothing (18446744073709551615)")),
+        "{:?}",
+        r.warnings
+    );
+}

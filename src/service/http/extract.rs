@@ -2,6 +2,7 @@
 
 use crate::service::errors::{ApiError, Code};
 use axum::Json;
+use axum::body::Bytes;
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{FromRequest, FromRequestParts, Path, Query, Request};
 use axum::http::StatusCode;
@@ -9,16 +10,60 @@ use axum::http::request::Parts;
 use serde::de::DeserializeOwned;
 
 /// JSON body; syntax errors are 400 `malformed_json`, schema mismatches 422 (`unknown_field`
-/// for an unknown field), a missing JSON content type 415, an oversized body 413.
+/// for an unknown field), a missing JSON content type 415, an oversized body 413. A body over
+/// [`BLOCKING_JSON_BYTES`] is deserialised on a blocking thread (an initial map of 10^6 entries
+/// takes tens of milliseconds, which would stall the other requests of an async thread).
 pub struct ApiJson<T>(pub T);
 
-impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
+/// Bodies larger than this are parsed by `spawn_blocking`.
+pub const BLOCKING_JSON_BYTES: usize = 64 << 10;
+
+impl<S: Send + Sync, T: DeserializeOwned + Send + 'static> FromRequest<S> for ApiJson<T> {
     type Rejection = ApiError;
     async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
-        match Json::<T>::from_request(req, state).await {
-            Ok(Json(v)) => Ok(ApiJson(v)),
-            Err(rej) => Err(json_rejection(rej)),
+        if !json_content_type(req.headers()) {
+            return Err(ApiError::new(
+                Code::UnsupportedMediaType,
+                "expected a request body with Content-Type: application/json",
+            ));
         }
+        let bytes = Bytes::from_request(req, state).await.map_err(|rej| {
+            let code = if rej.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                Code::PayloadTooLarge
+            } else {
+                Code::InvalidRequest
+            };
+            ApiError::new(code, rej.body_text())
+        })?;
+        let parsed = if bytes.len() > BLOCKING_JSON_BYTES {
+            tokio::task::spawn_blocking(move || Json::<T>::from_bytes(&bytes))
+                .await
+                .map_err(ApiError::internal)?
+        } else {
+            Json::<T>::from_bytes(&bytes)
+        };
+        parsed.map(|Json(v)| ApiJson(v)).map_err(json_rejection)
+    }
+}
+
+/// `application/json` or `application/*+json` (parameters such as `charset` allowed), as
+/// axum's `Json` accepts.
+fn json_content_type(headers: &axum::http::HeaderMap) -> bool {
+    let Some(ct) = headers
+        .get(axum::http::header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+    else {
+        return false;
+    };
+    let mime = ct
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    match mime.split_once('/') {
+        Some(("application", sub)) => sub == "json" || sub.ends_with("+json"),
+        _ => false,
     }
 }
 

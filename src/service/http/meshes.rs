@@ -3,6 +3,7 @@
 
 use super::extract::{ApiPath, ApiQuery};
 use super::{AppState, Page, json_response, with_location};
+use crate::mesh::io::ReadLimits;
 use crate::service::App;
 use crate::service::auth::Caller;
 use crate::service::blobs::mesh_key;
@@ -16,7 +17,7 @@ use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 use serde_json::{Value, json};
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 #[derive(Deserialize)]
@@ -45,6 +46,22 @@ fn mesh_view(row: &MeshRow) -> Value {
     v
 }
 
+/// One upload counted in a gauge while the value lives (also when the request is dropped).
+struct Waiting<'a>(&'a AtomicU64);
+
+impl<'a> Waiting<'a> {
+    fn new(g: &'a AtomicU64) -> Waiting<'a> {
+        g.fetch_add(1, Ordering::Relaxed);
+        Waiting(g)
+    }
+}
+
+impl Drop for Waiting<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
 /// `POST /v1/meshes`: the steps of [`ingest`], then the row.
 pub async fn upload(
     State(app): State<AppState>,
@@ -58,19 +75,30 @@ pub async fn upload(
         max_bytes: app.config.max_upload_bytes,
         idle: Duration::from_secs(app.config.read_timeout_s),
         total: Duration::from_secs(app.config.upload_timeout_s),
-        max_vertices: app.config.max_vertices,
+        read: ReadLimits {
+            max_vertices: app.config.max_vertices,
+            max_faces: app.config.max_faces,
+        },
     };
     let received = ingest::receive(&app.files, &headers, body, &limits).await?;
     let path = received.path().map(|p| p.to_path_buf());
+    // --max-concurrent-parses: the file is read whole and parsed under a slot.
+    let waiting = Waiting::new(&app.telemetry.upload_parses_waiting);
+    let slot = app.parse_slots.acquire().await;
+    drop(waiting);
+    let _slot = slot.map_err(ApiError::internal)?;
+    let delay = Duration::from_millis(app.config.debug_parse_delay_ms);
     let parsed = tokio::task::spawn_blocking(move || -> Result<Parsed, IngestError> {
+        std::thread::sleep(delay);
         let bytes = match path {
             Some(p) => std::fs::read(p)?,
             None => Vec::new(),
         };
-        ingest::parse(&bytes, declared, limits.max_vertices)
+        ingest::parse(&bytes, declared, &limits.read)
     })
     .await
     .map_err(IngestError::from)??;
+    drop(_slot);
     let (file_hash, size) = (received.file_hash.clone(), received.size);
     received.commit(&app.blobs).await?;
     let row = MeshRow {
