@@ -154,6 +154,14 @@ paths:
         "413": {$ref: "#/components/responses/Problem"}
         "415": {$ref: "#/components/responses/Problem"}
         "422": {$ref: "#/components/responses/Problem"}
+        "507":
+          description: >-
+            Over the owner's --quota-bytes (quota_bytes_exceeded) or --quota-meshes
+            (quota_meshes_exceeded), or less than --min-free-bytes would stay free on the data
+            directory (insufficient_storage).
+          content:
+            application/problem+json:
+              schema: {$ref: "#/components/schemas/Problem"}
     get:
       operationId: listMeshes
       summary: List meshes, oldest first.
@@ -249,6 +257,19 @@ paths:
           headers:
             Retry-After:
               schema: {type: string}
+          content:
+            application/problem+json:
+              schema: {$ref: "#/components/schemas/Problem"}
+        "429":
+          description: The owner has --quota-jobs jobs enqueued or processing (quota_jobs_exceeded).
+          headers:
+            Retry-After:
+              schema: {type: string}
+          content:
+            application/problem+json:
+              schema: {$ref: "#/components/schemas/Problem"}
+        "507":
+          description: Less than --min-free-bytes would stay free on the data directory (insufficient_storage).
           content:
             application/problem+json:
               schema: {$ref: "#/components/schemas/Problem"}
@@ -402,6 +423,14 @@ paths:
           content:
             application/problem+json:
               schema: {$ref: "#/components/schemas/Problem"}
+        "429":
+          description: The owner has --quota-jobs jobs (a training job) enqueued or processing (quota_jobs_exceeded).
+          headers:
+            Retry-After:
+              schema: {type: string}
+          content:
+            application/problem+json:
+              schema: {$ref: "#/components/schemas/Problem"}
         "201":
           description: The model was stored.
           headers:
@@ -415,6 +444,13 @@ paths:
         "413": {$ref: "#/components/responses/Problem"}
         "415": {$ref: "#/components/responses/Problem"}
         "422": {$ref: "#/components/responses/Problem"}
+        "507":
+          description: >-
+            Over the owner's --quota-bytes (quota_bytes_exceeded), or less than --min-free-bytes would stay free on the data
+            directory (insufficient_storage).
+          content:
+            application/problem+json:
+              schema: {$ref: "#/components/schemas/Problem"}
     get:
       operationId: listModels
       summary: List models, oldest first.
@@ -519,7 +555,9 @@ components:
                  invalid_options, job_too_large, idempotency_key_reused, mesh_in_use, result_not_ready,
                  result_unavailable,
                  job_finished, queue_full, not_ready, internal, model_not_found, unknown_model,
-                 invalid_model, model_mismatch, model_in_use, unauthorized]
+                 invalid_model, model_mismatch, model_in_use, unauthorized,
+                 quota_bytes_exceeded, quota_meshes_exceeded, quota_jobs_exceeded,
+                 insufficient_storage]
         request_id: {type: string}
     Mesh:
       type: object

@@ -2286,3 +2286,196 @@ fn uploads_are_capped_while_parsed_and_wait_for_a_parse_slot() {
         0.0
     );
 }
+
+/// The body of a job on two 12-vertex icospheres (never run: the servers of the quota test
+/// have no job slots).
+fn small_job(a: &str, b: &str) -> Value {
+    json!({"source": a, "target": b, "initial_map": {"vertex": identity(12)},
+           "options": {"k": 6, "fields": 4}})
+}
+
+both_stores!(quotas_and_free_space_are_checked_before_work);
+/// `--quota-bytes`, `--quota-meshes` (507) and `--quota-jobs` (429 + Retry-After; a replay of
+/// a known Idempotency-Key still answered) per owner, and `--min-free-bytes` (507
+/// `insufficient_storage` for uploads and jobs), each answered as problem+json naming the quota.
+fn quotas_and_free_space_are_checked_before_work(env: &Env) {
+    let spec = spec();
+    let off = write_mesh_bytes(&icosphere(0), MeshFormat::Off);
+    let len = off.len();
+    let upload = |s: &Server| {
+        s.req(
+            "POST",
+            "/v1/meshes",
+            &[("content-type", "model/x-off")],
+            &off,
+        )
+    };
+    let quota = (2 * len + len / 2).to_string();
+    let mut s = Server::start(
+        env,
+        &[
+            "--quota-bytes",
+            &quota,
+            "--quota-jobs",
+            "1",
+            "--max-concurrent-jobs",
+            "0",
+        ],
+    );
+    let a = upload(&s).json()["id"].as_str().unwrap().to_string();
+    let b = upload(&s).json()["id"].as_str().unwrap().to_string();
+    let r = upload(&s);
+    let p = problem(&spec, "POST", "/v1/meshes", &r, 507, "quota_bytes_exceeded");
+    assert_eq!(
+        p["detail"],
+        format!(
+            "this owner stores {} bytes; {len} more would exceed the quota of {quota} bytes \
+             (--quota-bytes)",
+            2 * len
+        )
+    );
+    let body = small_job(&a, &b).to_string();
+    let post = |key: &str| {
+        s.req(
+            "POST",
+            "/v1/jobs",
+            &[
+                ("content-type", "application/json"),
+                ("idempotency-key", key),
+            ],
+            body.as_bytes(),
+        )
+    };
+    let first = post("q1");
+    assert_eq!(first.status, 202, "{}", first.text());
+    let r = post("q2");
+    let p = problem(&spec, "POST", "/v1/jobs", &r, 429, "quota_jobs_exceeded");
+    assert!(
+        p["detail"].as_str().unwrap().contains("--quota-jobs"),
+        "{p}"
+    );
+    assert_eq!(r.header("retry-after"), Some("5"));
+    assert_eq!(post("q1").status, 202, "a replay is not a new job");
+    let id = first.json()["id"].as_str().unwrap().to_string();
+    assert_eq!(
+        s.req("POST", &format!("/v1/jobs/{id}/cancel"), &[], b"")
+            .status,
+        202
+    );
+    assert_eq!(
+        post("q2").status,
+        202,
+        "the canceled job is no longer in flight"
+    );
+    s.kill();
+    let mut s = Server::start(env, &["--quota-meshes", "2"]);
+    let r = upload(&s);
+    let p = problem(
+        &spec,
+        "POST",
+        "/v1/meshes",
+        &r,
+        507,
+        "quota_meshes_exceeded",
+    );
+    assert_eq!(
+        p["detail"],
+        "this owner has 2 meshes, the quota is 2 (--quota-meshes); delete one first"
+    );
+    s.kill();
+    let s = Server::start(env, &["--min-free-bytes", "18446744073709551615"]);
+    let r = upload(&s);
+    let p = problem(&spec, "POST", "/v1/meshes", &r, 507, "insufficient_storage");
+    assert!(
+        p["detail"].as_str().unwrap().contains("--min-free-bytes"),
+        "{p}"
+    );
+    let r = s.post_json("/v1/jobs", &small_job(&a, &b));
+    problem(&spec, "POST", "/v1/jobs", &r, 507, "insufficient_storage");
+    let m = s.get("/metrics").text();
+    assert!(metric(&m, "flowmatch_data_dir_free_bytes") > 0.0);
+}
+
+both_stores!(retention_prunes_finished_jobs_and_their_results_and_keeps_meshes);
+/// `--retain-days 0.00005` (4.3 s): a succeeded job and its result file are deleted a few
+/// seconds after it finished (the housekeeping runs every second at this retention), its
+/// meshes and their files are kept.
+fn retention_prunes_finished_jobs_and_their_results_and_keeps_meshes(env: &Env) {
+    let (src, tgt) = pair();
+    let s = Server::start(env, &["--retain-days", "0.00005"]);
+    let a = s.upload(&src);
+    let b = s.upload(&tgt);
+    let (aid, bid) = (a["id"].as_str().unwrap(), b["id"].as_str().unwrap());
+    let id = post_job(&s, &job_body(aid, bid, src.n_vertices()));
+    let job = s.wait_job(&id, Duration::from_secs(120));
+    assert_eq!(job["status"], "succeeded", "{job}");
+    let r = s.get(&format!("/v1/jobs/{id}/result"));
+    assert_eq!(r.status, 200);
+    let hash = r.header("etag").unwrap().trim_matches('"').to_string();
+    let result_file = env.dir.path().join("results").join(format!("{hash}.json"));
+    assert!(result_file.exists(), "{}", result_file.display());
+    let t0 = Instant::now();
+    while s.get(&format!("/v1/jobs/{id}")).status != 404 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "job {id} not pruned"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let t1 = Instant::now();
+    while result_file.exists() {
+        assert!(t1.elapsed() < Duration::from_secs(5), "result not pruned");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    for m in [&a, &b] {
+        let id = m["id"].as_str().unwrap();
+        assert_eq!(s.get(&format!("/v1/meshes/{id}")).status, 200);
+        assert_eq!(s.get(&format!("/v1/meshes/{id}/file")).status, 200);
+    }
+}
+
+/// The start-up sweep removes objects of the blob store that no row refers to once they are
+/// an hour old (an orphan mesh file, result and eigenbasis), and keeps younger orphans,
+/// referenced files and the eigenbases of a stored mesh's content.
+#[test]
+fn the_start_up_sweep_removes_old_orphans_only() {
+    let env = Env::sqlite();
+    let mut s = Server::start(&env, &[]);
+    let m = s.upload(&icosphere(1));
+    s.kill();
+    let root = env.dir.path();
+    let old = |rel: &str| {
+        let p = root.join(rel);
+        std::fs::write(&p, b"orphan").unwrap();
+        std::fs::File::options()
+            .write(true)
+            .open(&p)
+            .unwrap()
+            .set_modified(std::time::SystemTime::now() - Duration::from_secs(7200))
+            .unwrap();
+        p
+    };
+    let content = m["content_hash"].as_str().unwrap();
+    let orphans = [
+        old("meshes/0123abcd"),
+        old("results/4567cdef.json"),
+        old("bases/v2/89abef01-k20-cotan.bin"),
+    ];
+    let kept = [
+        old(&format!("bases/v2/{content}-k20-cotan.bin")),
+        root.join("meshes").join(m["file_hash"].as_str().unwrap()),
+    ];
+    let young = root.join("meshes/fedcba98");
+    std::fs::write(&young, b"young orphan").unwrap();
+    let s = Server::start(&env, &[]);
+    let t0 = Instant::now();
+    while orphans.iter().any(|p| p.exists()) {
+        assert!(t0.elapsed() < Duration::from_secs(10), "orphans not swept");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    for p in kept.iter().chain([&young]) {
+        assert!(p.exists(), "{} was removed", p.display());
+    }
+    let text = s.get("/metrics").text();
+    assert_eq!(metric(&text, "flowmatch_orphans_removed_total"), 3.0);
+}

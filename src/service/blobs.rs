@@ -307,6 +307,41 @@ impl Blobs {
         }
     }
 
+    /// Every object under `prefix`: (key, size, last modification).
+    pub async fn list(
+        &self,
+        prefix: &str,
+    ) -> Result<Vec<(String, u64, std::time::SystemTime)>, BlobError> {
+        use futures_util::TryStreamExt;
+        let p = self.key(prefix)?;
+        let metas: Vec<object_store::ObjectMeta> = self
+            .store
+            .list(Some(&p))
+            .try_collect()
+            .await
+            .map_err(|e| self.store_err(prefix, e))?;
+        Ok(metas
+            .into_iter()
+            .map(|m| {
+                (
+                    m.location.to_string(),
+                    m.size,
+                    std::time::SystemTime::from(m.last_modified),
+                )
+            })
+            .collect())
+    }
+
+    /// When `key` was last written, `None` when it does not exist.
+    pub async fn modified(&self, key: &str) -> Result<Option<std::time::SystemTime>, BlobError> {
+        let k = self.key(key)?;
+        match self.store.head(&k).await {
+            Ok(m) => Ok(Some(std::time::SystemTime::from(m.last_modified))),
+            Err(object_store::Error::NotFound { .. }) => Ok(None),
+            Err(e) => Err(self.store_err(key, e)),
+        }
+    }
+
     /// Remove `key` (no error when it is absent).
     pub async fn delete(&self, key: &str) -> Result<(), BlobError> {
         let k = self.key(key)?;

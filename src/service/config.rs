@@ -148,6 +148,26 @@ pub struct Config {
         hide = true
     )]
     pub debug_parse_delay_ms: u64,
+    /// Per owner (API key; `--auth off` rows are one owner): most bytes stored (its mesh
+    /// files, model files and results); an upload over it is 507 `quota_bytes_exceeded`.
+    /// Default: none.
+    #[arg(long, env = "FLOWMATCH_QUOTA_BYTES")]
+    pub quota_bytes: Option<u64>,
+    /// Per owner: most meshes; one more upload is 507 `quota_meshes_exceeded`. Default: none.
+    #[arg(long, env = "FLOWMATCH_QUOTA_MESHES")]
+    pub quota_meshes: Option<u64>,
+    /// Per owner: most jobs enqueued or processing; one more is 429 `quota_jobs_exceeded`
+    /// with Retry-After. Default: none.
+    #[arg(long, env = "FLOWMATCH_QUOTA_JOBS")]
+    pub quota_jobs: Option<u64>,
+    /// Bytes to keep free on the data directory's file system: an upload or job that would
+    /// leave less is 507 `insufficient_storage` (default 1 GiB; 0 = no check).
+    #[arg(long, env = "FLOWMATCH_MIN_FREE_BYTES", default_value_t = 1 << 30)]
+    pub min_free_bytes: u64,
+    /// Delete jobs (and results only they refer to) this many days after they finished;
+    /// meshes and models are kept. Fractions allowed. Default: keep everything.
+    #[arg(long, env = "FLOWMATCH_RETAIN_DAYS")]
+    pub retain_days: Option<f64>,
     #[command(flatten)]
     pub limits: JobLimits,
     #[command(flatten)]
@@ -268,6 +288,23 @@ impl WorkerConfig {
 }
 
 impl Config {
+    /// `--retain-days` in seconds.
+    pub fn retain_s(&self) -> Option<f64> {
+        self.retain_days.map(|d| d * 86_400.0)
+    }
+
+    /// Settings of `serve` that cannot work (`--retain-days` not a positive number).
+    pub fn check(&self) -> Result<(), String> {
+        if let Some(d) = self.retain_days
+            && !(d.is_finite() && d > 0.0)
+        {
+            return Err(format!(
+                "--retain-days = {d}: must be a positive number of days"
+            ));
+        }
+        Ok(())
+    }
+
     /// `--auth`, or its default for `--addr` (`off` on loopback, `required` elsewhere).
     pub fn auth_mode(&self) -> AuthMode {
         self.auth.unwrap_or(if is_loopback(&self.addr) {
@@ -296,6 +333,11 @@ impl Config {
             auth: None,
             cors_origin: Vec::new(),
             debug_parse_delay_ms: 0,
+            quota_bytes: None,
+            quota_meshes: None,
+            quota_jobs: None,
+            min_free_bytes: 1 << 30,
+            retain_days: None,
             limits: JobLimits::default(),
             worker: WorkerConfig::with_data_dir(data_dir),
         }

@@ -65,6 +65,10 @@ pub enum Code {
     ModelUnavailable,
     Unauthorized,
     Timeout,
+    QuotaBytesExceeded,
+    QuotaMeshesExceeded,
+    QuotaJobsExceeded,
+    InsufficientStorage,
 }
 
 impl Code {
@@ -114,6 +118,10 @@ impl Code {
         Code::ModelUnavailable,
         Code::Unauthorized,
         Code::Timeout,
+        Code::QuotaBytesExceeded,
+        Code::QuotaMeshesExceeded,
+        Code::QuotaJobsExceeded,
+        Code::InsufficientStorage,
     ];
 
     /// The codes a response can carry (`Problem.code` of `openapi.yaml`).
@@ -154,6 +162,10 @@ impl Code {
         Code::ModelMismatch,
         Code::ModelInUse,
         Code::Unauthorized,
+        Code::QuotaBytesExceeded,
+        Code::QuotaMeshesExceeded,
+        Code::QuotaJobsExceeded,
+        Code::InsufficientStorage,
     ];
 
     /// The codes of a failed or canceled job (`Job.error.code` of `openapi.yaml`).
@@ -344,6 +356,26 @@ impl Code {
                 S::UNAUTHORIZED,
                 "unauthorized",
                 "A valid API key is required",
+            ),
+            Code::QuotaBytesExceeded => (
+                S::INSUFFICIENT_STORAGE,
+                "quota_bytes_exceeded",
+                "The owner's storage quota (bytes) is exhausted",
+            ),
+            Code::QuotaMeshesExceeded => (
+                S::INSUFFICIENT_STORAGE,
+                "quota_meshes_exceeded",
+                "The owner's mesh quota is exhausted",
+            ),
+            Code::QuotaJobsExceeded => (
+                S::TOO_MANY_REQUESTS,
+                "quota_jobs_exceeded",
+                "The owner has as many jobs in flight as its quota allows",
+            ),
+            Code::InsufficientStorage => (
+                S::INSUFFICIENT_STORAGE,
+                "insufficient_storage",
+                "The service is short of disk space",
             ),
         }
     }

@@ -97,6 +97,11 @@ impl Files {
     pub fn commit(&self, tmp: &Path, dst: &Path) -> std::io::Result<()> {
         if dst.exists() {
             std::fs::remove_file(tmp)?;
+            // Written again: its modification time says so (the orphan sweep and retention
+            // keep recently written objects, whose rows may be on their way).
+            if let Ok(f) = std::fs::File::options().write(true).open(dst) {
+                let _ = f.set_modified(std::time::SystemTime::now());
+            }
             return Ok(());
         }
         std::fs::File::open(tmp)?.sync_all()?;

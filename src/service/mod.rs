@@ -21,8 +21,10 @@ pub mod http;
 pub mod ingest;
 pub mod jobs;
 pub mod queue;
+pub mod quota;
 pub mod request;
 pub mod result_bin;
+pub mod retention;
 pub mod store;
 pub mod task;
 pub mod telemetry;
@@ -183,6 +185,7 @@ impl App {
     /// PostgreSQL.
     pub async fn open(config: Config) -> Result<Arc<App>, ServeError> {
         cors_layer(&config.cors_origin).map_err(ServeError::InvalidConfig)?;
+        config.check().map_err(ServeError::InvalidConfig)?;
         let mut worker = config.worker.clone();
         if config.compute == Compute::Off {
             if store::Backend::of_url(&worker.database_url()) != store::Backend::Postgres {
@@ -382,6 +385,7 @@ pub async fn serve(config: Config) -> Result<(), ServeError> {
         "flowmatch serve started"
     );
     let dispatcher = tokio::spawn(app.executor.clone().dispatch());
+    let housekeeping = tokio::spawn(retention::run(app.clone()));
     let service = router(app.clone());
 
     let mut builder =
@@ -442,6 +446,7 @@ pub async fn serve(config: Config) -> Result<(), ServeError> {
     };
     tokio::join!(drain, app.executor.shutdown(grace));
     dispatcher.abort();
+    housekeeping.abort();
     app.store.close().await;
     tracing::info!("stopped");
     Ok(())

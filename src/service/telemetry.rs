@@ -22,6 +22,10 @@ pub struct Telemetry {
     pub upload_bytes: AtomicU64,
     /// Uploads received and waiting for a parse slot (`--max-concurrent-parses`).
     pub upload_parses_waiting: AtomicU64,
+    /// Objects removed by the orphan sweep ([`super::retention`]).
+    pub orphans_removed: AtomicU64,
+    /// Bytes in the blob store per prefix, as of the last sweep.
+    pub blob_bytes: Mutex<Vec<(&'static str, u64)>>,
 }
 
 impl Telemetry {
@@ -58,6 +62,8 @@ pub struct Snapshot {
     pub cache_bytes: u64,
     pub cache_entries: usize,
     pub cache_budget: u64,
+    /// Free bytes of the data directory's file system (`None` when it cannot be read).
+    pub data_dir_free_bytes: Option<u64>,
 }
 
 fn header(out: &mut String, name: &str, kind: &str, help: &str) {
@@ -271,6 +277,37 @@ pub fn render(m: &Telemetry, s: &Snapshot) -> String {
         "flowmatch_upload_parses_waiting {}",
         m.upload_parses_waiting.load(Ordering::Relaxed)
     );
+    header(
+        &mut o,
+        "flowmatch_orphans_removed_total",
+        "counter",
+        "Blob store objects no row referred to, removed by the orphan sweep.",
+    );
+    let _ = writeln!(
+        o,
+        "flowmatch_orphans_removed_total {}",
+        m.orphans_removed.load(Ordering::Relaxed)
+    );
+    header(
+        &mut o,
+        "flowmatch_blob_bytes",
+        "gauge",
+        "Bytes in the blob store by kind, as of the last orphan sweep (hourly).",
+    );
+    if let Ok(d) = m.blob_bytes.lock() {
+        for (kind, n) in d.iter() {
+            let _ = writeln!(o, "flowmatch_blob_bytes{{kind=\"{kind}\"}} {n}");
+        }
+    }
+    if let Some(free) = s.data_dir_free_bytes {
+        header(
+            &mut o,
+            "flowmatch_data_dir_free_bytes",
+            "gauge",
+            "Free bytes of the data directory's file system (--min-free-bytes is kept).",
+        );
+        let _ = writeln!(o, "flowmatch_data_dir_free_bytes {free}");
+    }
     header(
         &mut o,
         "flowmatch_http_requests_total",

@@ -132,17 +132,24 @@ pub async fn create(
         owner: caller.owner.as_deref(),
         ..NewJob::new(&id, &s.id, &t.id, &canonical, &request_hash, key.as_deref())
     };
-    enqueue(&app, &new).await
+    enqueue(&app, &caller, &new).await
 }
 
 /// Insert a checked job (`job.idempotency_key` already scoped to its owner) unless the queue is
 /// full, and answer 202 with its summary, `Location` and `Retry-After`; a replay of a known
 /// Idempotency-Key is answered with its job even when the queue is full.
-pub(super) async fn enqueue(app: &AppState, job: &NewJob<'_>) -> Result<Response, ApiError> {
+pub(super) async fn enqueue(
+    app: &AppState,
+    caller: &Caller,
+    job: &NewJob<'_>,
+) -> Result<Response, ApiError> {
     let known = match job.idempotency_key {
         Some(k) => app.store.job_by_key(k).await?.is_some(),
         None => false,
     };
+    if !known {
+        crate::service::quota::check_job(app, caller).await?;
+    }
     let enqueued = app.store.count_status(JobStatus::Enqueued).await?;
     if !known && enqueued >= app.config.queue_bound as i64 {
         app.telemetry
@@ -160,6 +167,15 @@ pub(super) async fn enqueue(app: &AppState, job: &NewJob<'_>) -> Result<Response
     }
     let (row, replayed) = match app.store.insert_job(job).await? {
         Inserted::New(r) => (r, false),
+        Inserted::MeshMissing => {
+            return Err(ApiError::new(
+                Code::UnknownMesh,
+                format!(
+                    "mesh {:?} or {:?} was deleted meanwhile",
+                    job.source_id, job.target_id
+                ),
+            ));
+        }
         Inserted::ModelMissing => {
             return Err(ApiError::new(
                 Code::UnknownModel,

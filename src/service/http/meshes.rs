@@ -9,6 +9,8 @@ use crate::service::auth::Caller;
 use crate::service::blobs::mesh_key;
 use crate::service::errors::{ApiError, Code};
 use crate::service::ingest::{self, IngestError, Limits, Parsed};
+use crate::service::quota;
+use crate::service::retention;
 use crate::service::store::MeshRow;
 use axum::Extension;
 use axum::body::Body;
@@ -80,7 +82,11 @@ pub async fn upload(
             max_faces: app.config.max_faces,
         },
     };
+    // Quotas and free space: with the announced length before receiving, with the received
+    // size after (the body may have had no Content-Length).
+    quota::check_storage(&app, &caller, quota::content_length(&headers), true).await?;
     let received = ingest::receive(&app.files, &headers, body, &limits).await?;
+    quota::check_storage(&app, &caller, received.size, true).await?;
     let path = received.path().map(|p| p.to_path_buf());
     // --max-concurrent-parses: the file is read whole and parsed under a slot.
     let waiting = Waiting::new(&app.telemetry.upload_parses_waiting);
@@ -210,12 +216,31 @@ pub async fn delete_one(
             format!("no mesh with id {id:?}"),
         )),
         Ok(Some(unreferenced)) => {
-            if let Some(hash) = unreferenced
-                && let Err(e) = app.blobs.delete(&mesh_key(&hash)).await
-            {
-                tracing::warn!(error = %e, "cannot delete an unreferenced mesh file");
+            if let Some(hash) = unreferenced {
+                remove_unreferenced(&app, &mesh_key(&hash)).await;
             }
             Ok(StatusCode::NO_CONTENT.into_response())
         }
+    }
+}
+
+/// Remove the file of a deleted mesh that no row refers to any more, unless it was written in
+/// the last [`retention::ORPHAN_MIN_AGE`]: then an upload of the same bytes may be committing it
+/// now, before its row (the upload/delete race); the orphan sweep removes it later if it
+/// stays unreferenced.
+async fn remove_unreferenced(app: &App, key: &str) {
+    let recent = match app.blobs.modified(key).await {
+        Ok(Some(t)) => t.elapsed().unwrap_or_default() < retention::ORPHAN_MIN_AGE,
+        Ok(None) => return,
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot stat an unreferenced mesh file");
+            return;
+        }
+    };
+    if recent {
+        return;
+    }
+    if let Err(e) = app.blobs.delete(key).await {
+        tracing::warn!(error = %e, "cannot delete an unreferenced mesh file");
     }
 }

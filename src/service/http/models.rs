@@ -13,6 +13,8 @@ use crate::service::auth::Caller;
 use crate::service::blobs::model_key;
 use crate::service::errors::{ApiError, Code};
 use crate::service::files::hash_bytes;
+use crate::service::quota;
+use crate::service::quota::content_length;
 use crate::service::request::{Counts, TrainRequest, model_summary};
 use crate::service::store::{Deleted, ModelRow, NewJob};
 use axum::Extension;
@@ -87,6 +89,7 @@ pub async fn upload(
         return train(app, caller, headers, body).await;
     }
     let limit = app.config.max_json_bytes;
+    quota::check_storage(&app, &caller, content_length(&headers), false).await?;
     let bytes = axum::body::to_bytes(body, limit).await.map_err(|e| {
         if std::error::Error::source(&e).is_some_and(|s| s.is::<http_body_util::LengthLimitError>())
         {
@@ -105,6 +108,7 @@ pub async fn upload(
         .map_err(|e| ApiError::new(Code::InvalidModel, e.to_string()))?;
     let file_hash = hash_bytes(&bytes);
     let file_size = bytes.len() as i64;
+    quota::check_storage(&app, &caller, bytes.len() as u64, false).await?;
     app.blobs
         .put(&model_key(&file_hash), bytes)
         .await
@@ -233,7 +237,7 @@ async fn train(
             key.as_deref(),
         )
     };
-    super::jobs::enqueue(&app, &job).await
+    super::jobs::enqueue(&app, &caller, &job).await
 }
 
 /// The model a job names, checked against the job's options before any work: the model must

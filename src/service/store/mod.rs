@@ -150,6 +150,38 @@ pub enum Inserted {
     Existing(JobRow),
     /// The job's model does not exist (deleted since it was looked up): not inserted.
     ModelMissing,
+    /// The job's source or target mesh does not exist (deleted since it was looked up; the
+    /// foreign key `jobs.source_mesh` / `target_mesh` refused the insert): not inserted.
+    MeshMissing,
+}
+
+/// What one owner stores and runs, checked against the quotas ([`Store::usage`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Usage {
+    /// Bytes of the owner's mesh files, model files and (matching) results.
+    pub bytes: i64,
+    pub meshes: i64,
+    /// Enqueued and processing jobs.
+    pub jobs_in_flight: i64,
+}
+
+/// The content addresses rows refer to ([`Store::referenced_blobs`]): what the orphan sweep
+/// keeps.
+#[derive(Clone, Debug, Default)]
+pub struct Referenced {
+    /// `meshes.file_hash`.
+    pub mesh_files: std::collections::HashSet<String>,
+    /// `meshes.content_hash` (the eigenbases' key).
+    pub mesh_contents: std::collections::HashSet<String>,
+    /// `models.file_hash`.
+    pub model_files: std::collections::HashSet<String>,
+    /// `jobs.result_hash` of matching jobs (a training job's result is its model file).
+    pub results: std::collections::HashSet<String>,
+}
+
+/// Is `e` a foreign key violation (SQLite 787, PostgreSQL 23503)?
+pub(crate) fn is_fk_violation(e: &sqlx::Error) -> bool {
+    matches!(e, sqlx::Error::Database(d) if d.is_foreign_key_violation())
 }
 
 /// Which database a URL names.
@@ -339,6 +371,35 @@ impl Store {
 
     pub async fn cancel_requested(&self, id: &str) -> R<bool> {
         each!(self, s => s.cancel_requested(id).await)
+    }
+
+    /// What `owner` stores and runs (`None`: the rows made with `--auth off`, one owner).
+    pub async fn usage(&self, owner: Option<&str>) -> R<Usage> {
+        each!(self, s => s.usage(owner).await)
+    }
+
+    /// Retention: delete the jobs that finished more than `seconds` ago; returns the result
+    /// hashes of the deleted matching jobs that no remaining job refers to.
+    pub async fn prune_finished(&self, seconds: f64) -> R<(u64, Vec<String>)> {
+        each!(self, s => s.prune_finished(seconds).await)
+    }
+
+    /// Every content address a row refers to (the same SQL on both backends).
+    pub async fn referenced_blobs(&self) -> R<Referenced> {
+        const MESH_FILES: &str = "SELECT DISTINCT file_hash FROM meshes";
+        const CONTENTS: &str = "SELECT DISTINCT content_hash FROM meshes";
+        const MODEL_FILES: &str = "SELECT DISTINCT file_hash FROM models";
+        const RESULTS: &str = "SELECT DISTINCT result_hash FROM jobs \
+            WHERE result_hash IS NOT NULL AND kind = 'match'";
+        Ok(each!(self, s => {
+            let all = |sql: &'static str| sqlx::query_scalar::<_, String>(sql).fetch_all(&s.pool);
+            Referenced {
+                mesh_files: all(MESH_FILES).await?.into_iter().collect(),
+                mesh_contents: all(CONTENTS).await?.into_iter().collect(),
+                model_files: all(MODEL_FILES).await?.into_iter().collect(),
+                results: all(RESULTS).await?.into_iter().collect(),
+            }
+        }))
     }
 }
 

@@ -8,7 +8,10 @@
 //! Times are `timestamptz` and leave the database as RFC 3339 UTC strings with milliseconds
 //! (`fm_ts`).
 
-use super::{ApiKeyRow, DEFAULT_KEY_TTL_S, Deleted, Inserted, JobRow, MeshRow, ModelRow, NewJob};
+use super::{
+    ApiKeyRow, DEFAULT_KEY_TTL_S, Deleted, Inserted, JobRow, MeshRow, ModelRow, NewJob, Usage,
+    is_fk_violation,
+};
 use crate::service::errors::Code;
 use crate::service::task::{CanceledBy, JobStatus};
 use sqlx::PgPool;
@@ -164,10 +167,15 @@ impl PgStore {
         if in_use > 0 {
             return Ok(Err(()));
         }
-        sqlx::query("DELETE FROM meshes WHERE id = $1")
+        match sqlx::query("DELETE FROM meshes WHERE id = $1")
             .bind(id)
             .execute(&mut *tx)
-            .await?;
+            .await
+        {
+            // An unfinished job's foreign key (a job inserted after the count above).
+            Err(e) if is_fk_violation(&e) => return Ok(Err(())),
+            r => r?,
+        };
         let others =
             sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM meshes WHERE file_hash = $1")
                 .bind(&hash)
@@ -332,8 +340,8 @@ impl PgStore {
         }
         let res = sqlx::query_as::<_, JobRow>(sql!(
             "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
-             idempotency_key, model_id, owner, kind) \
-             SELECT $1, $2, $3, $4, $5, $6, $7, $8::text, $9, $10 \
+             idempotency_key, model_id, owner, kind, source_mesh, target_mesh) \
+             SELECT $1, $2, $3, $4, $5, $6, $7, $8::text, $9, $10, $3, $4 \
              WHERE $8::text IS NULL OR EXISTS (SELECT 1 FROM models WHERE id = $8 FOR SHARE) \
              RETURNING {JOB_COLS}"
         ))
@@ -352,6 +360,7 @@ impl PgStore {
         match res {
             Ok(Some(j)) => Ok(Inserted::New(j)),
             Ok(None) => Ok(Inserted::ModelMissing),
+            Err(e) if is_fk_violation(&e) => Ok(Inserted::MeshMissing),
             // Two requests with the same key raced: the other one won.
             Err(sqlx::Error::Database(e)) if e.is_unique_violation() => match j.idempotency_key {
                 Some(key) => match self.job_by_key(key).await? {
@@ -433,6 +442,71 @@ impl PgStore {
         sqlx::query_as::<_, (JobStatus, i64)>("SELECT status, COUNT(*) FROM jobs GROUP BY status")
             .fetch_all(&self.pool)
             .await
+    }
+
+    /// See [`super::Store::usage`].
+    pub async fn usage(&self, owner: Option<&str>) -> Result<Usage, sqlx::Error> {
+        let (mesh_bytes, meshes): (i64, i64) = sqlx::query_as(
+            "SELECT COALESCE(SUM(file_size), 0)::bigint, COUNT(*) FROM meshes \
+             WHERE owner IS NOT DISTINCT FROM $1::text",
+        )
+        .bind(owner)
+        .fetch_one(&self.pool)
+        .await?;
+        let model_bytes: i64 = sqlx::query_scalar(
+            "SELECT COALESCE(SUM(file_size), 0)::bigint FROM models \
+             WHERE owner IS NOT DISTINCT FROM $1::text",
+        )
+        .bind(owner)
+        .fetch_one(&self.pool)
+        .await?;
+        let (result_bytes, jobs_in_flight): (i64, i64) = sqlx::query_as(
+            "SELECT COALESCE(SUM(result_size) FILTER (WHERE kind = 'match'), 0)::bigint, \
+             COUNT(*) FILTER (WHERE status IN ($2, $3)) \
+             FROM jobs WHERE owner IS NOT DISTINCT FROM $1::text",
+        )
+        .bind(owner)
+        .bind(JobStatus::Enqueued)
+        .bind(JobStatus::Processing)
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(Usage {
+            bytes: mesh_bytes + model_bytes + result_bytes,
+            meshes,
+            jobs_in_flight,
+        })
+    }
+
+    /// See [`super::Store::prune_finished`].
+    pub async fn prune_finished(&self, seconds: f64) -> Result<(u64, Vec<String>), sqlx::Error> {
+        let mut tx = self.pool.begin().await?;
+        let gone: Vec<(String, Option<String>)> = sqlx::query_as(
+            "DELETE FROM jobs WHERE status IN ($1, $2, $3) \
+             AND finished_at < now() - make_interval(secs => $4) \
+             RETURNING kind, result_hash",
+        )
+        .bind(JobStatus::Succeeded)
+        .bind(JobStatus::Failed)
+        .bind(JobStatus::Canceled)
+        .bind(seconds)
+        .fetch_all(&mut *tx)
+        .await?;
+        let mut unreferenced = Vec::new();
+        for (kind, hash) in &gone {
+            let Some(h) = hash.as_ref().filter(|_| kind == "match") else {
+                continue;
+            };
+            let others: i64 =
+                sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE result_hash = $1")
+                    .bind(h)
+                    .fetch_one(&mut *tx)
+                    .await?;
+            if others == 0 && !unreferenced.contains(h) {
+                unreferenced.push(h.clone());
+            }
+        }
+        tx.commit().await?;
+        Ok((gone.len() as u64, unreferenced))
     }
 
     /// Cancel a job that is still enqueued; `true` when it was.

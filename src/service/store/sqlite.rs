@@ -6,7 +6,10 @@
 //! left `processing` by a crash are put back to `enqueued` by
 //! [`SqliteStore::requeue_processing`] at start-up.
 
-use super::{ApiKeyRow, DEFAULT_KEY_TTL_S, Deleted, Inserted, JobRow, MeshRow, ModelRow, NewJob};
+use super::{
+    ApiKeyRow, DEFAULT_KEY_TTL_S, Deleted, Inserted, JobRow, MeshRow, ModelRow, NewJob, Usage,
+    is_fk_violation,
+};
 use crate::service::errors::Code;
 use crate::service::task::{CanceledBy, JobStatus};
 use sqlx::SqlitePool;
@@ -151,11 +154,18 @@ impl SqliteStore {
         if in_use > 0 {
             return Ok(Err(()));
         }
-        let hash =
-            sqlx::query_scalar::<_, String>("DELETE FROM meshes WHERE id = ? RETURNING file_hash")
-                .bind(id)
-                .fetch_optional(&mut *tx)
-                .await?;
+        // The foreign keys of unfinished jobs refuse the delete too (a job inserted after the
+        // count above).
+        let hash = match sqlx::query_scalar::<_, String>(
+            "DELETE FROM meshes WHERE id = ? RETURNING file_hash",
+        )
+        .bind(id)
+        .fetch_optional(&mut *tx)
+        .await
+        {
+            Err(e) if is_fk_violation(&e) => return Ok(Err(())),
+            r => r?,
+        };
         let Some(hash) = hash else {
             return Ok(Ok(None));
         };
@@ -319,8 +329,8 @@ impl SqliteStore {
         // One statement: a model deleted meanwhile is not referred to.
         let res = sqlx::query_as::<_, JobRow>(sql!(
             "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
-             idempotency_key, model_id, owner, kind, enqueued_at) \
-             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, {NOW} \
+             idempotency_key, model_id, owner, kind, enqueued_at, source_mesh, target_mesh) \
+             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, {NOW}, ?3, ?4 \
              WHERE ?8 IS NULL OR EXISTS (SELECT 1 FROM models WHERE id = ?8) \
              RETURNING {JOB_COLS}"
         ))
@@ -339,6 +349,7 @@ impl SqliteStore {
         match res {
             Ok(Some(j)) => Ok(Inserted::New(j)),
             Ok(None) => Ok(Inserted::ModelMissing),
+            Err(e) if is_fk_violation(&e) => Ok(Inserted::MeshMissing),
             // Two requests with the same key raced: the other one won.
             Err(sqlx::Error::Database(e)) if e.is_unique_violation() => match j.idempotency_key {
                 Some(key) => match self.job_by_key(key).await? {
@@ -562,6 +573,67 @@ impl SqliteStore {
         .execute(&self.pool)
         .await?;
         Ok(r.rows_affected() == 1)
+    }
+
+    /// See [`super::Store::usage`].
+    pub async fn usage(&self, owner: Option<&str>) -> Result<Usage, sqlx::Error> {
+        let (mesh_bytes, meshes): (i64, i64) = sqlx::query_as(
+            "SELECT COALESCE(SUM(file_size), 0), COUNT(*) FROM meshes WHERE owner IS ?",
+        )
+        .bind(owner)
+        .fetch_one(&self.pool)
+        .await?;
+        let model_bytes: i64 =
+            sqlx::query_scalar("SELECT COALESCE(SUM(file_size), 0) FROM models WHERE owner IS ?")
+                .bind(owner)
+                .fetch_one(&self.pool)
+                .await?;
+        let (result_bytes, jobs_in_flight): (i64, i64) = sqlx::query_as(
+            "SELECT COALESCE(SUM(CASE WHEN kind = 'match' THEN result_size END), 0), \
+             COALESCE(SUM(CASE WHEN status IN (?2, ?3) THEN 1 ELSE 0 END), 0) \
+             FROM jobs WHERE owner IS ?1",
+        )
+        .bind(owner)
+        .bind(JobStatus::Enqueued)
+        .bind(JobStatus::Processing)
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(Usage {
+            bytes: mesh_bytes + model_bytes + result_bytes,
+            meshes,
+            jobs_in_flight,
+        })
+    }
+
+    /// See [`super::Store::prune_finished`].
+    pub async fn prune_finished(&self, seconds: f64) -> Result<(u64, Vec<String>), sqlx::Error> {
+        let mut tx = self.pool.begin().await?;
+        let gone: Vec<(String, Option<String>)> = sqlx::query_as(
+            "DELETE FROM jobs WHERE status IN (?1, ?2, ?3) \
+             AND finished_at < strftime('%Y-%m-%dT%H:%M:%fZ', 'now', ?4) \
+             RETURNING kind, result_hash",
+        )
+        .bind(JobStatus::Succeeded)
+        .bind(JobStatus::Failed)
+        .bind(JobStatus::Canceled)
+        .bind(format!("-{seconds} seconds"))
+        .fetch_all(&mut *tx)
+        .await?;
+        let mut unreferenced = Vec::new();
+        for (kind, hash) in &gone {
+            let Some(h) = hash.as_ref().filter(|_| kind == "match") else {
+                continue;
+            };
+            let others: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE result_hash = ?")
+                .bind(h)
+                .fetch_one(&mut *tx)
+                .await?;
+            if others == 0 && !unreferenced.contains(h) {
+                unreferenced.push(h.clone());
+            }
+        }
+        tx.commit().await?;
+        Ok((gone.len() as u64, unreferenced))
     }
 
     /// Was a cancel requested for job `id`?

@@ -17,6 +17,32 @@ fn queue(store: &Store, lease_s: f64, max_attempts: i64) -> Queue {
     Queue::new(store.clone(), &c)
 }
 
+/// A mesh row `id` (file `h-<id>`, owner `owner`).
+fn mesh_row(id: &str, owner: Option<&str>, size: i64) -> MeshRow {
+    MeshRow {
+        id: id.into(),
+        created_at: String::new(),
+        format: "off".into(),
+        file_hash: format!("h-{id}"),
+        file_size: size,
+        content_hash: format!("c-{id}"),
+        vertices: 4,
+        faces: 4,
+        report: "{}".into(),
+        owner: owner.map(str::to_string),
+    }
+}
+
+/// The store of `url` with the meshes `s` and `t` that the queue tests' jobs name (a job's
+/// meshes must exist: the foreign keys of migration 0006).
+async fn open_with_meshes(url: &str) -> Store {
+    let store = Store::open(url).await.unwrap();
+    for id in ["s", "t"] {
+        store.insert_mesh(&mesh_row(id, None, 10)).await.unwrap();
+    }
+    store
+}
+
 /// `f(url)` on a fresh SQLite file, then on a fresh PostgreSQL database if one is configured.
 async fn on_both<F, Fut>(test: &str, f: F)
 where
@@ -33,7 +59,7 @@ where
 #[tokio::test]
 async fn queue_claims_in_order_and_requeues_after_crash() {
     on_both("queue_claims_in_order", |url| async move {
-        let store = Store::open(&url).await.unwrap();
+        let store = open_with_meshes(&url).await;
         for i in 0..3 {
             let r = store
                 .insert_job(&NewJob::new(&format!("j{i}"), "s", "t", "{}", "h", None))
@@ -135,11 +161,11 @@ async fn queue_claims_in_order_and_requeues_after_crash() {
 #[tokio::test]
 async fn idempotency_keys_expire_after_their_ttl() {
     on_both("idempotency_keys_expire", |url| async move {
-        let store = Store::open(&url).await.unwrap().with_key_ttl(0.3);
+        let store = open_with_meshes(&url).await.with_key_ttl(0.3);
         let new_id = |r: Inserted| match r {
             Inserted::New(j) => Ok(j.id),
             Inserted::Existing(j) => Err(j.id),
-            Inserted::ModelMissing => panic!("no model was named"),
+            Inserted::ModelMissing | Inserted::MeshMissing => panic!("no model was named"),
         };
         let a = store
             .insert_job(&NewJob::new("a", "s", "t", "{}", "h", Some("k")))
@@ -238,7 +264,7 @@ async fn meshes_list_in_creation_order_and_delete_refuses_while_used() {
 #[tokio::test]
 async fn models_in_use_are_kept_and_missing_models_are_not_named() {
     on_both("models_in_use", |url| async move {
-        let store = Store::open(&url).await.unwrap();
+        let store = open_with_meshes(&url).await;
         let model = |id: &str, hash: &str| ModelRow {
             id: id.into(),
             created_at: String::new(),
@@ -308,7 +334,7 @@ async fn models_in_use_are_kept_and_missing_models_are_not_named() {
 #[tokio::test]
 async fn cancel_requests_are_kept_and_honoured_after_a_crash() {
     on_both("cancel_requests_kept", |url| async move {
-        let store = Store::open(&url).await.unwrap();
+        let store = open_with_meshes(&url).await;
         for id in ["c", "d"] {
             store
                 .insert_job(&NewJob::new(id, "s", "t", "{}", "h", None))
@@ -356,7 +382,7 @@ async fn cancel_requests_are_kept_and_honoured_after_a_crash() {
 #[tokio::test]
 async fn keys_are_found_by_hash_and_revoked_and_jobs_listed_per_owner() {
     on_both("keys_and_owners", |url| async move {
-        let store = Store::open(&url).await.unwrap();
+        let store = open_with_meshes(&url).await;
         let a = store
             .insert_key("ka", "alice", "hash-a", false)
             .await
@@ -412,7 +438,7 @@ async fn leases_carry_progress_and_cancel_and_expire_into_retries_then_failure()
     let Some(db) = TestDb::create("leases_expire") else {
         return;
     };
-    let store = Store::open(&db.url).await.unwrap();
+    let store = open_with_meshes(&db.url).await;
     let Store::Postgres(pg) = &store else {
         unreachable!()
     };
@@ -514,4 +540,134 @@ async fn leases_carry_progress_and_cancel_and_expire_into_retries_then_failure()
     assert!(running_by_worker.is_empty());
     assert_eq!(lease_expiries, 3);
     store.close().await;
+}
+
+/// Foreign keys of migration 0006: a job naming a missing mesh is not inserted
+/// (`MeshMissing`), the database itself refuses to delete a mesh an unfinished job holds (even
+/// bypassing `delete_mesh`'s check), and a finished job holds none (its ids stay readable).
+#[tokio::test]
+async fn jobs_hold_their_meshes_by_foreign_key_until_they_finish() {
+    on_both("job_mesh_keys", |url| async move {
+        let store = open_with_meshes(&url).await;
+        let r = store
+            .insert_job(&NewJob::new("x", "s", "gone", "{}", "h", None))
+            .await
+            .unwrap();
+        assert!(matches!(r, Inserted::MeshMissing));
+        assert!(store.get_job("x").await.unwrap().is_none());
+        store
+            .insert_job(&NewJob::new("j", "s", "t", "{}", "h", None))
+            .await
+            .unwrap();
+        let raw_delete = |id: &'static str| {
+            let store = store.clone();
+            async move {
+                match &store {
+                    Store::Sqlite(s) => sqlx::query("DELETE FROM meshes WHERE id = ?")
+                        .bind(id)
+                        .execute(&s.pool)
+                        .await
+                        .map(|r| r.rows_affected()),
+                    Store::Postgres(p) => sqlx::query("DELETE FROM meshes WHERE id = $1")
+                        .bind(id)
+                        .execute(&p.pool)
+                        .await
+                        .map(|r| r.rows_affected()),
+                }
+            }
+        };
+        let e = raw_delete("t").await.unwrap_err();
+        assert!(is_fk_violation(&e), "{e}");
+        assert_eq!(store.delete_mesh("t").await.unwrap(), Err(()));
+        // Claimed (processing): still held.
+        let q = queue(&store, 0.3, 3);
+        let j = q.claim().await.unwrap().unwrap();
+        assert!(is_fk_violation(&raw_delete("s").await.unwrap_err()));
+        q.fail(&j.id, JobStatus::Failed, Code::Internal, "x", None)
+            .await
+            .unwrap();
+        assert_eq!(raw_delete("t").await.unwrap(), 1);
+        let j = store.get_job("j").await.unwrap().unwrap();
+        assert_eq!((j.source_id.as_str(), j.target_id.as_str()), ("s", "t"));
+        store.close().await;
+    })
+    .await;
+}
+
+/// Quotas read `usage` per owner (`None` is the `--auth off` owner); retention deletes the
+/// jobs finished before the cutoff and reports the result hashes no other job refers to; the
+/// orphan sweep's reference sets hold every row's content addresses.
+#[tokio::test]
+async fn usage_is_per_owner_and_retention_prunes_finished_jobs() {
+    on_both("usage_and_retention", |url| async move {
+        let store = Store::open(&url).await.unwrap();
+        store
+            .insert_mesh(&mesh_row("a1", Some("alice"), 100))
+            .await
+            .unwrap();
+        store
+            .insert_mesh(&mesh_row("a2", Some("alice"), 50))
+            .await
+            .unwrap();
+        store.insert_mesh(&mesh_row("n1", None, 7)).await.unwrap();
+        for (id, owner) in [("j1", Some("alice")), ("j2", Some("alice")), ("j3", None)] {
+            store
+                .insert_job(&NewJob {
+                    owner,
+                    ..NewJob::new(
+                        id,
+                        if owner.is_some() { "a1" } else { "n1" },
+                        "a2",
+                        "{}",
+                        "h",
+                        None,
+                    )
+                })
+                .await
+                .unwrap();
+        }
+        let u = store.usage(Some("alice")).await.unwrap();
+        assert_eq!(
+            u,
+            Usage {
+                bytes: 150,
+                meshes: 2,
+                jobs_in_flight: 2
+            }
+        );
+        let u = store.usage(None).await.unwrap();
+        assert_eq!((u.bytes, u.meshes, u.jobs_in_flight), (7, 1, 1));
+        assert_eq!(store.usage(Some("bob")).await.unwrap(), Usage::default());
+        // j1 and j2 succeed with the same result, j3 is canceled.
+        let q = queue(&store, 0.3, 3);
+        for _ in 0..3 {
+            let j = q.claim().await.unwrap().unwrap();
+            if j.id == "j3" {
+                q.fail(&j.id, JobStatus::Canceled, Code::Canceled, "x", None)
+                    .await
+                    .unwrap();
+            } else {
+                q.succeed(&j.id, "r1", 30).await.unwrap();
+            }
+        }
+        let u = store.usage(Some("alice")).await.unwrap();
+        assert_eq!((u.bytes, u.jobs_in_flight), (150 + 60, 0));
+        let refs = store.referenced_blobs().await.unwrap();
+        assert!(refs.results.contains("r1") && refs.mesh_files.contains("h-a1"));
+        assert!(refs.mesh_contents.contains("c-n1") && refs.model_files.is_empty());
+        // Nothing finished an hour ago.
+        assert_eq!(store.prune_finished(3600.0).await.unwrap(), (0, vec![]));
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let (n, unreferenced) = store.prune_finished(0.1).await.unwrap();
+        assert_eq!(n, 3);
+        assert_eq!(unreferenced, vec!["r1".to_string()]);
+        assert!(store.get_job("j1").await.unwrap().is_none());
+        assert!(
+            store.get_mesh("a1").await.unwrap().is_some(),
+            "meshes are kept"
+        );
+        assert!(store.referenced_blobs().await.unwrap().results.is_empty());
+        store.close().await;
+    })
+    .await;
 }
