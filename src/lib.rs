@@ -15,6 +15,7 @@ pub mod eval;
 pub mod flow;
 pub mod fmap;
 pub mod formats;
+pub mod fuzzing;
 pub mod learn;
 pub mod linalg;
 pub mod mesh;
