@@ -91,9 +91,14 @@ paths:
       operationId: metrics
       summary: Prometheus metrics (text format 0.0.4), names prefixed `flowmatch_`.
       description: >-
-        Queue depth and jobs by status come from the store. On PostgreSQL also, over all
-        processes: flowmatch_queue_oldest_enqueued_seconds, flowmatch_worker_jobs_running{worker}
-        (jobs under each worker's lease) and flowmatch_lease_expiries_total.
+        Queue depth, jobs by status and flowmatch_queue_oldest_enqueued_seconds (the age of the
+        oldest enqueued job, 0 when none waits) come from the store. Histograms:
+        flowmatch_http_request_duration_seconds{method,route} (route: the pattern, e.g.
+        /v1/jobs/{id}, or unmatched) and flowmatch_job_duration_seconds{kind,status} (jobs run
+        by this process). Disk: flowmatch_data_dir_free_bytes, flowmatch_blob_bytes{kind} (as
+        of the last orphan sweep), flowmatch_orphans_removed_total. On PostgreSQL also, over
+        all processes: flowmatch_worker_jobs_running{worker} (jobs under each worker's lease)
+        and flowmatch_lease_expiries_total.
       responses:
         "200":
           description: Metrics.

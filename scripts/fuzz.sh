@@ -5,6 +5,7 @@
 #   scripts/fuzz.sh                      # every target, 600 s each
 #   scripts/fuzz.sh --time 60 npy        # one target, 60 s
 #   scripts/fuzz.sh --runs 1000000       # every target, 10^6 executions each
+#   scripts/fuzz.sh --runs 1000000 --time 300   # whichever comes first
 #
 # Needs the nightly toolchain (rustup toolchain install nightly) and cargo-fuzz (installed here
 # with `cargo install cargo-fuzz --locked` when missing). Builds in release mode with debug
@@ -17,14 +18,14 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-TIME=600
+TIME=""
 RUNS=""
 TARGETS=()
 while [ $# -gt 0 ]; do
     case "$1" in
         --time) TIME="$2"; shift 2 ;;
         --runs) RUNS="$2"; shift 2 ;;
-        -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
         *) TARGETS+=("$1"); shift ;;
     esac
 done
@@ -36,7 +37,9 @@ if [ ${#TARGETS[@]} -eq 0 ]; then
     mapfile -t TARGETS < <(cargo +nightly fuzz list)
 fi
 cargo +nightly fuzz build -O -a --target-dir "$TD"
-if [ -n "$RUNS" ]; then LIMIT="-runs=$RUNS"; else LIMIT="-max_total_time=$TIME"; fi
+LIMIT=()
+if [ -n "$RUNS" ]; then LIMIT+=("-runs=$RUNS"); fi
+if [ -n "$TIME" ] || [ -z "$RUNS" ]; then LIMIT+=("-max_total_time=${TIME:-600}"); fi
 mkdir -p fuzz/logs
 status=0
 printf '%-14s %14s %8s %8s  %s\n' target executions seconds crashes log > fuzz/logs/summary.txt
@@ -46,7 +49,7 @@ for t in "${TARGETS[@]}"; do
     t0=$(date +%s)
     set +e
     cargo +nightly fuzz run -O -a --target-dir "$TD" "$t" "fuzz/corpus/$t" \
-        "tests/fuzz_regressions/$t" -- "$LIMIT" -max_len=65536 -timeout=10 \
+        "tests/fuzz_regressions/$t" -- "${LIMIT[@]}" -max_len=65536 -timeout=10 \
         -rss_limit_mb=2048 -print_final_stats=1 >"$log" 2>&1
     rc=$?
     set -e

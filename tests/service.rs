@@ -2409,6 +2409,17 @@ fn retention_prunes_finished_jobs_and_their_results_and_keeps_meshes(env: &Env) 
     let id = post_job(&s, &job_body(aid, bid, src.n_vertices()));
     let job = s.wait_job(&id, Duration::from_secs(120));
     assert_eq!(job["status"], "succeeded", "{job}");
+    // The job duration histogram has it.
+    let text = s.get("/metrics").text();
+    let d = "flowmatch_job_duration_seconds";
+    let count = format!("{d}_count{{kind=\"match\",status=\"succeeded\"}}");
+    assert_eq!(metric(&text, &count), 1.0);
+    assert!(
+        metric(
+            &text,
+            &format!("{d}_sum{{kind=\"match\",status=\"succeeded\"}}")
+        ) > 0.0
+    );
     let r = s.get(&format!("/v1/jobs/{id}/result"));
     assert_eq!(r.status, 200);
     let hash = r.header("etag").unwrap().trim_matches('"').to_string();
@@ -2478,4 +2489,63 @@ fn the_start_up_sweep_removes_old_orphans_only() {
     }
     let text = s.get("/metrics").text();
     assert_eq!(metric(&text, "flowmatch_orphans_removed_total"), 3.0);
+}
+
+/// `/metrics`: the request latency histogram per method and route pattern (`unmatched` for no
+/// route), and the age of the oldest enqueued job (0 when none waits).
+#[test]
+fn metrics_have_latency_per_route_and_the_oldest_enqueued_age() {
+    let env = Env::sqlite();
+    let s = Server::start(&env, &["--max-concurrent-jobs", "0"]);
+    let text = s.get("/metrics").text();
+    assert_eq!(
+        metric(&text, "flowmatch_queue_oldest_enqueued_seconds"),
+        0.0
+    );
+    let a = s.upload(&icosphere(0))["id"].as_str().unwrap().to_string();
+    let b = s.upload(&icosphere(0))["id"].as_str().unwrap().to_string();
+    for _ in 0..3 {
+        assert_eq!(s.get(&format!("/v1/meshes/{a}")).status, 200);
+    }
+    assert_eq!(s.get("/no/such/route").status, 404);
+    assert_eq!(s.post_json("/v1/jobs", &small_job(&a, &b)).status, 202);
+    std::thread::sleep(Duration::from_millis(1100));
+    let text = s.get("/metrics").text();
+    let h = "flowmatch_http_request_duration_seconds";
+    assert_eq!(
+        metric(
+            &text,
+            &format!("{h}_count{{method=\"GET\",route=\"/v1/meshes/{{id}}\"}}")
+        ),
+        3.0
+    );
+    assert_eq!(
+        metric(
+            &text,
+            &format!("{h}_count{{method=\"GET\",route=\"unmatched\"}}")
+        ),
+        1.0
+    );
+    assert_eq!(
+        metric(
+            &text,
+            &format!("{h}_bucket{{method=\"POST\",route=\"/v1/meshes\",le=\"+Inf\"}}")
+        ),
+        2.0
+    );
+    // Cumulative buckets: each bound counts at most the next one's observations.
+    let buckets: Vec<f64> = text
+        .lines()
+        .filter(|l| {
+            l.starts_with(&format!(
+                "{h}_bucket{{method=\"GET\",route=\"/v1/meshes/{{id}}\""
+            ))
+        })
+        .map(|l| l.rsplit(' ').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(buckets.len(), 15, "14 bounds and +Inf");
+    assert!(buckets.windows(2).all(|w| w[0] <= w[1]), "{buckets:?}");
+    assert_eq!(buckets.last(), Some(&3.0));
+    let age = metric(&text, "flowmatch_queue_oldest_enqueued_seconds");
+    assert!((1.0..30.0).contains(&age), "{age}");
 }

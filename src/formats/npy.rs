@@ -125,9 +125,14 @@ pub fn parse_npy(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f64>), String> {
         .next()
         .unwrap_or("");
     let fortran = field("fortran_order")?.starts_with("True");
-    let shape_s = field("shape")?;
-    let close = shape_s.find(')').ok_or("malformed shape")?;
-    let shape: Vec<usize> = shape_s[1..close]
+    // `(d0, d1, ...)`; sliced by `strip_prefix` / `split_once`, never by a byte index (a
+    // header with `'shape': )` or a multibyte character used to panic here).
+    let inner = field("shape")?
+        .strip_prefix('(')
+        .and_then(|r| r.split_once(')'))
+        .map(|(inner, _)| inner)
+        .ok_or("malformed shape: expected (d0, d1, ...)")?;
+    let shape: Vec<usize> = inner
         .split(',')
         .map(str::trim)
         .filter(|s| !s.is_empty())
@@ -149,7 +154,7 @@ pub fn parse_npy(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f64>), String> {
     if body.len() < count.saturating_mul(width) {
         return Err(format!(
             "data truncated: shape {shape:?} needs {} bytes, file has {}",
-            count * width,
+            count.saturating_mul(width),
             body.len()
         ));
     }
@@ -181,6 +186,31 @@ pub fn parse_npy(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f64>), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A v1 `.npy` file with header dictionary `dict` and body `body`.
+    fn npy(dict: &str, body: &[u8]) -> Vec<u8> {
+        let mut b = b"\x93NUMPY\x01\x00".to_vec();
+        b.extend_from_slice(&(dict.len() as u16).to_le_bytes());
+        b.extend_from_slice(dict.as_bytes());
+        b.extend_from_slice(body);
+        b
+    }
+
+    /// Malformed shapes and sizes are errors, never panics (found by `fuzz/` target `npy`,
+    /// kept in tests/fuzz_regressions/npy/).
+    #[test]
+    fn malformed_shapes_and_huge_sizes_are_errors() {
+        let d =
+            |shape: &str| format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}");
+        for shape in [")2,)", "é)", "(2,", "2"] {
+            let e = parse_npy(&npy(&d(shape), &[0; 16])).unwrap_err();
+            assert!(e.starts_with("malformed shape"), "{shape}: {e}");
+        }
+        let e = parse_npy(&npy(&d("(4611686018427387904,)"), &[0; 16])).unwrap_err();
+        assert!(e.starts_with("data truncated"), "{e}");
+        let (shape, data) = parse_npy(&npy(&d("(2,)"), &[0; 16])).unwrap();
+        assert_eq!((shape, data), (vec![2], vec![0.0, 0.0]));
+    }
 
     #[test]
     fn round_trip() {

@@ -226,6 +226,7 @@ impl Executor {
             std::process::abort();
         }
         self.telemetry.jobs_started.fetch_add(1, Ordering::Relaxed);
+        let started = Instant::now();
         let running = Arc::new(Running {
             cancel: CancelToken::new(),
             canceled_by: Mutex::new(None),
@@ -297,7 +298,11 @@ impl Executor {
             }
             Ok((hash, size)) => {
                 tracing::info!(job_id = %id, "job succeeded");
-                self.telemetry.job_finished(JobStatus::Succeeded);
+                self.telemetry.job_finished(
+                    &job.kind,
+                    JobStatus::Succeeded,
+                    started.elapsed().as_secs_f64(),
+                );
                 Record::Succeed(hash, size as i64)
             }
             Err(f) if f.code == Code::Canceled && canceled_by == Some(CanceledBy::Shutdown) => {
@@ -311,7 +316,8 @@ impl Executor {
                     JobStatus::Failed
                 };
                 tracing::info!(job_id = %id, code = f.code.as_str(), message = %f.message, "job {status}");
-                self.telemetry.job_finished(status);
+                self.telemetry
+                    .job_finished(&job.kind, status, started.elapsed().as_secs_f64());
                 let by = (status == JobStatus::Canceled)
                     .then_some(canceled_by.unwrap_or(CanceledBy::Api));
                 Record::Fail(status, f.code, f.message, by)

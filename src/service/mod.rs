@@ -232,6 +232,12 @@ async fn request_context(State(app): State<Arc<App>>, req: Request, next: Next) 
         .unwrap_or("-")
         .to_string();
     let upload = req.method() == axum::http::Method::POST && req.uri().path() == "/v1/meshes";
+    let route = req
+        .extensions()
+        .get::<axum::extract::MatchedPath>()
+        .map_or_else(|| "unmatched".to_string(), |m| m.as_str().to_string());
+    let method = req.method().as_str().to_string();
+    let t0 = std::time::Instant::now();
     let limit = Duration::from_secs(app.config.request_timeout_s);
     let resp = errors::REQUEST_ID
         .scope(id, async move {
@@ -250,6 +256,8 @@ async fn request_context(State(app): State<Arc<App>>, req: Request, next: Next) 
         })
         .await;
     app.telemetry.count_request(resp.status().as_u16());
+    app.telemetry
+        .request_done(&method, &route, t0.elapsed().as_secs_f64());
     resp
 }
 

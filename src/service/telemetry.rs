@@ -1,6 +1,7 @@
 //! Prometheus text exposition (format 0.0.4) of the service's counters; names prefixed
-//! `flowmatch_`. Gauges that live in the database (jobs by status, queue depth) are read when
-//! `/metrics` is scraped.
+//! `flowmatch_`. Gauges that live in the database (jobs by status, queue depth, the oldest
+//! enqueued job's age) are read when `/metrics` is scraped. Histograms: request latency per
+//! method and route ([`LATENCY_BUCKETS`]), job duration per kind and outcome ([`JOB_BUCKETS`]).
 
 use super::store::leases::QueueStats;
 use super::task::JobStatus;
@@ -9,11 +10,82 @@ use std::fmt::Write;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+/// Upper bounds (seconds) of the request latency histogram.
+pub const LATENCY_BUCKETS: &[f64] = &[
+    0.001, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0,
+];
+
+/// Upper bounds (seconds) of the job duration histogram.
+pub const JOB_BUCKETS: &[f64] = &[
+    0.1, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0, 300.0, 600.0, 1800.0, 3600.0,
+];
+
+/// A Prometheus histogram: cumulative counts per upper bound, the sum and the count.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Histogram {
+    bounds: &'static [f64],
+    /// `counts[i]`: observations <= `bounds[i]`.
+    counts: Vec<u64>,
+    sum: f64,
+    count: u64,
+}
+
+impl Histogram {
+    pub fn new(bounds: &'static [f64]) -> Histogram {
+        Histogram {
+            bounds,
+            counts: vec![0; bounds.len()],
+            sum: 0.0,
+            count: 0,
+        }
+    }
+
+    pub fn observe(&mut self, v: f64) {
+        for (b, c) in self.bounds.iter().zip(&mut self.counts) {
+            if v <= *b {
+                *c += 1;
+            }
+        }
+        self.sum += v;
+        self.count += 1;
+    }
+
+    /// The `_bucket`, `_sum` and `_count` lines of `name` with `labels` (`k="v",` each).
+    fn render(&self, o: &mut String, name: &str, labels: &str) {
+        for (b, c) in self.bounds.iter().zip(&self.counts) {
+            let _ = writeln!(o, "{name}_bucket{{{labels}le=\"{b}\"}} {c}");
+        }
+        let _ = writeln!(o, "{name}_bucket{{{labels}le=\"+Inf\"}} {}", self.count);
+        let labels = labels.trim_end_matches(',');
+        let _ = writeln!(o, "{name}_sum{{{labels}}} {}", self.sum);
+        let _ = writeln!(o, "{name}_count{{{labels}}} {}", self.count);
+    }
+}
+
+/// The method label of a request: the methods of the API, `OTHER` for the rest (the label
+/// set stays bounded whatever clients send).
+fn method_label(m: &str) -> &'static str {
+    match m {
+        "GET" => "GET",
+        "POST" => "POST",
+        "DELETE" => "DELETE",
+        "HEAD" => "HEAD",
+        "OPTIONS" => "OPTIONS",
+        "PUT" => "PUT",
+        "PATCH" => "PATCH",
+        _ => "OTHER",
+    }
+}
+
 #[derive(Default)]
 pub struct Telemetry {
     pub http_requests: Mutex<BTreeMap<u16, u64>>,
     pub jobs_started: AtomicU64,
     pub jobs_finished: Mutex<BTreeMap<&'static str, u64>>,
+    /// Request latency per (method, route pattern; `unmatched` for no route).
+    pub request_seconds: Mutex<BTreeMap<(&'static str, String), Histogram>>,
+    /// Job duration (its attempt in this process, claim to outcome) per (kind, status).
+    pub job_seconds: Mutex<BTreeMap<(String, &'static str), Histogram>>,
     pub jobs_rejected_queue_full: AtomicU64,
     pub jobs_panicked: AtomicU64,
     /// Per stage: (count, total seconds).
@@ -35,9 +107,24 @@ impl Telemetry {
         }
     }
 
-    pub fn job_finished(&self, status: JobStatus) {
+    /// A job of `kind` finished with `status` after `seconds`.
+    pub fn job_finished(&self, kind: &str, status: JobStatus, seconds: f64) {
         if let Ok(mut m) = self.jobs_finished.lock() {
             *m.entry(status.as_str()).or_default() += 1;
+        }
+        if let Ok(mut m) = self.job_seconds.lock() {
+            m.entry((kind.to_string(), status.as_str()))
+                .or_insert_with(|| Histogram::new(JOB_BUCKETS))
+                .observe(seconds);
+        }
+    }
+
+    /// A request to `route` (its pattern) answered after `seconds`.
+    pub fn request_done(&self, method: &str, route: &str, seconds: f64) {
+        if let Ok(mut m) = self.request_seconds.lock() {
+            m.entry((method_label(method), route.to_string()))
+                .or_insert_with(|| Histogram::new(LATENCY_BUCKETS))
+                .observe(seconds);
         }
     }
 
@@ -55,6 +142,8 @@ pub struct Snapshot {
     pub jobs_by_status: Vec<(JobStatus, i64)>,
     /// PostgreSQL: queue figures over all processes (`None` on SQLite).
     pub queue: Option<QueueStats>,
+    /// Seconds the oldest enqueued job has waited (0 when none waits).
+    pub oldest_enqueued_s: f64,
     pub running: usize,
     pub cache_memory_hits: u64,
     pub cache_disk_hits: u64,
@@ -108,18 +197,18 @@ pub fn render(m: &Telemetry, s: &Snapshot) -> String {
         "Jobs computing in this process.",
     );
     let _ = writeln!(o, "flowmatch_jobs_running {}", s.running);
+    header(
+        &mut o,
+        "flowmatch_queue_oldest_enqueued_seconds",
+        "gauge",
+        "Seconds the oldest enqueued job has waited (0 when none waits).",
+    );
+    let _ = writeln!(
+        o,
+        "flowmatch_queue_oldest_enqueued_seconds {}",
+        s.oldest_enqueued_s
+    );
     if let Some(q) = &s.queue {
-        header(
-            &mut o,
-            "flowmatch_queue_oldest_enqueued_seconds",
-            "gauge",
-            "Seconds the oldest enqueued job has waited (0 when none waits).",
-        );
-        let _ = writeln!(
-            o,
-            "flowmatch_queue_oldest_enqueued_seconds {}",
-            q.oldest_enqueued_s
-        );
         header(
             &mut o,
             "flowmatch_worker_jobs_running",
@@ -310,6 +399,37 @@ pub fn render(m: &Telemetry, s: &Snapshot) -> String {
     }
     header(
         &mut o,
+        "flowmatch_http_request_duration_seconds",
+        "histogram",
+        "Request latency by method and route pattern (unmatched: no route).",
+    );
+    if let Ok(h) = m.request_seconds.lock() {
+        for ((method, route), hist) in h.iter() {
+            let route = route.replace('\\', "\\\\").replace('"', "\\\"");
+            hist.render(
+                &mut o,
+                "flowmatch_http_request_duration_seconds",
+                &format!("method=\"{method}\",route=\"{route}\","),
+            );
+        }
+    }
+    header(
+        &mut o,
+        "flowmatch_job_duration_seconds",
+        "histogram",
+        "Duration of the jobs run by this process (claim to outcome), by kind and status.",
+    );
+    if let Ok(h) = m.job_seconds.lock() {
+        for ((kind, status), hist) in h.iter() {
+            hist.render(
+                &mut o,
+                "flowmatch_job_duration_seconds",
+                &format!("kind=\"{kind}\",status=\"{status}\","),
+            );
+        }
+    }
+    header(
+        &mut o,
         "flowmatch_http_requests_total",
         "counter",
         "HTTP responses by status code.",
@@ -320,4 +440,25 @@ pub fn render(m: &Telemetry, s: &Snapshot) -> String {
         }
     }
     o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn histograms_are_cumulative_with_sum_and_count() {
+        let mut h = Histogram::new(&[0.1, 1.0]);
+        for v in [0.05, 0.1, 0.5, 3.0] {
+            h.observe(v);
+        }
+        let mut o = String::new();
+        h.render(&mut o, "x", "a=\"b\",");
+        assert_eq!(
+            o,
+            "x_bucket{a=\"b\",le=\"0.1\"} 2\nx_bucket{a=\"b\",le=\"1\"} 3\n\
+             x_bucket{a=\"b\",le=\"+Inf\"} 4\nx_sum{a=\"b\"} 3.65\nx_count{a=\"b\"} 4\n"
+        );
+        assert_eq!(method_label("BREW"), "OTHER");
+    }
 }

@@ -51,7 +51,13 @@ pub async fn metrics(State(app): State<AppState>) -> Result<Response, ApiError> 
         Store::Postgres(pg) => Some(pg.queue_stats().await?),
         Store::Sqlite(_) => None,
     };
+    let oldest_enqueued_s = match (&app.store, &queue) {
+        (_, Some(q)) => q.oldest_enqueued_s,
+        (Store::Sqlite(s), None) => s.oldest_enqueued_s().await?,
+        (Store::Postgres(_), None) => 0.0,
+    };
     let snap = Snapshot {
+        oldest_enqueued_s,
         queue,
         jobs_by_status: app.store.counts_by_status().await?,
         running: app.executor.running_count(),

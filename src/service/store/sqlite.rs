@@ -426,6 +426,18 @@ impl SqliteStore {
             .await
     }
 
+    /// Seconds the oldest enqueued job has waited (0 when none waits).
+    pub async fn oldest_enqueued_s(&self) -> Result<f64, sqlx::Error> {
+        let s: Option<f64> = sqlx::query_scalar(
+            "SELECT (julianday('now') - julianday(MIN(enqueued_at))) * 86400.0 FROM jobs \
+             WHERE status = ?",
+        )
+        .bind(JobStatus::Enqueued)
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(s.unwrap_or(0.0).max(0.0))
+    }
+
     /// `(status, count)` for every status present.
     pub async fn counts_by_status(&self) -> Result<Vec<(JobStatus, i64)>, sqlx::Error> {
         sqlx::query_as::<_, (JobStatus, i64)>("SELECT status, COUNT(*) FROM jobs GROUP BY status")
