@@ -20,6 +20,7 @@ pub mod blend;
 pub mod candidates;
 pub mod flatten;
 pub mod geodesic;
+pub mod invert;
 pub mod locate;
 pub mod mobius;
 pub mod open;
@@ -197,6 +198,8 @@ pub enum BimSelection {
     Guided(usize),
     /// Group g (> 0, eigenvector order) of plain BIM's selection (`BimOptions::alternative_groups`).
     PlainGroup(usize),
+    /// Plain BIM from the target to the source, inverted ([`invert::invert_map`]).
+    Reverse,
 }
 
 /// A blended map BIM did not return as its result (`BimResult::alternatives`).

@@ -182,7 +182,7 @@ pub fn library_maps(
                 &MeshGeometry::new(target),
                 None,
                 &guide.as_deref().into_iter().collect::<Vec<_>>(),
-                0,
+                stages::T0Alternatives::default(),
                 &mut rec,
             )
             .map_err(|e| format!("Blended Intrinsic Maps (T0): {e}"))?

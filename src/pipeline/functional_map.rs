@@ -393,6 +393,13 @@ pub struct T0Guidance<'a> {
 /// t0_agreement` (`t0_choice::InitialMapChoice`).
 pub const T0_ALTERNATIVE_GROUPS: usize = 0;
 
+/// With `choose_by = t0_agreement`, plain BIM from the target to the source, inverted, is also
+/// a T0 candidate (`bim::BimSelection::Reverse`, `bim::invert`): BIM takes its samples and
+/// feature triplets on the source, so the other direction sees other candidates (SCAPE
+/// mesh033 -> mesh064: every forward selection turns the upper body, chord error >= 0.11; the
+/// reverse map inverted: 0.069). Costs one more BIM and one more ZoomOut.
+pub const T0_REVERSE_BIM: bool = true;
+
 /// ZoomOut from the functional map `c_t0` of a T0 (on [`ZOOMOUT_SAMPLES`] samples): the
 /// `zoomout_of_initial_map` candidate, and its ZoomOut energy.
 pub fn zoomout_of_initial_map(

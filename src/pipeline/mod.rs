@@ -209,9 +209,12 @@ pub fn run(
         input.initial_map.as_ref(),
         &guide_maps,
         if choose_t0 {
-            functional_map::T0_ALTERNATIVE_GROUPS
+            stages::T0Alternatives {
+                groups: functional_map::T0_ALTERNATIVE_GROUPS,
+                reverse: functional_map::T0_REVERSE_BIM,
+            }
         } else {
-            0
+            stages::T0Alternatives::default()
         },
         &mut rec,
     )?;

@@ -140,15 +140,26 @@ pub struct InitialMapOut {
     pub bim: Option<crate::bim::BimInfo>,
 }
 
+/// Which extra T0 candidates [`initial_map`] computes besides BIM's result and its other
+/// selections.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct T0Alternatives {
+    /// Plain BIM's next groups (`bim::BimOptions::alternative_groups`).
+    pub groups: usize,
+    /// Plain BIM from the target to the source, inverted (`bim::BimSelection::Reverse`;
+    /// timed as `initial_map_reverse`).
+    pub reverse: bool,
+}
+
 /// T0: the given map, or Blended Intrinsic Maps guided by `guides` (genus 0; holes are capped
-/// on copies, with a warning), returning plain BIM's next `alternative_groups` groups among its
+/// on copies, with a warning), with the extra candidates `extra` asks for among its
 /// alternatives.
 pub fn initial_map(
     source: &Mesh,
     target: &MeshGeometry<'_>,
     given: Option<&InitialMap>,
     guides: &[&[u32]],
-    alternative_groups: usize,
+    extra: T0Alternatives,
     rec: &mut Recorder<'_>,
 ) -> Result<InitialMapOut, PipelineError> {
     rec.at(Stage::InitialMap, 0.0)?;
@@ -161,17 +172,7 @@ pub fn initial_map(
         },
         None => {
             let t = Instant::now();
-            let (r, holes) = crate::bim::open::blended_intrinsic_map_open(
-                source,
-                target.mesh(),
-                &crate::bim::BimOptions {
-                    alternative_groups,
-                    ..crate::bim::BimOptions::default()
-                },
-                guides,
-                rec.cancel,
-            )
-            .map_err(|e| match e {
+            let bim_error = |e| match e {
                 crate::bim::BimError::Canceled(_) => PipelineError::Canceled(Canceled),
                 crate::bim::BimError::Numerical(m) => PipelineError::Numerical {
                     stage: "initial_map",
@@ -180,13 +181,43 @@ pub fn initial_map(
                 other => PipelineError::InitialMapRequired(format!(
                     "no initial map given and Blended Intrinsic Maps cannot run: {other}"
                 )),
-            })?;
+            };
+            let (r, holes) = crate::bim::open::blended_intrinsic_map_open(
+                source,
+                target.mesh(),
+                &crate::bim::BimOptions {
+                    alternative_groups: extra.groups,
+                    ..crate::bim::BimOptions::default()
+                },
+                guides,
+                rec.cancel,
+            )
+            .map_err(bim_error)?;
             rec.time("initial_map", t);
             rec.warnings.extend(holes.warning());
+            let mut alternatives = r.alternatives;
+            if extra.reverse {
+                let t = Instant::now();
+                let (back, _) = crate::bim::open::blended_intrinsic_map_open(
+                    target.mesh(),
+                    source,
+                    &crate::bim::BimOptions::default(),
+                    &[],
+                    rec.cancel,
+                )
+                .map_err(bim_error)?;
+                let map = crate::bim::invert::invert_map(source, target.mesh(), &back.map)
+                    .map_err(bim_error)?;
+                alternatives.push(crate::bim::AlternativeMap {
+                    selection: crate::bim::BimSelection::Reverse,
+                    map,
+                });
+                rec.time("initial_map_reverse", t);
+            }
             InitialMapOut {
                 points: r.map,
                 selection: Some(r.selection),
-                alternatives: r.alternatives,
+                alternatives,
                 bim: Some(r.info),
             }
         }
