@@ -164,15 +164,18 @@ mod tests {
         use crate::mesh::{cross, dot, sub};
         for (f, t) in mesh.faces.iter().enumerate() {
             let [a, b, c] = t.map(|u| mesh.vertices[u as usize]);
-            // y s = a + (b - a) v + (c - a) w  (Cramer's rule)
+            // Möller-Trumbore: the ray 0 + s y meets a + v (b - a) + w (c - a).
             let (e1, e2) = (sub(b, a), sub(c, a));
-            let det = dot(y, cross(e1, e2));
+            let h = cross(y, e2);
+            let det = dot(e1, h);
             if det.abs() < 1e-15 {
                 continue;
             }
-            let s = dot(a, cross(e1, e2)) / det;
-            let v = dot(y, cross(a, e2)) / det;
-            let w = -dot(y, cross(a, e1)) / det;
+            let o = [-a[0], -a[1], -a[2]];
+            let v = dot(o, h) / det;
+            let q = cross(o, e1);
+            let w = dot(y, q) / det;
+            let s = dot(e2, q) / det;
             let eps = 1e-12;
             if s > 0.0 && v >= -eps && w >= -eps && v + w <= 1.0 + eps {
                 return SurfacePoint {
@@ -186,12 +189,12 @@ mod tests {
 
     #[test]
     fn the_inverse_of_a_radial_projection_is_the_radial_projection_back() {
-        // N: a coarse sphere; M: a finer one, rescaled so the two surfaces differ everywhere but
-        // at no vertex; R : M -> N the radial projection (a smooth bijection), whose inverse is
+        // N: a coarse sphere; M: a finer one, rescaled and turned; R : M -> N the radial projection (a smooth bijection), whose inverse is
         // the radial projection of N onto M.
         let n_mesh = generate::icosphere(2);
+        // turned so that no vertex of N lies on a ray through a vertex of M
         let m_mesh = generate::icosphere(3).transformed(
-            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            generate::rotation([0.3, 0.5, 0.8], 0.37),
             1.3,
             [0.0; 3],
         );
@@ -209,8 +212,8 @@ mod tests {
             worst = worst.max(crate::mesh::norm(crate::mesh::sub(x, want)));
         }
         // M's edges are ~0.2 long; the piecewise-linear inverse is off by second-order chord
-        // effects only (a wrong face would be off by an edge length).
-        assert!(worst < 0.02, "worst {worst}");
+        // effects only (measured: 1.5e-3; a wrong face would be off by an edge length).
+        assert!(worst < 5e-3, "worst {worst}");
     }
 
     #[test]
