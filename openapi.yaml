@@ -984,10 +984,11 @@ components:
                         description: >-
                           the BIM selection the map is the top group of: plain (over every
                           candidate), guided (index = the guiding descriptor candidate, into
-                          functional_map.candidates) or plain_group (index = group of plain
-                          BIM's selection, eigenvector order)
+                          functional_map.candidates), plain_group (index = group of plain
+                          BIM's selection, eigenvector order) or reverse (plain BIM from the
+                          target to the source, inverted)
                         properties:
-                          kind: {type: string, enum: [plain, guided, plain_group]}
+                          kind: {type: string, enum: [plain, guided, plain_group, reverse]}
                           index: {type: integer, minimum: 0}
                       zoomout_energy: {type: number}
                       descriptor_discrepancy:

@@ -1,5 +1,6 @@
 //! Which of BIM's maps is T0 (issue 13). With `choose_by = t0_agreement`, BIM's result and its
-//! alternatives (`bim::BimResult::alternatives`: plain BIM's selection and each guide's) are T0
+//! alternatives (`bim::BimResult::alternatives`: plain BIM's selection and each guide's, and
+//! plain BIM from the target to the source inverted, `functional_map::T0_REVERSE_BIM`) are T0
 //! candidates; ZoomOut runs from each one's functional map, and T0 is, among the candidates whose
 //! ZoomOut point map has a [`descriptor_discrepancy`] (how far the descriptors of a source vertex
 //! are from those of its image; no ground truth needed) within [`DESCRIPTOR_SLACK`] of the least,
