@@ -183,19 +183,41 @@ pub fn choose_initial_map(
 }
 
 /// Index of the T0 candidate kept ([`InitialMapChoice::kept`]); ties keep the earlier one.
+/// The forward candidates (BIM's own selections) are compared first (module doc); the reverse
+/// one (`BimSelection::Reverse`) replaces their pick only when its discrepancy is below the
+/// least forward one by more than the slack (`(1 + DESCRIPTOR_SLACK) d_reverse < d_forward`):
+/// an inverted map is less accurate than a forward blend in the same basin (SCAPE mesh016 ->
+/// mesh067: chord error 0.047 against 0.031 at discrepancies 0.091 and 0.089, and the
+/// smaller energy, 6.05 against 6.08), so it is a fallback for pairs whose forward selections
+/// are all in a wrong basin (mesh033 -> mesh064: 0.092 against 0.324). Chosen on the first 17
+/// SCAPE pairs and mesh033 -> mesh064.
 pub fn kept_candidate(candidates: &[InitialMapCandidate]) -> usize {
+    let is_reverse = |c: &InitialMapCandidate| c.selection == BimSelection::Reverse;
     let least = candidates
         .iter()
+        .filter(|c| !is_reverse(c))
         .map(|c| c.descriptor_discrepancy)
         .fold(f64::INFINITY, f64::min);
     let mut kept: Option<usize> = None;
     for (i, c) in candidates.iter().enumerate() {
-        let close = c.descriptor_discrepancy <= (1.0 + DESCRIPTOR_SLACK) * least;
+        let close = !is_reverse(c) && c.descriptor_discrepancy <= (1.0 + DESCRIPTOR_SLACK) * least;
         if close && kept.is_none_or(|k| c.zoomout_energy < candidates[k].zoomout_energy) {
             kept = Some(i);
         }
     }
-    kept.unwrap_or(0)
+    let reverse = candidates
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| is_reverse(c))
+        .min_by(|a, b| {
+            a.1.descriptor_discrepancy
+                .total_cmp(&b.1.descriptor_discrepancy)
+        });
+    match (kept, reverse) {
+        (None, Some((r, _))) => r,
+        (Some(_), Some((r, c))) if (1.0 + DESCRIPTOR_SLACK) * c.descriptor_discrepancy < least => r,
+        (k, _) => k.unwrap_or(0),
+    }
 }
 
 /// Area-weighted mean over source vertices p of `|D_N[p, :] - D_M[map[p], :]|^2` (rows of the
@@ -326,5 +348,36 @@ mod tests {
         // ties keep the earlier one
         assert_eq!(kept_candidate(&[cand(1.0, 0.1), cand(1.0, 0.1)]), 0);
         assert_eq!(kept_candidate(&[cand(2.0, 0.1)]), 0);
+    }
+
+    #[test]
+    fn the_reverse_candidate_is_kept_only_when_every_forward_one_is_far_off() {
+        let cand = |selection, zoomout_energy, descriptor_discrepancy| InitialMapCandidate {
+            selection,
+            zoomout_energy,
+            descriptor_discrepancy,
+            gt_chord_error: None,
+        };
+        let (p, r) = (BimSelection::Plain, BimSelection::Reverse);
+        let g = BimSelection::Guided(0);
+        // SCAPE mesh016 -> mesh067: close discrepancies, the reverse one of smaller energy
+        let near = [
+            cand(g, 6.08, 0.0886),
+            cand(p, 7.19, 0.126),
+            cand(r, 6.05, 0.0911),
+        ];
+        assert_eq!(kept_candidate(&near), 0);
+        // even with a discrepancy a little below the forward one's
+        let below = [cand(g, 6.08, 0.0886), cand(r, 6.05, 0.080)];
+        assert_eq!(kept_candidate(&below), 0);
+        // mesh033 -> mesh064: every forward selection far off
+        let far = [
+            cand(g, 10.15, 0.334),
+            cand(p, 10.44, 0.324),
+            cand(r, 8.88, 0.092),
+        ];
+        assert_eq!(kept_candidate(&far), 2);
+        // only the reverse one
+        assert_eq!(kept_candidate(&[cand(r, 1.0, 0.5)]), 0);
     }
 }
