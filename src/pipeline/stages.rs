@@ -197,21 +197,31 @@ pub fn initial_map(
             rec.warnings.extend(holes.warning());
             let mut alternatives = r.alternatives;
             if extra.reverse {
+                // An extra candidate only: where it cannot be made, T0 is chosen without it.
                 let t = Instant::now();
-                let (back, _) = crate::bim::open::blended_intrinsic_map_open(
+                let reverse = crate::bim::open::blended_intrinsic_map_open(
                     target.mesh(),
                     source,
                     &crate::bim::BimOptions::default(),
                     &[],
                     rec.cancel,
                 )
-                .map_err(bim_error)?;
-                let map = crate::bim::invert::invert_map(source, target.mesh(), &back.map)
-                    .map_err(bim_error)?;
-                alternatives.push(crate::bim::AlternativeMap {
-                    selection: crate::bim::BimSelection::Reverse,
-                    map,
+                .and_then(|(back, _)| {
+                    crate::bim::invert::invert_map(source, target.mesh(), &back.map)
                 });
+                match reverse {
+                    Ok(map) => alternatives.push(crate::bim::AlternativeMap {
+                        selection: crate::bim::BimSelection::Reverse,
+                        map,
+                    }),
+                    Err(crate::bim::BimError::Canceled(_)) => {
+                        return Err(PipelineError::Canceled(Canceled));
+                    }
+                    Err(e) => rec.warnings.push(format!(
+                        "Blended Intrinsic Maps from the target to the source (a T0 candidate) \
+                         failed and was left out: {e}"
+                    )),
+                }
                 rec.time("initial_map_reverse", t);
             }
             InitialMapOut {
