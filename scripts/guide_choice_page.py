@@ -93,6 +93,28 @@ def oracle_hits(key):
 
 with_gt = sum(all(x.get("gt_chord_error") is not None for x in ch["candidates"]) for ch in choices)
 not_first = sum(ch["kept"] != 0 for ch in choices)
+# the rule as the pipeline applies it (`t0_choice::kept_candidate`): the kept candidate
+kept_hits = 0
+for ch in choices:
+    c = ch["candidates"]
+    if all(x.get("gt_chord_error") is not None for x in c):
+        kept_hits += c[ch["kept"]]["gt_chord_error"] <= min(x["gt_chord_error"] for x in c) + 0.005
+# DESCRIPTOR_SLACK: a candidate's discrepancy / the pair's least, for wrong candidates (chord error
+# above 0.1 and twice the pair's best) and right ones (within 0.005 of the best)
+wrong_ratios, right_ratios = [], []
+for ch in choices:
+    c = ch["candidates"]
+    if not all(x.get("gt_chord_error") is not None for x in c):
+        continue
+    best = min(x["gt_chord_error"] for x in c)
+    least = min(x["descriptor_discrepancy"] for x in c)
+    for x in c:
+        ratio = x["descriptor_discrepancy"] / least if least > 0 else float("inf")
+        if x["gt_chord_error"] > max(0.1, 2 * best):
+            wrong_ratios.append(ratio)
+        elif x["gt_chord_error"] <= best + 0.005:
+            right_ratios.append(ratio)
+reverse_kept = sum(ch["candidates"][ch["kept"]]["selection"]["kind"] == "reverse" for ch in choices)
 
 lines = [
     "# Choice of T0 and of the flow's C (issue 13)", "",
@@ -107,10 +129,15 @@ lines = [
     f"| before | {len(rows)} | {mean_b:.4f} | {len(wrong_b)} |",
     f"| after | {len(rows)} | {mean_a:.4f} | {len(wrong_a)} |", "",
     f"BIM's selections gave more than one map on {len(choices)} pairs; T0 is not BIM's own result on "
-    f"{not_first} of them. Of the {with_gt} with a ground truth, the least descriptor discrepancy "
-    f"(the rule) picks the candidate of least ground-truth chord error (within 0.005) on "
-    f"{oracle_hits('descriptor_discrepancy')}; the least ZoomOut energy would on "
-    f"{oracle_hits('zoomout_energy')}.", "",
+    f"{not_first} of them (the inverted reverse BIM map on {reverse_kept}). Of the {with_gt} with a "
+    f"ground truth, the kept candidate (the pipeline's rule, `t0_choice::kept_candidate`) is the one "
+    f"of least ground-truth chord error (within 0.005) on {kept_hits}; the least descriptor "
+    f"discrepancy alone would be on {oracle_hits('descriptor_discrepancy')}, the least ZoomOut "
+    f"energy alone on {oracle_hits('zoomout_energy')}.", "",
+    "Descriptor discrepancy / the pair's least (`t0_choice::DESCRIPTOR_SLACK` = 0.2 keeps ratios up to "
+    f"1.2): wrong candidates (chord error above 0.1 and twice the pair's best), {len(wrong_ratios)}: "
+    f"least ratio {min(wrong_ratios, default=float('nan')):.2f}; right ones (within 0.005 of the best), "
+    f"{len(right_ratios)}: largest ratio {max(right_ratios, default=float('nan')):.2f}.", "",
     f"## Pairs above {a.wrong} before or after", "",
     "| pair | before final | after T0 | after final | chosen C | T0 candidates: ZoomOut energy / descriptor discrepancy / GT chord error (kept in bold) | C candidates: energy / T0 agreement / BIM guide agreement |",
     "|---|---|---|---|---|---|---|",

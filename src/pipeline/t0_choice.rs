@@ -35,7 +35,8 @@ use serde::Serialize;
 
 /// A T0 candidate is compared by ZoomOut energy when its [`descriptor_discrepancy`] is at most
 /// `1 + DESCRIPTOR_SLACK` times the least. Over the pairs it was chosen on (module doc), a wrong
-/// map's ratio was never below 1.33 and a right one's never above 1.03.
+/// map's ratio was never below 1.33 and a right one's never above 1.03; over all 71 SCAPE pairs
+/// the two ranges overlap (docs/results/guide_choice.md prints both extremes).
 pub const DESCRIPTOR_SLACK: f64 = 0.2;
 
 /// Which of BIM's maps is T0 (module doc).
