@@ -2,9 +2,9 @@
 //! candidate from the source to the target (`BimSelection::Reverse`, issue 13).
 //!
 //! BIM is not symmetric: its samples, feature triplets and candidate pruning are taken on the
-//! source. Run the other way it sees other candidates, and on SCAPE mesh033 -> mesh064, where
-//! every selection of the forward run turns the upper body against the legs (chord error
-//! 0.11-0.18 for all 8 groups), the reverse run's map inverted has 0.069.
+//! source. Run the other way it sees other candidates: on SCAPE mesh033 -> mesh064 every
+//! forward selection turns the upper body against the legs (ground-truth chord error
+//! 0.159-0.162) and the reverse run's map inverted has 0.069 (docs/results/guide_choice.md).
 //!
 //! Given `R : M -> N` as one surface point of N per vertex of M, each face `(a, b, c)` of M has
 //! the image triangle `(R(a), R(b), R(c))` in R^3. The inverse at a vertex `x_v` of N is the

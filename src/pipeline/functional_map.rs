@@ -396,7 +396,7 @@ pub const T0_ALTERNATIVE_GROUPS: usize = 0;
 /// With `choose_by = t0_agreement`, plain BIM from the target to the source, inverted, is also
 /// a T0 candidate (`bim::BimSelection::Reverse`, `bim::invert`): BIM takes its samples and
 /// feature triplets on the source, so the other direction sees other candidates (SCAPE
-/// mesh033 -> mesh064: every forward selection turns the upper body, chord error >= 0.11; the
+/// mesh033 -> mesh064: every forward selection turns the upper body, chord error >= 0.159; the
 /// reverse map inverted: 0.069); a fallback only (`t0_choice::kept_candidate`). Costs one more
 /// BIM and one more ZoomOut.
 pub const T0_REVERSE_BIM: bool = true;
