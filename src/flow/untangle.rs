@@ -37,9 +37,11 @@
 //! (Floater's weights `tan(theta/2) / |x_u - x_v|` of the source, positive, so injective on a
 //! convex planar border: Tutte/Floater) with its border images fixed, in R^3 (200 Gauss-Seidel
 //! sweeps from the current images), then projected on the target near the region's images. A
-//! region is kept only if fewer of its faces are flipped and none more collapsed (with a
-//! reference map, [`untangle_with_reference`], its points plus the same harmonic blend of the
-//! border's offsets from it are tried too, and the better kept); then the
+//! region is kept only if none more of its faces are flipped and fewer are flipped or collapsed
+//! in all (with a reference map, [`untangle_with_reference`], its points plus the same harmonic
+//! blend of the border's offsets from it are tried too, and the better kept; a reference that
+//! removes a thousand flips of a crumpled patch but collapses four faces is taken: the earlier
+//! rule, no new collapsed face, kept SCAPE mesh032 -> mesh046's refined map 7% flipped); then the
 //! passes resume. At most `rounds` rounds. Vertices away from the folds keep their points bit
 //! for bit.
 

@@ -61,7 +61,8 @@ impl Ctx<'_> {
 
     /// Re-embed one region (its vertices `comp`, `inside` marks every dilated vertex): positions
     /// by Gauss-Seidel on the mean-value Laplacian with the region's border fixed, projected on
-    /// the target; kept when fewer faces around it are flipped and none more collapsed.
+    /// the target; kept when it is [`better`]: no more faces around it flipped, fewer flipped or
+    /// collapsed in all.
     fn reembed_region(
         &self,
         map: &mut [SurfacePoint],
@@ -143,7 +144,7 @@ impl Ctx<'_> {
             }
         }
         let after = count(map, pos);
-        let harmonic_kept = after.1 <= before.1 && after.0 < before.0;
+        let harmonic_kept = better(after, before);
         let restore =
             |map: &mut [SurfacePoint], pos: &mut [[f64; 3]], pts: &[(SurfacePoint, [f64; 3])]| {
                 for (&v, &(p, x)) in comp.iter().zip(pts) {
@@ -179,8 +180,7 @@ impl Ctx<'_> {
                 }
             }
             let back = count(map, pos);
-            let best = if harmonic_kept { after.0 } else { before.0 };
-            if back.1 <= before.1 && back.0 < best {
+            if better(back, if harmonic_kept { after } else { before }) {
                 return true;
             }
             restore(map, pos, &harmonic);
@@ -192,6 +192,31 @@ impl Ctx<'_> {
     }
 }
 
+/// Whether a region's `(flipped, collapsed)` face counts `new` improve on `old`: no more flipped
+/// faces and fewer bad ones in all. A collapsed face (zero image area) may replace a flipped one:
+/// a fold whose reference points remove a thousand flips but collapse a few faces is taken (the
+/// passes that follow treat both).
+fn better(new: (usize, usize), old: (usize, usize)) -> bool {
+    new.0 <= old.0 && new.0 + new.1 < old.0 + old.1
+}
+
 /// Largest region (vertices) the re-embedding treats, and its Gauss-Seidel sweeps.
 const MAX_REGION: usize = 2000;
 const GS_ITERATIONS: usize = 200;
+
+#[cfg(test)]
+mod tests {
+    use super::better;
+
+    #[test]
+    fn a_region_is_better_with_fewer_bad_faces_and_no_more_flips() {
+        // a crumpled patch replaced by its reference: many flips gone, a few faces collapsed
+        assert!(better((85, 4), (1258, 0)));
+        assert!(better((0, 0), (1, 0)));
+        assert!(better((3, 0), (3, 2)));
+        // as many bad faces, or more flips, is not better
+        assert!(!better((0, 1), (1, 0)));
+        assert!(!better((5, 0), (5, 0)));
+        assert!(!better((2, 0), (1, 9)));
+    }
+}
