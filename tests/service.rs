@@ -2396,6 +2396,86 @@ fn quotas_and_free_space_are_checked_before_work(env: &Env) {
     assert!(metric(&m, "flowmatch_data_dir_free_bytes") > 0.0);
 }
 
+/// The final quota check and the insert of the row it admits are one step per owner: six
+/// uploads at once against the one mesh left by `--quota-meshes 2`, each held 0.8 s in its parse
+/// slot (all six pass the early check before any of them has a row), give one 201 and five 507
+/// `quota_meshes_exceeded`; eight jobs posted at once against `--quota-jobs 1` give one 202.
+#[test]
+fn concurrent_requests_of_one_owner_cannot_overshoot_a_quota() {
+    let spec = spec();
+    let env = Env::sqlite();
+    let s = Server::start(
+        &env,
+        &[
+            "--quota-meshes",
+            "2",
+            "--quota-jobs",
+            "1",
+            "--max-concurrent-parses",
+            "8",
+            "--debug-parse-delay-ms",
+            "800",
+            "--max-concurrent-jobs",
+            "0",
+        ],
+    );
+    let first = s.upload(&icosphere(0))["id"].as_str().unwrap().to_string();
+    let off = write_mesh_bytes(&icosphere(0), MeshFormat::Off);
+    let racers: Vec<_> = (0..6)
+        .map(|_| {
+            let (addr, body) = (s.addr.clone(), off.clone());
+            std::thread::spawn(move || {
+                request(
+                    &addr,
+                    "POST",
+                    "/v1/meshes",
+                    &[("content-type", "model/x-off")],
+                    &body,
+                )
+            })
+        })
+        .collect();
+    let answers: Vec<Resp> = racers.into_iter().map(|t| t.join().unwrap()).collect();
+    let created: Vec<&Resp> = answers.iter().filter(|r| r.status == 201).collect();
+    assert_eq!(
+        created.len(),
+        1,
+        "{:?}",
+        answers.iter().map(|r| r.status).collect::<Vec<_>>()
+    );
+    for r in answers.iter().filter(|r| r.status != 201) {
+        problem(&spec, "POST", "/v1/meshes", r, 507, "quota_meshes_exceeded");
+    }
+    assert_eq!(s.get("/v1/meshes").json()["total"], 2);
+    let second = created[0].json()["id"].as_str().unwrap().to_string();
+    let body = small_job(&first, &second).to_string();
+    let posts: Vec<_> = (0..8)
+        .map(|_| {
+            let (addr, body) = (s.addr.clone(), body.clone());
+            std::thread::spawn(move || {
+                request(
+                    &addr,
+                    "POST",
+                    "/v1/jobs",
+                    &[("content-type", "application/json")],
+                    body.as_bytes(),
+                )
+            })
+        })
+        .collect();
+    let answers: Vec<Resp> = posts.into_iter().map(|t| t.join().unwrap()).collect();
+    let statuses: Vec<u16> = answers.iter().map(|r| r.status).collect();
+    assert_eq!(
+        statuses.iter().filter(|&&c| c == 202).count(),
+        1,
+        "{statuses:?}"
+    );
+    for r in answers.iter().filter(|r| r.status != 202) {
+        problem(&spec, "POST", "/v1/jobs", r, 429, "quota_jobs_exceeded");
+    }
+    assert_eq!(s.get("/v1/jobs").json()["total"], 1);
+}
+
 both_stores!(retention_prunes_finished_jobs_and_their_results_and_keeps_meshes);
 /// `--retain-days 0.00005` (4.3 s): a succeeded job and its result file are deleted a few
 /// seconds after it finished (the housekeeping runs every second at this retention), its

@@ -247,10 +247,15 @@ struct Server {
 
 impl Server {
     fn start() -> Server {
-        let dir = tempfile::tempdir().unwrap();
+        Server::start_in(tempfile::tempdir().unwrap(), &[])
+    }
+
+    /// `flowmatch serve` on the data directory `dir` with the options `extra`.
+    fn start_in(dir: tempfile::TempDir, extra: &[&str]) -> Server {
         let mut child = Command::new(env!("CARGO_BIN_EXE_flowmatch"))
             .args(["serve", "--addr", "127.0.0.1:0", "--data-dir"])
             .arg(dir.path())
+            .args(extra)
             .env("FLOWMATCH_LOG", "warn")
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -576,4 +581,150 @@ fn viewer_runs_a_job_and_shows_it_in_a_browser() {
         let best = times.iter().cloned().fold(f64::INFINITY, f64::min);
         assert!(best < 2000.0, "time to interactive {best} ms >= 2 s");
     }
+}
+
+/// A static page on another origin (a second port of 127.0.0.1): every request is answered
+/// with `html`. Returns the page's origin; the listener thread ends with the test process.
+fn serve_page(html: &'static str) -> String {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let origin = format!("http://{}", listener.local_addr().unwrap());
+    std::thread::spawn(move || {
+        for mut c in listener.incoming().flatten() {
+            // Read the request head (a GET has no body), then answer and close.
+            let mut head = Vec::new();
+            let mut buf = [0u8; 1024];
+            while !head.windows(4).any(|w| w == b"\r\n\r\n") {
+                match c.read(&mut buf) {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => head.extend_from_slice(&buf[..n]),
+                }
+            }
+            let _ = write!(
+                c,
+                "HTTP/1.1 200 OK\r\nContent-Type: text/html; charset=utf-8\r\n\
+                 Content-Length: {}\r\nConnection: close\r\n\r\n{html}",
+                html.len()
+            );
+        }
+    });
+    origin
+}
+
+/// Issue 17: a page served from another origin than the API (`--cors-origin` names it; auth
+/// required) uploads two meshes, posts a job, polls it and reads its result with `fetch()`
+/// and an `Authorization` header. The header (and `model/x-off`, `Idempotency-Key`) makes
+/// every such request preflighted, so the browser itself checks the CORS answers: the job's
+/// success shows they passed, a request with a header the API does not allow is blocked by
+/// the browser, and the page reads the exposed `Location`, `ETag` and `X-Request-Id`.
+#[test]
+fn a_page_on_another_origin_uploads_posts_a_job_and_reads_its_result() {
+    let Some((chromedriver, chromium)) = browser() else {
+        return;
+    };
+    let page = serve_page(
+        "<!doctype html><html><head><title>another origin</title></head>\
+         <body><p>cross-origin client</p></body></html>",
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_flowmatch"))
+        .args(["keys", "create", "--name", "browser", "--data-dir"])
+        .arg(dir.path())
+        .env("FLOWMATCH_LOG", "warn")
+        .output()
+        .expect("run flowmatch keys create");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let key = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    assert!(key.starts_with("fmk_"), "{key}");
+    let server = Server::start_in(dir, &["--auth", "required", "--cors-origin", &page]);
+    let api = format!("http://{}", server.addr);
+    assert_ne!(api, page);
+    let (s, t) = pair(12, 6, 3);
+    let off = |m: &Mesh| String::from_utf8(write_mesh_bytes(m, MeshFormat::Off)).unwrap();
+    let map: Vec<usize> = (0..s.n_vertices()).collect();
+    let d = Driver::start(&chromedriver, &chromium);
+    d.goto(&format!("{page}/client.html"));
+    let script = format!(
+        r#"
+const api = {api}, key = {key}, src = {src}, tgt = {tgt}, map = {map};
+const auth = {{Authorization: 'Bearer ' + key}};
+window.__cross = {{state: 'running'}};
+(async () => {{
+  const upload = async (text) => {{
+    const r = await fetch(api + '/v1/meshes', {{method: 'POST', body: text,
+      headers: {{...auth, 'Content-Type': 'model/x-off'}}}});
+    if (r.status !== 201) throw new Error('upload: ' + r.status + ' ' + await r.text());
+    return {{id: (await r.json()).id, location: r.headers.get('Location'),
+             request_id: r.headers.get('X-Request-Id')}};
+  }};
+  const a = await upload(src), b = await upload(tgt);
+  const posted = await fetch(api + '/v1/jobs', {{method: 'POST',
+    headers: {{...auth, 'Content-Type': 'application/json', 'Idempotency-Key': 'cross-origin-1'}},
+    body: JSON.stringify({{source: a.id, target: b.id, initial_map: {{vertex: map}},
+                           options: {{k: 20, fields: 10, max_iters: 30}}}})}});
+  if (posted.status !== 202) throw new Error('job: ' + posted.status + ' ' + await posted.text());
+  const id = (await posted.json()).id;
+  let job;
+  for (;;) {{
+    job = await (await fetch(api + '/v1/jobs/' + id, {{headers: auth}})).json();
+    if (['succeeded', 'failed', 'canceled'].includes(job.status)) break;
+    await new Promise((r) => setTimeout(r, 200));
+  }}
+  const res = await fetch(api + '/v1/jobs/' + id + '/result', {{headers: auth}});
+  const result = await res.json();
+  const anonymous = (await fetch(api + '/v1/jobs/' + id)).status;
+  let blocked;
+  try {{
+    await fetch(api + '/v1/meshes', {{headers: {{...auth, 'X-Not-Allowed': '1'}}}});
+    blocked = 'answered';
+  }} catch (e) {{
+    blocked = e.name;
+  }}
+  window.__cross = {{state: 'done', origin: location.origin, a, b, job,
+    result_status: res.status, etag: res.headers.get('ETag'),
+    map_vertices: result.map ? result.map.vertex.length : null, anonymous, blocked}};
+}})().catch((e) => {{ window.__cross = {{state: 'error', error: String(e)}}; }});
+return true;
+"#,
+        api = json!(api),
+        key = json!(key),
+        src = json!(off(&s)),
+        tgt = json!(off(&t)),
+        map = json!(map),
+    );
+    d.js(&script);
+    let t0 = Instant::now();
+    let v = loop {
+        let v = d.js("return window.__cross;");
+        if v["state"] != "running" {
+            break v;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(300),
+            "the page's job did not finish: {v}"
+        );
+        std::thread::sleep(Duration::from_millis(300));
+    };
+    println!("cross-origin page: {v}");
+    assert_eq!(v["state"], "done", "{v}");
+    assert_eq!(v["origin"], page.as_str());
+    for m in [&v["a"], &v["b"]] {
+        let id = m["id"].as_str().unwrap();
+        assert_eq!(m["location"], format!("/v1/meshes/{id}"), "{v}");
+        assert!(
+            m["request_id"].as_str().is_some_and(|r| !r.is_empty()),
+            "{v}"
+        );
+    }
+    assert_eq!(v["job"]["status"], "succeeded", "{v}");
+    assert_eq!(v["result_status"], 200);
+    assert!(v["etag"].as_str().is_some_and(|e| !e.is_empty()), "{v}");
+    assert_eq!(v["map_vertices"], s.n_vertices());
+    // Without the key: 401, readable by the page (the CORS headers are on errors too).
+    assert_eq!(v["anonymous"], 401);
+    // A header outside Access-Control-Allow-Headers: the preflight fails, fetch rejects.
+    assert_eq!(v["blocked"], "TypeError");
 }

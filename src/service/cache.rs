@@ -18,6 +18,17 @@
 //! killed process never keeps it). A process that finds the lock taken waits for it (watching its
 //! cancel flag), then reads the basis the other process wrote instead of computing it again.
 //! Lookups block (`Handle::block_on`): the cache is called from jobs' rayon threads only.
+//!
+//! **Disk budget** (`--basis-disk-budget-bytes`, [`Persist::disk_budget`]): the persisted
+//! bases are an LRU too. Recency is the object's modification time, which a directory store
+//! refreshes whenever a basis is read from disk, and at most every [`TOUCH_EVERY`] while it is
+//! served from memory (so a basis hot in memory is not the first evicted from disk); S3 objects
+//! cannot be touched and keep their write time (least recently *written* first). After each
+//! basis is written, and at every housekeeping pass of `serve`, the `.bin` objects under
+//! `bases/v2/` beyond the budget are removed, oldest first ([`evict_over_budget`]); the one just
+//! written is always kept, so the bases on disk exceed the budget by at most that one. An
+//! evicted basis is recomputed when next needed; a process reading it at the time keeps its
+//! open file (or its copy of the object).
 
 use super::blobs::{Blobs, basis_key};
 use super::field_cache::{FieldCache, field_key};
@@ -31,13 +42,17 @@ use crate::spectral::{
 use std::collections::{HashMap, HashSet};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant, SystemTime};
 
 type ComputeFn =
     dyn Fn(&Mesh, usize, &CancelToken) -> Result<Eigenbasis, SpectralError> + Send + Sync;
 
 /// How often a waiting job looks at its cancel flag.
 const CANCEL_POLL: Duration = Duration::from_millis(50);
+
+/// A basis served from memory refreshes the modification time of its file (its recency in the
+/// disk LRU) at most this often.
+pub const TOUCH_EVERY: Duration = Duration::from_secs(60);
 
 /// Where a basis came from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -51,6 +66,8 @@ struct Entry {
     basis: Arc<Eigenbasis>,
     bytes: u64,
     last_used: u64,
+    /// When its file's modification time was last refreshed (or it was read or written).
+    touched: Instant,
 }
 
 #[derive(Default)]
@@ -79,6 +96,9 @@ pub struct Persist {
     pub blobs: Blobs,
     pub rt: tokio::runtime::Handle,
     pub lock: CrossLock,
+    /// Most bytes of persisted bases kept in the blob store (`None`: no limit); see the
+    /// module doc.
+    pub disk_budget: Option<u64>,
 }
 
 impl Persist {
@@ -90,8 +110,58 @@ impl Persist {
             (None, Some(pool)) => CrossLock::Advisory(pool),
             (None, None) => CrossLock::None,
         };
-        Persist { blobs, rt, lock }
+        Persist {
+            blobs,
+            rt,
+            lock,
+            disk_budget: None,
+        }
     }
+
+    /// With `--basis-disk-budget-bytes` (0: no limit).
+    pub fn with_disk_budget(mut self, bytes: u64) -> Persist {
+        self.disk_budget = (bytes > 0).then_some(bytes);
+        self
+    }
+}
+
+/// Remove the persisted bases (`bases/v2/*.bin`) of `blobs` beyond `budget` bytes, least
+/// recently used (oldest modification time) first, never `keep` (the key of a basis just
+/// written). Returns the keys removed and their sizes.
+pub async fn evict_over_budget(
+    blobs: &Blobs,
+    budget: u64,
+    keep: Option<&str>,
+) -> Result<Vec<(String, u64)>, super::blobs::BlobError> {
+    let mut bases: Vec<(String, u64, SystemTime)> = blobs
+        .list(super::files::BASES)
+        .await?
+        .into_iter()
+        .filter(|(k, _, _)| k.ends_with(".bin"))
+        .collect();
+    // Most recent first; the one just written ahead of all.
+    bases.sort_by(|a, b| {
+        let kept = |k: &str| Some(k) == keep;
+        kept(&b.0)
+            .cmp(&kept(&a.0))
+            .then(b.2.cmp(&a.2))
+            .then(a.0.cmp(&b.0))
+    });
+    // The most recent ones that fit; everything older than the first that does not is removed.
+    let mut total = 0u64;
+    let mut full = false;
+    let mut removed = Vec::new();
+    for (key, size, _) in bases {
+        if Some(key.as_str()) == keep || (!full && total + size <= budget) {
+            total += size;
+            continue;
+        }
+        full = true;
+        blobs.delete(&key).await?;
+        tracing::info!(key = %key, bytes = size, budget, "evicted a persisted eigenbasis (--basis-disk-budget-bytes)");
+        removed.push((key, size));
+    }
+    Ok(removed)
 }
 
 /// A lock held between processes, released on drop.
@@ -145,6 +215,8 @@ pub struct BasisCache {
     pub memory_hits: AtomicU64,
     pub disk_hits: AtomicU64,
     pub misses: AtomicU64,
+    /// Persisted bases removed by the disk budget.
+    pub disk_evictions: AtomicU64,
 }
 
 impl BasisCache {
@@ -171,6 +243,7 @@ impl BasisCache {
             memory_hits: AtomicU64::new(0),
             disk_hits: AtomicU64::new(0),
             misses: AtomicU64::new(0),
+            disk_evictions: AtomicU64::new(0),
         }
     }
 
@@ -204,7 +277,16 @@ impl BasisCache {
                 if let Some(e) = g.entries.get_mut(&key) {
                     e.last_used = tick;
                     self.memory_hits.fetch_add(1, Ordering::Relaxed);
-                    return Ok((e.basis.clone(), Source::Memory));
+                    let touch = e.touched.elapsed() >= TOUCH_EVERY;
+                    if touch {
+                        e.touched = Instant::now();
+                    }
+                    let basis = e.basis.clone();
+                    drop(g);
+                    if touch {
+                        self.touch(&key);
+                    }
+                    return Ok((basis, Source::Memory));
                 }
                 cancel.check()?;
                 if g.in_flight.contains(&key) {
@@ -247,8 +329,10 @@ impl BasisCache {
             },
         };
         let result = result.map(Arc::new);
-        if let (Ok(b), Source::Computed) = (&result, source) {
-            self.store(&key, b);
+        match (&result, source) {
+            (Ok(b), Source::Computed) => self.store(&key, b),
+            (Ok(_), Source::Disk) => self.touch(&key),
+            _ => {}
         }
         drop(file_lock);
         {
@@ -289,6 +373,7 @@ impl BasisCache {
                 basis,
                 bytes,
                 last_used,
+                touched: Instant::now(),
             },
         ) {
             g.bytes -= old.bytes;
@@ -426,12 +511,69 @@ impl BasisCache {
         None
     }
 
+    /// Persist a computed basis, then hold the persisted ones to the disk budget.
     fn store(&self, key: &EigenbasisKey, basis: &Eigenbasis) {
         if let Some(p) = &self.persist {
             let name = basis_key(&Self::file_name(key));
             if let Err(e) = p.blobs.put_blocking(&p.rt, &name, basis.to_bytes().into()) {
                 tracing::warn!(error = %e, "cannot persist eigenbasis");
+                return;
             }
+            self.enforce_disk_budget(Some(&name));
+        }
+    }
+
+    /// [`evict_over_budget`] with this cache's budget (nothing without one), from a thread
+    /// outside the runtime; counted in [`BasisCache::disk_evictions`], failures logged.
+    fn enforce_disk_budget(&self, keep: Option<&str>) {
+        if let Some(p) = &self.persist
+            && let Some(budget) = p.disk_budget
+        {
+            match p.rt.block_on(evict_over_budget(&p.blobs, budget, keep)) {
+                Ok(removed) => {
+                    self.disk_evictions
+                        .fetch_add(removed.len() as u64, Ordering::Relaxed);
+                }
+                Err(e) => {
+                    tracing::warn!(error = %e, "cannot hold the persisted eigenbases to their budget")
+                }
+            }
+        }
+    }
+
+    /// The disk budget pass of the housekeeping (`serve`'s start-up and hourly pass): async,
+    /// for the runtime's own tasks.
+    pub async fn enforce_disk_budget_async(&self) -> Result<usize, super::blobs::BlobError> {
+        let Some(p) = &self.persist else {
+            return Ok(0);
+        };
+        let Some(budget) = p.disk_budget else {
+            return Ok(0);
+        };
+        let removed = evict_over_budget(&p.blobs, budget, None).await?;
+        self.disk_evictions
+            .fetch_add(removed.len() as u64, Ordering::Relaxed);
+        Ok(removed.len())
+    }
+
+    /// Mark the persisted basis of `key` as used now (its modification time), on a directory
+    /// store; S3 objects keep their write time. Without a disk budget recency is not needed.
+    fn touch(&self, key: &EigenbasisKey) {
+        let Some(p) = &self.persist else {
+            return;
+        };
+        let (Some(files), Some(_)) = (p.blobs.directory_files(), p.disk_budget) else {
+            return;
+        };
+        let path = files.basis_path(&Self::file_name(key));
+        let r = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&path)
+            .and_then(|f| f.set_modified(SystemTime::now()));
+        if let Err(e) = r
+            && e.kind() != std::io::ErrorKind::NotFound
+        {
+            tracing::warn!(path = %path.display(), error = %e, "cannot mark a persisted eigenbasis as used");
         }
     }
 }
@@ -790,6 +932,88 @@ mod tests {
         assert_eq!(count.load(Ordering::SeqCst), 3, "a must still be cached");
         cache.get(&b, 5, &CancelToken::never()).unwrap();
         assert_eq!(count.load(Ordering::SeqCst), 4, "b must have been evicted");
+    }
+
+    /// `--basis-disk-budget-bytes`: the persisted bases beyond the budget are removed least
+    /// recently used first, where a read from disk counts as a use (it refreshes the file's
+    /// modification time), and the basis just written is kept.
+    #[test]
+    fn the_disk_budget_evicts_the_least_recently_used_persisted_bases() {
+        let dir = tempfile::tempdir().unwrap();
+        let files = Files::open(dir.path()).unwrap();
+        let (m0, m1) = (icosphere(0), icosphere(1)); // 12 and 42 vertices
+        let path = |m: &Mesh, k: usize| {
+            files.basis_path(&BasisCache::file_name(&EigenbasisKey {
+                mesh_hash: m.content_hash(),
+                k,
+                operator: OPERATOR_ID.to_string(),
+            }))
+        };
+        let size = |p: &std::path::Path| std::fs::metadata(p).unwrap().len();
+        let (pa, pb, pc) = (path(&m0, 5), path(&m1, 5), path(&m0, 6));
+        // Without a budget (0) everything stays.
+        let unlimited = on_dir(files.clone()).map(|p| p.with_disk_budget(0));
+        assert!(unlimited.as_ref().unwrap().disk_budget.is_none());
+        let (first, _) = counting_cache(unlimited, 1 << 30);
+        for (m, k) in [(&m0, 5), (&m1, 5), (&m0, 6)] {
+            first.get(m, k, &CancelToken::never()).unwrap();
+        }
+        assert!(pa.is_file() && pb.is_file() && pc.is_file());
+        // Room for b and c (the larger pair), not for all three; c is computed again below.
+        let budget = size(&pb) + size(&pc);
+        assert!(size(&pa) < size(&pb));
+        std::fs::remove_file(&pc).unwrap();
+        // a was used before b.
+        let now = SystemTime::now();
+        for (p, ago) in [(&pa, 100), (&pb, 50)] {
+            std::fs::File::options()
+                .write(true)
+                .open(p)
+                .unwrap()
+                .set_modified(now - Duration::from_secs(ago))
+                .unwrap();
+        }
+        // A new process with the budget: reading a from disk makes it the most recent, so
+        // writing c (over the budget) evicts b.
+        let budgeted = || on_dir(files.clone()).map(|p| p.with_disk_budget(budget));
+        let (cache, count) = counting_cache(budgeted(), 1 << 30);
+        assert_eq!(
+            cache.get(&m0, 5, &CancelToken::never()).unwrap().1,
+            Source::Disk
+        );
+        assert_eq!(
+            cache.get(&m0, 6, &CancelToken::never()).unwrap().1,
+            Source::Computed
+        );
+        assert!(pa.is_file(), "a was read from disk after b was last used");
+        assert!(!pb.is_file(), "b is the least recently used");
+        assert!(pc.is_file(), "the basis just written is kept");
+        assert_eq!(cache.disk_evictions.load(Ordering::SeqCst), 1);
+        // b is recomputed when asked for again, and written; now a (older than c) goes.
+        let (fresh, fresh_count) = counting_cache(budgeted(), 1 << 30);
+        assert_eq!(
+            fresh.get(&m1, 5, &CancelToken::never()).unwrap().1,
+            Source::Computed
+        );
+        assert_eq!(fresh_count.load(Ordering::SeqCst), 1);
+        assert!(pb.is_file() && pc.is_file() && !pa.is_file());
+        assert_eq!(count.load(Ordering::SeqCst), 1);
+        // The housekeeping pass with a smaller budget keeps the most recent only.
+        let small = on_dir(files.clone()).unwrap().with_disk_budget(size(&pb));
+        let (house, _) = counting_cache(Some(small), 1 << 30);
+        let removed = test_rt()
+            .block_on(house.enforce_disk_budget_async())
+            .unwrap();
+        assert_eq!(removed, 1);
+        assert!(pb.is_file() && !pc.is_file());
+        // The lock files are not bases: never counted or removed.
+        assert!(
+            files
+                .basis_lock_path(&BasisCache::file_name(
+                    &fresh.get(&m1, 5, &CancelToken::never()).unwrap().0.key
+                ))
+                .exists()
+        );
     }
 
     #[test]

@@ -37,6 +37,10 @@ pub struct WorkerConfig {
     /// D_i, reused by later jobs on the same target; LRU; 0 keeps none).
     #[arg(long, env = "FLOWMATCH_FIELD_CACHE_BYTES", default_value_t = 1 << 29)]
     pub field_cache_bytes: u64,
+    /// Most bytes of eigenbases persisted in the blob store (`bases/v2/`); beyond it the least
+    /// recently used are removed (recomputed when needed again). Default 8 GiB; 0 = no limit.
+    #[arg(long, env = "FLOWMATCH_BASIS_DISK_BUDGET_BYTES", default_value_t = 8 << 30)]
+    pub basis_disk_budget_bytes: u64,
     /// On shutdown, seconds to let running jobs finish before they are re-enqueued.
     #[arg(long, env = "FLOWMATCH_SHUTDOWN_GRACE_S", default_value_t = 10)]
     pub shutdown_grace_s: u64,
@@ -215,6 +219,7 @@ impl WorkerConfig {
             max_concurrent_jobs: 1,
             cache_bytes: 1 << 30,
             field_cache_bytes: 1 << 29,
+            basis_disk_budget_bytes: 8 << 30,
             shutdown_grace_s: 10,
             lease_s: None,
             max_attempts: None,

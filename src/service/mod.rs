@@ -141,7 +141,8 @@ impl Parts {
             store::Store::Postgres(pg) => Some(pg.pool.clone()),
             store::Store::Sqlite(_) => None,
         };
-        let persist = cache::Persist::new(blobs.clone(), tokio::runtime::Handle::current(), pg);
+        let persist = cache::Persist::new(blobs.clone(), tokio::runtime::Handle::current(), pg)
+            .with_disk_budget(config.basis_disk_budget_bytes);
         let cache = Arc::new(cache::BasisCache::new(Some(persist), config.cache_bytes));
         let telemetry = Arc::new(telemetry::Telemetry::default());
         let executor = jobs::Executor::new(
@@ -175,6 +176,8 @@ pub struct App {
     pub shutting_down: AtomicBool,
     /// Slots of `--max-concurrent-parses`: an upload is read and parsed holding one.
     pub parse_slots: tokio::sync::Semaphore,
+    /// Per-owner guards of the final quota checks ([`quota::QuotaLocks`]).
+    pub quota_locks: quota::QuotaLocks,
     /// SQLite: the exclusive lock of the data directory ([`files::lock_exclusive`]).
     _lock: Option<files::DirLock>,
 }
@@ -217,6 +220,7 @@ impl App {
             executor: parts.executor,
             shutting_down: AtomicBool::new(false),
             parse_slots,
+            quota_locks: quota::QuotaLocks::default(),
             _lock: lock,
         }))
     }

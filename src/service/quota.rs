@@ -10,12 +10,43 @@
 //! (whose `Content-Length`, when given, is counted ahead of receiving it) or a job (whose result
 //! needs room) that would leave less is 507 `insufficient_storage`.
 //!
-//! The checks read the store and are not transactions: uploads of one owner running at the
-//! same moment can pass together and overshoot the byte quota by at most their sizes.
+//! Each check runs twice: early, from the store's figures, so that a request over a quota is
+//! refused before its body is received or parsed; and last, under the owner's [`QuotaLocks`]
+//! guard, held from that final check until the new row is inserted ([`QuotaLocks::hold`]).
+//! So two uploads (or jobs) of one owner arriving together cannot both pass a quota that has
+//! room for one: the second one's final check sees the first one's row. The guard is per
+//! process: one SQLite data directory has one process (its lock); on PostgreSQL the API
+//! processes of one deployment (usually one, `serve --compute off`) each serialise their own
+//! requests, so N API processes can overshoot by at most N - 1 requests.
 
 use super::App;
 use super::auth::Caller;
 use super::errors::{ApiError, Code};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+/// One async mutex per owner, held around the final quota check and the insert of the row it
+/// admits (see the module doc). Taken only when a quota is set.
+#[derive(Default)]
+pub struct QuotaLocks {
+    owners: Mutex<HashMap<Option<String>, Arc<tokio::sync::Mutex<()>>>>,
+}
+
+impl QuotaLocks {
+    /// The guard of `owner`'s quota (waits while another request of that owner holds it).
+    pub async fn hold(&self, owner: Option<&str>) -> tokio::sync::OwnedMutexGuard<()> {
+        let m = {
+            let mut g = self.owners.lock().unwrap_or_else(|p| p.into_inner());
+            g.entry(owner.map(str::to_string)).or_default().clone()
+        };
+        m.lock_owned().await
+    }
+}
+
+/// Whether a storage quota applies (the final check and its guard are needed).
+pub fn storage_quota_set(app: &App, mesh: bool) -> bool {
+    app.config.quota_bytes.is_some() || (mesh && app.config.quota_meshes.is_some())
+}
 
 /// The request's `Content-Length` (0 when absent or malformed): counted before the body is
 /// received.

@@ -143,6 +143,9 @@ pub async fn pass(app: &App) {
     {
         tracing::warn!(error = %e, "retention pass failed");
     }
+    if let Err(e) = app.cache.enforce_disk_budget_async().await {
+        tracing::warn!(error = %e, "eigenbasis disk budget pass failed");
+    }
     match sweep_orphans(&app.store, &app.blobs, ORPHAN_MIN_AGE).await {
         Ok(s) => {
             if !s.removed.is_empty() {

@@ -151,6 +151,8 @@ pub struct Snapshot {
     pub cache_bytes: u64,
     pub cache_entries: usize,
     pub cache_budget: u64,
+    /// Persisted eigenbases removed by `--basis-disk-budget-bytes`.
+    pub cache_disk_evictions: u64,
     /// Free bytes of the data directory's file system (`None` when it cannot be read).
     pub data_dir_free_bytes: Option<u64>,
 }
@@ -158,6 +160,12 @@ pub struct Snapshot {
 fn header(out: &mut String, name: &str, kind: &str, help: &str) {
     let _ = writeln!(out, "# HELP {name} {help}");
     let _ = writeln!(out, "# TYPE {name} {kind}");
+}
+
+/// A metric of one sample without labels: its `# HELP` and `# TYPE` lines and `name value`.
+fn metric(out: &mut String, name: &str, kind: &str, help: &str, value: impl std::fmt::Display) {
+    header(out, name, kind, help);
+    let _ = writeln!(out, "{name} {value}");
 }
 
 pub fn render(m: &Telemetry, s: &Snapshot) -> String {
@@ -168,13 +176,13 @@ pub fn render(m: &Telemetry, s: &Snapshot) -> String {
         .find(|(k, _)| *k == JobStatus::Enqueued)
         .map(|x| x.1)
         .unwrap_or(0);
-    header(
+    metric(
         &mut o,
         "flowmatch_queue_depth",
         "gauge",
         "Jobs waiting in the queue.",
+        depth,
     );
-    let _ = writeln!(o, "flowmatch_queue_depth {depth}");
     header(
         &mut o,
         "flowmatch_jobs",
@@ -190,23 +198,19 @@ pub fn render(m: &Telemetry, s: &Snapshot) -> String {
             .unwrap_or(0);
         let _ = writeln!(o, "flowmatch_jobs{{status=\"{st}\"}} {n}");
     }
-    header(
+    metric(
         &mut o,
         "flowmatch_jobs_running",
         "gauge",
         "Jobs computing in this process.",
+        s.running,
     );
-    let _ = writeln!(o, "flowmatch_jobs_running {}", s.running);
-    header(
+    metric(
         &mut o,
         "flowmatch_queue_oldest_enqueued_seconds",
         "gauge",
         "Seconds the oldest enqueued job has waited (0 when none waits).",
-    );
-    let _ = writeln!(
-        o,
-        "flowmatch_queue_oldest_enqueued_seconds {}",
-        s.oldest_enqueued_s
+        s.oldest_enqueued_s,
     );
     if let Some(q) = &s.queue {
         header(
@@ -227,16 +231,12 @@ pub fn render(m: &Telemetry, s: &Snapshot) -> String {
         );
         let _ = writeln!(o, "flowmatch_lease_expiries_total {}", q.lease_expiries);
     }
-    header(
+    metric(
         &mut o,
         "flowmatch_jobs_started_total",
         "counter",
         "Jobs started by this process.",
-    );
-    let _ = writeln!(
-        o,
-        "flowmatch_jobs_started_total {}",
-        m.jobs_started.load(Ordering::Relaxed)
+        m.jobs_started.load(Ordering::Relaxed),
     );
     header(
         &mut o,
@@ -249,27 +249,19 @@ pub fn render(m: &Telemetry, s: &Snapshot) -> String {
             let _ = writeln!(o, "flowmatch_jobs_finished_total{{status=\"{st}\"}} {n}");
         }
     }
-    header(
+    metric(
         &mut o,
         "flowmatch_jobs_panicked_total",
         "counter",
         "Jobs failed by a panic (code internal).",
+        m.jobs_panicked.load(Ordering::Relaxed),
     );
-    let _ = writeln!(
-        o,
-        "flowmatch_jobs_panicked_total {}",
-        m.jobs_panicked.load(Ordering::Relaxed)
-    );
-    header(
+    metric(
         &mut o,
         "flowmatch_jobs_rejected_total",
         "counter",
         "Job creations refused because the queue was full.",
-    );
-    let _ = writeln!(
-        o,
-        "flowmatch_jobs_rejected_total {}",
-        m.jobs_rejected_queue_full.load(Ordering::Relaxed)
+        m.jobs_rejected_queue_full.load(Ordering::Relaxed),
     );
     header(
         &mut o,
@@ -305,77 +297,68 @@ pub fn render(m: &Telemetry, s: &Snapshot) -> String {
         "flowmatch_basis_cache_hits_total{{tier=\"disk\"}} {}",
         s.cache_disk_hits
     );
-    header(
+    metric(
         &mut o,
         "flowmatch_basis_cache_misses_total",
         "counter",
         "Eigenbases computed.",
+        s.cache_misses,
     );
-    let _ = writeln!(o, "flowmatch_basis_cache_misses_total {}", s.cache_misses);
-    header(
+    metric(
         &mut o,
         "flowmatch_basis_cache_bytes",
         "gauge",
         "Bytes of eigenbases held in memory.",
+        s.cache_bytes,
     );
-    let _ = writeln!(o, "flowmatch_basis_cache_bytes {}", s.cache_bytes);
-    header(
+    metric(
         &mut o,
         "flowmatch_basis_cache_budget_bytes",
         "gauge",
         "Memory budget of the eigenbasis cache.",
+        s.cache_budget,
     );
-    let _ = writeln!(o, "flowmatch_basis_cache_budget_bytes {}", s.cache_budget);
-    header(
+    metric(
         &mut o,
         "flowmatch_basis_cache_entries",
         "gauge",
         "Eigenbases held in memory.",
+        s.cache_entries,
     );
-    let _ = writeln!(o, "flowmatch_basis_cache_entries {}", s.cache_entries);
-    header(
+    metric(
+        &mut o,
+        "flowmatch_basis_disk_evictions_total",
+        "counter",
+        "Persisted eigenbases removed as least recently used beyond --basis-disk-budget-bytes.",
+        s.cache_disk_evictions,
+    );
+    metric(
         &mut o,
         "flowmatch_uploads_total",
         "counter",
         "Meshes uploaded.",
+        m.uploads.load(Ordering::Relaxed),
     );
-    let _ = writeln!(
-        o,
-        "flowmatch_uploads_total {}",
-        m.uploads.load(Ordering::Relaxed)
-    );
-    header(
+    metric(
         &mut o,
         "flowmatch_upload_bytes_total",
         "counter",
         "Bytes of accepted mesh uploads.",
+        m.upload_bytes.load(Ordering::Relaxed),
     );
-    let _ = writeln!(
-        o,
-        "flowmatch_upload_bytes_total {}",
-        m.upload_bytes.load(Ordering::Relaxed)
-    );
-    header(
+    metric(
         &mut o,
         "flowmatch_upload_parses_waiting",
         "gauge",
         "Uploads received and waiting for a parse slot (--max-concurrent-parses).",
+        m.upload_parses_waiting.load(Ordering::Relaxed),
     );
-    let _ = writeln!(
-        o,
-        "flowmatch_upload_parses_waiting {}",
-        m.upload_parses_waiting.load(Ordering::Relaxed)
-    );
-    header(
+    metric(
         &mut o,
         "flowmatch_orphans_removed_total",
         "counter",
         "Blob store objects no row referred to, removed by the orphan sweep.",
-    );
-    let _ = writeln!(
-        o,
-        "flowmatch_orphans_removed_total {}",
-        m.orphans_removed.load(Ordering::Relaxed)
+        m.orphans_removed.load(Ordering::Relaxed),
     );
     header(
         &mut o,

@@ -147,6 +147,12 @@ pub(super) async fn enqueue(
         Some(k) => app.store.job_by_key(k).await?.is_some(),
         None => false,
     };
+    // The jobs-in-flight quota is checked and the job inserted under the owner's guard, so two
+    // concurrent posts cannot both take the last slot.
+    let _quota = match (known, app.config.quota_jobs) {
+        (false, Some(_)) => Some(app.quota_locks.hold(caller.owner.as_deref()).await),
+        _ => None,
+    };
     if !known {
         crate::service::quota::check_job(app, caller).await?;
     }

@@ -107,6 +107,16 @@ pub async fn upload(
     drop(_slot);
     let (file_hash, size) = (received.file_hash.clone(), received.size);
     received.commit(&app.blobs).await?;
+    // The final quota check and the insert, under the owner's guard: a concurrent upload of
+    // the same owner sees this row. (Refused here, the committed file is left to the orphan
+    // sweep, or to the rows of equal uploads.)
+    let _quota = if quota::storage_quota_set(&app, true) {
+        let guard = app.quota_locks.hold(caller.owner.as_deref()).await;
+        quota::check_storage(&app, &caller, size, true).await?;
+        Some(guard)
+    } else {
+        None
+    };
     let row = MeshRow {
         id: uuid::Uuid::new_v4().to_string(),
         created_at: String::new(),

@@ -108,6 +108,12 @@ pub async fn upload(
         .map_err(|e| ApiError::new(Code::InvalidModel, e.to_string()))?;
     let file_hash = hash_bytes(&bytes);
     let file_size = bytes.len() as i64;
+    // The final byte-quota check, the object and the row under the owner's quota guard.
+    let _quota = if quota::storage_quota_set(&app, false) {
+        Some(app.quota_locks.hold(caller.owner.as_deref()).await)
+    } else {
+        None
+    };
     quota::check_storage(&app, &caller, bytes.len() as u64, false).await?;
     app.blobs
         .put(&model_key(&file_hash), bytes)

@@ -67,6 +67,7 @@ pub async fn metrics(State(app): State<AppState>) -> Result<Response, ApiError> 
         cache_bytes: app.cache.bytes(),
         cache_entries: app.cache.entries(),
         cache_budget: app.config.worker.cache_bytes,
+        cache_disk_evictions: app.cache.disk_evictions.load(Ordering::Relaxed),
         data_dir_free_bytes: crate::service::quota::free_bytes(app.files.root()).ok(),
     };
     let text = render(&app.telemetry, &snap);

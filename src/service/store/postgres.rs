@@ -259,10 +259,15 @@ impl PgStore {
         if in_use > 0 {
             return Ok(Deleted::InUse);
         }
-        sqlx::query("DELETE FROM models WHERE id = $1")
+        match sqlx::query("DELETE FROM models WHERE id = $1")
             .bind(id)
             .execute(&mut *tx)
-            .await?;
+            .await
+        {
+            // `jobs.job_model` of an unfinished job.
+            Err(e) if is_fk_violation(&e) => return Ok(Deleted::InUse),
+            r => r?,
+        };
         let others =
             sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM models WHERE file_hash = $1")
                 .bind(&hash)
@@ -340,8 +345,8 @@ impl PgStore {
         }
         let res = sqlx::query_as::<_, JobRow>(sql!(
             "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
-             idempotency_key, model_id, owner, kind, source_mesh, target_mesh) \
-             SELECT $1, $2, $3, $4, $5, $6, $7, $8::text, $9, $10, $3, $4 \
+             idempotency_key, model_id, owner, kind, source_mesh, target_mesh, job_model) \
+             SELECT $1, $2, $3, $4, $5, $6, $7, $8::text, $9, $10, $3, $4, $8::text \
              WHERE $8::text IS NULL OR EXISTS (SELECT 1 FROM models WHERE id = $8 FOR SHARE) \
              RETURNING {JOB_COLS}"
         ))
@@ -360,7 +365,12 @@ impl PgStore {
         match res {
             Ok(Some(j)) => Ok(Inserted::New(j)),
             Ok(None) => Ok(Inserted::ModelMissing),
-            Err(e) if is_fk_violation(&e) => Ok(Inserted::MeshMissing),
+            // A mesh or the model was deleted meanwhile (`source_mesh`, `target_mesh`,
+            // `job_model`): which one, the model's row tells.
+            Err(e) if is_fk_violation(&e) => match j.model_id {
+                Some(m) if self.get_model(m).await?.is_none() => Ok(Inserted::ModelMissing),
+                _ => Ok(Inserted::MeshMissing),
+            },
             // Two requests with the same key raced: the other one won.
             Err(sqlx::Error::Database(e)) if e.is_unique_violation() => match j.idempotency_key {
                 Some(key) => match self.job_by_key(key).await? {

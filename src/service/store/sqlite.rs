@@ -243,11 +243,18 @@ impl SqliteStore {
         if in_use > 0 {
             return Ok(Deleted::InUse);
         }
-        let hash =
-            sqlx::query_scalar::<_, String>("DELETE FROM models WHERE id = ? RETURNING file_hash")
-                .bind(id)
-                .fetch_optional(&mut *tx)
-                .await?;
+        // The foreign key `jobs.job_model` of unfinished jobs refuses the delete too (a job
+        // inserted after the count above).
+        let hash = match sqlx::query_scalar::<_, String>(
+            "DELETE FROM models WHERE id = ? RETURNING file_hash",
+        )
+        .bind(id)
+        .fetch_optional(&mut *tx)
+        .await
+        {
+            Err(e) if is_fk_violation(&e) => return Ok(Deleted::InUse),
+            r => r?,
+        };
         let Some(hash) = hash else {
             return Ok(Deleted::NotFound);
         };
@@ -329,8 +336,9 @@ impl SqliteStore {
         // One statement: a model deleted meanwhile is not referred to.
         let res = sqlx::query_as::<_, JobRow>(sql!(
             "INSERT INTO jobs (id, status, source_id, target_id, request, request_hash, \
-             idempotency_key, model_id, owner, kind, enqueued_at, source_mesh, target_mesh) \
-             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, {NOW}, ?3, ?4 \
+             idempotency_key, model_id, owner, kind, enqueued_at, source_mesh, target_mesh, \
+             job_model) \
+             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, {NOW}, ?3, ?4, ?8 \
              WHERE ?8 IS NULL OR EXISTS (SELECT 1 FROM models WHERE id = ?8) \
              RETURNING {JOB_COLS}"
         ))
@@ -349,7 +357,12 @@ impl SqliteStore {
         match res {
             Ok(Some(j)) => Ok(Inserted::New(j)),
             Ok(None) => Ok(Inserted::ModelMissing),
-            Err(e) if is_fk_violation(&e) => Ok(Inserted::MeshMissing),
+            // A mesh or the model was deleted meanwhile (`source_mesh`, `target_mesh`,
+            // `job_model`): which one, the model's row tells.
+            Err(e) if is_fk_violation(&e) => match j.model_id {
+                Some(m) if self.get_model(m).await?.is_none() => Ok(Inserted::ModelMissing),
+                _ => Ok(Inserted::MeshMissing),
+            },
             // Two requests with the same key raced: the other one won.
             Err(sqlx::Error::Database(e)) if e.is_unique_violation() => match j.idempotency_key {
                 Some(key) => match self.job_by_key(key).await? {

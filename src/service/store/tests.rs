@@ -304,6 +304,20 @@ async fn models_in_use_are_kept_and_missing_models_are_not_named() {
         ));
         assert!(store.get_job("j2").await.unwrap().is_none());
         assert_eq!(store.delete_model("a").await.unwrap(), Deleted::InUse);
+        // Migration 0007: the database itself refuses it (bypassing delete_model's check).
+        let raw = match &store {
+            Store::Sqlite(s) => sqlx::query("DELETE FROM models WHERE id = ?")
+                .bind("a")
+                .execute(&s.pool)
+                .await
+                .map(|r| r.rows_affected()),
+            Store::Postgres(p) => sqlx::query("DELETE FROM models WHERE id = $1")
+                .bind("a")
+                .execute(&p.pool)
+                .await
+                .map(|r| r.rows_affected()),
+        };
+        assert!(is_fk_violation(&raw.unwrap_err()));
         // b shares a's file: deleting it leaves the file referenced.
         assert_eq!(store.delete_model("b").await.unwrap(), Deleted::Done(None));
         assert_eq!(store.delete_model("b").await.unwrap(), Deleted::NotFound);
