@@ -35,6 +35,8 @@ import time
 import numpy as np
 
 GIB = 1 << 30
+# `flowmatch serve --max-vertices` / `--max-faces` defaults.
+DEFAULT_MAX_VERTICES, DEFAULT_MAX_FACES = 500_000, 1_500_000
 FAILED = []
 
 
@@ -203,7 +205,8 @@ def demo_uploads(binary, work, mb, count):
         )
         if example:
             print(f"  [{label}] a refusal: {example.decode(errors='replace')[:300]}")
-        expect = "422 mesh_too_large" if label == "default caps" else "201"
+        over_defaults = nv > DEFAULT_MAX_VERTICES or nf > DEFAULT_MAX_FACES
+        expect = "422 mesh_too_large" if label == "default caps" and over_defaults else "201"
         check(
             f"a/{label}",
             codes == {expect: count} and hwm < GIB and s.alive(),

@@ -69,6 +69,66 @@ pub enum IngestError {
     /// The blocking parse task did not finish (an internal error).
     #[error("parse task: {0}")]
     Task(#[from] tokio::task::JoinError),
+    /// The parse panicked on its [`ParseThreads`] thread, or the threads are gone (an internal
+    /// error).
+    #[error("the upload's parse did not finish (it panicked)")]
+    ParseThread,
+}
+
+/// A job of [`ParseThreads`].
+type ParseTask = Box<dyn FnOnce() + Send>;
+
+/// The threads that read and parse uploads, `--max-concurrent-parses` of them, started with
+/// the service and kept for its life (step 3 runs on them, holding a parse slot).
+///
+/// Why threads of their own rather than tokio's blocking pool: the system allocator (glibc)
+/// gives a thread an arena and keeps what that thread freed in its arena for later; tokio's
+/// blocking threads come and go, so successive large parses on ever other threads left a
+/// parse's worth of freed memory in each of several arenas (20 concurrent 97 MB uploads with 2
+/// slots: 1383 MiB peak RSS, against 888 MiB with `MALLOC_ARENA_MAX=2`; see
+/// `scripts/hardening_demo.py`). N fixed threads reuse their own arenas, so peak memory stays
+/// about N parses.
+pub struct ParseThreads {
+    tx: std::sync::mpsc::Sender<ParseTask>,
+}
+
+impl ParseThreads {
+    /// Start `n` (at least one) threads.
+    pub fn start(n: usize) -> std::io::Result<ParseThreads> {
+        let (tx, rx) = std::sync::mpsc::channel::<ParseTask>();
+        let rx = std::sync::Arc::new(std::sync::Mutex::new(rx));
+        for i in 0..n.max(1) {
+            let rx = rx.clone();
+            std::thread::Builder::new()
+                .name(format!("flowmatch-parse-{i}"))
+                .spawn(move || {
+                    loop {
+                        let task = rx.lock().unwrap_or_else(|p| p.into_inner()).recv();
+                        match task {
+                            // A panic ends the task (its answer is dropped), not the thread.
+                            Ok(t) => {
+                                let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(t));
+                            }
+                            Err(_) => return,
+                        }
+                    }
+                })?;
+        }
+        Ok(ParseThreads { tx })
+    }
+
+    /// `f` run on one of the threads (the next free one).
+    pub async fn run<T: Send + 'static>(
+        &self,
+        f: impl FnOnce() -> T + Send + 'static,
+    ) -> Result<T, IngestError> {
+        let (otx, orx) = tokio::sync::oneshot::channel();
+        let task: ParseTask = Box::new(move || {
+            let _ = otx.send(f());
+        });
+        self.tx.send(task).map_err(|_| IngestError::ParseThread)?;
+        orx.await.map_err(|_| IngestError::ParseThread)
+    }
 }
 
 impl IngestError {
@@ -82,7 +142,10 @@ impl IngestError {
             IngestError::UnrecognisedFormat | IngestError::Parse(_) => Code::MeshParseError,
             IngestError::OverLimit(_) => Code::MeshTooLarge,
             IngestError::Invalid(_) => Code::InvalidMesh,
-            IngestError::Io(_) | IngestError::Blob(_) | IngestError::Task(_) => Code::Internal,
+            IngestError::Io(_)
+            | IngestError::Blob(_)
+            | IngestError::Task(_)
+            | IngestError::ParseThread => Code::Internal,
         }
     }
 }
@@ -270,17 +333,20 @@ pub struct Parsed {
 /// Step 3 (blocking): format (declared, else sniffed), read under the vertex and face caps,
 /// validate and clean.
 pub fn parse(
-    bytes: &[u8],
+    bytes: Vec<u8>,
     declared: Option<MeshFormat>,
     limits: &ReadLimits,
 ) -> Result<Parsed, IngestError> {
     let format = declared
-        .or_else(|| sniff_format(bytes))
+        .or_else(|| sniff_format(&bytes))
         .ok_or(IngestError::UnrecognisedFormat)?;
-    let read = read_mesh_bytes_with(bytes, format, "upload", limits).map_err(|e| match e {
+    let read = read_mesh_bytes_with(&bytes, format, "upload", limits).map_err(|e| match e {
         MeshIoError::OverLimit { .. } => IngestError::OverLimit(e),
         e => IngestError::Parse(e),
     })?;
+    // The file's bytes are not needed to validate and clean: freed before (a large upload's
+    // file is a fifth of its parse's peak memory).
+    drop(bytes);
     let clean = clean(read)?;
     Ok(Parsed {
         format,
@@ -347,7 +413,7 @@ mod tests {
             max_vertices: v,
             max_faces: f,
         };
-        let p = parse(&off, None, &caps(1000, 1000)).unwrap();
+        let p = parse(off.clone(), None, &caps(1000, 1000)).unwrap();
         assert_eq!(p.format, MeshFormat::Off);
         assert_eq!(p.report.vertices, 42);
         assert_eq!(p.content_hash, mesh.content_hash());
@@ -363,21 +429,21 @@ mod tests {
         )
         .unwrap_err();
         assert!(matches!(e, IngestError::Parse(_)), "{e:?}");
-        let e = parse(&off, None, &caps(41, 1000)).unwrap_err();
+        let e = parse(off.clone(), None, &caps(41, 1000)).unwrap_err();
         assert_eq!(e.code(), Code::MeshTooLarge);
         assert_eq!(
             e.to_string(),
             "upload: line 2: the header announces 42 vertices; the limit is 41 vertices \
              (--max-vertices)"
         );
-        let e = parse(&off, None, &caps(1000, 79)).unwrap_err();
+        let e = parse(off.clone(), None, &caps(1000, 79)).unwrap_err();
         assert_eq!(e.code(), Code::MeshTooLarge);
         assert_eq!(
             e.to_string(),
             "upload: line 2: the header announces 80 faces; the limit is 79 faces (--max-faces)"
         );
         let obj = write_mesh_bytes(&mesh, MeshFormat::Obj);
-        let e = parse(&obj, None, &caps(41, 1000)).unwrap_err();
+        let e = parse(obj.clone(), None, &caps(41, 1000)).unwrap_err();
         // The OBJ reader stops at the 42nd vertex (line 43, after the comment line).
         assert_eq!(
             e.to_string(),

@@ -50,6 +50,8 @@ pub use config::{Compute, Config, JobLimits, WorkerConfig};
 /// Errors of service start-up.
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
+    #[error("cannot start the upload parse threads: {0}")]
+    ParseThreads(#[source] std::io::Error),
     #[error("data directory {path}: {source}")]
     DataDir {
         path: String,
@@ -176,6 +178,8 @@ pub struct App {
     pub shutting_down: AtomicBool,
     /// Slots of `--max-concurrent-parses`: an upload is read and parsed holding one.
     pub parse_slots: tokio::sync::Semaphore,
+    /// The threads that parse uploads, one per slot ([`ingest::ParseThreads`]).
+    pub parse_threads: ingest::ParseThreads,
     /// Per-owner guards of the final quota checks ([`quota::QuotaLocks`]).
     pub quota_locks: quota::QuotaLocks,
     /// SQLite: the exclusive lock of the data directory ([`files::lock_exclusive`]).
@@ -210,6 +214,8 @@ impl App {
         };
         let parts = Parts::open(&worker, config.idempotency_ttl_s as f64).await?;
         let parse_slots = tokio::sync::Semaphore::new(config.max_concurrent_parses.max(1));
+        let parse_threads = ingest::ParseThreads::start(config.max_concurrent_parses.max(1))
+            .map_err(ServeError::ParseThreads)?;
         Ok(Arc::new(App {
             config,
             store: parts.store,
@@ -220,6 +226,7 @@ impl App {
             executor: parts.executor,
             shutting_down: AtomicBool::new(false),
             parse_slots,
+            parse_threads,
             quota_locks: quota::QuotaLocks::default(),
             _lock: lock,
         }))

@@ -94,16 +94,17 @@ pub async fn upload(
     drop(waiting);
     let _slot = slot.map_err(ApiError::internal)?;
     let delay = Duration::from_millis(app.config.debug_parse_delay_ms);
-    let parsed = tokio::task::spawn_blocking(move || -> Result<Parsed, IngestError> {
-        std::thread::sleep(delay);
-        let bytes = match path {
-            Some(p) => std::fs::read(p)?,
-            None => Vec::new(),
-        };
-        ingest::parse(&bytes, declared, &limits.read)
-    })
-    .await
-    .map_err(IngestError::from)??;
+    let parsed = app
+        .parse_threads
+        .run(move || -> Result<Parsed, IngestError> {
+            std::thread::sleep(delay);
+            let bytes = match path {
+                Some(p) => std::fs::read(p)?,
+                None => Vec::new(),
+            };
+            ingest::parse(bytes, declared, &limits.read)
+        })
+        .await??;
     drop(_slot);
     let (file_hash, size) = (received.file_hash.clone(), received.size);
     received.commit(&app.blobs).await?;
