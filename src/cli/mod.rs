@@ -30,6 +30,8 @@ pub struct Cli {
     pub command: Command,
 }
 
+// `serve`'s settings make its variant the largest by far; the command is parsed once at start.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Run the HTTP matching service.

@@ -419,11 +419,11 @@ mod tests {
         assert_eq!(p.content_hash, mesh.content_hash());
         let stored = read_clean(&off, MeshFormat::Off, "m").unwrap();
         assert_eq!(stored.content_hash(), p.content_hash);
-        let e = parse(b"\x00\x01 not a mesh", None, &caps(1000, 1000)).unwrap_err();
+        let e = parse(b"\x00\x01 not a mesh".to_vec(), None, &caps(1000, 1000)).unwrap_err();
         assert!(matches!(e, IngestError::UnrecognisedFormat));
         assert_eq!(e.code(), Code::MeshParseError);
         let e = parse(
-            b"OFF\n3 1 0\n0 0 0\n",
+            b"OFF\n3 1 0\n0 0 0\n".to_vec(),
             Some(MeshFormat::Off),
             &caps(1000, 1000),
         )
@@ -451,7 +451,7 @@ mod tests {
         );
         // Two triangles sharing an edge with opposite orientation: not orientable.
         let bad = b"OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n3 1 2 3\n";
-        let e = parse(bad, None, &caps(1000, 1000)).unwrap_err();
+        let e = parse(bad.to_vec(), None, &caps(1000, 1000)).unwrap_err();
         assert_eq!(e.code(), Code::InvalidMesh, "{e}");
     }
 
