@@ -2,7 +2,8 @@
 //! (chromedriver) by the small client below, against the real `flowmatch serve` binary.
 //! Skipped, with a printed message, when `chromium` or `chromedriver` is missing (`.ci/run`
 //! installs both). Screenshots are saved in `$CARGO_TARGET_DIR/viewer-test/` (or
-//! `target/viewer-test/`). Also runs the JS unit tests (`node --test web/test`).
+//! `target/viewer-test/`). Also runs the JS unit tests (`node --test web/test`), and a page
+//! served from another origin that calls the API with `fetch()` and a key (CORS, issue 17).
 //!
 //! `FLOWMATCH_REQUIRE_BROWSER=1` (set by `.ci/run`) turns the skip into a failure.
 //! `FLOWMATCH_VIEWER_TTI=1` adds the time-to-interactive run of a 12.5k / 12.5k result (a
