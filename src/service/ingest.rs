@@ -355,6 +355,25 @@ pub fn parse(
     })
 }
 
+/// Bytes of an upload's file read first by [`over_limit_in_head`].
+pub const HEAD_BYTES: u64 = 64 << 10;
+
+/// The refusal of an upload over `--max-vertices` / `--max-faces` found in the first
+/// [`HEAD_BYTES`] of its file, before the whole file is read into memory: OFF and PLY announce
+/// their counts in the header, and an OBJ's prefix has no more elements than the file. Any
+/// other outcome of reading the head (it is cut mid-body) is left to [`parse`]; `None` then.
+pub fn over_limit_in_head(
+    head: &[u8],
+    declared: Option<MeshFormat>,
+    limits: &ReadLimits,
+) -> Option<IngestError> {
+    let format = declared.or_else(|| sniff_format(head))?;
+    match read_mesh_bytes_with(head, format, "upload", limits) {
+        Err(e @ MeshIoError::OverLimit { .. }) => Some(IngestError::OverLimit(e)),
+        _ => None,
+    }
+}
+
 /// Validate and clean a mesh as read; the reader's warnings come first in the report.
 fn clean(read: ReadMesh) -> Result<CleanMesh, IngestError> {
     let mut clean = validate_and_clean(&read.mesh, &ValidationOptions::default())
@@ -453,6 +472,30 @@ mod tests {
         let bad = b"OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n3 1 2 3\n";
         let e = parse(bad.to_vec(), None, &caps(1000, 1000)).unwrap_err();
         assert_eq!(e.code(), Code::InvalidMesh, "{e}");
+    }
+
+    /// The head of a file over a cap is refused with the full parse's message; the head of a
+    /// file within the caps (cut mid-body) is left to the full parse.
+    #[test]
+    fn a_header_over_a_cap_is_refused_from_the_head_of_the_file() {
+        let mesh = icosphere(3); // 642 vertices, 1280 faces: files larger than their 4 KiB head
+        let caps = |v: usize, f: usize| ReadLimits {
+            max_vertices: v,
+            max_faces: f,
+        };
+        for format in [MeshFormat::Off, MeshFormat::Obj, MeshFormat::Ply] {
+            let bytes = write_mesh_bytes(&mesh, format);
+            let head = &bytes[..bytes.len().min(4096)];
+            assert!(head.len() < bytes.len(), "{format:?}: the head is a prefix");
+            let tight = caps(50, 100_000);
+            let early = over_limit_in_head(head, None, &tight)
+                .unwrap_or_else(|| panic!("{format:?}: not refused from the head"));
+            let full = parse(bytes.clone(), None, &tight).unwrap_err();
+            assert_eq!(early.code(), Code::MeshTooLarge);
+            assert_eq!(early.to_string(), full.to_string(), "{format:?}");
+            assert!(over_limit_in_head(head, None, &caps(1000, 100_000)).is_none());
+            assert!(parse(bytes, None, &caps(1000, 100_000)).is_ok());
+        }
     }
 
     #[tokio::test]

@@ -99,7 +99,18 @@ pub async fn upload(
         .run(move || -> Result<Parsed, IngestError> {
             std::thread::sleep(delay);
             let bytes = match path {
-                Some(p) => std::fs::read(p)?,
+                Some(p) => {
+                    // A header over the caps is refused from the file's first bytes.
+                    let mut head = Vec::new();
+                    std::io::Read::read_to_end(
+                        &mut std::io::Read::take(std::fs::File::open(&p)?, ingest::HEAD_BYTES),
+                        &mut head,
+                    )?;
+                    if let Some(e) = ingest::over_limit_in_head(&head, declared, &limits.read) {
+                        return Err(e);
+                    }
+                    std::fs::read(p)?
+                }
                 None => Vec::new(),
             };
             ingest::parse(bytes, declared, &limits.read)
