@@ -69,6 +69,66 @@ pub enum IngestError {
     /// The blocking parse task did not finish (an internal error).
     #[error("parse task: {0}")]
     Task(#[from] tokio::task::JoinError),
+    /// The parse panicked on its [`ParseThreads`] thread, or the threads are gone (an internal
+    /// error).
+    #[error("the upload's parse did not finish (it panicked)")]
+    ParseThread,
+}
+
+/// A job of [`ParseThreads`].
+type ParseTask = Box<dyn FnOnce() + Send>;
+
+/// The threads that read and parse uploads, `--max-concurrent-parses` of them, started with
+/// the service and kept for its life (step 3 runs on them, holding a parse slot).
+///
+/// Why threads of their own rather than tokio's blocking pool: the system allocator (glibc)
+/// gives a thread an arena and keeps what that thread freed in its arena for later; tokio's
+/// blocking threads come and go, so successive large parses on ever other threads left a
+/// parse's worth of freed memory in each of several arenas (20 concurrent 97 MB uploads with 2
+/// slots: 1383 MiB peak RSS, against 888 MiB with `MALLOC_ARENA_MAX=2`; see
+/// `scripts/hardening_demo.py`). N fixed threads reuse their own arenas, so peak memory stays
+/// about N parses.
+pub struct ParseThreads {
+    tx: std::sync::mpsc::Sender<ParseTask>,
+}
+
+impl ParseThreads {
+    /// Start `n` (at least one) threads.
+    pub fn start(n: usize) -> std::io::Result<ParseThreads> {
+        let (tx, rx) = std::sync::mpsc::channel::<ParseTask>();
+        let rx = std::sync::Arc::new(std::sync::Mutex::new(rx));
+        for i in 0..n.max(1) {
+            let rx = rx.clone();
+            std::thread::Builder::new()
+                .name(format!("flowmatch-parse-{i}"))
+                .spawn(move || {
+                    loop {
+                        let task = rx.lock().unwrap_or_else(|p| p.into_inner()).recv();
+                        match task {
+                            // A panic ends the task (its answer is dropped), not the thread.
+                            Ok(t) => {
+                                let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(t));
+                            }
+                            Err(_) => return,
+                        }
+                    }
+                })?;
+        }
+        Ok(ParseThreads { tx })
+    }
+
+    /// `f` run on one of the threads (the next free one).
+    pub async fn run<T: Send + 'static>(
+        &self,
+        f: impl FnOnce() -> T + Send + 'static,
+    ) -> Result<T, IngestError> {
+        let (otx, orx) = tokio::sync::oneshot::channel();
+        let task: ParseTask = Box::new(move || {
+            let _ = otx.send(f());
+        });
+        self.tx.send(task).map_err(|_| IngestError::ParseThread)?;
+        orx.await.map_err(|_| IngestError::ParseThread)
+    }
 }
 
 impl IngestError {
@@ -82,7 +142,10 @@ impl IngestError {
             IngestError::UnrecognisedFormat | IngestError::Parse(_) => Code::MeshParseError,
             IngestError::OverLimit(_) => Code::MeshTooLarge,
             IngestError::Invalid(_) => Code::InvalidMesh,
-            IngestError::Io(_) | IngestError::Blob(_) | IngestError::Task(_) => Code::Internal,
+            IngestError::Io(_)
+            | IngestError::Blob(_)
+            | IngestError::Task(_)
+            | IngestError::ParseThread => Code::Internal,
         }
     }
 }
@@ -270,23 +333,45 @@ pub struct Parsed {
 /// Step 3 (blocking): format (declared, else sniffed), read under the vertex and face caps,
 /// validate and clean.
 pub fn parse(
-    bytes: &[u8],
+    bytes: Vec<u8>,
     declared: Option<MeshFormat>,
     limits: &ReadLimits,
 ) -> Result<Parsed, IngestError> {
     let format = declared
-        .or_else(|| sniff_format(bytes))
+        .or_else(|| sniff_format(&bytes))
         .ok_or(IngestError::UnrecognisedFormat)?;
-    let read = read_mesh_bytes_with(bytes, format, "upload", limits).map_err(|e| match e {
+    let read = read_mesh_bytes_with(&bytes, format, "upload", limits).map_err(|e| match e {
         MeshIoError::OverLimit { .. } => IngestError::OverLimit(e),
         e => IngestError::Parse(e),
     })?;
+    // The file's bytes are not needed to validate and clean: freed before (a large upload's
+    // file is a fifth of its parse's peak memory).
+    drop(bytes);
     let clean = clean(read)?;
     Ok(Parsed {
         format,
         content_hash: clean.mesh.content_hash(),
         report: clean.report,
     })
+}
+
+/// Bytes of an upload's file read first by [`over_limit_in_head`].
+pub const HEAD_BYTES: u64 = 64 << 10;
+
+/// The refusal of an upload over `--max-vertices` / `--max-faces` found in the first
+/// [`HEAD_BYTES`] of its file, before the whole file is read into memory: OFF and PLY announce
+/// their counts in the header, and an OBJ's prefix has no more elements than the file. Any
+/// other outcome of reading the head (it is cut mid-body) is left to [`parse`]; `None` then.
+pub fn over_limit_in_head(
+    head: &[u8],
+    declared: Option<MeshFormat>,
+    limits: &ReadLimits,
+) -> Option<IngestError> {
+    let format = declared.or_else(|| sniff_format(head))?;
+    match read_mesh_bytes_with(head, format, "upload", limits) {
+        Err(e @ MeshIoError::OverLimit { .. }) => Some(IngestError::OverLimit(e)),
+        _ => None,
+    }
 }
 
 /// Validate and clean a mesh as read; the reader's warnings come first in the report.
@@ -347,37 +432,37 @@ mod tests {
             max_vertices: v,
             max_faces: f,
         };
-        let p = parse(&off, None, &caps(1000, 1000)).unwrap();
+        let p = parse(off.clone(), None, &caps(1000, 1000)).unwrap();
         assert_eq!(p.format, MeshFormat::Off);
         assert_eq!(p.report.vertices, 42);
         assert_eq!(p.content_hash, mesh.content_hash());
         let stored = read_clean(&off, MeshFormat::Off, "m").unwrap();
         assert_eq!(stored.content_hash(), p.content_hash);
-        let e = parse(b"\x00\x01 not a mesh", None, &caps(1000, 1000)).unwrap_err();
+        let e = parse(b"\x00\x01 not a mesh".to_vec(), None, &caps(1000, 1000)).unwrap_err();
         assert!(matches!(e, IngestError::UnrecognisedFormat));
         assert_eq!(e.code(), Code::MeshParseError);
         let e = parse(
-            b"OFF\n3 1 0\n0 0 0\n",
+            b"OFF\n3 1 0\n0 0 0\n".to_vec(),
             Some(MeshFormat::Off),
             &caps(1000, 1000),
         )
         .unwrap_err();
         assert!(matches!(e, IngestError::Parse(_)), "{e:?}");
-        let e = parse(&off, None, &caps(41, 1000)).unwrap_err();
+        let e = parse(off.clone(), None, &caps(41, 1000)).unwrap_err();
         assert_eq!(e.code(), Code::MeshTooLarge);
         assert_eq!(
             e.to_string(),
             "upload: line 2: the header announces 42 vertices; the limit is 41 vertices \
              (--max-vertices)"
         );
-        let e = parse(&off, None, &caps(1000, 79)).unwrap_err();
+        let e = parse(off.clone(), None, &caps(1000, 79)).unwrap_err();
         assert_eq!(e.code(), Code::MeshTooLarge);
         assert_eq!(
             e.to_string(),
             "upload: line 2: the header announces 80 faces; the limit is 79 faces (--max-faces)"
         );
         let obj = write_mesh_bytes(&mesh, MeshFormat::Obj);
-        let e = parse(&obj, None, &caps(41, 1000)).unwrap_err();
+        let e = parse(obj.clone(), None, &caps(41, 1000)).unwrap_err();
         // The OBJ reader stops at the 42nd vertex (line 43, after the comment line).
         assert_eq!(
             e.to_string(),
@@ -385,8 +470,32 @@ mod tests {
         );
         // Two triangles sharing an edge with opposite orientation: not orientable.
         let bad = b"OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n3 1 2 3\n";
-        let e = parse(bad, None, &caps(1000, 1000)).unwrap_err();
+        let e = parse(bad.to_vec(), None, &caps(1000, 1000)).unwrap_err();
         assert_eq!(e.code(), Code::InvalidMesh, "{e}");
+    }
+
+    /// The head of a file over a cap is refused with the full parse's message; the head of a
+    /// file within the caps (cut mid-body) is left to the full parse.
+    #[test]
+    fn a_header_over_a_cap_is_refused_from_the_head_of_the_file() {
+        let mesh = icosphere(3); // 642 vertices, 1280 faces: files larger than their 4 KiB head
+        let caps = |v: usize, f: usize| ReadLimits {
+            max_vertices: v,
+            max_faces: f,
+        };
+        for format in [MeshFormat::Off, MeshFormat::Obj, MeshFormat::Ply] {
+            let bytes = write_mesh_bytes(&mesh, format);
+            let head = &bytes[..bytes.len().min(4096)];
+            assert!(head.len() < bytes.len(), "{format:?}: the head is a prefix");
+            let tight = caps(50, 100_000);
+            let early = over_limit_in_head(head, None, &tight)
+                .unwrap_or_else(|| panic!("{format:?}: not refused from the head"));
+            let full = parse(bytes.clone(), None, &tight).unwrap_err();
+            assert_eq!(early.code(), Code::MeshTooLarge);
+            assert_eq!(early.to_string(), full.to_string(), "{format:?}");
+            assert!(over_limit_in_head(head, None, &caps(1000, 100_000)).is_none());
+            assert!(parse(bytes, None, &caps(1000, 100_000)).is_ok());
+        }
     }
 
     #[tokio::test]

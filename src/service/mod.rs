@@ -50,6 +50,8 @@ pub use config::{Compute, Config, JobLimits, WorkerConfig};
 /// Errors of service start-up.
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
+    #[error("cannot start the upload parse threads: {0}")]
+    ParseThreads(#[source] std::io::Error),
     #[error("data directory {path}: {source}")]
     DataDir {
         path: String,
@@ -141,7 +143,8 @@ impl Parts {
             store::Store::Postgres(pg) => Some(pg.pool.clone()),
             store::Store::Sqlite(_) => None,
         };
-        let persist = cache::Persist::new(blobs.clone(), tokio::runtime::Handle::current(), pg);
+        let persist = cache::Persist::new(blobs.clone(), tokio::runtime::Handle::current(), pg)
+            .with_disk_budget(config.basis_disk_budget_bytes);
         let cache = Arc::new(cache::BasisCache::new(Some(persist), config.cache_bytes));
         let telemetry = Arc::new(telemetry::Telemetry::default());
         let executor = jobs::Executor::new(
@@ -175,6 +178,10 @@ pub struct App {
     pub shutting_down: AtomicBool,
     /// Slots of `--max-concurrent-parses`: an upload is read and parsed holding one.
     pub parse_slots: tokio::sync::Semaphore,
+    /// The threads that parse uploads, one per slot ([`ingest::ParseThreads`]).
+    pub parse_threads: ingest::ParseThreads,
+    /// Per-owner guards of the final quota checks ([`quota::QuotaLocks`]).
+    pub quota_locks: quota::QuotaLocks,
     /// SQLite: the exclusive lock of the data directory ([`files::lock_exclusive`]).
     _lock: Option<files::DirLock>,
 }
@@ -207,6 +214,8 @@ impl App {
         };
         let parts = Parts::open(&worker, config.idempotency_ttl_s as f64).await?;
         let parse_slots = tokio::sync::Semaphore::new(config.max_concurrent_parses.max(1));
+        let parse_threads = ingest::ParseThreads::start(config.max_concurrent_parses.max(1))
+            .map_err(ServeError::ParseThreads)?;
         Ok(Arc::new(App {
             config,
             store: parts.store,
@@ -217,6 +226,8 @@ impl App {
             executor: parts.executor,
             shutting_down: AtomicBool::new(false),
             parse_slots,
+            parse_threads,
+            quota_locks: quota::QuotaLocks::default(),
             _lock: lock,
         }))
     }

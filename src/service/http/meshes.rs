@@ -94,19 +94,41 @@ pub async fn upload(
     drop(waiting);
     let _slot = slot.map_err(ApiError::internal)?;
     let delay = Duration::from_millis(app.config.debug_parse_delay_ms);
-    let parsed = tokio::task::spawn_blocking(move || -> Result<Parsed, IngestError> {
-        std::thread::sleep(delay);
-        let bytes = match path {
-            Some(p) => std::fs::read(p)?,
-            None => Vec::new(),
-        };
-        ingest::parse(&bytes, declared, &limits.read)
-    })
-    .await
-    .map_err(IngestError::from)??;
+    let parsed = app
+        .parse_threads
+        .run(move || -> Result<Parsed, IngestError> {
+            std::thread::sleep(delay);
+            let bytes = match path {
+                Some(p) => {
+                    // A header over the caps is refused from the file's first bytes.
+                    let mut head = Vec::new();
+                    std::io::Read::read_to_end(
+                        &mut std::io::Read::take(std::fs::File::open(&p)?, ingest::HEAD_BYTES),
+                        &mut head,
+                    )?;
+                    if let Some(e) = ingest::over_limit_in_head(&head, declared, &limits.read) {
+                        return Err(e);
+                    }
+                    std::fs::read(p)?
+                }
+                None => Vec::new(),
+            };
+            ingest::parse(bytes, declared, &limits.read)
+        })
+        .await??;
     drop(_slot);
     let (file_hash, size) = (received.file_hash.clone(), received.size);
     received.commit(&app.blobs).await?;
+    // The final quota check and the insert, under the owner's guard: a concurrent upload of
+    // the same owner sees this row. (Refused here, the committed file is left to the orphan
+    // sweep, or to the rows of equal uploads.)
+    let _quota = if quota::storage_quota_set(&app, true) {
+        let guard = app.quota_locks.hold(caller.owner.as_deref()).await;
+        quota::check_storage(&app, &caller, size, true).await?;
+        Some(guard)
+    } else {
+        None
+    };
     let row = MeshRow {
         id: uuid::Uuid::new_v4().to_string(),
         created_at: String::new(),
