@@ -17,7 +17,7 @@ check passed; the script exits 1 when any check failed.
   d. --quota-bytes / --quota-meshes exceeded: 507 with its code.
   e. A second serve on the same data directory exits with a clear message.
 
-Usage: scripts/hardening_demo.py [--bin target/release/flowmatch] [--only a,b,c,d,e]
+Usage: scripts/hardening_demo.py [--bin target/release/flowmatch] [--only a,b,c,d,e] [--md PAGE]
        [--upload-mb 100] [--uploads 20] [--trickle-deadline-s 60] [--trickle-interval-s 10]
 The binary defaults to $FLOWMATCH_BIN, else $CARGO_TARGET_DIR (or target)/release/flowmatch.
 """
@@ -395,8 +395,12 @@ def main():
     ap.add_argument("--uploads", type=int, default=20)
     ap.add_argument("--trickle-deadline-s", type=int, default=60)
     ap.add_argument("--trickle-interval-s", type=float, default=10)
+    ap.add_argument("--md", help="also write the output as a markdown page (e.g. docs/results/hardening_demo.md)")
     a = ap.parse_args()
     only = set(a.only.split(","))
+    started, load_start = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), load_average()
+    if a.md:
+        sys.stdout = Tee(sys.stdout)
     print(f"binary {a.bin}; cores {os.cpu_count()}; load {load_average()}", flush=True)
     with tempfile.TemporaryDirectory(prefix="fm-harden-work-") as work:
         # The trickle check mostly waits: it runs beside the others.
@@ -420,7 +424,44 @@ def main():
             trickle.join()
             print("\n".join(lines))
     print(f"\n{'all checks passed' if not FAILED else 'FAILED: ' + ', '.join(FAILED)}; load {load_average()}")
+    if a.md:
+        write_page(a.md, sys.stdout.text(), started, load_start)
     sys.exit(1 if FAILED else 0)
+
+
+class Tee:
+    """stdout that also keeps what was written (for --md)."""
+
+    def __init__(self, out):
+        self.out, self.parts, self.lock = out, [], threading.Lock()
+
+    def write(self, s):
+        with self.lock:
+            self.parts.append(s)
+        return self.out.write(s)
+
+    def flush(self):
+        self.out.flush()
+
+    def text(self):
+        with self.lock:
+            return "".join(self.parts)
+
+
+def write_page(path, text, started, load_start):
+    """The run as a markdown page: command, time, load, the output verbatim."""
+    cmd = "python3 scripts/hardening_demo.py " + " ".join(sys.argv[1:])
+    page = (
+        "# Issue 17 must-show run (scripts/hardening_demo.py)\n\n"
+        f"Written by `{cmd.strip()}` (binary: `--bin`, else $FLOWMATCH_BIN, else the release build); "
+        "do not edit by hand.\n"
+        f"Run started {started} on {os.cpu_count()} cores, load average {load_start} at the start "
+        "(each section prints its own). Output verbatim (temporary paths, process ids and request "
+        "ids vary from run to run):\n\n```\n" + text.rstrip("\n") + "\n```\n"
+    )
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        f.write(page)
 
 
 if __name__ == "__main__":

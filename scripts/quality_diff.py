@@ -7,17 +7,26 @@ USAGE
   python3 scripts/quality_diff.py --before OLD/SET.json --after NEW/SET.json \
       [--before-label TEXT] [--after-label TEXT] [--out FILE.md] [--changed-only]
 
-Pairs are matched by name; only pairs fully evaluated in both runs count in the means. The page
+A file may be given as REV:PATH (e.g. `fcf44e4:docs/results/quality/scape71.json`): the file as
+committed in REV of this repository (`git show`). Pairs are matched by name; only pairs fully evaluated in both runs count in the means. The page
 names both runs' binaries and commits (from the files) and this command line.
 """
-import argparse, json, os, shlex, sys
+import argparse, json, os, shlex, subprocess, sys
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 KEYS = [("mean", "mean error"), ("stretch5", "stretch>5"), ("flipped", "flipped faces")]
 
 
 def load(path):
-    with open(path) as f:
-        d = json.load(f)
+    if not os.path.exists(path) and ":" in path:
+        r = subprocess.run(["git", "-C", REPO, "show", path], capture_output=True, text=True)
+        if r.returncode != 0:
+            sys.exit(f"error: {path}: {r.stderr.strip()}")
+        d = json.loads(r.stdout)
+    else:
+        with open(path) as f:
+            d = json.load(f)
     recs = {}
     for r in d.get("records", []):
         fin = (r.get("eval") or {}).get("final")

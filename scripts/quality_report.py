@@ -667,6 +667,9 @@ def main():
     ap.add_argument("--timeout", type=int, default=3600, help="seconds per tool call")
     ap.add_argument("--workdir", default="/tmp/quality")
     ap.add_argument("--out-dir", default=os.path.join(REPO, "docs", "results"))
+    ap.add_argument("--commit", default=None,
+                    help="the commit the --flowmatch binary was built from, recorded as a clean build "
+                         "(default: this checkout's HEAD and whether it is dirty, read at each set's start)")
     ap.add_argument("--render-only", action="store_true", help="only rewrite quality.md from SET.json")
     a = ap.parse_args()
     page = os.path.join(a.out_dir, "quality.md")
@@ -696,8 +699,9 @@ def main():
     command = "python3 " + shlex.join([os.path.relpath(os.path.abspath(sys.argv[0]), REPO)] + sys.argv[1:])
     for s in sets:
         pairs = all_pairs[s][: a.pairs] if a.pairs else all_pairs[s]
-        header = {"set": s, "command": command, "commit": git("rev-parse", "--short", "HEAD"),
-                  "dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
+        header = {"set": s, "command": command,
+                  "commit": a.commit or git("rev-parse", "--short", "HEAD"),
+                  "dirty": False if a.commit else bool(git("status", "--porcelain", "--untracked-files=no")),
                   "flowmatch": a.flowmatch, "flowmatch_sha256": ctx["flowmatch_sha"],
                   "evaluator": {"script": ctx["eval"], "geodesic": a.geodesic, "max_points": a.max_points},
                   "pyfm": {"script": ctx["pyfm"], "args": f"--k {a.k} --zoomout", "blas_threads": a.peer_threads},
