@@ -425,7 +425,8 @@ def main():
             print("\n".join(lines))
     print(f"\n{'all checks passed' if not FAILED else 'FAILED: ' + ', '.join(FAILED)}; load {load_average()}")
     if a.md:
-        write_page(a.md, sys.stdout.text(), started, load_start)
+        # the binary's path is this machine's: the page names it as $FLOWMATCH_BIN
+        write_page(a.md, sys.stdout.text().replace(a.bin, "$FLOWMATCH_BIN"), started, load_start)
     sys.exit(1 if FAILED else 0)
 
 
@@ -453,7 +454,8 @@ def write_page(path, text, started, load_start):
     cmd = "python3 scripts/hardening_demo.py " + " ".join(sys.argv[1:])
     page = (
         "# Issue 17 must-show run (scripts/hardening_demo.py)\n\n"
-        f"Written by `{cmd.strip()}` (binary: `--bin`, else $FLOWMATCH_BIN, else the release build); "
+        f"Written by `{cmd.strip()}` (binary: `--bin`, else $FLOWMATCH_BIN, else the release build; "
+        "its path is shown as $FLOWMATCH_BIN); "
         "do not edit by hand.\n"
         f"Run started {started} on {os.cpu_count()} cores, load average {load_start} at the start "
         "(each section prints its own). Output verbatim (temporary paths, process ids and request "
