@@ -3,10 +3,12 @@
 //! Conventions (DESIGN.md §1): faces are counter-clockwise seen from outside (outward normals),
 //! indices are 0-based `u32`, a point on a mesh is a [`SurfacePoint`].
 
+pub mod closest;
 pub mod generate;
 pub mod geometry;
 pub mod holes;
 pub mod io;
+pub mod simplify;
 pub mod topology;
 pub mod validate;
 

@@ -9,6 +9,7 @@
 
 mod error;
 pub mod functional_map;
+pub mod multires;
 mod options;
 mod result;
 pub mod stages;
@@ -18,6 +19,7 @@ mod validate;
 pub use crate::correspondence::{GroundTruth, InitialMap, MapOutput};
 pub use error::PipelineError;
 pub use functional_map::{FmapCandidate, FmapOrigin, FunctionalMapReport};
+pub use multires::{MultiresOptions, MultiresReport};
 pub use options::{CandidateChoice, FieldBasisKind, PipelineOptions};
 pub use result::{
     Baseline, FlowMetrics, MatchMetrics, MatchResult, MeshSummary, ObjectiveReport, PerPointErrors,
@@ -148,6 +150,10 @@ impl BasisProvider for DirectBasis {
 /// `sum a_i V_i` for time 1 from every T0(p), then untangle), `refine` (`crate::refine`),
 /// `metrics`. `progress(stage, fraction)` is called at the start and end of every stage and
 /// during the long ones; `cancel` is polled between stages and inside the long ones.
+///
+/// Meshes above `options.multiresolution.above` vertices are matched on simplified copies and
+/// the maps lifted back to every vertex ([`multires`]); the metrics are always those of the
+/// input meshes.
 pub fn run(
     input: &PipelineInput,
     bases: &dyn BasisProvider,
@@ -155,14 +161,46 @@ pub fn run(
     cancel: &CancelToken,
 ) -> Result<MatchResult, PipelineError> {
     let t_start = std::time::Instant::now();
-    let opts = &input.options;
-    let (src, tgt) = (&*input.source, &*input.target);
     validate_input(input)?;
     let mut rec = Recorder::new(progress, cancel);
+    let (maps, multires_report) = match multires::plan(input, &mut rec)? {
+        None => (compute(input, bases, &mut rec)?, None),
+        Some(plan) => {
+            let coarse = plan.coarse_input(input, &mut rec)?;
+            let maps = compute(&coarse, bases, &mut rec)?;
+            let maps = plan.lift(input, maps, &mut rec)?;
+            (maps, Some(plan.report()))
+        }
+    };
+    finish(input, maps, multires_report, &mut rec, t_start)
+}
+
+/// The maps and reports of one run of the stages up to the refinement, on the meshes of its
+/// input (the coarse copies in a multiresolution run, until [`multires::Plan::lift`]).
+pub(crate) struct StageMaps {
+    pub t0: Vec<crate::mesh::SurfacePoint>,
+    pub flowed: Vec<crate::mesh::SurfacePoint>,
+    pub untangled: crate::flow::untangle::UntangleInfo,
+    pub refined: Option<Vec<crate::mesh::SurfacePoint>>,
+    /// The NN point map of the chosen C (target vertex per source vertex).
+    pub nn: Vec<u32>,
+    pub functional_map: FunctionalMapReport,
+    pub vector_field: VectorFieldReport,
+    pub objective: ObjectiveReport,
+}
+
+/// The stages from the eigenbases to the refinement ([`run`]'s doc).
+fn compute(
+    input: &PipelineInput,
+    bases: &dyn BasisProvider,
+    rec: &mut Recorder<'_>,
+) -> Result<StageMaps, PipelineError> {
+    let opts = &input.options;
+    let (src, tgt) = (&*input.source, &*input.target);
     // Topology, face frames and adjacency of both meshes, built once for the stages that use them.
     let (geom_n, geom_m) = (MeshGeometry::new(src), MeshGeometry::new(tgt));
 
-    let (basis_n, basis_m) = stages::eigenbases(src, tgt, opts.k, bases, &mut rec)?;
+    let (basis_n, basis_m) = stages::eigenbases(src, tgt, opts.k, bases, rec)?;
 
     // C from the descriptors (or the given C), whose point map guides BIM.
     let y_basis = input
@@ -176,12 +214,12 @@ pub fn run(
                 .as_deref()
                 .ok_or_else(|| PipelineError::InvalidInput("model: missing".to_string()))?;
             let est =
-                functional_map::supervised_estimate(src, &basis_n, tgt, &basis_m, model, &mut rec)?;
+                functional_map::supervised_estimate(src, &basis_n, tgt, &basis_m, model, rec)?;
             (est, None)
         }
         Some(c) => {
             rec.at(Stage::FunctionalMap, 0.0)?;
-            let map = stages::nn_baseline(c.as_ref(), &basis_n, &basis_m, &mut rec)?;
+            let map = stages::nn_baseline(c.as_ref(), &basis_n, &basis_m, rec)?;
             let est = vec![functional_map::Estimate {
                 origin: FmapOrigin::Given,
                 orient_weight: None,
@@ -191,14 +229,9 @@ pub fn run(
             }];
             (est, None)
         }
-        None => functional_map::descriptor_estimate(
-            src,
-            &basis_n,
-            tgt,
-            &basis_m,
-            opts.zoomout,
-            &mut rec,
-        )?,
+        None => {
+            functional_map::descriptor_estimate(src, &basis_n, tgt, &basis_m, opts.zoomout, rec)?
+        }
     };
     let guides = functional_map::guides(&first, &basis_n, &basis_m, opts.choose_by);
     let guide_maps: Vec<&[u32]> = guides.iter().map(|&i| &first[i].map[..]).collect();
@@ -216,7 +249,7 @@ pub fn run(
         } else {
             stages::T0Alternatives::default()
         },
-        &mut rec,
+        rec,
     )?;
     // ZoomOut from T0's functional map; with `choose_by = t0_agreement`, from each of BIM's
     // other selections' maps too, and T0 is the one of least ZoomOut energy (`t0_choice`).
@@ -240,7 +273,7 @@ pub fn run(
             descriptors: descriptors.as_ref(),
             ground_truth: input.ground_truth.as_ref(),
         },
-        &mut rec,
+        rec,
     )?;
     let (t0_points, c_t0, t0_zoomout) = (pick.points, pick.c_t0, pick.zoomout);
     let (chosen, fmap_report) = functional_map::choose(
@@ -258,7 +291,7 @@ pub fn run(
         &basis_m,
         opts.zoomout,
         opts.choose_by,
-        &mut rec,
+        rec,
     )?;
     let mut fmap_report = fmap_report;
     if let Some(gt) = input.ground_truth.as_ref() {
@@ -270,17 +303,10 @@ pub fn run(
     }
     let estimate = &chosen.estimates[chosen.chosen];
     let (c, nn) = (&estimate.c, &estimate.map);
-    let field_set = stages::field_basis(&geom_m, &basis_m, opts, bases, &mut rec)?;
+    let field_set = stages::field_basis(&geom_m, &basis_m, opts, bases, rec)?;
     let fields = &field_set.fields;
-    let res = stages::optimise(
-        c_t0,
-        c,
-        y_basis,
-        field_set.operators.clone(),
-        opts,
-        &mut rec,
-    )?;
-    let (flowed, untangled) = stages::flow(&geom_n, &geom_m, fields, &res.x, &t0_points, &mut rec)?;
+    let res = stages::optimise(c_t0, c, y_basis, field_set.operators.clone(), opts, rec)?;
+    let (flowed, untangled) = stages::flow(&geom_n, &geom_m, fields, &res.x, &t0_points, rec)?;
 
     let (refined, refine_report) = match stages::refine_skipped(opts) {
         Some(why) => (None, RefineReport::Skipped { skipped: why }),
@@ -293,7 +319,7 @@ pub fn run(
                 &flowed,
                 &chosen,
                 &opts.refine,
-                &mut rec,
+                rec,
             )?;
             let report = RefineReport::Ran {
                 candidates,
@@ -306,40 +332,13 @@ pub fn run(
         }
     };
 
-    let metrics = if opts.metrics {
-        stages::metrics(
-            &geom_n,
-            &geom_m,
-            input.ground_truth.as_ref(),
-            &flowed,
-            untangled,
-            refined.as_deref(),
-            &t0_points,
-            nn,
-            &mut rec,
-        )?
-    } else {
-        MatchMetrics::default()
-    };
-    rec.report(Stage::Metrics, 1.0);
-    rec.time("total", t_start);
-    let summary = |m: &Mesh| MeshSummary {
-        vertices: m.n_vertices(),
-        faces: m.n_faces(),
-        area: m.area(),
-    };
-    let final_points = refined.as_deref().unwrap_or(&flowed);
-    Ok(MatchResult {
-        source: summary(src),
-        target: summary(tgt),
-        options: opts.clone(),
-        map: MapOutput::from_points(tgt, final_points),
-        initial_map: PointsOutput::from_points(&t0_points),
-        flow_map: PointsOutput::from_points(&flowed),
+    Ok(StageMaps {
+        t0: t0_points,
+        flowed,
+        untangled,
+        refined,
+        nn: nn.clone(),
         functional_map: fmap_report,
-        baseline: Baseline {
-            nn: VertexBaseline { vertex: nn.clone() },
-        },
         vector_field: VectorFieldReport {
             basis: opts.field_basis,
             coefficients: res.x,
@@ -354,12 +353,63 @@ pub fn run(
             trace: res.trace,
             refine: refine_report,
         },
+    })
+}
+
+/// The metrics on the input meshes and the result.
+fn finish(
+    input: &PipelineInput,
+    maps: StageMaps,
+    multiresolution: Option<MultiresReport>,
+    rec: &mut Recorder<'_>,
+    t_start: std::time::Instant,
+) -> Result<MatchResult, PipelineError> {
+    let opts = &input.options;
+    let (src, tgt) = (&*input.source, &*input.target);
+    let metrics = if opts.metrics {
+        let (geom_n, geom_m) = (MeshGeometry::new(src), MeshGeometry::new(tgt));
+        stages::metrics(
+            &geom_n,
+            &geom_m,
+            input.ground_truth.as_ref(),
+            &maps.flowed,
+            maps.untangled,
+            maps.refined.as_deref(),
+            &maps.t0,
+            &maps.nn,
+            rec,
+        )?
+    } else {
+        MatchMetrics::default()
+    };
+    rec.report(Stage::Metrics, 1.0);
+    rec.time("total", t_start);
+    let summary = |m: &Mesh| MeshSummary {
+        vertices: m.n_vertices(),
+        faces: m.n_faces(),
+        area: m.area(),
+    };
+    let final_points = maps.refined.as_deref().unwrap_or(&maps.flowed);
+    Ok(MatchResult {
+        source: summary(src),
+        target: summary(tgt),
+        options: opts.clone(),
+        map: MapOutput::from_points(tgt, final_points),
+        initial_map: PointsOutput::from_points(&maps.t0),
+        flow_map: PointsOutput::from_points(&maps.flowed),
+        functional_map: maps.functional_map,
+        baseline: Baseline {
+            nn: VertexBaseline { vertex: maps.nn },
+        },
+        vector_field: maps.vector_field,
+        objective: maps.objective,
         metrics,
+        multiresolution,
         timings_s: Timings {
-            seconds: rec.seconds,
+            seconds: std::mem::take(&mut rec.seconds),
             ..Default::default()
         },
-        warnings: rec.warnings,
+        warnings: std::mem::take(&mut rec.warnings),
     })
 }
 

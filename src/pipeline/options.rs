@@ -53,6 +53,8 @@ pub struct PipelineOptions {
     pub metrics: bool,
     /// Refinement of the flowed map (`crate::refine`); `refine.enabled = false` skips it.
     pub refine: crate::refine::RefineOptions,
+    /// Coarse-to-fine matching of large meshes (`pipeline::multires`).
+    pub multiresolution: super::MultiresOptions,
 }
 
 impl Default for PipelineOptions {
@@ -67,6 +69,7 @@ impl Default for PipelineOptions {
             choose_by: CandidateChoice::T0Agreement,
             metrics: true,
             refine: crate::refine::RefineOptions::default(),
+            multiresolution: super::MultiresOptions::default(),
         }
     }
 }

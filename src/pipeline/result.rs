@@ -38,6 +38,9 @@ pub struct MatchResult {
     pub vector_field: VectorFieldReport,
     pub objective: ObjectiveReport,
     pub metrics: MatchMetrics,
+    /// Present when the job ran on simplified copies of large meshes (`pipeline::multires`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub multiresolution: Option<super::MultiresReport>,
     pub timings_s: Timings,
     pub warnings: Vec<String>,
 }

@@ -91,6 +91,19 @@ pub fn check_parts(p: &InputParts<'_>) -> Result<(), InputError> {
             format!("options.eps = {} must be a positive number", o.eps),
         );
     }
+    let mr = &o.multiresolution;
+    if mr.enabled && (mr.vertices < mr.min_vertices(o.k) || mr.above < mr.vertices) {
+        return fail(
+            F::Options,
+            format!(
+                "options.multiresolution: vertices = {} must be at least {} (1000 and 4 k) and \
+                 at most above = {}",
+                mr.vertices,
+                mr.min_vertices(o.k),
+                mr.above
+            ),
+        );
+    }
     if o.k > ns.min(nt) {
         return fail(
             F::Options,

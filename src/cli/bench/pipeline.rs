@@ -10,6 +10,13 @@
 //! eigenbases and the target's field set of the first run kept, as the service's second job on
 //! the same meshes.
 //!
+//! `--identity` after subdivision ([`identity_after_subdivision`]): vertex i <-> i holds for the
+//! original vertices; the new (edge-midpoint) vertices correspond only when both meshes had the
+//! same faces. SCAPE's meshes share their vertices but not their triangulations (mesh000 and
+//! mesh037 differ in 7918 of 24998 faces), so there only the original vertices are ground truth:
+//! with all vertices counted, the 50k pair's mean error read 0.139 where the map's error on the
+//! original vertices is that of the 12.5k pair.
+//!
 //! Peak memory per stage: at each stage change the process's high-water mark is reset (`5` written
 //! to `/proc/self/clear_refs`) and read (`VmHWM`) when the stage ends, so each figure is that
 //! stage's own peak (resident memory held from earlier stages included). The peer's peak is
@@ -195,6 +202,25 @@ fn run_peer(args: &Args, dir: &std::path::Path, s: &PathBuf, t: &PathBuf) -> Res
     }))
 }
 
+/// The identity ground truth of two meshes with the same vertices after `subdivisions`
+/// midpoint subdivisions of each (module doc): all vertices when the faces were the same (or
+/// nothing was subdivided), else the original vertices only (they keep their ids, first).
+pub fn identity_after_subdivision(
+    source: &Mesh,
+    target: &Mesh,
+    subdivisions: usize,
+) -> GroundTruth {
+    if subdivisions == 0 || source.faces == target.faces {
+        return GroundTruth::Identity;
+    }
+    let ids: Vec<u32> = (0..source.n_vertices().min(target.n_vertices()) as u32).collect();
+    GroundTruth::Pairs {
+        source: ids.clone(),
+        target: ids,
+        target_sym: None,
+    }
+}
+
 pub fn run(args: Args) -> CliResult {
     let mut meshes = Vec::new();
     for p in [&args.source, &args.target] {
@@ -206,6 +232,13 @@ pub fn run(args: Args) -> CliResult {
     }
     let tgt = meshes.pop().ok_or("no target")?;
     let src = meshes.pop().ok_or("no source")?;
+    let ground_truth = if args.identity {
+        let s0 = load_mesh(&args.source, None)?.mesh;
+        let t0 = load_mesh(&args.target, None)?.mesh;
+        Some(identity_after_subdivision(&s0, &t0, args.subdivide))
+    } else {
+        None
+    };
     let dir = match &args.work_dir {
         Some(d) => d.clone(),
         None => {
@@ -225,7 +258,7 @@ pub fn run(args: Args) -> CliResult {
         functional_map: None,
         y_basis: None,
         model: None,
-        ground_truth: args.identity.then_some(GroundTruth::Identity),
+        ground_truth,
         options: PipelineOptions {
             k: args.k,
             fields: args.fields,
@@ -270,4 +303,51 @@ pub fn run(args: Args) -> CliResult {
     });
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::generate::rectangle;
+
+    /// The rectangle with the diagonal of its first quad flipped: same vertices, other faces.
+    fn flipped_diagonal(m: &Mesh) -> Mesh {
+        let mut f = m.faces.clone();
+        let (a, b) = (f[0], f[1]);
+        let shared: Vec<u32> = a.iter().copied().filter(|v| b.contains(v)).collect();
+        let (pa, pb) = (
+            a.iter().copied().find(|v| !shared.contains(v)),
+            b.iter().copied().find(|v| !shared.contains(v)),
+        );
+        let (Some(pa), Some(pb)) = (pa, pb) else {
+            panic!("faces 0 and 1 of the rectangle do not share an edge");
+        };
+        f[0] = [pa, shared[0], pb];
+        f[1] = [pb, shared[1], pa];
+        Mesh::new(m.vertices.clone(), f)
+    }
+
+    #[test]
+    fn subdivided_identity_keeps_only_the_original_vertices_when_faces_differ() {
+        let m = rectangle(1.0, 1.0, 3, 3);
+        let other = flipped_diagonal(&m);
+        assert_ne!(m.faces, other.faces);
+        assert_eq!(identity_after_subdivision(&m, &m, 1), GroundTruth::Identity);
+        assert_eq!(
+            identity_after_subdivision(&m, &other, 0),
+            GroundTruth::Identity
+        );
+        let GroundTruth::Pairs { source, target, .. } = identity_after_subdivision(&m, &other, 1)
+        else {
+            panic!("expected pairs");
+        };
+        assert_eq!(source, (0..m.n_vertices() as u32).collect::<Vec<_>>());
+        assert_eq!(source, target);
+        // The fact behind it: the midpoint of the flipped diagonal gets a different position.
+        let (s1, t1) = (subdivide_midpoint(&m), subdivide_midpoint(&other));
+        let differ = (m.n_vertices()..s1.n_vertices())
+            .filter(|&i| s1.vertices[i] != t1.vertices[i])
+            .count();
+        assert!(differ > 0);
+    }
 }
