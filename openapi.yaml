@@ -695,6 +695,22 @@ components:
               type: [integer, "null"]
               minimum: 1
               description: first ZoomOut size of a run that starts from a point map (default null = the final size)
+        multiresolution:
+          type: object
+          additionalProperties: false
+          description: >-
+            Coarse-to-fine matching of large meshes: a mesh with more than `above` vertices is
+            simplified (quadric edge collapse; its vertices a subset of the input's) to about
+            `vertices`, every stage runs on the coarse pair, and every map of the result is lifted
+            back to every input vertex (closest point on the coarse source, interpolation of the
+            coarse images, closest point on the input target). Metrics are those of the input
+            meshes; the result's `multiresolution` gives the coarse vertex counts. Skipped (full
+            resolution, with a warning) when the job gives functional_map, y_basis or a model,
+            or when simplifying would change a mesh's topology.
+          properties:
+            enabled: {type: boolean, description: use the coarse-to-fine path (default true)}
+            above: {type: integer, minimum: 0, description: simplify a mesh with more vertices than this (default 20000)}
+            vertices: {type: integer, minimum: 1000, description: vertex count of a simplified mesh (default 12500; at least 1000 and 4 k, at most above)}
     JobRequest:
       type: object
       additionalProperties: false
@@ -1079,6 +1095,18 @@ components:
             area ratios and edge stretch; empty when options.metrics is false. With a ground
             truth also per_point_error: {source: the source vertex of each evaluated pair,
             flow, initial, nn, refine: each map's normalised geodesic error at those pairs}
+        multiresolution:
+          type: object
+          required: [source_vertices, target_vertices, source_simplified, target_simplified]
+          description: >-
+            present when the job ran coarse-to-fine (options.multiresolution): the vertex counts
+            of the meshes the stages ran on. functional_map, vector_field and objective then
+            describe that coarse pair; the maps and metrics are on the input meshes.
+          properties:
+            source_vertices: {type: integer, minimum: 0}
+            target_vertices: {type: integer, minimum: 0}
+            source_simplified: {type: boolean}
+            target_simplified: {type: boolean}
         timings_s:
           type: object
           properties:

@@ -5,7 +5,7 @@
 //! vertices are a subset of the fine ones ([`Simplified::fine_vertex`]).
 //!
 //! The result is checked against the input with [`validate_and_clean`]: same number of
-//! components, boundary loops and genus, no non-manifold vertex; otherwise
+//! components, boundary loops and genus, no more non-manifold vertices; otherwise
 //! [`SimplifyError::TopologyChanged`] names what changed (the caller then keeps the full
 //! resolution).
 
@@ -55,6 +55,33 @@ fn doubled_area_rel(m: &Mesh, f: usize) -> (f64, usize) {
     (super::norm(n) / e[longest].max(1e-300), longest)
 }
 
+/// Removes "fins": two faces on the same three vertices with opposite orientations (the
+/// simplifier leaves one now and then; they make an edge shared by more than two faces). Their
+/// third vertex, if no other face uses it, is dropped by validation afterwards.
+fn remove_fins(m: &mut Mesh) {
+    use std::collections::HashMap;
+    let mut by_set: HashMap<[u32; 3], Vec<usize>> = HashMap::new();
+    for (f, t) in m.faces.iter().enumerate() {
+        let mut k = *t;
+        k.sort_unstable();
+        by_set.entry(k).or_default().push(f);
+    }
+    let mut drop = vec![false; m.n_faces()];
+    for fs in by_set.values().filter(|fs| fs.len() == 2) {
+        let (t, u) = (m.faces[fs[0]], m.faces[fs[1]]);
+        let same = (0..3).any(|r| (0..3).all(|c| t[c] == u[(c + r) % 3]));
+        if !same {
+            drop[fs[0]] = true;
+            drop[fs[1]] = true;
+        }
+    }
+    let mut f = 0;
+    m.faces.retain(|_| {
+        f += 1;
+        !drop[f - 1]
+    });
+}
+
 /// Removes collinear faces (m, a, b), m on the segment ab, by flipping the edge ab with the
 /// neighbouring face (b, a, c) into (b, m, c), (m, a, c): the two cover the same triangle
 /// (b, a, c), with its orientation. A flip is done only when both new faces are non-degenerate and the edge mc is new.
@@ -99,6 +126,13 @@ fn flip_degenerate_faces(m: &mut Mesh) {
                 m.faces[f] = old_f;
                 m.faces[g] = old_g;
                 continue;
+            }
+            edge_face.remove(&(a, b));
+            edge_face.remove(&(b, a));
+            for (h, t) in [(f, m.faces[f]), (g, m.faces[g])] {
+                for c in 0..3 {
+                    edge_face.insert((t[c], t[(c + 1) % 3]), h);
+                }
             }
             touched[f] = true;
             touched[g] = true;
@@ -180,11 +214,16 @@ pub fn simplify_to(
         .map(|&v| mesh.vertices[v as usize])
         .collect();
     let mut raw = Mesh::new(vertices, faces);
+    remove_fins(&mut raw);
     flip_degenerate_faces(&mut raw);
     let clean = validate_and_clean(&raw, &ValidationOptions::default())
         .map_err(|e| SimplifyError::TopologyChanged(e.to_string()))?;
     let (before, after) = (topology_facts(fine_report), topology_facts(&clean.report));
-    if before != after || clean.report.removed_component_faces > 0 {
+    // Same components, boundary loops and genus; no more non-manifold vertices than before.
+    if (before.0, before.1, before.2) != (after.0, after.1, after.2)
+        || after.3 > before.3
+        || clean.report.removed_component_faces > 0
+    {
         return Err(SimplifyError::TopologyChanged(format!(
             "(components, boundary loops, genus, non-manifold vertices) {before:?} -> {after:?} \
              ({} degenerate and {} duplicate faces removed)",
@@ -249,6 +288,20 @@ mod tests {
         for f in 0..s.mesh.n_faces() {
             assert!(doubled_area_rel(&s.mesh, f).0 > DEGENERATE_REL, "face {f}");
         }
+    }
+
+    #[test]
+    fn a_fin_is_removed_and_a_rotated_duplicate_is_not() {
+        let mut m = icosphere(1);
+        let t = m.faces[0];
+        m.faces.push([t[1], t[0], t[2]]); // same vertices, opposite orientation: a fin
+        let t1 = m.faces[1];
+        m.faces.push([t1[1], t1[2], t1[0]]); // a rotation of faces[1]: same orientation
+        let n = m.n_faces();
+        remove_fins(&mut m);
+        assert_eq!(m.n_faces(), n - 2);
+        assert!(!m.faces.contains(&t));
+        assert!(m.faces.contains(&t1));
     }
 
     #[test]
