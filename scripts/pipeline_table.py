@@ -75,6 +75,13 @@ L = ["# Stage times and peak memory against n", "",
      "(`pyfm_baseline.py --zoomout`: eigenbases, descriptors, fit, ZoomOut 30 -> 150) runs in the "
      "same invocation where listed. Timings on the shared 2-core machine: the load average "
      "before/after each run is given, runs above 1.5 are under load.", "",
+     "Meshes above 20,000 vertices run coarse-to-fine by default (job option `multiresolution`, "
+     "`pipeline::multires`): both are simplified to about 12,500 vertices, the stages run on the "
+     "coarse pair and every map is lifted back to every vertex; `timings_s.simplify` and "
+     "`multiresolution_lift` are those steps (simplification precedes the first stage mark, the "
+     "lift is inside `refine`). The error is over the vertices with a ground truth: after "
+     "subdivision of SCAPE's meshes only the original vertices (their triangulations differ, so "
+     "the edge midpoints do not correspond; `bench pipeline --identity`).", "",
      "| stage | " + " | ".join(f"n = {r['vertices'][0]:,}" for r in recs) + " |",
      "|---|" + "---|" * len(recs)]
 for st in stages:
@@ -86,6 +93,13 @@ for st in stages:
 L.append("| **total** | " + " | ".join(f"**{r['cold']['wall_s']:.1f} s**" for r in recs) + " |")
 L.append("| mean geodesic error (refined map) | " + " | ".join(
     "–" if r["cold"].get("mean_error") is None else f"{r['cold']['mean_error']:.4f}" for r in recs) + " |")
+L.append("| error measured on | " + " | ".join(r.get("error_on", "all vertices") for r in recs) + " |")
+L.append("| stages ran on (vertices, source / target) | " + " | ".join(
+    "full resolution" if not r["cold"].get("multiresolution") else
+    f"{r['cold']['multiresolution']['source_vertices']:,} / {r['cold']['multiresolution']['target_vertices']:,}"
+    for r in recs) + " |")
+L.append("| peak RSS of the job | " + " | ".join(
+    mib(max((s["peak_rss_bytes"] or 0) for s in r["cold"]["stages"])) + " MiB" for r in recs) + " |")
 L.append("| second job, bases and field set kept | " + " | ".join(
     "–" if not r.get("cached") else f"{r['cached']['wall_s']:.1f} s" for r in recs) + " |")
 L.append("| pyFM pipeline (peak RSS) | " + " | ".join(

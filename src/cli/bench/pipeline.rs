@@ -161,6 +161,7 @@ fn timed_job(input: &PipelineInput, bases: &dyn BasisProvider) -> Result<(Value,
             "timings_s": result.timings_s,
             "peak_rss_is_per_stage": resettable,
             "mean_error": mean_error,
+            "multiresolution": result.multiresolution,
         }),
     ))
 }
@@ -292,6 +293,11 @@ pub fn run(args: Args) -> CliResult {
         "target": args.target.display().to_string(),
         "subdivide": args.subdivide,
         "vertices": [input.source.n_vertices(), input.target.n_vertices()],
+        "error_on": match &input.ground_truth {
+            Some(GroundTruth::Pairs { source, .. }) => format!("{} original vertices", source.len()),
+            Some(_) => "all vertices".to_string(),
+            None => "no ground truth".to_string(),
+        },
         "k": args.k,
         "fields": args.fields,
         "threads": rayon::current_num_threads(),
