@@ -4,7 +4,9 @@
 Reads the exact matrices written by flowmatch (L as a MatrixMarket file, the lumped mass as
 a .npy vector), runs scipy.sparse.linalg.eigsh(L, k, M=A, sigma=SIGMA, which='LM') (ARPACK in
 shift-invert mode, SuperLU factorisation of L - sigma A), and prints ONE JSON object with the
-wall time of the factor+solve, the eigenvalues and the peak resident memory (VmHWM).
+wall time of the factor+solve, the eigenvalues, the peak resident memory (VmHWM) and the BLAS
+thread count it ran with (threadpoolctl, when installed; the caller sets OMP_NUM_THREADS,
+OPENBLAS_NUM_THREADS, MKL_NUM_THREADS).
 
 usage: eigsh_peer.py DIR K SIGMA [REPEATS]
   DIR contains L.mtx and mass.npy.
@@ -29,6 +31,15 @@ def vmhwm_bytes():
     except OSError:
         pass
     return None
+
+
+def blas_threads():
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        return None
+    return [{"api": p.get("internal_api"), "num_threads": p.get("num_threads")}
+            for p in threadpool_info()]
 
 
 def main():
@@ -64,6 +75,7 @@ def main():
         "max_residual": float(res.max()),
         "orthonormality_error": float(np.abs(G - np.eye(k)).max()),
         "peak_rss_bytes": vmhwm_bytes(),
+        "blas_threads": blas_threads(),
     }))
 
 

@@ -1,4 +1,5 @@
-//! `flowmatch basis MESH [--k 150] [--out-dir DIR]`: Laplace-Beltrami eigenbasis of a mesh.
+//! `flowmatch basis MESH [--k 150] [--out-dir DIR] [--threads T]`: Laplace-Beltrami eigenbasis
+//! of a mesh.
 //!
 //! Writes `evals.npy` (k), `evecs.npy` (n x k, f64, C order) and `mass.npy` (n) into DIR and
 //! prints one JSON object: sizes, the first eigenvalues, the largest residual
@@ -29,6 +30,10 @@ pub struct Args {
     /// Number of eigenvalues printed in the JSON.
     #[arg(long, default_value_t = 10)]
     pub print: usize,
+    /// Threads of the eigensolver (the same basis bit for bit whatever the count; default: the
+    /// cores).
+    #[arg(long, default_value_t = super::available_threads())]
+    pub threads: usize,
 }
 
 pub fn run(args: Args) -> CliResult {
@@ -54,13 +59,12 @@ pub fn run(args: Args) -> CliResult {
         )
         .into());
     }
-    let (basis, stats) = compute_eigenbasis_stats(
-        mesh,
-        args.k,
-        &EigenOptions::default(),
-        &CancelToken::never(),
-    )
-    .map_err(|e| format!("{}: {e}", args.mesh.display()))?;
+    let opts = EigenOptions {
+        threads: args.threads,
+        ..EigenOptions::default()
+    };
+    let (basis, stats) = compute_eigenbasis_stats(mesh, args.k, &opts, &CancelToken::never())
+        .map_err(|e| format!("{}: {e}", args.mesh.display()))?;
 
     let t = Instant::now();
     std::fs::create_dir_all(&args.out_dir)
@@ -78,6 +82,7 @@ pub fn run(args: Args) -> CliResult {
         "faces": mesh.n_faces(),
         "components": stats.components,
         "k": basis.k(),
+        "threads": args.threads,
         "first_eigenvalues": &basis.evals[..args.print.min(basis.k())],
         "max_residual": basis.max_residual,
         "orthonormality_error": stats.orthonormality_error,

@@ -10,7 +10,7 @@ use super::CliResult;
 use crate::cancel::CancelToken;
 use crate::mesh::io::load_mesh;
 use crate::pipeline::{
-    DirectBasis, FieldBasisKind, PipelineInput, PipelineOptions, Stage, run as run_job,
+    ComputedBasis, FieldBasisKind, PipelineInput, PipelineOptions, Stage, run as run_job,
 };
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -64,6 +64,9 @@ pub struct Args {
     /// Print stage progress to stderr.
     #[arg(long)]
     pub verbose: bool,
+    /// Threads of the eigensolver (the same bases whatever the count; default: the cores).
+    #[arg(long, default_value_t = super::available_threads())]
+    pub threads: usize,
 }
 
 fn read_mat(path: &Path) -> Result<faer::Mat<f64>, String> {
@@ -166,7 +169,12 @@ pub fn run(args: Args) -> CliResult {
             eprintln!("[{}] {:.0}%", s.as_str(), 100.0 * f);
         }
     };
-    let mut result = run_job(&input, &DirectBasis, &progress, &CancelToken::never())?;
+    let mut result = run_job(
+        &input,
+        &ComputedBasis::with_threads(args.threads),
+        &progress,
+        &CancelToken::never(),
+    )?;
     let mut w = Vec::new();
     w.extend(src.report.warnings.iter().map(|x| format!("source: {x}")));
     w.extend(tgt.report.warnings.iter().map(|x| format!("target: {x}")));

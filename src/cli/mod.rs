@@ -16,6 +16,13 @@ pub mod worker;
 
 use clap::{Parser, Subcommand};
 
+/// The default of every `--threads`: the cores available to this process.
+pub fn available_threads() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+}
+
 /// Error type of CLI commands: any error with a readable message chain.
 pub type CliResult = Result<(), Box<dyn std::error::Error + Send + Sync>>;
 

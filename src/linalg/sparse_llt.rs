@@ -6,8 +6,9 @@
 //! through [`csc_view`] (no copy). [`SparseLlt`] holds faer's symbolic analysis (AMD ordering + supernodal/simplicial structure,
 //! shared through an `Arc`) and the numeric factor. Every kernel runs with `Par::Seq` (see
 //! NOTES-numerics: sparse triangular solves are much slower with faer's global rayon setting);
-//! parallelise at the outer level instead. A `SparseLlt` is `Send + Sync`: several threads may
-//! call [`SparseLlt::solve_in_place`] at once.
+//! parallelise at the outer level instead: [`SparseLlt::solve_in_place_par`] solves groups of
+//! right-hand sides on several threads. A `SparseLlt` is `Send + Sync`: several threads may call
+//! [`SparseLlt::solve_in_place`] at once.
 //!
 //! ```
 //! use flowmatch::mesh::generate::icosphere;
@@ -146,6 +147,37 @@ impl SparseLlt {
     /// # Panics
     /// If `rhs.nrows() != self.n()` (a programming error, not an input error).
     pub fn solve_in_place(&self, rhs: MatMut<'_, f64>) {
+        self.solve_block(rhs);
+    }
+
+    /// [`Self::solve_in_place`] with the thread budget `par`: the columns of `rhs` are split
+    /// into `par.degree()` contiguous groups solved at the same time (rayon, current pool), each
+    /// with the sequential kernels (faer's parallel triangular solves are slower, module doc).
+    /// A column's arithmetic does not depend on the columns solved with it, so the result is
+    /// bit-identical for every `par` (tested).
+    ///
+    /// # Panics
+    /// If `rhs.nrows() != self.n()`.
+    pub fn solve_in_place_par(&self, rhs: MatMut<'_, f64>, par: Par) {
+        let t = par.degree().max(1).min(rhs.ncols());
+        self.solve_split(rhs, t);
+    }
+
+    fn solve_split(&self, rhs: MatMut<'_, f64>, t: usize) {
+        if t <= 1 {
+            self.solve_block(rhs);
+            return;
+        }
+        let t0 = t / 2;
+        let h = (rhs.ncols() * t0 / t).max(1);
+        let (left, right) = rhs.split_at_col_mut(h);
+        rayon::join(
+            || self.solve_split(left, t0),
+            || self.solve_split(right, t - t0),
+        );
+    }
+
+    fn solve_block(&self, rhs: MatMut<'_, f64>) {
         assert_eq!(
             rhs.nrows(),
             self.n(),
@@ -252,6 +284,17 @@ mod tests {
                 Par::Seq,
             );
             let llt2 = llt.refactor(&k).unwrap();
+            // the columns solved in groups on several threads: the same bits
+            let mut seq = b.clone();
+            llt.solve_in_place(seq.as_mut());
+            for par in [Par::rayon(2), Par::rayon(3)] {
+                let mut y = b.clone();
+                llt.solve_in_place_par(y.as_mut(), par);
+                assert!(
+                    (0..3).all(|j| (0..n).all(|i| y[(i, j)].to_bits() == seq[(i, j)].to_bits())),
+                    "{par:?}"
+                );
+            }
             for f in [&llt, &llt2] {
                 let mut y = b.clone();
                 f.solve_in_place(y.as_mut());

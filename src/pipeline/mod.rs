@@ -122,16 +122,42 @@ pub trait BasisProvider: Sync {
     }
 }
 
-/// Computes every basis afresh (the CLI).
+/// Computes every basis afresh with the default eigensolver options (one thread).
 pub struct DirectBasis;
 
 impl BasisProvider for DirectBasis {
+    fn basis(&self, mesh: &Mesh, k: usize) -> Result<(Arc<Eigenbasis>, bool), SpectralError> {
+        ComputedBasis::default().basis(mesh, k)
+    }
+}
+
+/// Computes every basis afresh with the given eigensolver options (the CLI: its `--threads`
+/// in [`EigenOptions::threads`]). The bases are those of [`DirectBasis`] bit for bit, whatever
+/// the thread count.
+#[derive(Clone, Debug, Default)]
+pub struct ComputedBasis {
+    pub eigen: EigenOptions,
+}
+
+impl ComputedBasis {
+    /// Default options with a budget of `threads` threads.
+    pub fn with_threads(threads: usize) -> Self {
+        ComputedBasis {
+            eigen: EigenOptions {
+                threads,
+                ..EigenOptions::default()
+            },
+        }
+    }
+}
+
+impl BasisProvider for ComputedBasis {
     fn basis(&self, mesh: &Mesh, k: usize) -> Result<(Arc<Eigenbasis>, bool), SpectralError> {
         Ok((
             Arc::new(compute_eigenbasis(
                 mesh,
                 k,
-                &EigenOptions::default(),
+                &self.eigen,
                 &CancelToken::never(),
             )?),
             false,

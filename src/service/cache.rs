@@ -220,12 +220,19 @@ pub struct BasisCache {
 }
 
 impl BasisCache {
-    /// A cache using the crate's eigensolver, persisted in `persist` when given.
-    pub fn new(persist: Option<Persist>, budget: u64) -> BasisCache {
+    /// A cache using the crate's eigensolver with `threads` threads (the job's pool size,
+    /// [`super::config::WorkerConfig::threads_per_job`]: a basis is computed on the pool of the
+    /// job that needs it), persisted in `persist` when given. The basis, hence its key and its
+    /// stored bytes, does not depend on `threads`.
+    pub fn new(persist: Option<Persist>, budget: u64, threads: usize) -> BasisCache {
+        let opts = EigenOptions {
+            threads,
+            ..EigenOptions::default()
+        };
         BasisCache::with_compute(
             persist,
             budget,
-            Box::new(|m, k, cancel| compute_eigenbasis(m, k, &EigenOptions::default(), cancel)),
+            Box::new(move |m, k, cancel| compute_eigenbasis(m, k, &opts, cancel)),
         )
     }
 

@@ -145,7 +145,12 @@ impl Parts {
         };
         let persist = cache::Persist::new(blobs.clone(), tokio::runtime::Handle::current(), pg)
             .with_disk_budget(config.basis_disk_budget_bytes);
-        let cache = Arc::new(cache::BasisCache::new(Some(persist), config.cache_bytes));
+        // bases are computed on a job's pool: the eigensolver gets that pool's threads
+        let cache = Arc::new(cache::BasisCache::new(
+            Some(persist),
+            config.cache_bytes,
+            config.threads_per_job(),
+        ));
         let telemetry = Arc::new(telemetry::Telemetry::default());
         let executor = jobs::Executor::new(
             store.clone(),

@@ -1,12 +1,15 @@
-//! `flowmatch bench eigen MESH [--k 150] [--subdivide N] [--repeats R]`: times the eigenbasis
-//! (assemble + factor + solve) and, in the same run, `scipy.sparse.linalg.eigsh` in
-//! shift-invert mode on the **same** matrices (`benches/eigsh_peer.py`; L written as
-//! MatrixMarket by `sprs::io` (shortest round-trip digits: the exact values), the mass as
-//! `.npy`, the same shift sigma).
-//! The peer runs with one BLAS thread (`OPENBLAS_NUM_THREADS=1` etc., unless already set), as our
-//! solver runs its kernels with `Par::Seq`.
-//! Prints one JSON object: both wall times (min and max over the repeats), their ratio, the
-//! largest relative eigenvalue difference, residuals and peak memory (VmHWM) of both processes.
+//! `flowmatch bench eigen MESH [--k 150] [--subdivide N] [--repeats R] [--threads T]
+//! [--peer-threads P]`: times the eigenbasis (assemble + factor + solve) on T threads
+//! ([`EigenOptions::threads`]; default: the cores) and, in the same run,
+//! `scipy.sparse.linalg.eigsh` in shift-invert mode on the **same** matrices
+//! (`benches/eigsh_peer.py`; L written as MatrixMarket by `sprs::io` (shortest round-trip
+//! digits: the exact values), the mass as `.npy`, the same shift sigma).
+//! Both sides on the same cores: the peer runs with `OMP_NUM_THREADS`, `OPENBLAS_NUM_THREADS`
+//! and `MKL_NUM_THREADS` set to P (default: T), and reports the BLAS threads it actually had
+//! (threadpoolctl, when installed).
+//! Prints one JSON object: both thread counts, both wall times (min and max over the repeats),
+//! their ratio, the largest relative eigenvalue difference, residuals and peak memory (VmHWM) of
+//! both processes.
 
 use crate::cancel::CancelToken;
 use crate::cli::CliResult;
@@ -54,6 +57,12 @@ pub struct Args {
     /// Solver tuning: convergence tolerance (default of EigenOptions when absent).
     #[arg(long)]
     pub tol: Option<f64>,
+    /// Threads of our solver (default: the cores).
+    #[arg(long, default_value_t = crate::cli::available_threads())]
+    pub threads: usize,
+    /// BLAS / OpenMP threads of the scipy peer (default: --threads, the same cores).
+    #[arg(long)]
+    pub peer_threads: Option<usize>,
 }
 
 /// Peak resident set size of this process (VmHWM), bytes.
@@ -82,6 +91,7 @@ pub fn run(args: Args) -> CliResult {
     let mut opts = EigenOptions {
         block_size: args.block,
         max_subspace: args.max_subspace,
+        threads: args.threads,
         ..EigenOptions::default()
     };
     if let Some(t) = args.tol {
@@ -127,8 +137,10 @@ pub fn run(args: Args) -> CliResult {
         "k": args.k,
         "sigma": stats.sigma,
         "repeats": repeats,
+        "threads": args.threads,
         "work_dir": work.display().to_string(),
         "flowmatch": {
+            "threads": args.threads,
             "wall_s": ours,
             "min_s": ours_min,
             "max_s": ours_max,
@@ -157,11 +169,10 @@ pub fn run(args: Args) -> CliResult {
             PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("benches/eigsh_peer.py")
         });
         let mut cmd = std::process::Command::new(&args.python);
-        // one BLAS thread, like our solver (Par::Seq), unless the caller chose otherwise
+        // the peer's BLAS / OpenMP on as many threads as our solver (or --peer-threads)
+        let peer_threads = args.peer_threads.unwrap_or(args.threads).max(1);
         for var in ["OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"] {
-            if std::env::var_os(var).is_none() {
-                cmd.env(var, "1");
-            }
+            cmd.env(var, peer_threads.to_string());
         }
         let output = cmd
             .arg(&script)
@@ -221,6 +232,8 @@ pub fn run(args: Args) -> CliResult {
             .map(|a| a.iter().filter_map(|v| v.as_f64()).fold(0.0, f64::max))
             .unwrap_or(f64::NAN);
         out["scipy"] = serde_json::json!({
+            "threads": peer_threads,
+            "blas_threads": peer["blas_threads"],
             "version": peer["scipy"],
             "wall_s": peer_times,
             "min_s": peer_min,

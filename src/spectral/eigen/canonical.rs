@@ -2,8 +2,7 @@
 //! functions, eigenvalue clusters, and the rotation within each cluster that makes
 //! `Y^T A W` upper triangular with positive diagonal.
 
-use crate::linalg::hash_uniform;
-use faer::linalg::matmul::matmul;
+use crate::linalg::{hash_uniform, matmul_par};
 use faer::{Accum, Mat, Par};
 
 /// Seed of the probe functions of the basis convention (fixed forever: part of the output format).
@@ -32,13 +31,15 @@ pub(super) fn clusters(evals: &[f64], start: usize, tol: f64) -> Vec<(usize, usi
     out
 }
 
-/// Rotate each cluster of `phi`'s columns (from `start` on) to the basis convention.
+/// Rotate each cluster of `phi`'s columns (from `start` on) to the basis convention; `par`:
+/// thread budget of the products (bit-identical results for every value).
 pub(crate) fn canonicalize(
     phi: &mut Mat<f64>,
     evals: &[f64],
     mass: &[f64],
     start: usize,
     tol: f64,
+    par: Par,
 ) {
     let n = phi.nrows();
     for (s, e) in clusters(evals, start, tol) {
@@ -46,13 +47,13 @@ pub(crate) fn canonicalize(
         // G = Y^T A W (d x d)
         let w = Mat::from_fn(n, d, |i, j| mass[i] * probe(i, j));
         let mut g = Mat::<f64>::zeros(d, d);
-        matmul(
+        matmul_par(
             g.as_mut(),
             Accum::Replace,
             phi.subcols(s, d).transpose(),
             w.as_ref(),
             1.0,
-            Par::Seq,
+            par,
         );
         // Q from modified Gram-Schmidt on the columns of G (G = Q R, R_jj > 0); new Y = Y Q.
         let mut q = g.clone();
@@ -78,13 +79,13 @@ pub(crate) fn canonicalize(
             }
         }
         let mut y = Mat::<f64>::zeros(n, d);
-        matmul(
+        matmul_par(
             y.as_mut(),
             Accum::Replace,
             phi.subcols(s, d),
             q.as_ref(),
             1.0,
-            Par::Seq,
+            par,
         );
         phi.subcols_mut(s, d).copy_from(&y);
     }

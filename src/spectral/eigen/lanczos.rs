@@ -3,7 +3,7 @@
 
 use super::{EigenStats, SpectralError};
 use crate::cancel::CancelToken;
-use crate::linalg::{cholqr_pass, dot, hash_uniform, symmetric_evd};
+use crate::linalg::{cholqr_pass_par, dot, hash_uniform, matmul_par, symmetric_evd};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 use std::time::Instant;
@@ -26,24 +26,33 @@ pub(crate) struct LanczosSetup<'a> {
     pub max_restarts: usize,
     pub seed: u64,
     pub cluster_tol: f64,
+    /// Thread budget of the products against the basis (Gram-Schmidt, Ritz vectors, restarts)
+    /// and of Cholesky-QR; results are bit-identical for every value
+    /// ([`crate::linalg::matmul_par`]). The operator `apply` has its own.
+    pub par: Par,
 }
 
 /// `w -= basis (basis^T w)` twice (CGS2); the coefficients are added to `coef` when given.
-fn orth_against(basis: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mut coef: Option<MatMut<'_, f64>>) {
+fn orth_against(
+    basis: MatRef<'_, f64>,
+    mut w: MatMut<'_, f64>,
+    mut coef: Option<MatMut<'_, f64>>,
+    par: Par,
+) {
     if basis.ncols() == 0 {
         return;
     }
     let mut c = Mat::<f64>::zeros(basis.ncols(), w.ncols());
     for _ in 0..2 {
-        matmul(
+        matmul_par(
             c.as_mut(),
             Accum::Replace,
             basis.transpose(),
             w.as_ref(),
             1.0,
-            Par::Seq,
+            par,
         );
-        matmul(w.as_mut(), Accum::Add, basis, c.as_ref(), -1.0, Par::Seq);
+        matmul_par(w.as_mut(), Accum::Add, basis, c.as_ref(), -1.0, par);
         if let Some(cf) = coef.as_mut() {
             for j in 0..c.ncols() {
                 for i in 0..c.nrows() {
@@ -64,6 +73,7 @@ fn orth_local_then_full(
     local: usize,
     mut w: MatMut<'_, f64>,
     mut coef: MatMut<'_, f64>,
+    par: Par,
 ) -> usize {
     let m = basis.ncols();
     let b = w.ncols();
@@ -75,19 +85,20 @@ fn orth_local_then_full(
         cols: usize,
         w: &mut MatMut<'_, f64>,
         coef: &mut MatMut<'_, f64>,
+        par: Par,
     ) {
         let (m, b) = (basis.ncols(), w.ncols());
         let sub = basis.subcols(cols, m - cols);
         let mut cf = Mat::<f64>::zeros(m - cols, b);
-        matmul(
+        matmul_par(
             cf.as_mut(),
             Accum::Replace,
             sub.transpose(),
             w.as_ref(),
             1.0,
-            Par::Seq,
+            par,
         );
-        matmul(w.as_mut(), Accum::Add, sub, cf.as_ref(), -1.0, Par::Seq);
+        matmul_par(w.as_mut(), Accum::Add, sub, cf.as_ref(), -1.0, par);
         for j in 0..b {
             for i in 0..m - cols {
                 coef[(cols + i, j)] += cf[(i, j)];
@@ -95,12 +106,12 @@ fn orth_local_then_full(
         }
     }
     if local > 0 && local < m {
-        pass(basis, local, &mut w, &mut coef);
+        pass(basis, local, &mut w, &mut coef, par);
     }
     let mut passes = 0;
     loop {
         let before: Vec<f64> = (0..b).map(|j| w.as_ref().col(j).norm_l2()).collect();
-        pass(basis, 0, &mut w, &mut coef);
+        pass(basis, 0, &mut w, &mut coef, par);
         passes += 1;
         let ok = (0..b).all(|j| w.as_ref().col(j).norm_l2() >= 0.5 * before[j]);
         if ok || passes >= 3 {
@@ -120,6 +131,7 @@ fn orthonormalize_block(
     ref_norms: &[f64],
     seed: u64,
     counter: &mut u64,
+    par: Par,
 ) -> (Mat<f64>, bool) {
     let b = w.ncols();
     let n = w.nrows();
@@ -133,10 +145,10 @@ fn orthonormalize_block(
                 *x /= nj;
             }
         }
-        if let Some(r1) = cholqr_pass(w) {
+        if let Some(r1) = cholqr_pass_par(w, par) {
             let d = (0..b).map(|j| r1[(j, j)]).fold(f64::INFINITY, f64::min);
             if d > 1e-5
-                && let Some(r2) = cholqr_pass(w)
+                && let Some(r2) = cholqr_pass_par(w, par)
             {
                 let mut r = Mat::<f64>::zeros(b, b);
                 matmul(
@@ -183,7 +195,7 @@ fn orthonormalize_block(
                     Mat::from_fn(n, 1, |p, _| hash_uniform(seed ^ 0x77, p, *counter as usize));
                 *counter += 1;
                 let y0 = y.col(0).norm_l2();
-                orth_against(prev, y.as_mut(), None);
+                orth_against(prev, y.as_mut(), None, par);
                 x = y.col_as_slice(0).to_vec();
                 for _ in 0..2 {
                     for i in 0..j {
@@ -227,8 +239,8 @@ pub(crate) fn block_lanczos(
 
     let mut w = Mat::from_fn(n, b, |i, j| hash_uniform(s.seed, i, j));
     let ref_norms: Vec<f64> = (0..b).map(|j| w.col(j).norm_l2()).collect();
-    orth_against(s.z, w.as_mut(), None);
-    let _ = orthonormalize_block(&mut w, s.z, &ref_norms, s.seed, &mut counter);
+    orth_against(s.z, w.as_mut(), None, s.par);
+    let _ = orthonormalize_block(&mut w, s.z, &ref_norms, s.seed, &mut counter, s.par);
     v.subcols_mut(c, b).copy_from(&w);
     let (mut nexp, mut nv) = (0usize, b); // Krylov columns expanded / stored
     // Rayleigh-Ritz schedule (block counts): the first once the basis holds 1.5 nw vectors,
@@ -248,8 +260,13 @@ pub(crate) fn block_lanczos(
         let ref_norms: Vec<f64> = (0..b).map(|j| w.col(j).norm_l2()).collect();
         let mut coef = Mat::<f64>::zeros(c + nv, b);
         let local = (c + nexp).saturating_sub(b).max(c);
-        stats.full_passes +=
-            orth_local_then_full(v.subcols(0, c + nv), local, w.as_mut(), coef.as_mut());
+        stats.full_passes += orth_local_then_full(
+            v.subcols(0, c + nv),
+            local,
+            w.as_mut(),
+            coef.as_mut(),
+            s.par,
+        );
         h.submatrix_mut(0, nexp, nv, b)
             .copy_from(coef.submatrix(c, 0, nv, b));
         let (r, robust) = orthonormalize_block(
@@ -258,6 +275,7 @@ pub(crate) fn block_lanczos(
             &ref_norms,
             s.seed,
             &mut counter,
+            s.par,
         );
         stats.robust_blocks += robust as usize;
         h.submatrix_mut(nv, nexp, b, b).copy_from(&r);
@@ -312,13 +330,13 @@ pub(crate) fn block_lanczos(
             let theta: Vec<f64> = cols.iter().map(|&cl| theta_asc[cl]).collect();
             let sel = Mat::from_fn(nexp, nw, |i, j| sv[(i, cols[j])]);
             let mut u = Mat::<f64>::zeros(n, nw);
-            matmul(
+            matmul_par(
                 u.as_mut(),
                 Accum::Replace,
                 v.subcols(c, nexp),
                 sel.as_ref(),
                 1.0,
-                Par::Seq,
+                s.par,
             );
             // is the next Ritz value (if well converged) in the same cluster as the last one?
             let cut = nexp > nw && {
@@ -346,13 +364,13 @@ pub(crate) fn block_lanczos(
         let cols: Vec<usize> = (0..p).map(|q| nexp - 1 - q).collect();
         let sel = Mat::from_fn(nexp, p, |i, j| sv[(i, cols[j])]);
         let mut y = Mat::<f64>::zeros(n, p);
-        matmul(
+        matmul_par(
             y.as_mut(),
             Accum::Replace,
             v.subcols(c, nexp),
             sel.as_ref(),
             1.0,
-            Par::Seq,
+            s.par,
         );
         let last = v.subcols(c + nexp, b).to_owned();
         let mut bnew = Mat::<f64>::zeros(b, p);

@@ -15,7 +15,7 @@
 //! - **Start block**: fixed pseudo-random entries (SplitMix64 of the seed, row and column), so the
 //!   run is deterministic.
 //! - **Full reorthogonalisation**: each new block is orthogonalised against the whole basis by
-//!   classical block Gram-Schmidt done twice (CGS2, GEMMs with `Par::Seq`), then orthonormalised
+//!   classical block Gram-Schmidt done twice (CGS2, GEMMs), then orthonormalised
 //!   within the block by Cholesky-QR done twice (falling back to modified Gram-Schmidt with
 //!   random replacement of deficient columns when the block is nearly rank deficient).
 //! - **Rayleigh-Ritz** on the projected matrix `H = V^T M V` every few blocks and whenever the
@@ -26,6 +26,16 @@
 //!
 //! Small problems (the complement of the kernel too small for a Krylov basis) use the dense
 //! reference solver [`compute_eigenbasis_dense`]; [`EigenMethod`] can force either.
+//!
+//! # Threads
+//! [`EigenOptions::threads`] is the caller's budget (the CLI's `--threads`, the service's
+//! threads per job); nothing here reads the environment. With `t > 1` threads the block solves
+//! with the factor run `t` groups of columns at once, and every product against the basis
+//! (Gram-Schmidt, Cholesky-QR, Ritz vectors, restarts, the basis convention and the checks)
+//! splits its output into `t` panels, on the current rayon pool. Each column / entry keeps the
+//! arithmetic of the sequential call, so **the basis is bit-identical whatever the thread
+//! count** (eigenvalues, eigenvectors and signs; tested on generated meshes with 1, 2 and 3
+//! threads). The small dense eigensolves of Rayleigh-Ritz stay sequential.
 //!
 //! # Sign and basis convention (deterministic output)
 //! Let `w_1, w_2, ...` be fixed probe functions, `w_j(i) = u(i, j)` uniform in `[-1, 1]` from a
@@ -49,13 +59,13 @@
 use super::basis::{Eigenbasis, EigenbasisKey};
 use super::operators::{cotangent_stiffness, lumped_mass};
 use crate::cancel::{CancelToken, Canceled};
-use crate::linalg::{SparseLlt, combine, csc_view, symmetric_evd};
+use crate::linalg::{SparseLlt, combine, csc_view, matmul_par, symmetric_evd};
 use crate::mesh::Mesh;
 use canonical::canonicalize;
-use faer::linalg::matmul::matmul;
 use faer::sparse::SparseColMatRef;
 use faer::{Accum, Mat, MatRef, Par};
 use lanczos::{LanczosSetup, block_lanczos};
+use rayon::prelude::*;
 use sprs::CsMat;
 use std::time::Instant;
 
@@ -98,6 +108,20 @@ pub struct EigenOptions {
     /// basis convention (module doc).
     pub cluster_tol: f64,
     pub method: EigenMethod,
+    /// Thread budget (module doc, "Threads"): 1 runs every kernel sequentially (`Par::Seq`);
+    /// `t > 1` uses up to `t` threads of the current rayon pool. 0 counts as 1. The result does
+    /// not depend on it (nor does the basis's cache key).
+    pub threads: usize,
+}
+
+impl EigenOptions {
+    /// The `Par` of [`Self::threads`].
+    pub fn par(&self) -> Par {
+        match std::num::NonZeroUsize::new(self.threads) {
+            Some(t) if t.get() > 1 => Par::Rayon(t),
+            _ => Par::Seq,
+        }
+    }
 }
 
 impl Default for EigenOptions {
@@ -111,6 +135,7 @@ impl Default for EigenOptions {
             seed: 0x5eed_f10e_0000_0001,
             cluster_tol: 1e-8,
             method: EigenMethod::Auto,
+            threads: 1,
         }
     }
 }
@@ -273,6 +298,7 @@ pub fn solve_generalized(
         components: c,
         ..EigenStats::default()
     };
+    let par = opts.par();
     let sqrt_a: Vec<f64> = mass.iter().map(|a| a.sqrt()).collect();
     // Kernel basis in u = A^{1/2} x coordinates: sqrt(a_i) / sqrt(area_c) on component c.
     let mut comp_area = vec![0.0; c];
@@ -353,7 +379,7 @@ pub fn solve_generalized(
                         w[(i, j)] *= s;
                     }
                 }
-                llt.solve_in_place(w.as_mut());
+                llt.solve_in_place_par(w.as_mut(), par);
                 for j in 0..w.ncols() {
                     for (i, s) in sqrt_a.iter().enumerate() {
                         w[(i, j)] *= s;
@@ -371,6 +397,7 @@ pub fn solve_generalized(
                 max_restarts: opts.max_restarts,
                 seed: opts.seed,
                 cluster_tol: opts.cluster_tol,
+                par,
             };
             let (theta, u, cut) = block_lanczos(&lz, cancel, &mut stats)?;
             stats.cut_in_cluster = cut;
@@ -390,9 +417,9 @@ pub fn solve_generalized(
         u / sqrt_a[i]
     });
     drop(u_w);
-    canonicalize(&mut evecs, &evals, mass, nk, opts.cluster_tol);
-    stats.orthonormality_error = orthonormality_error(evecs.as_ref(), mass);
-    stats.max_residual = residuals(l, mass, &evals, evecs.as_ref())
+    canonicalize(&mut evecs, &evals, mass, nk, opts.cluster_tol, par);
+    stats.orthonormality_error = orthonormality_error(evecs.as_ref(), mass, par);
+    stats.max_residual = residuals(l, mass, &evals, evecs.as_ref(), par)
         .map_err(|e| SpectralError::Factorization(e.to_string()))?
         .into_iter()
         .fold(0.0, f64::max);
@@ -400,18 +427,18 @@ pub fn solve_generalized(
     Ok((evals, evecs, stats))
 }
 
-/// `max |Phi^T A Phi - I|` (entrywise).
-pub fn orthonormality_error(phi: MatRef<'_, f64>, mass: &[f64]) -> f64 {
+/// `max |Phi^T A Phi - I|` (entrywise); `par`: thread budget of the product.
+pub fn orthonormality_error(phi: MatRef<'_, f64>, mass: &[f64], par: Par) -> f64 {
     let k = phi.ncols();
     let aphi = Mat::from_fn(phi.nrows(), k, |i, j| mass[i] * phi[(i, j)]);
     let mut g = Mat::<f64>::zeros(k, k);
-    matmul(
+    matmul_par(
         g.as_mut(),
         Accum::Replace,
         phi.transpose(),
         aphi.as_ref(),
         1.0,
-        Par::Seq,
+        par,
     );
     let mut e: f64 = 0.0;
     for j in 0..k {
@@ -424,23 +451,40 @@ pub fn orthonormality_error(phi: MatRef<'_, f64>, mass: &[f64]) -> f64 {
 }
 
 /// Relative residuals `||L x_j - lambda_j A x_j|| / ||A x_j||` (Euclidean norms), one per pair
-/// (`L` in CSC storage).
+/// (`L` in CSC storage); `par`: thread budget (groups of columns of `L Phi` at once).
 pub fn residuals(
     l: &CsMat<f64>,
     mass: &[f64],
     evals: &[f64],
     phi: MatRef<'_, f64>,
+    par: Par,
 ) -> Result<Vec<f64>, crate::linalg::FactorError> {
     let (n, k) = (phi.nrows(), phi.ncols());
+    let lv = csc_view(l)?;
     let mut lx = Mat::<f64>::zeros(n, k);
-    faer::sparse::linalg::matmul::sparse_dense_matmul(
-        lx.as_mut(),
-        Accum::Replace,
-        csc_view(l)?,
-        phi,
-        1.0,
-        Par::Seq,
-    );
+    let t = par.degree().max(1);
+    let groups: Vec<(usize, usize)> = (0..t)
+        .map(|g| (g * k / t, (g + 1) * k / t))
+        .filter(|(a, b)| b > a)
+        .collect();
+    let parts: Vec<Mat<f64>> = groups
+        .par_iter()
+        .map(|&(a, b)| {
+            let mut part = Mat::<f64>::zeros(n, b - a);
+            faer::sparse::linalg::matmul::sparse_dense_matmul(
+                part.as_mut(),
+                Accum::Replace,
+                lv,
+                phi.subcols(a, b - a),
+                1.0,
+                Par::Seq,
+            );
+            part
+        })
+        .collect();
+    for (&(a, b), part) in groups.iter().zip(&parts) {
+        lx.subcols_mut(a, b - a).copy_from(part);
+    }
     Ok((0..k)
         .map(|j| {
             let (mut r2, mut a2) = (0.0, 0.0);

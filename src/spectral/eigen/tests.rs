@@ -284,3 +284,52 @@ fn bad_requests_are_errors() {
     assert_eq!(st.method, "dense");
     assert!(b.evals[1..4].iter().all(|&x| (x - 2.0).abs() < 0.3));
 }
+
+/// The thread budget changes nothing: with 1, 2 and 3 threads the eigenvalues, the eigenvectors
+/// (signs and rotations inside degenerate eigenspaces included), the statistics' counts and the
+/// cache key are identical to the bit, on a sphere (degenerate eigenspaces, basis convention
+/// rotations) and on a capsule forced through thick restarts.
+#[test]
+fn same_basis_bit_for_bit_whatever_the_thread_count() {
+    let cases = [
+        (generate::icosphere(3), 40, 0),
+        (generate::capsule(0.5, 1.5, 24, 14, 7), 30, 72),
+    ];
+    for (m, k, max_subspace) in cases {
+        let run = |threads: usize| {
+            let opts = EigenOptions {
+                threads,
+                max_subspace,
+                ..sparse_opts()
+            };
+            compute_eigenbasis_stats(&m, k, &opts, &CancelToken::never()).unwrap()
+        };
+        let (b1, s1) = run(1);
+        check_quality(&b1, &s1);
+        if max_subspace > 0 {
+            assert!(s1.restarts > 0, "no restart to test");
+        }
+        for threads in [2, 3] {
+            let (bt, st) = run(threads);
+            assert_eq!(bt.key, b1.key, "cache key depends on the thread count");
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&bt.evals),
+                bits(&b1.evals),
+                "{threads} threads: eigenvalues"
+            );
+            for j in 0..k {
+                let (c1, ct) = (b1.evecs.col(j), bt.evecs.col(j));
+                assert!(
+                    (0..m.n_vertices()).all(|i| c1[i].to_bits() == ct[i].to_bits()),
+                    "{threads} threads: eigenvector {j} differs"
+                );
+            }
+            assert_eq!(
+                (st.block_applications, st.restarts, st.rayleigh_ritz),
+                (s1.block_applications, s1.restarts, s1.rayleigh_ritz)
+            );
+            assert_eq!(st.max_residual.to_bits(), s1.max_residual.to_bits());
+        }
+    }
+}

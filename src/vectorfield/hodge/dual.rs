@@ -266,6 +266,8 @@ pub(super) fn lanczos(
         max_restarts: 60,
         seed: 0x9E37_79B9_7F4A_7C15,
         cluster_tol: CLUSTER_TOL,
+        // sequential products, as before (the operator runs its column halves in parallel)
+        par: faer::Par::Seq,
     };
     let mut stats = EigenStats {
         sigma: -dual.sigma,
@@ -278,7 +280,7 @@ pub(super) fn lanczos(
     let mu: Vec<f64> = theta.iter().map(|t| 1.0 / t - dual.sigma).collect();
     // back to x = A_F^{-1/2} u, then the basis convention on face ids
     let mut x = Mat::from_fn(dual.nf, q, |f, j| u[(f, j)] / dual.sqrt_af[f]);
-    canonicalize_columns(&mut x, &mu, dual.af, 0, CLUSTER_TOL);
+    canonicalize_columns(&mut x, &mu, dual.af, 0, CLUSTER_TOL, faer::Par::Seq);
     Ok(dual.forms(&mu, x.as_ref()))
 }
 
