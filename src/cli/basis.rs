@@ -30,8 +30,8 @@ pub struct Args {
     /// Number of eigenvalues printed in the JSON.
     #[arg(long, default_value_t = 10)]
     pub print: usize,
-    /// Threads of the eigensolver (the same basis bit for bit whatever the count; default: the
-    /// cores).
+    /// Threads of the eigensolver (the same basis up to rounding, same signs, whatever the
+    /// count; default: the cores).
     #[arg(long, default_value_t = super::available_threads())]
     pub threads: usize,
 }

@@ -153,8 +153,9 @@ impl SparseLlt {
     /// [`Self::solve_in_place`] with the thread budget `par`: the columns of `rhs` are split
     /// into `par.degree()` contiguous groups solved at the same time (rayon, current pool), each
     /// with the sequential kernels (faer's parallel triangular solves are slower, module doc).
-    /// A column's arithmetic does not depend on the columns solved with it, so the result is
-    /// bit-identical for every `par` (tested).
+    /// The result is bit-identical for every `par` on the tests' factors; faer picks the kernels
+    /// of a supernode's update by size, so on large factors the last bits of a column may depend
+    /// on the size of its group.
     ///
     /// # Panics
     /// If `rhs.nrows() != self.n()`.

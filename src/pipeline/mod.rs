@@ -132,8 +132,8 @@ impl BasisProvider for DirectBasis {
 }
 
 /// Computes every basis afresh with the given eigensolver options (the CLI: its `--threads`
-/// in [`EigenOptions::threads`]). The bases are those of [`DirectBasis`] bit for bit, whatever
-/// the thread count.
+/// in [`EigenOptions::threads`]). The bases are those of [`DirectBasis`] up to rounding
+/// (bit for bit at 12.5k vertices, ~1e-12 with the same signs at 50k; `spectral::eigen` doc).
 #[derive(Clone, Debug, Default)]
 pub struct ComputedBasis {
     pub eigen: EigenOptions,

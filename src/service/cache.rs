@@ -222,8 +222,8 @@ pub struct BasisCache {
 impl BasisCache {
     /// A cache using the crate's eigensolver with `threads` threads (the job's pool size,
     /// [`super::config::WorkerConfig::threads_per_job`]: a basis is computed on the pool of the
-    /// job that needs it), persisted in `persist` when given. The basis, hence its key and its
-    /// stored bytes, does not depend on `threads`.
+    /// job that needs it), persisted in `persist` when given. The basis's key does not depend on
+    /// `threads`, its values only through rounding (`spectral::eigen` doc).
     pub fn new(persist: Option<Persist>, budget: u64, threads: usize) -> BasisCache {
         let opts = EigenOptions {
             threads,

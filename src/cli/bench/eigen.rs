@@ -13,7 +13,7 @@
 
 use crate::cancel::CancelToken;
 use crate::cli::CliResult;
-use crate::formats::npy::write_npy;
+use crate::formats::npy::{write_npy, write_npy_mat};
 use crate::mesh::generate::subdivide_midpoint;
 use crate::mesh::io::{MeshFormat, load_mesh};
 use crate::spectral::{EigenOptions, compute_eigenbasis_stats, cotangent_stiffness, lumped_mass};
@@ -63,6 +63,10 @@ pub struct Args {
     /// BLAS / OpenMP threads of the scipy peer (default: --threads, the same cores).
     #[arg(long)]
     pub peer_threads: Option<usize>,
+    /// Also write our eigenvectors (`evecs_flowmatch.npy`, n x k) into the work directory
+    /// (to compare the bases of two runs, e.g. two thread counts).
+    #[arg(long)]
+    pub write_basis: bool,
 }
 
 /// Peak resident set size of this process (VmHWM), bytes.
@@ -126,6 +130,9 @@ pub fn run(args: Args) -> CliResult {
         &[basis.k()],
         &basis.evals,
     )?;
+    if args.write_basis {
+        write_npy_mat(&work.join("evecs_flowmatch.npy"), basis.evecs.as_ref())?;
+    }
 
     let ours_min = ours.iter().cloned().fold(f64::INFINITY, f64::min);
     let ours_max = ours.iter().cloned().fold(0.0, f64::max);

@@ -32,10 +32,15 @@
 //! threads per job); nothing here reads the environment. With `t > 1` threads the block solves
 //! with the factor run `t` groups of columns at once, and every product against the basis
 //! (Gram-Schmidt, Cholesky-QR, Ritz vectors, restarts, the basis convention and the checks)
-//! splits its output into `t` panels, on the current rayon pool. Each column / entry keeps the
-//! arithmetic of the sequential call, so **the basis is bit-identical whatever the thread
-//! count** (eigenvalues, eigenvectors and signs; tested on generated meshes with 1, 2 and 3
-//! threads). The small dense eigensolves of Rayleigh-Ritz stay sequential.
+//! splits its output into `t` panels, on the current rayon pool. Each product entry keeps the
+//! arithmetic of the sequential call (tested), and each solved column nearly so, so **the basis
+//! does not depend on the thread count beyond rounding, with the same signs**: on the tests'
+//! meshes and on SCAPE mesh000 (12.5k vertices) it is bit-identical for 1, 2 and 3 threads; on
+//! mesh000 subdivided once (50k) 1 and 2 threads give eigenvalues equal to 2e-14 (relative) and
+//! eigenvectors equal to 6e-12 (A-norm of the difference of unit vectors), signs equal (the
+//! cause of the last bits is not isolated; faer chooses its small-product kernels by size). The
+//! test checks 1e-13 / 1e-10 and the signs. The small dense eigensolves of Rayleigh-Ritz stay
+//! sequential.
 //!
 //! # Sign and basis convention (deterministic output)
 //! Let `w_1, w_2, ...` be fixed probe functions, `w_j(i) = u(i, j)` uniform in `[-1, 1]` from a
@@ -110,7 +115,7 @@ pub struct EigenOptions {
     pub method: EigenMethod,
     /// Thread budget (module doc, "Threads"): 1 runs every kernel sequentially (`Par::Seq`);
     /// `t > 1` uses up to `t` threads of the current rayon pool. 0 counts as 1. The result does
-    /// not depend on it (nor does the basis's cache key).
+    /// not depend on it beyond rounding (module doc), and the basis's cache key not at all.
     pub threads: usize,
 }
 

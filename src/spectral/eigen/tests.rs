@@ -285,12 +285,13 @@ fn bad_requests_are_errors() {
     assert!(b.evals[1..4].iter().all(|&x| (x - 2.0).abs() < 0.3));
 }
 
-/// The thread budget changes nothing: with 1, 2 and 3 threads the eigenvalues, the eigenvectors
-/// (signs and rotations inside degenerate eigenspaces included), the statistics' counts and the
-/// cache key are identical to the bit, on a sphere (degenerate eigenspaces, basis convention
-/// rotations) and on a capsule forced through thick restarts.
+/// The thread budget changes the basis by rounding only (module doc): with 1, 2 and 3 threads
+/// the eigenvalues agree to 1e-13 (relative), the eigenvectors to 1e-10 in A-norm with the same
+/// signs (rotations inside degenerate eigenspaces included: the sphere), and the cache key is
+/// the same; on a sphere (degenerate eigenspaces) and on a capsule forced through thick
+/// restarts. (On these meshes the results are in fact bit-identical today.)
 #[test]
-fn same_basis_bit_for_bit_whatever_the_thread_count() {
+fn same_basis_whatever_the_thread_count() {
     let cases = [
         (generate::icosphere(3), 40, 0),
         (generate::capsule(0.5, 1.5, 24, 14, 7), 30, 72),
@@ -311,25 +312,28 @@ fn same_basis_bit_for_bit_whatever_the_thread_count() {
         }
         for threads in [2, 3] {
             let (bt, st) = run(threads);
+            check_quality(&bt, &st);
             assert_eq!(bt.key, b1.key, "cache key depends on the thread count");
-            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(
-                bits(&bt.evals),
-                bits(&b1.evals),
-                "{threads} threads: eigenvalues"
-            );
             for j in 0..k {
-                let (c1, ct) = (b1.evecs.col(j), bt.evecs.col(j));
+                let (l1, lt) = (b1.evals[j], bt.evals[j]);
                 assert!(
-                    (0..m.n_vertices()).all(|i| c1[i].to_bits() == ct[i].to_bits()),
-                    "{threads} threads: eigenvector {j} differs"
+                    (l1 - lt).abs() <= 1e-13 * l1.abs().max(b1.evals[k - 1] * 1e-3),
+                    "{threads} threads: eigenvalue {j}: {l1} vs {lt}"
+                );
+                let (c1, ct) = (b1.evecs.col(j), bt.evecs.col(j));
+                let (mut d2, mut dot) = (0.0, 0.0);
+                for i in 0..m.n_vertices() {
+                    let a = b1.mass[i];
+                    d2 += a * (c1[i] - ct[i]).powi(2);
+                    dot += a * c1[i] * ct[i];
+                }
+                assert!(dot > 0.0, "{threads} threads: eigenvector {j} flipped");
+                assert!(
+                    d2.sqrt() <= 1e-10,
+                    "{threads} threads: eigenvector {j} differs by {} (A-norm)",
+                    d2.sqrt()
                 );
             }
-            assert_eq!(
-                (st.block_applications, st.restarts, st.rayleigh_ritz),
-                (s1.block_applications, s1.restarts, s1.rayleigh_ritz)
-            );
-            assert_eq!(st.max_residual.to_bits(), s1.max_residual.to_bits());
         }
     }
 }
