@@ -21,7 +21,7 @@ pub struct SurfaceIndex<'a> {
 }
 
 impl<'a> SurfaceIndex<'a> {
-    /// Builds the grid with about one cell per face (cell edge at least the mean edge length).
+    /// Builds the grid (cell edge 1.5 mean edge lengths, at most 8 cells per face).
     pub fn new(mesh: &'a Mesh) -> SurfaceIndex<'a> {
         let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
         for p in &mesh.vertices {
@@ -42,10 +42,13 @@ impl<'a> SurfaceIndex<'a> {
             edge_sum += dot(e, e).sqrt();
         }
         let mean_edge = edge_sum / nf;
-        let cell = ((ext[0] * ext[1] * ext[2] / nf).cbrt())
-            .max(mean_edge)
+        // About 1.5 mean edges a cell (a surface fills little of its box, so one cell per face
+        // of the box's volume would put hundreds of faces in a cell), at most 8 cells a face.
+        let cell = (1.5 * mean_edge)
+            .max((ext[0] * ext[1] * ext[2] / (8.0 * nf)).cbrt())
+            .max(ext.iter().fold(0.0f64, |a, &b| a.max(b)) / 1024.0)
             .max(1e-12);
-        let dims = [0, 1, 2].map(|d| ((ext[d] / cell).ceil() as usize).clamp(1, 1 << 10));
+        let dims = [0, 1, 2].map(|d| ((ext[d] / cell).ceil() as usize).clamp(1, 1025));
         let n_cells = dims[0] * dims[1] * dims[2];
         let cell_range = |lo_p: [f64; 3], hi_p: [f64; 3]| {
             let r = |d: usize, x: f64| {
