@@ -38,7 +38,8 @@ if not a.render_only:
         started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
         rec = json.loads(out)
-        rec["command"] = " ".join(shlex.quote(c) for c in cmd)
+        # the binary as `flowmatch` (no machine path in the page)
+        rec["command"] = " ".join(shlex.quote(c) for c in ["flowmatch"] + cmd[1:])
         rec["started"] = started
         rec["load_before_after"] = [load_before, os.getloadavg()[0]]
         rec["commit"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
