@@ -63,9 +63,9 @@ impl<'a> SurfaceIndex<'a> {
             let pts = mesh.face_points(f);
             let mut b = (pts[0], pts[0]);
             for p in &pts[1..] {
-                for d in 0..3 {
-                    b.0[d] = b.0[d].min(p[d]);
-                    b.1[d] = b.1[d].max(p[d]);
+                for (d, &x) in p.iter().enumerate() {
+                    b.0[d] = b.0[d].min(x);
+                    b.1[d] = b.1[d].max(x);
                 }
             }
             cell_range(b.0, b.1)

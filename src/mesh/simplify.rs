@@ -184,7 +184,7 @@ pub fn simplify_to(
         meshopt::SimplifyOptions::Regularize,
         None,
     );
-    if out.len() < 12 || out.len() % 3 != 0 {
+    if out.len() < 12 || !out.len().is_multiple_of(3) {
         return Err(SimplifyError::Invalid(format!(
             "the simplifier returned {} indices",
             out.len()

@@ -185,10 +185,10 @@ impl Plan {
                 Some(InitialMap::from_points(&pts))
             }
         };
-        let ground_truth = match &input.ground_truth {
-            None => None,
-            Some(gt) => Some(self.coarse_ground_truth(gt, fine_t, &coarse_t_index, input)),
-        };
+        let ground_truth = input
+            .ground_truth
+            .as_ref()
+            .map(|gt| self.coarse_ground_truth(gt, fine_t, &coarse_t_index, input));
         let mut options = input.options.clone();
         options.multiresolution.enabled = false;
         rec.time("multiresolution_transfer", t);
