@@ -682,6 +682,14 @@ components:
             rings: {type: integer, minimum: 0, description: search radius in target vertex rings (default 2)}
             dirichlet: {type: number, minimum: 0, description: weight mu of the smoothed-coordinate (Dirichlet) channel; 0 = plain spectral projection (default 0)}
             smoothing: {type: number, minimum: 0, description: smoothing time in squared mean edge lengths (default 1)}
+            corner_weight:
+              type: number
+              minimum: 0
+              exclusiveMaximum: 1
+              description: >-
+                beta of the point step's objective (1 - beta) |q - E(x)|^2 + beta sum_i b_i |q - E_i|^2
+                over the corners of x's face; 0 = closest point on the embedded triangle (default 0),
+                towards 1 = the nearest vertex
             untangle: {type: integer, minimum: 0, description: maximum passes of the barrier untangler after the refinement (default 10; 0 = none)}
             start:
               type: string

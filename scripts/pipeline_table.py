@@ -80,9 +80,15 @@ L = ["# Stage times and peak memory against n", "",
      "`pipeline::multires`): both are simplified to about 12,500 vertices, the stages run on the "
      "coarse pair and every map is lifted back to every vertex; `timings_s.simplify` and "
      "`multiresolution_lift` are those steps (simplification precedes the first stage mark, the "
-     "lift is inside `refine`). The error is over the vertices with a ground truth: after "
-     "subdivision of SCAPE's meshes only the original vertices (their triangulations differ, so "
-     "the edge midpoints do not correspond; `bench pipeline --identity`).", "",
+     "lift is inside `refine`). The job runs without a ground truth, as a user's does (its "
+     "metrics stage measures distortion only); the final map's mean geodesic error is measured "
+     "after it by the same evaluator, untimed (`evaluation_s` in the JSON). The error is over the "
+     "vertices with a ground truth: after subdivision of SCAPE's meshes only the original "
+     "vertices (their triangulations differ, so the edge midpoints do not correspond; `bench "
+     "pipeline --identity`). Subdivision does not move the surface, so the subdivided job's map "
+     "at the original vertices is also a map between the original meshes: the row 'on the "
+     "original 12.5k meshes' measures it there, with the 12.5k job's evaluator, points and "
+     "meshes (the heat method's own error differs between resolutions).", "",
      "| stage | " + " | ".join(f"n = {r['vertices'][0]:,}" for r in recs) + " |",
      "|---|" + "---|" * len(recs)]
 for st in stages:
@@ -95,6 +101,9 @@ L.append("| **total** | " + " | ".join(f"**{r['cold']['wall_s']:.1f} s**" for r 
 L.append("| mean geodesic error (refined map) | " + " | ".join(
     "–" if r["cold"].get("mean_error") is None else f"{r['cold']['mean_error']:.4f}" for r in recs) + " |")
 L.append("| error measured on | " + " | ".join(r.get("error_on", "all vertices") for r in recs) + " |")
+L.append("| same, on the original 12.5k meshes | " + " | ".join(
+    "–" if r["cold"].get("mean_error_on_original_meshes") is None
+    else f"{r['cold']['mean_error_on_original_meshes']:.4f}" for r in recs) + " |")
 L.append("| stages ran on (vertices, source / target) | " + " | ".join(
     "full resolution" if not r["cold"].get("multiresolution") else
     f"{r['cold']['multiresolution']['source_vertices']:,} / {r['cold']['multiresolution']['target_vertices']:,}"
@@ -113,6 +122,31 @@ L.append("| ours / pyFM: cold, second job | " + " | ".join(
     for r in recs) + " |")
 L.append("| load average before → after | " + " | ".join(
     f"{r['load_before_after'][0]:.1f} → {r['load_before_after'][1]:.1f}" for r in recs) + " |")
+# issue 15's targets, from the records present
+by_n = {r["subdivide"]: r for r in recs}
+checks = []
+if 0 in by_n and by_n[0].get("ratio_cold_over_pyfm") is not None:
+    r = by_n[0]
+    checks.append(f"12.5k pair, ours / pyFM cold: {r['ratio_cold_over_pyfm']:.2f} (target ≤ 0.33: "
+                  f"{'met' if r['ratio_cold_over_pyfm'] <= 1 / 3 else 'not met'})")
+    if r.get("ratio_cached_over_pyfm") is not None:
+        checks.append(f"12.5k pair, second job / pyFM: {r['ratio_cached_over_pyfm']:.2f} (target ≤ 0.17: "
+                      f"{'met' if r['ratio_cached_over_pyfm'] <= 1 / 6 else 'not met'})")
+if 2 in by_n:
+    r = by_n[2]
+    peak = max((s["peak_rss_bytes"] or 0) for s in r["cold"]["stages"]) / 2**30
+    checks.append(f"200k pair: {r['cold']['wall_s']:.1f} s (target < 60 s: "
+                  f"{'met' if r['cold']['wall_s'] < 60 else 'not met'}), peak {peak:.2f} GiB (target < 4: "
+                  f"{'met' if peak < 4 else 'not met'})")
+    e2 = r["cold"].get("mean_error_on_original_meshes")
+    e0 = by_n.get(0, {}).get("cold", {}).get("mean_error")
+    if e2 is not None and e0 is not None:
+        checks.append(f"200k map's mean error on the original meshes' vertices {e2:.4f} against "
+                      f"{e0:.4f} for the 12.5k job (same evaluator, meshes and points; target: no worse: "
+                      f"{'met' if e2 <= e0 else 'not met'})")
+if checks:
+    L += ["", "Issue 15's targets on these runs (load average in the table: a run above 1.5 is under load):", ""]
+    L += ["- " + c for c in checks]
 L += ["", "Runs (commit, start, command):", ""]
 for r in recs:
     L.append(f"- n = {r['vertices'][0]:,}: `{r.get('commit', '?')}`, {r.get('started', '?')}: `{r['command']}`")

@@ -14,6 +14,7 @@ SETS (pairs in this order; `--pairs N` keeps the first N of each set)
                ordered round by round: the first pair of every class, then the second ones.
                Ground truth corres/A.vts, corres/B.vts, symmetric corres/B.sym.vts.
   faust5       FAUST-5k, the first 5 pairs of test_pairs.txt with both shapes in 080-089.
+  faust_more   FAUST-5k, the other 5 such pairs (a held-out check: no constant was chosen on them).
   scape_cgt10  the first 10 SCAPE pairs with C = C_gt (scripts/cgt_distorted_t0.py) and BIM's T0
                (`flowmatch bim S T`), as scripts/refine_cgt_eval.py makes them.
   scape_res5   the first 5 SCAPE pairs with the target subdivided once (1-to-4 midpoint, ~50k
@@ -55,7 +56,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
 sys.path.insert(0, HERE)  # scripts/icosphere.py
 
-SETS = ["scape71", "tosca16", "faust5", "scape_cgt10", "scape_res5", "holes"]
+SETS = ["scape71", "tosca16", "faust5", "faust_more", "scape_cgt10", "scape_res5", "holes"]
 TOOL_HINT = "pip install pyfmaps pygeodesic   (see ../shared/peers/README.md)"
 
 
@@ -189,11 +190,14 @@ def make_sets(a, names):
             by_class.setdefault(s.rstrip("0123456789"), []).append((s, t))
         rounds = [[v[i] for v in by_class.values() if len(v) > i] for i in range(2)]
         out["tosca16"] = [vts_pair(t5, s, t) for r in rounds for s, t in r]
-    if "faust5" in names:
+    if "faust5" in names or "faust_more" in names:
         inside = lambda n: n.startswith("tr_reg_08") and len(n) == 10
         pairs = [p for p in pair_list(os.path.join(d, "faust-5k", "test_pairs.txt"))
-                 if inside(p[0]) and inside(p[1])][:5]
-        out["faust5"] = [vts_pair(f5, s, t) for s, t in pairs]
+                 if inside(p[0]) and inside(p[1])]
+        if "faust5" in names:
+            out["faust5"] = [vts_pair(f5, s, t) for s, t in pairs[:5]]
+        if "faust_more" in names:
+            out["faust_more"] = [vts_pair(f5, s, t) for s, t in pairs[5:]]
     if "holes" in names:
         gen = os.path.join(a.workdir, "holes_generated")
         out["holes"] = [vts_pair(t5, "victoria0", "victoria10", "holes"),
@@ -450,6 +454,7 @@ SET_TITLES = {
     "tosca16": "TOSCA-5k, the first 2 test pairs of each of the 8 classes (`tosca-5k/test_pairs.txt`; "
                "first pair of every class, then the second ones), dense `.vts` ground truth",
     "faust5": "FAUST-5k, the first 5 test pairs with both shapes in 080–089, dense `.vts` ground truth",
+    "faust_more": "FAUST-5k, the other 5 test pairs with both shapes in 080–089 (held out: no constant was chosen on them), dense `.vts` ground truth",
     "scape_cgt10": "SCAPE, first 10 pairs, C = C_gt (`scripts/cgt_distorted_t0.py`) and BIM's T0 "
                    "(`flowmatch bim S T`) given to `match --init --fmap`",
     "scape_res5": "SCAPE, first 5 pairs, target subdivided once (1-to-4 midpoint, ~50k vertices): pairs of "
@@ -467,6 +472,7 @@ TARGETS = {  # issue 13 "Must show", for flowmatch's final map
                 "flipped": ("≤ 0.005", lambda v, zo, gt: v <= 0.005), "seconds": LT_ZO},
     "tosca16": {"mean": LT_ZO, "stretch5": LT_ZO, "flipped": LT_ZO},
     "faust5": {"mean": LT_ZO, "stretch5": LT_ZO, "flipped": LT_ZO},
+    "faust_more": {"mean": LT_ZO, "stretch5": LT_ZO, "flipped": LT_ZO},
     "scape_cgt10": {"mean": ("≤ 0.005", lambda v, zo, gt: v <= 0.005), "stretch5": GT15, "flipped": GT15},
     "scape_res5": {"mean": LT_ZO, "stretch5": LT_ZO, "flipped": LT_ZO},
     "holes": {},
@@ -496,7 +502,7 @@ def value(r, method, col):
 
 def set_section(d):
     s, recs = d["set"], d["records"]
-    sym = s in ("tosca16", "faust5") or (s == "holes")
+    sym = s in ("tosca16", "faust5", "faust_more") or (s == "holes")
     cols = [c for c in COLS if c[0] != "sym_mean" or sym]
     ok = [r for r in recs if r["status"] == "ok"]
     fm_ran = sum(1 for r in recs if "flowmatch" in r)
@@ -630,7 +636,7 @@ def check_tools(a, sets):
         if r.returncode != 0:
             missing.append(f"python module {mod} ({TOOL_HINT})")
     for s in sets:
-        sub = {"faust5": "faust-5k", "tosca16": "tosca-5k", "holes": "tosca-5k"}.get(s, "scape")
+        sub = {"faust5": "faust-5k", "faust_more": "faust-5k", "tosca16": "tosca-5k", "holes": "tosca-5k"}.get(s, "scape")
         folder = os.path.join(a.data, sub)
         if not os.path.isdir(folder):
             missing.append(f"data folder {folder} (--data DIR)")

@@ -74,7 +74,7 @@ fn read_mat(path: &Path) -> Result<faer::Mat<f64>, String> {
 }
 
 /// `base` with the fields of the JSON object `json` replaced (one level deep for nested objects).
-fn merge_options(base: &PipelineOptions, json: &str) -> Result<PipelineOptions, String> {
+pub(crate) fn merge_options(base: &PipelineOptions, json: &str) -> Result<PipelineOptions, String> {
     let over: serde_json::Value =
         serde_json::from_str(json).map_err(|e| format!("--options: not JSON: {e}"))?;
     let serde_json::Value::Object(over) = over else {

@@ -83,6 +83,10 @@ pub struct RefineOptions {
     pub dirichlet: f64,
     /// tau in squared mean source edge lengths.
     pub smoothing: f64,
+    /// beta of the point step's objective `(1 - beta) |Q[p] - E(x)|^2 + beta sum_i b_i
+    /// |Q[p] - E_i|^2` over the corners i of x's face (`project::corner_weighted_on_triangle`);
+    /// 0 = closest point on the embedded triangle, towards 1 = nearest vertex. In [0, 1).
+    pub corner_weight: f64,
     /// Maximum number of untangling passes (module doc, `flow::untangle`); 0 = none.
     pub untangle: usize,
     /// The map the refinement starts from (the pipeline's choice; [`RefineStart`]).
@@ -119,6 +123,7 @@ impl Default for RefineOptions {
             rings: 2,
             dirichlet: 0.0,
             smoothing: 1.0,
+            corner_weight: 0.0,
             untangle: 10,
             start: RefineStart::Best,
             point_map_k0: None,
@@ -263,6 +268,12 @@ fn refine_run(
             init.len(),
         )));
     }
+    if !(0.0..1.0).contains(&opts.corner_weight) {
+        return Err(RefineError::InvalidOption(format!(
+            "refine.corner_weight = {} is outside [0, 1)",
+            opts.corner_weight
+        )));
+    }
     if opts.step == 0 {
         return Err(RefineError::InvalidOption(
             "refine.step must be >= 1".into(),
@@ -363,6 +374,7 @@ fn refine_run(
             faces: &target.faces,
             adjacency,
             vertex_faces,
+            corner_weight: opts.corner_weight,
         };
         let proposals: Vec<SurfacePoint> = (0..nn)
             .into_par_iter()

@@ -8,6 +8,27 @@ use crate::mesh::{Normalise, VertexAdjacency, closest_bary};
 /// tests ([`crate::mesh::closest_bary`]) use only dot products, so they hold in R^d unchanged;
 /// here they come from the Gram entries of `ab`, `ac`, `ap`. All slices have length d.
 pub fn closest_on_triangle(p: &[f64], a: &[f64], b: &[f64], c: &[f64]) -> ([f64; 3], f64) {
+    corner_weighted_on_triangle(p, a, b, c, 0.0)
+}
+
+/// The minimiser over the triangle `(a, b, c)` of R^d of
+/// `J(x) = (1 - beta) |p - x|^2 + beta sum_i b_i(x) |p - corner_i|^2` (b_i = barycentric
+/// weights of x), and `J` there; `0 <= beta < 1`. `beta = 0` is the closest point; `beta -> 1`
+/// tends to the nearest corner. The second term is the first plus the spread of the corners
+/// about x, `sum_i b_i |corner_i - x|^2`: it removes the advantage that averaging gives an
+/// interior point when the corners carry independent noise (refinement module doc).
+///
+/// With `v, w` the weights of `b, c`, `J = |ap|^2 - 2 v ab.ap - 2 w ac.ap + beta (v |ab|^2 +
+/// w |ac|^2) + (1 - beta) |v ab + w ac|^2`: the closest-point problem of
+/// [`crate::mesh::closest_bary`] with `ab.ap` replaced by `(ab.ap - beta |ab|^2 / 2) / (1 - beta)`
+/// (likewise `ac.ap`), scaled by `1 - beta`.
+pub fn corner_weighted_on_triangle(
+    p: &[f64],
+    a: &[f64],
+    b: &[f64],
+    c: &[f64],
+    beta: f64,
+) -> ([f64; 3], f64) {
     // Gram entries of ab = b - a, ac = c - a, ap = p - a.
     let (mut abab, mut abac, mut acac, mut abap, mut acap, mut apap) =
         (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
@@ -20,22 +41,31 @@ pub fn closest_on_triangle(p: &[f64], a: &[f64], b: &[f64], c: &[f64]) -> ([f64;
         acap += ac * ap;
         apap += ap * ap;
     }
+    let keep = 1.0 - beta;
+    let (abap_m, acap_m) = if beta == 0.0 {
+        (abap, acap)
+    } else {
+        (
+            (abap - 0.5 * beta * abab) / keep,
+            (acap - 0.5 * beta * acac) / keep,
+        )
+    };
     // bp = ap - ab and cp = ap - ac give the other four dot products of Ericson's tests.
     let bary = closest_bary(
         [
-            abap,
-            acap,
-            abap - abab,
-            acap - abac,
-            abap - abac,
-            acap - acac,
+            abap_m,
+            acap_m,
+            abap_m - abab,
+            acap_m - abac,
+            abap_m - abac,
+            acap_m - acac,
         ],
         Normalise::Divide,
     );
     let (v, w) = (bary[1], bary[2]);
-    // |ap - v ab - w ac|^2
-    let d2 = apap - 2.0 * (v * abap + w * acap) + v * v * abab + 2.0 * v * w * abac + w * w * acac;
-    (bary, d2.max(0.0))
+    let quad = v * v * abab + 2.0 * v * w * abac + w * w * acac;
+    let j = apap - 2.0 * (v * abap + w * acap) + beta * (v * abab + w * acac) + keep * quad;
+    (bary, j.max(0.0))
 }
 
 /// Scratch of [`LocalSearch::best_point`] (one per thread): generation stamps per target vertex.
@@ -64,6 +94,8 @@ pub struct LocalSearch<'a> {
     pub faces: &'a [[u32; 3]],
     pub adjacency: &'a VertexAdjacency,
     pub vertex_faces: &'a [Vec<u32>],
+    /// beta of [`corner_weighted_on_triangle`] (`refine.corner_weight`).
+    pub corner_weight: f64,
 }
 
 impl LocalSearch<'_> {
@@ -81,7 +113,7 @@ impl LocalSearch<'_> {
 
     /// The point of M closest to the query `x` (length d) in the embedding, searched locally:
     /// the target vertices within `rings` rings of `face`'s corners are ranked by distance to
-    /// `x`, then `x` is projected ([`closest_on_triangle`]) onto every face incident to the two
+    /// `x`, then `x` is projected ([`corner_weighted_on_triangle`]) onto every face incident to the two
     /// best vertices and onto `face` itself. Returns `(face, bary, squared distance)`.
     pub fn best_point(
         &self,
@@ -129,7 +161,13 @@ impl LocalSearch<'_> {
         let mut best = (face, [1.0 / 3.0; 3], f64::INFINITY);
         let mut try_face = |f: u32| {
             let [i, j, k] = self.faces[f as usize];
-            let (bary, d2) = closest_on_triangle(x, self.row(i), self.row(j), self.row(k));
+            let (bary, d2) = corner_weighted_on_triangle(
+                x,
+                self.row(i),
+                self.row(j),
+                self.row(k),
+                self.corner_weight,
+            );
             if d2 < best.2 {
                 best = (f, bary, d2);
             }

@@ -1,4 +1,4 @@
-use super::project::closest_on_triangle;
+use super::project::{closest_on_triangle, corner_weighted_on_triangle};
 use super::*;
 use crate::cancel::CancelToken;
 use crate::flow::tracer::{TraceOptions, Tracer};
@@ -21,6 +21,61 @@ fn refine(
 ) -> Result<RefineResult, RefineError> {
     let (gn, gm) = (MeshGeometry::new(n), MeshGeometry::new(m));
     RefineSetup::new(&gn, &gm, bn, bm, opts)?.refine(init, fixed_c, fallback, opts, cancel)
+}
+
+#[test]
+fn corner_weighted_point_matches_a_dense_search_and_tends_to_the_nearest_corner() {
+    let a = [0.0, 0.0, 0.0, 0.0, 0.0];
+    let b = [1.0, 0.2, 0.0, -0.3, 0.1];
+    let c = [0.1, 1.0, 0.4, 0.0, -0.2];
+    let queries = [
+        [0.3, 0.3, 0.5, 0.2, -0.4],
+        [2.0, 0.0, 0.0, 0.0, 0.0],
+        [0.45, 0.5, 0.2, -0.1, -0.05],
+        [0.6, 0.7, 0.1, -0.2, 0.0],
+    ];
+    let d2 =
+        |x: &[f64], y: &[f64]| -> f64 { x.iter().zip(y).map(|(s, t)| (s - t) * (s - t)).sum() };
+    for beta in [0.25, 0.6] {
+        for p in &queries {
+            let (bary, j) = corner_weighted_on_triangle(p, &a, &b, &c, beta);
+            assert!(
+                bary.iter().all(|&x| x >= -1e-12) && (bary.iter().sum::<f64>() - 1.0).abs() < 1e-12
+            );
+            // J evaluated directly, on the returned point and on a grid
+            let objective = |u: f64, v: f64, w: f64| {
+                let x: Vec<f64> = (0..5).map(|t| u * a[t] + v * b[t] + w * c[t]).collect();
+                (1.0 - beta) * d2(p, &x) + beta * (u * d2(p, &a) + v * d2(p, &b) + w * d2(p, &c))
+            };
+            assert!((objective(bary[0], bary[1], bary[2]) - j).abs() < 1e-12);
+            let n = 400;
+            let mut best = f64::INFINITY;
+            for i in 0..=n {
+                for k in 0..=(n - i) {
+                    let (v, w) = (i as f64 / n as f64, k as f64 / n as f64);
+                    best = best.min(objective(1.0 - v - w, v, w));
+                }
+            }
+            assert!(j <= best + 1e-12, "{beta} {p:?}: {j} > grid {best}");
+            assert!(best - j < 1e-4, "{beta} {p:?}: {j} far below grid {best}");
+        }
+    }
+    // beta = 0 is the closest point; beta near 1 the nearest corner
+    let p = [0.45, 0.5, 0.2, -0.1, -0.05];
+    assert_eq!(
+        corner_weighted_on_triangle(&p, &a, &b, &c, 0.0),
+        closest_on_triangle(&p, &a, &b, &c)
+    );
+    let (inside, _) = closest_on_triangle(&p, &a, &b, &c);
+    assert!(inside.iter().all(|&x| x > 0.05), "{inside:?}");
+    let nearest = [d2(&p, &a), d2(&p, &b), d2(&p, &c)]
+        .iter()
+        .enumerate()
+        .min_by(|x, y| x.1.total_cmp(y.1))
+        .map(|(i, _)| i)
+        .unwrap_or(0);
+    let (corner, _) = corner_weighted_on_triangle(&p, &a, &b, &c, 0.99);
+    assert!((corner[nearest] - 1.0).abs() < 1e-12, "{corner:?}");
 }
 
 #[test]
@@ -187,6 +242,15 @@ fn invalid_refine_inputs_are_named() {
         }),
         RefineError::InvalidOption(_)
     ));
+    for corner_weight in [-0.1, 1.0, f64::NAN] {
+        assert!(matches!(
+            bad(RefineOptions {
+                corner_weight,
+                ..Default::default()
+            }),
+            RefineError::InvalidOption(_)
+        ));
+    }
     assert!(matches!(
         bad(RefineOptions {
             k_final: Some(11),

@@ -1,6 +1,6 @@
 //! `flowmatch bench pipeline SOURCE TARGET [--subdivide N] [--k 150] [--fields 50] [--cached]
-//! [--peer peers/pyfm_baseline.py | --no-peer]`: one whole `flowmatch match` job (default
-//! options) with the seconds and the peak resident memory of every stage, and in the same
+//! [--options JSON] [--peer peers/pyfm_baseline.py | --no-peer]`: one whole `flowmatch match`
+//! job (default options, or `--options` over them) with the seconds and the peak resident memory of every stage, and in the same
 //! invocation pyFM's pipeline (eigenbases, descriptors, fit, ZoomOut 30 -> k;
 //! `pyfm_baseline.py --zoomout`) on the same meshes.
 //!
@@ -9,6 +9,12 @@
 //! directory, so both sides see the same meshes. `--cached` runs the job a second time with the
 //! eigenbases and the target's field set of the first run kept, as the service's second job on
 //! the same meshes.
+//!
+//! The timed job runs without a ground truth, as a user's job does (its metrics stage then
+//! measures distortion only: on a 200k pair the geodesic errors of its four maps took 22 s, a
+//! third of the job); with `--identity` the final map's mean geodesic error is measured after
+//! the job by the same evaluator (`mean_error`, untimed: `evaluation_s`). pyFM's time does not
+//! include an evaluation either.
 //!
 //! `--identity` after subdivision ([`identity_after_subdivision`]): vertex i <-> i holds for the
 //! original vertices; the new (edge-midpoint) vertices correspond only when both meshes had the
@@ -25,9 +31,9 @@
 use super::eigen::peak_rss_bytes;
 use crate::cancel::CancelToken;
 use crate::cli::CliResult;
-use crate::mesh::Mesh;
 use crate::mesh::generate::subdivide_midpoint;
 use crate::mesh::io::{MeshFormat, load_mesh, write_mesh};
+use crate::mesh::{Mesh, SurfacePoint};
 use crate::pipeline::{
     BasisProvider, DirectBasis, FieldBasisKind, FieldSet, GroundTruth, PipelineError,
     PipelineInput, PipelineOptions, Stage, run as run_job,
@@ -74,6 +80,10 @@ pub struct Args {
     /// Write our result JSON here as well.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Job options as a JSON object, as `flowmatch match --options` (applied over `--k` and
+    /// `--fields`; e.g. `{"multiresolution": {"enabled": false}}` for the full-resolution path).
+    #[arg(long)]
+    pub options: Option<String>,
 }
 
 /// Eigenbases and field sets kept in memory across runs (the service's caches, one process).
@@ -113,7 +123,13 @@ fn reset_peak() -> bool {
 }
 
 /// One timed job: the result JSON, per-stage (seconds between stage changes, peak RSS bytes).
-fn timed_job(input: &PipelineInput, bases: &dyn BasisProvider) -> Result<(Value, Value), String> {
+/// The job runs without a ground truth, as a user's does; with `evaluation` the final map's
+/// mean geodesic errors are measured after it (untimed, `evaluation_s`).
+fn timed_job(
+    input: &PipelineInput,
+    evaluation: Option<&Evaluation>,
+    bases: &dyn BasisProvider,
+) -> Result<(Value, Value), String> {
     let marks: Mutex<Vec<(Stage, Instant, Option<u64>)>> = Mutex::new(Vec::new());
     let resettable = reset_peak();
     let close = |v: &mut Vec<(Stage, Instant, Option<u64>)>| {
@@ -152,7 +168,14 @@ fn timed_job(input: &PipelineInput, bases: &dyn BasisProvider) -> Result<(Value,
         })
         .collect();
     let res = serde_json::to_value(&result).map_err(|e| e.to_string())?;
-    let mean_error = res["metrics"]["refine"]["geodesic_error"]["mean"].clone();
+    let (mean_error, mean_error_original, evaluation_s) = match evaluation {
+        Some(ev) => {
+            let t = Instant::now();
+            let (e, e0) = ev.errors(input, &result)?;
+            (json!(e), json!(e0), json!(t.elapsed().as_secs_f64()))
+        }
+        None => (Value::Null, Value::Null, Value::Null),
+    };
     Ok((
         res,
         json!({
@@ -161,13 +184,22 @@ fn timed_job(input: &PipelineInput, bases: &dyn BasisProvider) -> Result<(Value,
             "timings_s": result.timings_s,
             "peak_rss_is_per_stage": resettable,
             "mean_error": mean_error,
+            "mean_error_on_original_meshes": mean_error_original,
+            "evaluation_s": evaluation_s,
             "multiresolution": result.multiresolution,
         }),
     ))
 }
 
-/// Runs `peer` on the two OFF files: its JSON (with our wall time and peak RSS added).
-fn run_peer(args: &Args, dir: &std::path::Path, s: &PathBuf, t: &PathBuf) -> Result<Value, String> {
+/// Runs `peer` at basis size `k` on the two OFF files `s`, `t`: its JSON (with our wall time
+/// and peak RSS added).
+fn run_peer(
+    args: &Args,
+    k: usize,
+    dir: &std::path::Path,
+    s: &PathBuf,
+    t: &PathBuf,
+) -> Result<Value, String> {
     let out = dir.join("pyfm.json");
     let rss = dir.join("pyfm.rss");
     let t0 = Instant::now();
@@ -180,7 +212,7 @@ fn run_peer(args: &Args, dir: &std::path::Path, s: &PathBuf, t: &PathBuf) -> Res
         .arg(&args.peer)
         .arg(s)
         .arg(t)
-        .args(["--k", &args.k.to_string(), "--zoomout", "--out"])
+        .args(["--k", &k.to_string(), "--zoomout", "--out"])
         .arg(&out)
         // the peer's progress lines go to our stderr: stdout is the JSON object
         .stdout(std::process::Stdio::from(std::io::stderr()))
@@ -201,6 +233,98 @@ fn run_peer(args: &Args, dir: &std::path::Path, s: &PathBuf, t: &PathBuf) -> Res
         "timings_s": v["timings_s"],
         "peak_rss_bytes": peak_kb.map(|k| k * 1024),
     }))
+}
+
+/// Mean normalised geodesic error of `points` (one target point per source vertex) against
+/// `gt` on `source` -> `target`: the metrics stage's evaluator
+/// (`metrics::error::geodesic_errors`, its default points and seed), run on its own.
+fn map_error(
+    source: &Mesh,
+    target: &Mesh,
+    gt: &GroundTruth,
+    points: &[SurfacePoint],
+) -> Result<f64, String> {
+    use crate::metrics::{GeodesicCache, MetricsOptions, error};
+    let opts = MetricsOptions::default();
+    let pairs = error::EvalPairs::from_ground_truth(
+        gt,
+        source.n_vertices(),
+        target.n_vertices(),
+        opts.max_error_points,
+        opts.seed,
+    )
+    .map_err(|e| e.to_string())?;
+    let geo = GeodesicCache::default()
+        .get(target, &opts.heat)
+        .map_err(|e| e.to_string())?;
+    let errors = error::geodesic_errors(target, &geo, &pairs, &[points], &CancelToken::never())
+        .map_err(|e| e.to_string())?;
+    errors
+        .first()
+        .map(|e| e.direct.mean)
+        .ok_or_else(|| "no error for the final map".to_string())
+}
+
+/// `points` on a mesh made by `levels` [`subdivide_midpoint`]s of `coarse`, as points of
+/// `coarse` (the same positions: subdivision does not move the surface). Child `4 f + j` of
+/// face `f = [a, b, c]` is `[a, ab, ca]`, `[b, bc, ab]`, `[c, ca, bc]`, `[ab, bc, ca]` for
+/// j = 0..3.
+pub fn to_unsubdivided(points: &[SurfacePoint], levels: usize) -> Vec<SurfacePoint> {
+    const CORNERS: [[[f64; 3]; 3]; 4] = [
+        [[1.0, 0.0, 0.0], [0.5, 0.5, 0.0], [0.5, 0.0, 0.5]],
+        [[0.0, 1.0, 0.0], [0.0, 0.5, 0.5], [0.5, 0.5, 0.0]],
+        [[0.0, 0.0, 1.0], [0.5, 0.0, 0.5], [0.0, 0.5, 0.5]],
+        [[0.5, 0.5, 0.0], [0.0, 0.5, 0.5], [0.5, 0.0, 0.5]],
+    ];
+    points
+        .iter()
+        .map(|p| {
+            let (mut face, mut bary) = (p.face, p.bary);
+            for _ in 0..levels {
+                let child = &CORNERS[(face % 4) as usize];
+                let mut up = [0.0; 3];
+                for (i, corner) in child.iter().enumerate() {
+                    for j in 0..3 {
+                        up[j] += bary[i] * corner[j];
+                    }
+                }
+                (face, bary) = (face / 4, up);
+            }
+            SurfacePoint { face, bary }
+        })
+        .collect()
+}
+
+/// What the bench measures the final map against: the ground truth on the job's meshes and,
+/// after subdivision, the identity on the original meshes (their vertices keep their ids).
+struct Evaluation {
+    ground_truth: GroundTruth,
+    original: Option<(Mesh, Mesh)>,
+    levels: usize,
+}
+
+impl Evaluation {
+    /// `(error on the job's meshes, error on the original meshes)` of the job's final map.
+    fn errors(
+        &self,
+        input: &PipelineInput,
+        result: &crate::pipeline::MatchResult,
+    ) -> Result<(f64, Option<f64>), String> {
+        let points = result.map.points();
+        if result.target.faces != input.target.n_faces() {
+            return Err("validation changed the target's faces: the map is not evaluated".into());
+        }
+        let on_input = map_error(&input.source, &input.target, &self.ground_truth, &points)?;
+        let on_original = match &self.original {
+            Some((s0, t0)) => {
+                let n0 = s0.n_vertices().min(points.len());
+                let coarse = to_unsubdivided(&points[..n0], self.levels);
+                Some(map_error(s0, t0, &GroundTruth::Identity, &coarse)?)
+            }
+            None => None,
+        };
+        Ok((on_input, on_original))
+    }
 }
 
 /// The identity ground truth of two meshes with the same vertices after `subdivisions`
@@ -233,10 +357,16 @@ pub fn run(args: Args) -> CliResult {
     }
     let tgt = meshes.pop().ok_or("no target")?;
     let src = meshes.pop().ok_or("no source")?;
-    let ground_truth = if args.identity {
+    let evaluation = if args.identity {
         let s0 = load_mesh(&args.source, None)?.mesh;
         let t0 = load_mesh(&args.target, None)?.mesh;
-        Some(identity_after_subdivision(&s0, &t0, args.subdivide))
+        let ground_truth = identity_after_subdivision(&s0, &t0, args.subdivide);
+        let same_count = s0.n_vertices() == t0.n_vertices();
+        Some(Evaluation {
+            ground_truth,
+            original: (args.subdivide > 0 && same_count).then_some((s0, t0)),
+            levels: args.subdivide,
+        })
     } else {
         None
     };
@@ -252,6 +382,11 @@ pub fn run(args: Args) -> CliResult {
         write_mesh(&sp, &src, Some(MeshFormat::Off))?;
         write_mesh(&tp, &tgt, Some(MeshFormat::Off))?;
     }
+    let base_options = PipelineOptions {
+        k: args.k,
+        fields: args.fields,
+        ..Default::default()
+    };
     let input = PipelineInput {
         source: Arc::new(src),
         target: Arc::new(tgt),
@@ -259,30 +394,29 @@ pub fn run(args: Args) -> CliResult {
         functional_map: None,
         y_basis: None,
         model: None,
-        ground_truth,
-        options: PipelineOptions {
-            k: args.k,
-            fields: args.fields,
-            ..Default::default()
+        ground_truth: None,
+        options: match &args.options {
+            Some(o) => crate::cli::matching::merge_options(&base_options, o)?,
+            None => base_options,
         },
     };
     let kept = Kept {
         bases: Mutex::new(HashMap::new()),
         fields: FieldCache::new(u64::MAX),
     };
-    let (res, cold) = timed_job(&input, &kept)?;
+    let (res, cold) = timed_job(&input, evaluation.as_ref(), &kept)?;
     if let Some(p) = &args.out {
         std::fs::write(p, serde_json::to_vec(&res)?)?;
     }
     let cached = if args.cached {
-        Some(timed_job(&input, &kept)?.1)
+        Some(timed_job(&input, evaluation.as_ref(), &kept)?.1)
     } else {
         None
     };
     let peer = if args.no_peer {
         None
     } else {
-        Some(run_peer(&args, &dir, &sp, &tp)?)
+        Some(run_peer(&args, input.options.k, &dir, &sp, &tp)?)
     };
     let ratio = |ours: &Value| {
         peer.as_ref()
@@ -293,13 +427,14 @@ pub fn run(args: Args) -> CliResult {
         "target": args.target.display().to_string(),
         "subdivide": args.subdivide,
         "vertices": [input.source.n_vertices(), input.target.n_vertices()],
-        "error_on": match &input.ground_truth {
+        "error_on": match evaluation.as_ref().map(|e| &e.ground_truth) {
             Some(GroundTruth::Pairs { source, .. }) => format!("{} original vertices", source.len()),
             Some(_) => "all vertices".to_string(),
             None => "no ground truth".to_string(),
         },
-        "k": args.k,
-        "fields": args.fields,
+        "k": input.options.k,
+        "fields": input.options.fields,
+        "options": serde_json::to_value(&input.options)?,
         "threads": rayon::current_num_threads(),
         "cold": cold,
         "cached": cached,
@@ -355,5 +490,50 @@ mod tests {
             .filter(|&i| s1.vertices[i] != t1.vertices[i])
             .count();
         assert!(differ > 0);
+    }
+
+    #[test]
+    fn points_of_a_twice_subdivided_mesh_keep_their_positions_on_the_original() {
+        let m = rectangle(2.0, 1.0, 3, 2);
+        let fine = subdivide_midpoint(&subdivide_midpoint(&m));
+        let mut rng = crate::linalg::rng::Rng::new(7);
+        let points: Vec<SurfacePoint> = (0..200)
+            .map(|_| {
+                let face = rng.below(fine.n_faces()) as u32;
+                let (u, v) = (rng.uniform(), rng.uniform());
+                let (u, v) = if u + v > 1.0 {
+                    (1.0 - u, 1.0 - v)
+                } else {
+                    (u, v)
+                };
+                SurfacePoint {
+                    face,
+                    bary: [1.0 - u - v, u, v],
+                }
+            })
+            .collect();
+        let coarse = to_unsubdivided(&points, 2);
+        for (p, q) in points.iter().zip(&coarse) {
+            let (a, b) = (p.position(&fine), q.position(&m));
+            assert!(
+                (0..3).all(|i| (a[i] - b[i]).abs() < 1e-12),
+                "{a:?} != {b:?}"
+            );
+            assert!(
+                q.bary.iter().all(|&w| w >= -1e-12)
+                    && (q.bary.iter().sum::<f64>() - 1.0).abs() < 1e-12
+            );
+        }
+        // a vertex of the original mesh stays that vertex
+        let v = fine.faces[0][0];
+        let corner = to_unsubdivided(
+            &[SurfacePoint {
+                face: 0,
+                bary: [1.0, 0.0, 0.0],
+            }],
+            2,
+        );
+        assert_eq!(m.faces[corner[0].face as usize][0], v);
+        assert_eq!(corner[0].bary, [1.0, 0.0, 0.0]);
     }
 }
