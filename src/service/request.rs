@@ -343,6 +343,51 @@ impl JobLimits {
     /// target, the `fields` Hodge fields (3 doubles per face each) and their edge-space solve
     /// (3 e doubles each), and the operators D_V (`fields` k x k matrices); plus a fixed
     /// 64 doubles per vertex and face for the meshes, geometry and maps.
+    /// The counts the coarse-to-fine path (`pipeline::multires`) would run a job on, when its
+    /// options apply to these meshes: a mesh above `above` vertices is simplified to about
+    /// `vertices` (faces in the same proportion), a smaller one is kept. `None`: full
+    /// resolution.
+    /// Options the pipeline refuses (`vertices` below `min_vertices(k)`) give `None`.
+    pub fn coarse_counts(
+        s: Counts,
+        t: Counts,
+        k: usize,
+        o: &crate::pipeline::MultiresOptions,
+    ) -> Option<(Counts, Counts)> {
+        let off = !o.enabled || o.vertices < o.min_vertices(k) || o.vertices > o.above;
+        if off || (s.vertices <= o.above && t.vertices <= o.above) {
+            return None;
+        }
+        let coarse = |c: Counts| {
+            if c.vertices <= o.above {
+                return c;
+            }
+            let ratio = c.faces as f64 / c.vertices.max(1) as f64;
+            Counts {
+                vertices: o.vertices,
+                faces: (ratio * o.vertices as f64).ceil() as usize,
+            }
+        };
+        Some((coarse(s), coarse(t)))
+    }
+
+    /// [`Self::estimate_bytes`] of a coarse-to-fine job: the stages' terms on the coarse counts
+    /// `cs`, `ct`, plus the fixed per-element term and the metrics' two heat-method factors
+    /// (~ 64 doubles per vertex each, as measured: 640 MiB for a 200k pair) on the input
+    /// meshes `s`, `t`. If simplification fails at run time the job runs at full resolution
+    /// (with a warning) and may need [`Self::estimate_bytes`] instead.
+    pub fn estimate_multires_bytes(
+        s: Counts,
+        t: Counts,
+        cs: Counts,
+        ct: Counts,
+        k: usize,
+        fields: usize,
+    ) -> f64 {
+        let fine = |c: Counts| (64 * (c.vertices + c.faces) + 128 * c.vertices) as f64;
+        Self::estimate_bytes(cs, ct, k, fields) + 8.0 * (fine(s) + fine(t))
+    }
+
     pub fn estimate_bytes(s: Counts, t: Counts, k: usize, fields: usize) -> f64 {
         let (k, fields) = (k as f64, fields as f64);
         let basis = |c: Counts| {
@@ -469,11 +514,27 @@ impl JobRequest {
                 ));
             }
         }
-        let bytes = JobLimits::estimate_bytes(s, t, o.k, o.fields);
+        let in_full_bases =
+            self.functional_map.is_some() || self.y_basis.is_some() || self.model.is_some();
+        let coarse = (!in_full_bases)
+            .then(|| JobLimits::coarse_counts(s, t, o.k, &o.multiresolution))
+            .flatten();
+        let bytes = match coarse {
+            Some((cs, ct)) => JobLimits::estimate_multires_bytes(s, t, cs, ct, o.k, o.fields),
+            None => JobLimits::estimate_bytes(s, t, o.k, o.fields),
+        };
         if bytes > l.max_job_bytes as f64 {
+            let path = match coarse {
+                Some((cs, ct)) => format!(
+                    ", run coarse-to-fine on about {} / {} vertices",
+                    cs.vertices, ct.vertices
+                ),
+                None => String::new(),
+            };
             return too_large(format!(
                 "the job would need about {:.1} GiB (source {} vertices, target {} vertices, \
-                 k = {}, fields = {}); this service's limit is {:.1} GiB (--max-job-bytes)",
+                 k = {}, fields = {}{path}); this service's limit is {:.1} GiB \
+                 (--max-job-bytes)",
                 bytes / GIB,
                 s.vertices,
                 t.vertices,
@@ -640,6 +701,36 @@ mod tests {
         };
         let want = 8.0 * (2.0 * 100.0 * 54.0 + 5.0 * 196.0 * 7.5 + 500.0 + 64.0 * 592.0);
         assert_eq!(JobLimits::estimate_bytes(c, c, 10, 5), want);
+        // A 1M-vertex pair: at full resolution about 14 GiB, refused at the default 8 GiB;
+        // coarse-to-fine (the default) 12,500 coarse vertices plus the fine meshes' terms.
+        let huge = Counts {
+            vertices: 1_000_000,
+            faces: 1_999_996,
+        };
+        let (cs, ct) = JobLimits::coarse_counts(huge, huge, 150, &Default::default())
+            .expect("a 1M mesh is simplified");
+        assert_eq!((cs.vertices, cs.faces), (12_500, 25_000));
+        assert_eq!(ct, cs);
+        let multires = JobLimits::estimate_multires_bytes(huge, huge, cs, ct, 150, 50);
+        let fine = 8.0 * 2.0 * (64.0 * 2_999_996.0 + 128.0 * 1e6);
+        assert_eq!(multires, JobLimits::estimate_bytes(cs, ct, 150, 50) + fine);
+        assert!(JobLimits::estimate_bytes(huge, huge, 150, 50) > l.max_job_bytes as f64);
+        let default_job = req(serde_json::json!({})).unwrap();
+        default_job.check_limits(huge, huge, &l).unwrap();
+        for body in [
+            serde_json::json!({"options": {"multiresolution": {"enabled": false}}}),
+            serde_json::json!({"functional_map": [[1.0]]}),
+        ] {
+            let e = req(body).unwrap().check_limits(huge, huge, &l).unwrap_err();
+            assert_eq!(e.code, Code::JobTooLarge);
+        }
+        // below `above` nothing is simplified; invalid coarse sizes fall back to the full count
+        assert!(JobLimits::coarse_counts(c, c, 10, &Default::default()).is_none());
+        let tiny = crate::pipeline::MultiresOptions {
+            vertices: 100,
+            ..Default::default()
+        };
+        assert!(JobLimits::coarse_counts(huge, huge, 150, &tiny).is_none());
         // Dense path below 2k + 24 vertices.
         let d = JobLimits::estimate_bytes(c, c, 40, 5);
         assert_eq!(
