@@ -161,37 +161,43 @@ pub fn descriptor_estimate(
         rec.time("descriptors", t);
         rec.at(Stage::Descriptors, 0.5)?;
         let t = Instant::now();
-        let mut est = Vec::with_capacity(DESCRIPTOR_CANDIDATES.len());
-        for &(w, families) in &DESCRIPTOR_CANDIDATES {
-            rec.cancel.check()?;
-            let mut estimate = fo.estimate.clone();
-            if let Some(f) = families {
-                estimate.weights = Some(fo.descriptors.family_column_weights(&f));
-            }
-            let oz = oriented_zoomout(
-                source,
-                basis_n,
-                &dn,
-                target,
-                basis_m,
-                &dm,
-                &fo.descriptors,
-                &estimate,
-                &OrientedZoomOutOptions {
-                    samples: Some(ZOOMOUT_SAMPLES),
-                    orient_weight: w,
-                    ..OrientedZoomOutOptions::default()
-                },
-            )
-            .map_err(fmap_error)?;
-            est.push(Estimate {
-                origin: FmapOrigin::OrientedZoomout,
-                orient_weight: Some(w),
-                family_weights: families,
-                c: oz.refined.c,
-                map: oz.refined.map,
-            });
-        }
+        // the candidates' ZoomOuts are independent: run them side by side (each is
+        // deterministic, so the result does not depend on the scheduling)
+        use rayon::prelude::*;
+        let cancel = rec.cancel;
+        let est = DESCRIPTOR_CANDIDATES
+            .par_iter()
+            .map(|&(w, families)| -> Result<Estimate, PipelineError> {
+                cancel.check()?;
+                let mut estimate = fo.estimate.clone();
+                if let Some(f) = families {
+                    estimate.weights = Some(fo.descriptors.family_column_weights(&f));
+                }
+                let oz = oriented_zoomout(
+                    source,
+                    basis_n,
+                    &dn,
+                    target,
+                    basis_m,
+                    &dm,
+                    &fo.descriptors,
+                    &estimate,
+                    &OrientedZoomOutOptions {
+                        samples: Some(ZOOMOUT_SAMPLES),
+                        orient_weight: w,
+                        ..OrientedZoomOutOptions::default()
+                    },
+                )
+                .map_err(fmap_error)?;
+                Ok(Estimate {
+                    origin: FmapOrigin::OrientedZoomout,
+                    orient_weight: Some(w),
+                    family_weights: families,
+                    c: oz.refined.c,
+                    map: oz.refined.map,
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         rec.time("zoomout", t);
         descriptors = Some((dn, dm));
         est
@@ -402,21 +408,19 @@ pub const T0_ALTERNATIVE_GROUPS: usize = 0;
 pub const T0_REVERSE_BIM: bool = true;
 
 /// ZoomOut from the functional map `c_t0` of a T0 (on [`ZOOMOUT_SAMPLES`] samples): the
-/// `zoomout_of_initial_map` candidate, and its ZoomOut energy.
+/// `zoomout_of_initial_map` candidate, and its ZoomOut energy. Polls `cancel` first.
 pub fn zoomout_of_initial_map(
     source: &Mesh,
     target: &Mesh,
     c_t0: MatRef<'_, f64>,
     basis_n: &Eigenbasis,
     basis_m: &Eigenbasis,
-    rec: &mut Recorder<'_>,
+    cancel: &crate::cancel::CancelToken,
 ) -> Result<(Estimate, f64), PipelineError> {
-    rec.cancel.check()?;
-    let t = Instant::now();
+    cancel.check()?;
     let samples = ZoomOutSamples::farthest(source, target, ZOOMOUT_SAMPLES);
     let z = zoomout_sampled(c_t0, basis_n, basis_m, &samples, &ZoomOutOptions::default())
         .map_err(fmap_error)?;
-    rec.time("zoomout_t0", t);
     let e = Estimate {
         origin: FmapOrigin::ZoomoutOfInitialMap,
         orient_weight: None,

@@ -32,6 +32,7 @@ use crate::mesh::{Mesh, SurfacePoint, norm, sub};
 use crate::spectral::Eigenbasis;
 use faer::Mat;
 use serde::Serialize;
+use std::time::Instant;
 
 /// A T0 candidate is compared by ZoomOut energy when its [`descriptor_discrepancy`] is at most
 /// `1 + DESCRIPTOR_SLACK` times the least. Over the pairs it was chosen on (module doc), a wrong
@@ -112,20 +113,46 @@ pub fn choose_initial_map(
             choice: None,
         });
     }
-    let zoomout_of = |c: &Mat<f64>, rec: &mut Recorder<'_>| {
+    let zoomout_of = |c: &Mat<f64>| {
         functional_map::zoomout_of_initial_map(
             cx.source,
             cx.target,
             c.as_ref(),
             cx.basis_n,
             cx.basis_m,
-            rec,
+            rec.cancel,
         )
     };
-    let (z, e) = zoomout_of(&c_t0, rec)?;
-    let (Some(first), Some((dn, dm)), CandidateChoice::T0Agreement, false) =
-        (selection, cx.descriptors, choice, alternatives.is_empty())
-    else {
+    let choosing = matches!(
+        (selection, cx.descriptors, choice, alternatives.is_empty()),
+        (Some(_), Some(_), CandidateChoice::T0Agreement, false)
+    );
+    let c_alts: Vec<Mat<f64>> = if choosing {
+        alternatives
+            .iter()
+            .map(|alt| fmap_of(&alt.map))
+            .collect::<Result<_, _>>()?
+    } else {
+        Vec::new()
+    };
+    // the ZoomOuts from T0 and from each alternative are independent: run them side by side
+    // (each is deterministic, so the result does not depend on the scheduling)
+    let t = Instant::now();
+    let mut zoomouts = {
+        use rayon::prelude::*;
+        std::iter::once(&c_t0)
+            .chain(&c_alts)
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(zoomout_of)
+            .collect::<Result<Vec<_>, _>>()?
+            .into_iter()
+    };
+    rec.time("zoomout_t0", t);
+    let (z, e) = zoomouts
+        .next()
+        .ok_or_else(|| PipelineError::numerical("initial_map", "no ZoomOut from T0"))?;
+    let (Some(first), Some((dn, dm)), true) = (selection, cx.descriptors, choosing) else {
         return Ok(InitialMapPick {
             points: t0,
             selection,
@@ -162,10 +189,7 @@ pub fn choose_initial_map(
         choice: None,
     };
     let mut others = Vec::with_capacity(alternatives.len());
-    for alt in alternatives {
-        rec.cancel.check()?;
-        let c_alt = fmap_of(&alt.map)?;
-        let (za, ea) = zoomout_of(&c_alt, rec)?;
+    for ((alt, c_alt), (za, ea)) in alternatives.into_iter().zip(c_alts).zip(zoomouts) {
         report
             .candidates
             .push(describe(alt.selection, &alt.map, ea, &za));
