@@ -25,6 +25,8 @@
 //! continuous blend follows best (`bim::BimOptions::guide_min`), and the candidates are then
 //! compared by energy only among those that agree with T0 ([`t0_agreement`],
 //! [`T0_AGREEMENT_SLACK`]); only those start the refinement (docs/results/guide_choice.md).
+//! Unless BIM itself failed: when the agreeing candidates' energy is far above the least
+//! ([`T0_AGREEMENT_MAX_ENERGY_RATIO`]), the least-energy candidate wins.
 //!
 //! The ZoomOut energy of `(C, T)` is the area-weighted mean over source vertices p of
 //! `|Phi_N[p, :k_N] - Phi_M[T(p), :k_M] C^T|^2` (the quantity ZoomOut's point step minimises;
@@ -333,6 +335,16 @@ pub fn least_allowed(energies: &[f64], allowed: Option<&[bool]>) -> usize {
     best.unwrap_or(0)
 }
 
+/// The candidate of least energy when the least energy among the `plausible` ones (those that
+/// agree with T0) exceeds it by more than [`T0_AGREEMENT_MAX_ENERGY_RATIO`]; `None`: T0's
+/// choice stands.
+pub fn t0_overruled(energies: &[f64], plausible: &[bool]) -> Option<usize> {
+    let chosen = least_allowed(energies, Some(plausible));
+    let least = least_allowed(energies, None);
+    (energies.get(chosen)? > &(T0_AGREEMENT_MAX_ENERGY_RATIO * energies.get(least)?))
+        .then_some(least)
+}
+
 /// BIM's guides among the descriptor candidates (indices, least energy first): all of them
 /// with `t0_agreement`, the least-energy one with `energy`.
 pub fn guides(
@@ -361,6 +373,17 @@ pub const T0_AGREEMENT_RADIUS: f64 = 0.1;
 /// (docs/results/guide_choice.md): the wrong maps (arms swapped, upper body turned) agree at
 /// 0.43-0.83, the right ones at 0.93-1 (mesh013 -> mesh038: 0.834 against 0.932; 0.1 let it in).
 pub const T0_AGREEMENT_SLACK: f64 = 0.05;
+
+/// When the least ZoomOut energy among the candidates that agree with T0 exceeds the least
+/// energy of all candidates by more than this factor, T0 is taken to be wrong (BIM in a wrong
+/// basin for every guide) and the candidate of least energy is handed to the flow, every
+/// candidate starting the refinement (as with `choose_by = energy`), with a warning. Chosen on
+/// two pairs: SCAPE mesh033 -> mesh064, where the T0-agreeing candidate is right at 1.16x the
+/// least energy (a descriptor candidate in a wrong basin has the least), and FAUST tr_reg_080
+/// -> tr_reg_089, where every BIM selection is wrong (chord error 0.27-0.29) and the
+/// T0-agreeing candidate has 1.48x the least energy (final map 0.376 against ZoomOut's 0.017);
+/// on the 11 other pairs inspected the ratio was 1.00.
+pub const T0_AGREEMENT_MAX_ENERGY_RATIO: f64 = 1.3;
 
 /// Area-weighted fraction of source vertices whose image under the vertex map `map` lies
 /// within [`T0_AGREEMENT_RADIUS`] √Area(M) of T0's image.
@@ -493,7 +516,20 @@ pub fn choose(
             a.iter().map(|&x| x >= best - T0_AGREEMENT_SLACK).collect()
         }
     };
-    let chosen = least_allowed(&energies, Some(&plausible));
+    let mut chosen = least_allowed(&energies, Some(&plausible));
+    let mut plausible = plausible;
+    if let Some(least) = t0_overruled(&energies, &plausible) {
+        rec.warnings.push(format!(
+            "T0 looks wrong: the functional maps that agree with it have ZoomOut energy {:.4}, \
+             {:.2}x the least candidate's ({:.4}, which disagrees with T0); the flow follows \
+             the least-energy candidate instead (BIM probably failed on this pair)",
+            energies[chosen],
+            energies[chosen] / energies[least],
+            energies[least]
+        ));
+        chosen = least;
+        plausible = vec![true; descriptor.len()];
+    }
     // BIM's per-guide agreements, by candidate
     let mut bim_agreement: Vec<Option<f64>> = vec![None; descriptor.len()];
     let mut bim_guided_by = None;
@@ -608,6 +644,13 @@ mod tests {
         assert_eq!(least_allowed(&e, None), 1);
         assert_eq!(least_allowed(&e, Some(&[true, false, true])), 2);
         assert_eq!(least_allowed(&e, Some(&[false; 3])), 0);
+        // t0_overruled: the energies of the two pairs the ratio was chosen on
+        let agree_last = [false, false, true];
+        assert_eq!(t0_overruled(&[42.42, 40.21, 59.68], &agree_last), Some(1));
+        assert_eq!(t0_overruled(&[7.87, 7.68, 8.88], &agree_last), None);
+        assert_eq!(t0_overruled(&[42.42, 40.21, 59.68], &[true; 3]), None);
+        assert_eq!(t0_overruled(&[1.0, 1.3], &[false, true]), None);
+        assert_eq!(t0_overruled(&[1.0, 1.31], &[false, true]), Some(0));
         assert_eq!(e.len(), 3);
         assert!(e[1] < e[0] && e[1] == e[2]);
         // t0_agreement: the identity agrees with itself everywhere, the shifted map where its
