@@ -205,6 +205,28 @@ pub fn map_metrics(
 /// The metrics of several maps of the same pair, in input order. Geodesic solvers come from
 /// `cache`; the heat solves from ground-truth points and from distortion sources on N are done
 /// once for all maps. Areas, normals and edges come from the meshes' geometry.
+/// Geodesic errors of `maps` (source -> target surface points) against `gt`, at the
+/// `opts.max_error_points` ground-truth pairs drawn with `opts.seed` ([`error::EvalPairs`]),
+/// with the target's heat-method solver `target_geo`.
+pub fn ground_truth_errors(
+    source: &Mesh,
+    target: &Mesh,
+    target_geo: &HeatGeodesics,
+    gt: &GroundTruth,
+    maps: &[&[SurfacePoint]],
+    opts: &MetricsOptions,
+    cancel: &CancelToken,
+) -> Result<Vec<GeodesicError>, MetricsError> {
+    let pairs = error::EvalPairs::from_ground_truth(
+        gt,
+        source.n_vertices(),
+        target.n_vertices(),
+        opts.max_error_points,
+        opts.seed,
+    )?;
+    error::geodesic_errors(target, target_geo, &pairs, maps, cancel)
+}
+
 pub fn maps_metrics(
     source_geometry: &MeshGeometry<'_>,
     target_geometry: &MeshGeometry<'_>,
@@ -221,19 +243,10 @@ pub fn maps_metrics(
     let target_geo = cache.get(target, &opts.heat)?;
     let source_geo = cache.get(source, &opts.heat)?;
     let errors = match ground_truth {
-        Some(gt) => {
-            let pairs = error::EvalPairs::from_ground_truth(
-                gt,
-                source.n_vertices(),
-                target.n_vertices(),
-                opts.max_error_points,
-                opts.seed,
-            )?;
-            error::geodesic_errors(target, &target_geo, &pairs, maps, cancel)?
-                .into_iter()
-                .map(Some)
-                .collect()
-        }
+        Some(gt) => ground_truth_errors(source, target, &target_geo, gt, maps, opts, cancel)?
+            .into_iter()
+            .map(Some)
+            .collect(),
         None => vec![None; maps.len()],
     };
     let dist = distortion::distortion_curves(

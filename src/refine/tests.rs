@@ -23,11 +23,16 @@ fn refine(
     RefineSetup::new(&gn, &gm, bn, bm, opts)?.refine(init, fixed_c, fallback, opts, cancel)
 }
 
+/// A triangle of R^5 for the point-step tests.
+const TRIANGLE_R5: [[f64; 5]; 3] = [
+    [0.0, 0.0, 0.0, 0.0, 0.0],
+    [1.0, 0.2, 0.0, -0.3, 0.1],
+    [0.1, 1.0, 0.4, 0.0, -0.2],
+];
+
 #[test]
 fn corner_weighted_point_matches_a_dense_search_and_tends_to_the_nearest_corner() {
-    let a = [0.0, 0.0, 0.0, 0.0, 0.0];
-    let b = [1.0, 0.2, 0.0, -0.3, 0.1];
-    let c = [0.1, 1.0, 0.4, 0.0, -0.2];
+    let [a, b, c] = TRIANGLE_R5;
     let queries = [
         [0.3, 0.3, 0.5, 0.2, -0.4],
         [2.0, 0.0, 0.0, 0.0, 0.0],
@@ -80,9 +85,7 @@ fn corner_weighted_point_matches_a_dense_search_and_tends_to_the_nearest_corner(
 
 #[test]
 fn closest_point_on_a_triangle_in_r5_matches_a_dense_search() {
-    let a = [0.0, 0.0, 0.0, 0.0, 0.0];
-    let b = [1.0, 0.2, 0.0, -0.3, 0.1];
-    let c = [0.1, 1.0, 0.4, 0.0, -0.2];
+    let [a, b, c] = TRIANGLE_R5;
     let queries = [
         [0.3, 0.3, 0.5, 0.2, -0.4],
         [2.0, 0.0, 0.0, 0.0, 0.0],

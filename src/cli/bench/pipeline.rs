@@ -237,28 +237,28 @@ fn run_peer(
 
 /// Mean normalised geodesic error of `points` (one target point per source vertex) against
 /// `gt` on `source` -> `target`: the metrics stage's evaluator
-/// (`metrics::error::geodesic_errors`, its default points and seed), run on its own.
+/// (`metrics::ground_truth_errors`, its default points and seed), run on its own.
 fn map_error(
     source: &Mesh,
     target: &Mesh,
     gt: &GroundTruth,
     points: &[SurfacePoint],
 ) -> Result<f64, String> {
-    use crate::metrics::{GeodesicCache, MetricsOptions, error};
+    use crate::metrics::{GeodesicCache, MetricsOptions, ground_truth_errors};
     let opts = MetricsOptions::default();
-    let pairs = error::EvalPairs::from_ground_truth(
-        gt,
-        source.n_vertices(),
-        target.n_vertices(),
-        opts.max_error_points,
-        opts.seed,
-    )
-    .map_err(|e| e.to_string())?;
     let geo = GeodesicCache::default()
         .get(target, &opts.heat)
         .map_err(|e| e.to_string())?;
-    let errors = error::geodesic_errors(target, &geo, &pairs, &[points], &CancelToken::never())
-        .map_err(|e| e.to_string())?;
+    let errors = ground_truth_errors(
+        source,
+        target,
+        &geo,
+        gt,
+        &[points],
+        &opts,
+        &CancelToken::never(),
+    )
+    .map_err(|e| e.to_string())?;
     errors
         .first()
         .map(|e| e.direct.mean)
