@@ -92,8 +92,9 @@ pub struct RefineOptions {
     /// The map the refinement starts from (the pipeline's choice; [`RefineStart`]).
     pub start: RefineStart,
     /// First ZoomOut size of a run that starts from a point map (`start` = `nn` or `best`);
-    /// `None` = the final size: such a map is already ZoomOut's fixed point at full size, and
-    /// the passes only project it on the target's faces and smooth it.
+    /// `None` = the final size: such a map is ZoomOut's result at full size, and the passes
+    /// re-estimate C from it and project it on the target's faces (this moves it: it is not
+    /// an exact fixed point; `point_map_k0` 80 or 30 did not do better on FAUST 088 -> 089).
     pub point_map_k0: Option<usize>,
 }
 
