@@ -408,6 +408,43 @@ pub fn untangle_with_reference(
     info
 }
 
+/// A barrier-constrained step: each source vertex v, in ascending order, moves to
+/// `proposals[v]` when that flips and collapses no more of v's incident faces than its current
+/// point does (Gauss-Seidel: later vertices see the earlier moves). Moving v changes only its
+/// incident faces, so **the number of flipped faces never increases**. `map` and `proposals`
+/// hold one target point per source vertex. Returns the vertices moved.
+pub fn move_without_new_flips(
+    source: &MeshGeometry<'_>,
+    target: &MeshGeometry<'_>,
+    map: &mut [SurfacePoint],
+    proposals: &[SurfacePoint],
+) -> usize {
+    let ctx = Ctx::new(source, target);
+    let target = target.mesh();
+    if proposals.len() != map.len() {
+        return 0;
+    }
+    let mut pos: Vec<[f64; 3]> = map.iter().map(|p| p.position(target)).collect();
+    let mut moved = 0;
+    for v in 0..map.len() {
+        if proposals[v] == map[v] {
+            continue;
+        }
+        let before = ctx.ring(map, &pos, v);
+        let (old_point, old_pos) = (map[v], pos[v]);
+        map[v] = proposals[v];
+        pos[v] = map[v].position(target);
+        let after = ctx.ring(map, &pos, v);
+        if after.flipped <= before.flipped && after.collapsed <= before.collapsed {
+            moved += 1;
+        } else {
+            map[v] = old_point;
+            pos[v] = old_pos;
+        }
+    }
+    moved
+}
+
 /// One Gauss-Seidel pass of the module doc over the corners of `bad`, dilated by
 /// `min(pass - 1, 2)` rings (`stamp`: scratch marks, one per source vertex).
 #[allow(clippy::too_many_arguments)]

@@ -352,6 +352,7 @@ fn compute(
                 flipped_initial: r.flipped_initial,
                 passes: r.passes,
                 untangle_rounds: r.untangle_rounds,
+                polish: r.polish,
                 flipped_final: r.flipped_final,
             };
             (Some(r.points), report)

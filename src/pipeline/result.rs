@@ -111,6 +111,9 @@ pub enum RefineReport {
         flipped_initial: usize,
         passes: Vec<PassStats>,
         untangle_rounds: usize,
+        /// The barrier-constrained passes after the untangling (`refine.polish`).
+        #[serde(skip_serializing_if = "Vec::is_empty")]
+        polish: Vec<PassStats>,
         flipped_final: usize,
     },
     Skipped {

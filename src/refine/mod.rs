@@ -91,6 +91,11 @@ pub struct RefineOptions {
     pub untangle: usize,
     /// The map the refinement starts from (the pipeline's choice; [`RefineStart`]).
     pub start: RefineStart,
+    /// Barrier-constrained passes after the untangling: every point's best target point under
+    /// C_k (k = the final size, C re-estimated unless fixed) is taken only where it flips no
+    /// more faces of its source one-ring (`flow::untangle::move_without_new_flips`); stops early
+    /// when no point moves. 0 = none.
+    pub polish: usize,
     /// First ZoomOut size of a run that starts from a point map (`start` = `nn` or `best`);
     /// `None` = the final size: such a map is ZoomOut's result at full size, and the passes
     /// re-estimate C from it and project it on the target's faces (this moves it: it is not
@@ -128,6 +133,7 @@ impl Default for RefineOptions {
             untangle: 10,
             start: RefineStart::Best,
             point_map_k0: None,
+            polish: 0,
         }
     }
 }
@@ -159,6 +165,15 @@ pub struct PassStats {
     pub flipped: usize,
 }
 
+/// One pass' proposals: every source vertex's best target point under C_k (module doc), with
+/// C_k and the target embedding (row-major n_M x d) they were found in.
+struct PassProposal {
+    proposals: Vec<SurfacePoint>,
+    c: Mat<f64>,
+    emb: Vec<f64>,
+    d: usize,
+}
+
 /// Result of [`refine`].
 #[derive(Clone, Debug)]
 pub struct RefineResult {
@@ -168,8 +183,11 @@ pub struct RefineResult {
     /// Flipped source faces of the input map.
     pub flipped_initial: usize,
     pub passes: Vec<PassStats>,
-    /// Untangling passes run, and the flipped faces after them.
+    /// Untangling passes run.
     pub untangle_rounds: usize,
+    /// The barrier-constrained passes after the untangling (`polish`; `moved` = points moved).
+    pub polish: Vec<PassStats>,
+    /// Flipped source faces of the result.
     pub flipped_final: usize,
 }
 
@@ -319,8 +337,7 @@ fn refine_run(
     let flipped_initial = flips(&points).iter().filter(|&&f| f).count();
     let mut passes = Vec::with_capacity(schedule.len());
     let mut c_last = Mat::zeros(0, 0);
-    for &k in &schedule {
-        cancel.check()?;
+    let pass = |points: &[SurfacePoint], k: usize| -> Result<PassProposal, RefineError> {
         let c = match (opts.fixed_c, fixed_c) {
             (true, Some(c)) => c.submatrix(0, 0, k, k).to_owned(),
             _ => crate::fmap::convert::surface_map_to_fmap_kernel(
@@ -395,6 +412,21 @@ fn refine_run(
                 },
             )
             .collect();
+        Ok(PassProposal {
+            proposals,
+            c,
+            emb,
+            d,
+        })
+    };
+    for &k in &schedule {
+        cancel.check()?;
+        let PassProposal {
+            proposals,
+            c,
+            emb,
+            d,
+        } = pass(&points, k)?;
         let moved = proposals
             .iter()
             .zip(&points)
@@ -421,13 +453,43 @@ fn refine_run(
             ..Default::default()
         },
     );
-    let (untangle_rounds, flipped_final) = (info.passes, info.flipped_after);
+    let untangle_rounds = info.passes;
+    let k = *schedule.last().unwrap_or(&kf);
+    let mut polish = Vec::with_capacity(opts.polish);
+    for _ in 0..opts.polish {
+        cancel.check()?;
+        let PassProposal {
+            proposals,
+            c,
+            emb,
+            d,
+        } = pass(&points, k)?;
+        let moved = crate::flow::untangle::move_without_new_flips(
+            setup.source,
+            setup.target,
+            &mut points,
+            &proposals,
+        );
+        let energy = spectral_energy(&points, &emb, d, k, basis_n, &target.faces);
+        polish.push(PassStats {
+            k,
+            energy,
+            moved,
+            flipped: flips(&points).iter().filter(|&&f| f).count(),
+        });
+        c_last = c;
+        if moved == 0 {
+            break;
+        }
+    }
+    let flipped_final = polish.last().map_or(info.flipped_after, |p| p.flipped);
     Ok(RefineResult {
         points,
         c: c_last,
         flipped_initial,
         passes,
         untangle_rounds,
+        polish,
         flipped_final,
     })
 }

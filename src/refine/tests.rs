@@ -204,6 +204,37 @@ fn refinement_recovers_the_identity_with_the_true_c_and_by_zoomout() {
     assert_eq!(r.flipped_initial, flips0);
     assert_eq!(r.flipped_final, 0);
 
+    // The barrier-constrained polish under the same fixed C: every accepted move lowers its
+    // point's energy (the local search includes the current face), so the energy never rises;
+    // no face is flipped by it.
+    let polished = RefineOptions {
+        polish: 3,
+        ..fixed.clone()
+    };
+    let rp = refine(
+        &n,
+        &bn,
+        &m,
+        &bm,
+        &t0,
+        Some(c_gt.as_ref()),
+        None,
+        &polished,
+        &cancel,
+    )
+    .unwrap();
+    assert_eq!(rp.passes, r.passes);
+    assert!(!rp.polish.is_empty());
+    let last = r.passes.last().unwrap().energy;
+    eprintln!("polish: {:?}", rp.polish);
+    for w in rp.polish.windows(2) {
+        assert!(w[1].energy <= w[0].energy + 1e-12, "{:?}", rp.polish);
+    }
+    assert!(rp.polish.iter().all(|p| p.flipped == 0));
+    assert_eq!(rp.flipped_final, 0);
+    assert!(rp.polish[0].energy.is_finite() && last.is_finite());
+    assert!(mean_err(&m, &rp.points) < 0.35 * e0);
+
     // ZoomOut re-estimation at the full size (no C given), with the Dirichlet channel: on this
     // coarse pair the plain projection (mu = 0, the default) drifts to 1.26 e0 (the pipeline
     // refines only from k = refine.min_k = 100 on).

@@ -255,3 +255,38 @@ fn a_mirrored_cap_is_re_embedded() {
     assert_eq!(with_ref.flipped_after, 0, "{with_ref:?}");
     assert!(valid(&m, &c));
 }
+
+/// The barrier-constrained step takes a proposal only where it flips no more faces of the
+/// vertex's ring: from the (unflipped) identity towards heavily jittered proposals nothing ends
+/// flipped, mildly jittered ones are mostly taken, and every point is its old one or its
+/// proposal; from a folded map towards the identity the flips never increase.
+#[test]
+fn moves_without_new_flips_never_add_a_flip() {
+    let m = generate::icosphere(3);
+    let g = MeshGeometry::new(&m);
+    let id = identity(&m);
+    for (amp, salt) in [(0.2, 4u64), (3.0, 5)] {
+        let proposals = noisy_map(&m, &m, amp, salt);
+        let mut map = id.clone();
+        let moved = move_without_new_flips(&g, &g, &mut map, &proposals);
+        assert!(flipped_faces(&m, &m, &map).is_empty(), "amp {amp}");
+        assert!(valid(&m, &map));
+        assert!(
+            (0..map.len()).all(|v| map[v] == id[v] || map[v] == proposals[v]),
+            "amp {amp}"
+        );
+        let changed = (0..map.len()).filter(|&v| proposals[v] != id[v]).count();
+        assert_eq!(moved, (0..map.len()).filter(|&v| map[v] != id[v]).count());
+        if amp < 1.0 {
+            assert!(moved * 10 > changed * 9, "amp {amp}: {moved} of {changed}");
+        }
+    }
+    let mut map = noisy_map(&m, &m, 3.0, 6);
+    let before = flipped_faces(&m, &m, &map).len();
+    assert!(before > 0);
+    let moved = move_without_new_flips(&g, &g, &mut map, &id);
+    assert!(moved > 0);
+    assert!(flipped_faces(&m, &m, &map).len() <= before);
+    // a proposal list of the wrong length moves nothing
+    assert_eq!(move_without_new_flips(&g, &g, &mut map, &id[1..]), 0);
+}
