@@ -119,32 +119,66 @@ impl Ctx<'_> {
             }
         }
         let old: Vec<(SurfacePoint, [f64; 3])> = comp.iter().map(|&v| (map[v], pos[v])).collect();
-        let mut x: Vec<[f64; 3]> = comp.iter().map(|&v| pos[v]).collect();
-        for _ in 0..GS_ITERATIONS {
-            for i in 0..comp.len() {
-                let (mut s, mut ws) = ([0.0; 3], 0.0);
-                for &(u, w) in &weights[i] {
-                    let p = local.get(&u).map_or(pos[u], |&j| x[j]);
-                    s = add(s, scale(p, w));
-                    ws += w;
-                }
-                if ws > 0.0 {
-                    x[i] = scale(s, 1.0 / ws);
+        // `sweeps` Gauss-Seidel sweeps from the current images (border images fixed)
+        let fill = |pos: &[[f64; 3]], sweeps: usize| -> Vec<[f64; 3]> {
+            let mut x: Vec<[f64; 3]> = old.iter().map(|&(_, x)| x).collect();
+            for _ in 0..sweeps {
+                for i in 0..comp.len() {
+                    let (mut s, mut ws) = ([0.0; 3], 0.0);
+                    for &(u, w) in &weights[i] {
+                        let p = local.get(&u).map_or(pos[u], |&j| x[j]);
+                        s = add(s, scale(p, w));
+                        ws += w;
+                    }
+                    if ws > 0.0 {
+                        x[i] = scale(s, 1.0 / ws);
+                    }
                 }
             }
-        }
+            x
+        };
         // candidate target faces: around the current images of the region and its border
         let cand = self.expand(comp.iter().flat_map(|&v| {
             std::iter::once(map[v].face).chain(self.nbrs[v].iter().map(|&u| map[u as usize].face))
         }));
-        for (i, &v) in comp.iter().enumerate() {
-            if let Some(q) = self.closest(x[i], &cand) {
-                map[v] = q;
-                pos[v] = q.position(self.target);
+        let place = |map: &mut [SurfacePoint], pos: &mut [[f64; 3]], x: &[[f64; 3]]| {
+            for (i, &v) in comp.iter().enumerate() {
+                let (p, q) = old[i];
+                (map[v], pos[v]) = (p, q);
+                if let Some(q) = self.closest(x[i], &cand) {
+                    map[v] = q;
+                    pos[v] = q.position(self.target);
+                }
+            }
+        };
+        let x = fill(pos, GS_ITERATIONS);
+        place(map, pos, &x);
+        let mut after = count(map, pos);
+        let harmonic_kept = better(after, before);
+        if harmonic_kept {
+            // the least smoothing that unfolds the region as well keeps more of the input map
+            // (FAUST tr_reg_088 -> tr_reg_089: the full harmonic fill of a crumpled patch moved
+            // its points by up to 0.1 sqrt(area))
+            let full: Vec<(SurfacePoint, [f64; 3])> =
+                comp.iter().map(|&v| (map[v], pos[v])).collect();
+            let mut light = false;
+            for sweeps in LIGHT_SWEEPS {
+                let x = fill(pos, sweeps);
+                place(map, pos, &x);
+                let c = count(map, pos);
+                if c.0 <= after.0 && c.0 + c.1 <= after.0 + after.1 {
+                    after = c;
+                    light = true;
+                    break;
+                }
+            }
+            if !light {
+                for (&v, &(p, x)) in comp.iter().zip(&full) {
+                    map[v] = p;
+                    pos[v] = x;
+                }
             }
         }
-        let after = count(map, pos);
-        let harmonic_kept = better(after, before);
         let restore =
             |map: &mut [SurfacePoint], pos: &mut [[f64; 3]], pts: &[(SurfacePoint, [f64; 3])]| {
                 for (&v, &(p, x)) in comp.iter().zip(pts) {
@@ -204,6 +238,9 @@ fn better(new: (usize, usize), old: (usize, usize)) -> bool {
 /// Largest region (vertices) the re-embedding treats, and its Gauss-Seidel sweeps.
 const MAX_REGION: usize = 2000;
 const GS_ITERATIONS: usize = 200;
+/// Lighter fills tried, in order, once the full one unfolds a region: the first that leaves no
+/// more flipped and bad faces in it is kept.
+const LIGHT_SWEEPS: [usize; 3] = [5, 20, 60];
 
 #[cfg(test)]
 mod tests {
