@@ -703,6 +703,15 @@ components:
               type: [integer, "null"]
               minimum: 1
               description: first ZoomOut size of a run that starts from a point map (default null = the final size)
+            polish:
+              type: integer
+              minimum: 0
+              description: >-
+                barrier-constrained passes after the untangling (default 0 = none): every point's
+                best target point under C at the final size is taken only where it flips no more
+                faces of its source one-ring, so flipped faces never increase; stops early when no
+                point moves. Fewer flipped faces, more stretched edges on some pairs
+                (docs/results/polish/quality.md)
         multiresolution:
           type: object
           additionalProperties: false
@@ -1095,7 +1104,8 @@ components:
                 the refinement's runs (candidates: start flow or nn, fmap_candidate = index into
                 functional_map.candidates, energy under the chosen C, energy_self under the run's
                 own last C, flipped faces; the run of least energy is the map), the kept run's
-                passes, or why it was skipped
+                passes (and with refine.polish its polish passes: k, energy, points moved,
+                flipped faces), or why it was skipped
         metrics:
           type: object
           description: >-

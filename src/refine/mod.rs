@@ -36,6 +36,11 @@
 //! face, and on SCAPE it cascaded to a third of the vertices and froze the map. After the last
 //! pass no point moves any more, so the untangler's local moves cannot cascade.
 //!
+//! Polish (`polish`, default 0): after the untangling, passes whose proposals (the pass above at
+//! the final size) a point takes only where its source one-ring gets no more flipped or
+//! collapsed faces (`flow::untangle::move_without_new_flips`). The proposals do not depend on
+//! the neighbours' points, so the passes only undo the untangler's detours where that is free.
+//!
 //! Start (`start`, chosen by the pipeline, `pipeline::stages::refine`): the flowed map (it is
 //! continuous but keeps the flow's residual error where T0 was far off, and the local search
 //! moves a point at most `rings` rings per pass), the nearest-neighbour map of the chosen C
@@ -341,7 +346,7 @@ fn refine_run(
         let c = match (opts.fixed_c, fixed_c) {
             (true, Some(c)) => c.submatrix(0, 0, k, k).to_owned(),
             _ => crate::fmap::convert::surface_map_to_fmap_kernel(
-                &points,
+                points,
                 &target.faces,
                 basis_n.evecs.subcols(0, k),
                 &basis_n.mass,
