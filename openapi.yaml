@@ -711,7 +711,7 @@ components:
                 best target point under C at the final size is taken only where it flips no more
                 faces of its source one-ring, so flipped faces never increase; stops early when no
                 point moves. Fewer flipped faces, more stretched edges on some pairs
-                (docs/results/polish/quality.md)
+                (docs/results/polish/faust5.md)
         multiresolution:
           type: object
           additionalProperties: false
