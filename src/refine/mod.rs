@@ -424,6 +424,13 @@ fn refine_run(
             d,
         })
     };
+    // a pass' figures once its `moved` points are in `pts`
+    let stats = |pts: &[SurfacePoint], emb: &[f64], d: usize, k: usize, moved: usize| PassStats {
+        k,
+        energy: spectral_energy(pts, emb, d, k, basis_n, &target.faces),
+        moved,
+        flipped: flips(pts).iter().filter(|&&f| f).count(),
+    };
     for &k in &schedule {
         cancel.check()?;
         let PassProposal {
@@ -438,13 +445,7 @@ fn refine_run(
             .filter(|(a, b)| a != b)
             .count();
         points = proposals;
-        let energy = spectral_energy(&points, &emb, d, k, basis_n, &target.faces);
-        passes.push(PassStats {
-            k,
-            energy,
-            moved,
-            flipped: flips(&points).iter().filter(|&&f| f).count(),
-        });
+        passes.push(stats(&points, &emb, d, k, moved));
         c_last = c;
     }
     cancel.check()?;
@@ -475,13 +476,7 @@ fn refine_run(
             &mut points,
             &proposals,
         );
-        let energy = spectral_energy(&points, &emb, d, k, basis_n, &target.faces);
-        polish.push(PassStats {
-            k,
-            energy,
-            moved,
-            flipped: flips(&points).iter().filter(|&&f| f).count(),
-        });
+        polish.push(stats(&points, &emb, d, k, moved));
         c_last = c;
         if moved == 0 {
             break;

@@ -182,18 +182,21 @@ fn refinement_recovers_the_identity_with_the_true_c_and_by_zoomout() {
         final_iterations: 12,
         ..Default::default()
     };
-    let r = refine(
-        &n,
-        &bn,
-        &m,
-        &bm,
-        &t0,
-        Some(c_gt.as_ref()),
-        None,
-        &fixed,
-        &cancel,
-    )
-    .unwrap();
+    let with_c_gt = |opts: &RefineOptions| {
+        refine(
+            &n,
+            &bn,
+            &m,
+            &bm,
+            &t0,
+            Some(c_gt.as_ref()),
+            None,
+            opts,
+            &cancel,
+        )
+        .unwrap()
+    };
+    let r = with_c_gt(&fixed);
     let e1 = mean_err(&m, &r.points);
     eprintln!(
         "fixed C_gt: {e0:.4} -> {e1:.4}, flips {flips0} -> {:?}",
@@ -211,18 +214,7 @@ fn refinement_recovers_the_identity_with_the_true_c_and_by_zoomout() {
         polish: 3,
         ..fixed.clone()
     };
-    let rp = refine(
-        &n,
-        &bn,
-        &m,
-        &bm,
-        &t0,
-        Some(c_gt.as_ref()),
-        None,
-        &polished,
-        &cancel,
-    )
-    .unwrap();
+    let rp = with_c_gt(&polished);
     assert_eq!(rp.passes, r.passes);
     assert!(!rp.polish.is_empty());
     let last = r.passes.last().unwrap().energy;
