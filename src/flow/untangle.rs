@@ -38,12 +38,13 @@
 //! convex planar border: Tutte/Floater) with its border images fixed, in R^3 (200 Gauss-Seidel
 //! sweeps from the current images), then projected on the target near the region's images. A
 //! region is kept only if none more of its faces are flipped and fewer are flipped or collapsed
-//! in all; a kept region then takes the lightest of 5, 20 and 60 sweeps that leaves it no more
-//! flipped and bad faces (a full fill of a large crumpled patch drags its points across the
-//! surface: FAUST tr_reg_088 -> tr_reg_089, up to 0.1 sqrt(area)) (with a reference map, [`untangle_with_reference`], its points plus the same harmonic
+//! in all; a kept region then takes the lightest fill of 5, 20 and 60 sweeps that leaves it no
+//! more flipped and bad faces (the full fill of a large crumpled patch drags its points across
+//! the surface: FAUST tr_reg_088 -> tr_reg_089, up to 0.1 sqrt(area)). With a reference map
+//! ([`untangle_with_reference`]), its points plus the same harmonic
 //! blend of the border's offsets from it are tried too, and the better kept; a reference that
 //! removes a thousand flips of a crumpled patch but collapses four faces is taken: the earlier
-//! rule, no new collapsed face, kept SCAPE mesh032 -> mesh046's refined map 7% flipped); then the
+//! rule, no new collapsed face, kept SCAPE mesh032 -> mesh046's refined map 7% flipped. Then the
 //! passes resume. At most `rounds` rounds. Vertices away from the folds keep their points bit
 //! for bit.
 
