@@ -415,7 +415,8 @@ pub fn untangle_with_reference(
 /// `proposals[v]` when that flips and collapses no more of v's incident faces than its current
 /// point does (Gauss-Seidel: later vertices see the earlier moves). Moving v changes only its
 /// incident faces, so **the number of flipped faces never increases**. `map` and `proposals`
-/// hold one target point per source vertex. Returns the vertices moved.
+/// hold one target point per source vertex; a `proposals` of another length moves nothing.
+/// Returns the vertices moved.
 pub fn move_without_new_flips(
     source: &MeshGeometry<'_>,
     target: &MeshGeometry<'_>,

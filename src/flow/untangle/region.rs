@@ -159,12 +159,9 @@ impl Ctx<'_> {
             // the least smoothing that unfolds the region as well keeps more of the input map
             // (FAUST tr_reg_088 -> tr_reg_089: the full harmonic fill of a crumpled patch moved
             // its points by up to 0.1 sqrt(area))
-            let full: Vec<(SurfacePoint, [f64; 3])> =
-                comp.iter().map(|&v| (map[v], pos[v])).collect();
             let mut light = false;
             for sweeps in LIGHT_SWEEPS {
-                let x = fill(pos, sweeps);
-                place(map, pos, &x);
+                place(map, pos, &fill(pos, sweeps));
                 let c = count(map, pos);
                 if c.0 <= after.0 && c.0 + c.1 <= after.0 + after.1 {
                     after = c;
@@ -173,10 +170,7 @@ impl Ctx<'_> {
                 }
             }
             if !light {
-                for (&v, &(p, x)) in comp.iter().zip(&full) {
-                    map[v] = p;
-                    pos[v] = x;
-                }
+                place(map, pos, &x); // back to the full fill (the projection is deterministic)
             }
         }
         let restore =
