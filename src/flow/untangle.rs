@@ -38,9 +38,11 @@
 //! convex planar border: Tutte/Floater) with its border images fixed, in R^3 (200 Gauss-Seidel
 //! sweeps from the current images), then projected on the target near the region's images. A
 //! region is kept only if none more of its faces are flipped and fewer are flipped or collapsed
-//! in all; a kept region then takes the lightest fill of 5, 20 and 60 sweeps that leaves it no
-//! more flipped and bad faces (the full fill of a large crumpled patch drags its points across
-//! the surface: FAUST tr_reg_088 -> tr_reg_089, up to 0.1 sqrt(area)). With a reference map
+//! in all; with `light_fills`, a kept region then takes the lightest fill of 5, 20 and 60 sweeps
+//! that leaves it no more flipped and bad faces (the full fill of a large crumpled patch of the
+//! refinement drags its points across the surface: FAUST tr_reg_088 -> tr_reg_089, up to 0.1
+//! sqrt(area); on the flow's map a light fill keeps a displaced patch where it is: SCAPE
+//! mesh013 -> mesh038, final error 0.027 -> 0.034). With a reference map
 //! ([`untangle_with_reference`]), its points plus the same harmonic
 //! blend of the border's offsets from it are tried too, and the better kept; a reference that
 //! removes a thousand flips of a crumpled patch but collapses four faces is taken: the earlier
@@ -63,6 +65,10 @@ pub struct UntangleOptions {
     pub margin: f64,
     /// Region re-embeddings after the passes stall (module doc); 0 = none.
     pub rounds: usize,
+    /// A kept region takes the lightest fill that unfolds it as well as the full one (module
+    /// doc, "Regions"). For a map whose points are each accurate (the refinement's spectral
+    /// projection); off for the flow's, whose crumpled patches are displaced as a whole.
+    pub light_fills: bool,
 }
 
 impl Default for UntangleOptions {
@@ -71,6 +77,7 @@ impl Default for UntangleOptions {
             passes: 20,
             margin: 0.5,
             rounds: 3,
+            light_fills: false,
         }
     }
 }
@@ -116,6 +123,8 @@ struct Ctx<'a> {
     nbrs: Vec<Vec<u32>>,
     /// The map a region may fall back to ([`untangle_with_reference`]).
     reference: Option<&'a [SurfacePoint]>,
+    /// [`UntangleOptions::light_fills`].
+    light_fills: bool,
 }
 
 impl<'a> Ctx<'a> {
@@ -142,6 +151,7 @@ impl<'a> Ctx<'a> {
             ref_area,
             nbrs,
             reference: None,
+            light_fills: false,
         }
     }
 
@@ -379,6 +389,7 @@ pub fn untangle_with_reference(
     let mut ctx = Ctx::new(source, target);
     let (source, target) = (source.mesh(), target.mesh());
     ctx.reference = reference.filter(|r| r.len() == map.len());
+    ctx.light_fills = opts.light_fills;
     let mut pos: Vec<[f64; 3]> = map.iter().map(|p| p.position(target)).collect();
     let mut bad = ctx.flipped(map, &pos);
     let mut info = UntangleInfo {

@@ -456,6 +456,7 @@ fn refine_run(
         Some(fallback.unwrap_or(init)),
         &UntangleOptions {
             passes: opts.untangle,
+            light_fills: true,
             ..Default::default()
         },
     );

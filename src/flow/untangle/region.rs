@@ -155,7 +155,7 @@ impl Ctx<'_> {
         place(map, pos, &x);
         let mut after = count(map, pos);
         let harmonic_kept = better(after, before);
-        if harmonic_kept {
+        if harmonic_kept && self.light_fills {
             // the least smoothing that unfolds the region as well keeps more of the input map
             // (FAUST tr_reg_088 -> tr_reg_089: the full harmonic fill of a crumpled patch moved
             // its points by up to 0.1 sqrt(area))

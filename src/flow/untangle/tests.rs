@@ -290,3 +290,50 @@ fn moves_without_new_flips_never_add_a_flip() {
     // a proposal list of the wrong length moves nothing
     assert_eq!(move_without_new_flips(&g, &g, &mut map, &id[1..]), 0);
 }
+
+/// A crumpled cap (the images of the vertices with z > 0.6 scattered by 3 edge lengths) is
+/// left to the region step (no passes): the full fill and the lightest fill that unfolds as
+/// well (`light_fills`) both unfold it, and the light one keeps the points closer to their input.
+#[test]
+fn light_fills_unfold_as_well_and_move_less() {
+    let m = generate::icosphere(3);
+    let g = MeshGeometry::new(&m);
+    let id = identity(&m);
+    let noisy = noisy_map(&m, &m, 3.0, 11);
+    let crumpled: Vec<SurfacePoint> = (0..m.n_vertices())
+        .map(|v| {
+            if m.vertices[v][2] > 0.6 {
+                noisy[v]
+            } else {
+                id[v]
+            }
+        })
+        .collect();
+    let before = flipped_faces(&m, &m, &crumpled).len();
+    let run = |light_fills: bool| {
+        let mut map = crumpled.clone();
+        let info = untangle(
+            &g,
+            &g,
+            &mut map,
+            &UntangleOptions {
+                passes: 0,
+                light_fills,
+                ..Default::default()
+            },
+        );
+        let moved: f64 = (0..m.n_vertices())
+            .map(|v| norm(sub(map[v].position(&m), crumpled[v].position(&m))))
+            .sum();
+        assert!(valid(&m, &map));
+        (info, moved)
+    };
+    let (full, moved_full) = run(false);
+    let (light, moved_light) = run(true);
+    eprintln!(
+        "{before} flipped; full: {full:?} moved {moved_full}; light: {light:?} moved {moved_light}"
+    );
+    assert!(full.regions > 0 && light.regions > 0);
+    assert!(full.flipped_after < before / 2 && light.flipped_after <= full.flipped_after);
+    assert!(moved_light < moved_full);
+}
