@@ -20,6 +20,7 @@ import random
 import subprocess
 import sys
 import tempfile
+import time
 
 
 def sets(data):
@@ -68,7 +69,10 @@ def main():
     a = ap.parse_args()
     os.makedirs(a.out_dir, exist_ok=True)
     lines = ['# Supervised functional maps (issue 14)', '',
-             f'Written by `scripts/learn_study.py --flow-pairs {a.flow_pairs}` (module doc: sets and seed).',
+             f'Written by `scripts/learn_study.py --flow-pairs {a.flow_pairs}'
+             + (f' --only {" ".join(a.only)}' if a.only else '') + '` (module doc: sets and seed), '
+             + f'binary `{a.bin}`, started {time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())} at load '
+             + '%.2f / %.2f / %.2f (1/5/15 min; times mean something only below 1.5).' % os.getloadavg(),
              '`||C - C*||_F`: C the k x k fit of Eq. (1) at uniform weights (plain) or the learned D;',
              'C* = C_T of the ground-truth map; k = 150, p = 70. Flow: mean geodesic error (sqrt(area)',
              'units) of the final map of `flowmatch match` (unsupervised: its default candidates and',
@@ -114,6 +118,7 @@ def main():
                              f'{100 * (p["learned"] / p["uniform"] - 1):+.1f}% | {fu} | {fs} |')
             lines.append('')
             json.dump(rep, open(os.path.join(a.out_dir, name + '_learn.json'), 'w'), indent=1)
+    lines.append('Finished %s at load %.2f / %.2f / %.2f.' % ((time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime()),) + os.getloadavg()))
     open(a.out, 'w').write('\n'.join(lines) + '\n')
 
 
