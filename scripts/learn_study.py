@@ -22,6 +22,8 @@ import sys
 import tempfile
 import time
 
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
 
 def sets(data):
     scape = sorted(f[:-4] for f in os.listdir(os.path.join(data, 'scape', 'Meshes')) if f.endswith('.off'))
@@ -71,7 +73,7 @@ def main():
     lines = ['# Supervised functional maps (issue 14)', '',
              f'Written by `scripts/learn_study.py --flow-pairs {a.flow_pairs}'
              + (f' --only {" ".join(a.only)}' if a.only else '') + '` (module doc: sets and seed), '
-             + f'binary `{a.bin}`, started {time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())} at load '
+             + f'binary `{os.path.relpath(a.bin, REPO)}` (relative to the repository), started {time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())} at load '
              + '%.2f / %.2f / %.2f (1/5/15 min; times mean something only below 1.5).' % os.getloadavg(),
              '`||C - C*||_F`: C the k x k fit of Eq. (1) at uniform weights (plain) or the learned D;',
              'C* = C_T of the ground-truth map; k = 150, p = 70. Flow: mean geodesic error (sqrt(area)',
@@ -117,6 +119,7 @@ def main():
                 lines.append(f'| {p["pair"]} | {p["uniform"]:.3f} | {p["learned"]:.3f} | '
                              f'{100 * (p["learned"] / p["uniform"] - 1):+.1f}% | {fu} | {fs} |')
             lines.append('')
+            rep['model'] = os.path.basename(rep['model'])  # a temporary file
             json.dump(rep, open(os.path.join(a.out_dir, name + '_learn.json'), 'w'), indent=1)
     lines.append('Finished %s at load %.2f / %.2f / %.2f.' % ((time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime()),) + os.getloadavg()))
     open(a.out, 'w').write('\n'.join(lines) + '\n')
