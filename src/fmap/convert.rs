@@ -221,11 +221,15 @@ impl<T: ScanScalar> Keep<T> for Best<T> {
         }
     }
     fn update(&mut self, col: &[T], nb: T, idx: u32) {
-        for ((&x, b), ix) in col.iter().zip(self.v.iter_mut()).zip(self.i.iter_mut()) {
-            let v = nb + x;
-            let lt = v < *b;
-            *b = if lt { v } else { *b };
-            *ix = if lt { idx } else { *ix };
+        // equal-length slices and selects without branches: the loop vectorises
+        let n = col.len();
+        let (bv, bi) = (&mut self.v[..n], &mut self.i[..n]);
+        for r in 0..n {
+            let v = nb + col[r];
+            let (o, oi) = (bv[r], bi[r]);
+            let lt = v < o;
+            bv[r] = if lt { v } else { o };
+            bi[r] = if lt { idx } else { oi };
         }
     }
 }
@@ -245,26 +249,56 @@ impl<T: ScanScalar> Keep<T> for BestTwo<T> {
     }
     fn update(&mut self, col: &[T], nb: T, idx: u32) {
         let Best { v: b1, i: i1 } = &mut self.best;
-        for (((&x, v1), v2), ix) in col
-            .iter()
-            .zip(b1.iter_mut())
-            .zip(self.second.iter_mut())
-            .zip(i1.iter_mut())
-        {
-            let v = nb + x;
-            let lt1 = v < *v1;
-            let lt2 = v < *v2;
-            *v2 = if lt1 {
-                *v1
-            } else if lt2 {
-                v
-            } else {
-                *v2
-            };
-            *v1 = if lt1 { v } else { *v1 };
-            *ix = if lt1 { idx } else { *ix };
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked just above).
+            unsafe { best_two_avx512(col, nb, idx, b1, &mut self.second, i1) };
+            return;
         }
+        best_two(col, nb, idx, b1, &mut self.second, i1);
     }
+}
+
+/// [`BestTwo::update`]'s loop: both candidates computed, then selected, over equal-length
+/// slices (the loop vectorises).
+#[inline(always)]
+fn best_two<T: ScanScalar>(
+    col: &[T],
+    nb: T,
+    idx: u32,
+    b1: &mut [T],
+    b2: &mut [T],
+    i1: &mut [u32],
+) {
+    let n = col.len();
+    let (b1, i1, b2) = (&mut b1[..n], &mut i1[..n], &mut b2[..n]);
+    for r in 0..n {
+        let v = nb + col[r];
+        let (o1, o2, oi) = (b1[r], b2[r], i1[r]);
+        let lt1 = v < o1;
+        let lt2 = v < o2;
+        let s = if lt2 { v } else { o2 };
+        b2[r] = if lt1 { o1 } else { s };
+        b1[r] = if lt1 { v } else { o1 };
+        i1[r] = if lt1 { idx } else { oi };
+    }
+}
+
+/// [`best_two`] compiled for AVX-512 (16 lanes of f32; the binary's baseline is SSE2).
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn best_two_avx512<T: ScanScalar>(
+    col: &[T],
+    nb: T,
+    idx: u32,
+    b1: &mut [T],
+    b2: &mut [T],
+    i1: &mut [u32],
+) {
+    best_two(col, nb, idx, b1, b2, i1)
 }
 
 /// The one tiled scan of [`nearest_rows`] and [`nearest_rows_f64`]: for every tile of `TQ`

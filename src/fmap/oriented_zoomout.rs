@@ -73,6 +73,38 @@ pub fn oriented_zoomout(
     estimate_options: &EstimateOptions,
     opts: &OrientedZoomOutOptions,
 ) -> Result<OrientedZoomOut, FmapError> {
+    let samples = opts
+        .samples
+        .map(|count| ZoomOutSamples::farthest(source, target, count));
+    oriented_zoomout_on(
+        source,
+        source_basis,
+        source_descriptors,
+        target,
+        target_basis,
+        target_descriptors,
+        descriptor_options,
+        estimate_options,
+        opts,
+        samples.as_ref(),
+    )
+}
+
+/// [`oriented_zoomout`] with its vertex samples already drawn (`samples` replaces
+/// `opts.samples`; `None` = ZoomOut on every vertex), so that several fits share them.
+#[allow(clippy::too_many_arguments)]
+pub fn oriented_zoomout_on(
+    source: &Mesh,
+    source_basis: &Eigenbasis,
+    source_descriptors: &Descriptors,
+    target: &Mesh,
+    target_basis: &Eigenbasis,
+    target_descriptors: &Descriptors,
+    descriptor_options: &DescriptorOptions,
+    estimate_options: &EstimateOptions,
+    opts: &OrientedZoomOutOptions,
+    samples: Option<&ZoomOutSamples>,
+) -> Result<OrientedZoomOut, FmapError> {
     if !(opts.orient_weight.is_finite() && opts.orient_weight >= 0.0) {
         return Err(FmapError::InvalidOption(format!(
             "orient_weight must be finite and >= 0, got {}",
@@ -133,10 +165,9 @@ pub fn oriented_zoomout(
         k0: opts.zoomout.k0.min(kz),
         ..opts.zoomout.clone()
     };
-    let refined = match opts.samples {
-        Some(count) => {
-            let samples = ZoomOutSamples::farthest(source, target, count);
-            zoomout_sampled(initial.as_ref(), source_basis, target_basis, &samples, &zo)?
+    let refined = match samples {
+        Some(samples) => {
+            zoomout_sampled(initial.as_ref(), source_basis, target_basis, samples, &zo)?
         }
         None => zoomout(initial.as_ref(), source_basis, target_basis, &zo)?,
     };

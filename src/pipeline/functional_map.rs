@@ -40,7 +40,7 @@ use crate::cancel::Canceled;
 use crate::descriptors::Descriptors;
 use crate::fmap::{
     FmapError, FmapOptions, OrientedZoomOutOptions, ZoomOutOptions, ZoomOutSamples,
-    both_descriptors, oriented_zoomout, zoomout_sampled,
+    both_descriptors, oriented_zoomout_on, zoomout_sampled,
 };
 use crate::mesh::{Mesh, SurfacePoint, norm, sub};
 use crate::spectral::Eigenbasis;
@@ -51,6 +51,29 @@ use std::time::Instant;
 /// Farthest-point samples per mesh on which both ZoomOuts run (`fmap::zoomout_sampled`); the
 /// last point map is computed for every vertex.
 pub const ZOOMOUT_SAMPLES: usize = 5000;
+
+/// The [`ZOOMOUT_SAMPLES`] farthest-point samples of a pair, drawn on first use and shared by
+/// every ZoomOut of the job (the descriptor candidates' and the T0 candidates').
+pub struct PairSamples<'a> {
+    source: &'a Mesh,
+    target: &'a Mesh,
+    cell: std::sync::OnceLock<ZoomOutSamples>,
+}
+
+impl<'a> PairSamples<'a> {
+    pub fn new(source: &'a Mesh, target: &'a Mesh) -> Self {
+        PairSamples {
+            source,
+            target,
+            cell: std::sync::OnceLock::new(),
+        }
+    }
+
+    pub fn get(&self) -> &ZoomOutSamples {
+        self.cell
+            .get_or_init(|| ZoomOutSamples::farthest(self.source, self.target, ZOOMOUT_SAMPLES))
+    }
+}
 
 /// The oriented descriptor fits, one ZoomOut candidate each: (orientation weight of
 /// `fmap::OrientedZoomOutOptions`, per-family weights in the order hks, wks, curvature,
@@ -144,6 +167,7 @@ pub fn descriptor_estimate(
     target: &Mesh,
     basis_m: &Eigenbasis,
     zoomout: bool,
+    samples: &PairSamples<'_>,
     rec: &mut Recorder<'_>,
 ) -> Result<(Vec<Estimate>, Option<BothDescriptors>), PipelineError> {
     rec.at(Stage::Descriptors, 0.0)?;
@@ -167,6 +191,7 @@ pub fn descriptor_estimate(
         // deterministic, so the result does not depend on the scheduling)
         use rayon::prelude::*;
         let cancel = rec.cancel;
+        let samples = samples.get();
         let est = DESCRIPTOR_CANDIDATES
             .par_iter()
             .map(|&(w, families)| -> Result<Estimate, PipelineError> {
@@ -175,7 +200,7 @@ pub fn descriptor_estimate(
                 if let Some(f) = families {
                     estimate.weights = Some(fo.descriptors.family_column_weights(&f));
                 }
-                let oz = oriented_zoomout(
+                let oz = oriented_zoomout_on(
                     source,
                     basis_n,
                     &dn,
@@ -189,6 +214,7 @@ pub fn descriptor_estimate(
                         orient_weight: w,
                         ..OrientedZoomOutOptions::default()
                     },
+                    Some(samples),
                 )
                 .map_err(fmap_error)?;
                 Ok(Estimate {
@@ -289,7 +315,8 @@ pub fn surface_zoomout_energy(
 }
 
 /// Area-weighted mean over the first `n` source vertices p of `|Phi_N[p, :k_N] - C phi_p|^2`,
-/// where `target_row(p, phi)` writes p's target row `phi` (length k_M).
+/// where `target_row(p, phi)` writes p's target row `phi` (length k_M). The products `C phi_p`
+/// are one GEMM per block of [`ENERGY_ROWS`] vertices.
 fn energy_of_rows(
     c: MatRef<'_, f64>,
     n: usize,
@@ -299,21 +326,42 @@ fn energy_of_rows(
     let (kn, km) = (c.nrows(), c.ncols());
     let phi_n = basis_n.evecs.as_ref();
     let (mut total, mut area) = (0.0, 0.0);
-    let (mut phi, mut row) = (vec![0.0; km], vec![0.0; kn]);
-    for p in 0..n {
-        target_row(p, &mut phi);
-        row.iter_mut().for_each(|x| *x = 0.0);
-        for (j, &v) in phi.iter().enumerate() {
-            for (i, r) in row.iter_mut().enumerate() {
-                *r += c[(i, j)] * v;
+    let mut phi = vec![0.0; km];
+    let mut start = 0;
+    while start < n {
+        let len = ENERGY_ROWS.min(n - start);
+        let mut rows = Mat::<f64>::zeros(len, km);
+        for r in 0..len {
+            target_row(start + r, &mut phi);
+            for (j, &v) in phi.iter().enumerate() {
+                rows[(r, j)] = v;
             }
         }
-        let d: f64 = (0..kn).map(|i| (phi_n[(p, i)] - row[i]).powi(2)).sum();
-        total += basis_n.mass[p] * d;
-        area += basis_n.mass[p];
+        // images[r, i] = (C phi_{start + r})_i
+        let mut images = Mat::<f64>::zeros(len, kn);
+        faer::linalg::matmul::matmul(
+            images.as_mut(),
+            faer::Accum::Replace,
+            rows.as_ref(),
+            c.transpose(),
+            1.0,
+            faer::Par::Seq,
+        );
+        for r in 0..len {
+            let p = start + r;
+            let d: f64 = (0..kn)
+                .map(|i| (phi_n[(p, i)] - images[(r, i)]).powi(2))
+                .sum();
+            total += basis_n.mass[p] * d;
+            area += basis_n.mass[p];
+        }
+        start += len;
     }
     if area > 0.0 { total / area } else { f64::NAN }
 }
+
+/// Vertices per GEMM block of [`energy_of_rows`].
+const ENERGY_ROWS: usize = 2048;
 
 /// ZoomOut energies of the candidates under their own C.
 pub fn energies(estimates: &[Estimate], basis_n: &Eigenbasis, basis_m: &Eigenbasis) -> Vec<f64> {
@@ -433,16 +481,14 @@ pub const T0_REVERSE_BIM: bool = true;
 /// ZoomOut from the functional map `c_t0` of a T0 (on [`ZOOMOUT_SAMPLES`] samples): the
 /// `zoomout_of_initial_map` candidate, and its ZoomOut energy. Polls `cancel` first.
 pub fn zoomout_of_initial_map(
-    source: &Mesh,
-    target: &Mesh,
+    samples: &PairSamples<'_>,
     c_t0: MatRef<'_, f64>,
     basis_n: &Eigenbasis,
     basis_m: &Eigenbasis,
     cancel: &crate::cancel::CancelToken,
 ) -> Result<(Estimate, f64), PipelineError> {
     cancel.check()?;
-    let samples = ZoomOutSamples::farthest(source, target, ZOOMOUT_SAMPLES);
-    let z = zoomout_sampled(c_t0, basis_n, basis_m, &samples, &ZoomOutOptions::default())
+    let z = zoomout_sampled(c_t0, basis_n, basis_m, samples.get(), &ZoomOutOptions::default())
         .map_err(fmap_error)?;
     let e = Estimate {
         origin: FmapOrigin::ZoomoutOfInitialMap,

@@ -233,6 +233,7 @@ fn compute(
         .y_basis
         .clone()
         .or_else(|| input.model.as_ref().map(|m| m.y_basis_mat()));
+    let zoomout_samples = functional_map::PairSamples::new(src, tgt);
     let (first, descriptors) = match input.functional_map.clone() {
         None if input.model.is_some() => {
             let model = input
@@ -256,7 +257,15 @@ fn compute(
             (est, None)
         }
         None => {
-            functional_map::descriptor_estimate(src, &basis_n, tgt, &basis_m, opts.zoomout, rec)?
+            functional_map::descriptor_estimate(
+                src,
+                &basis_n,
+                tgt,
+                &basis_m,
+                opts.zoomout,
+                &zoomout_samples,
+                rec,
+            )?
         }
     };
     let guides = functional_map::guides(&first, &basis_n, &basis_m, opts.choose_by);
@@ -298,6 +307,7 @@ fn compute(
             guides: &guides,
             descriptors: descriptors.as_ref(),
             ground_truth: input.ground_truth.as_ref(),
+            samples: &zoomout_samples,
         },
         rec,
     )?;

@@ -86,6 +86,8 @@ pub struct ChoiceContext<'a> {
     pub guides: &'a [usize],
     pub descriptors: Option<&'a (Descriptors, Descriptors)>,
     pub ground_truth: Option<&'a GroundTruth>,
+    /// The ZoomOuts' vertex samples (shared with the descriptor candidates').
+    pub samples: &'a functional_map::PairSamples<'a>,
 }
 
 /// T0 among `t0` (BIM's result, of `selection`) and `alternatives` (module doc). With
@@ -115,8 +117,7 @@ pub fn choose_initial_map(
     }
     let zoomout_of = |c: &Mat<f64>| {
         functional_map::zoomout_of_initial_map(
-            cx.source,
-            cx.target,
+            cx.samples,
             c.as_ref(),
             cx.basis_n,
             cx.basis_m,
