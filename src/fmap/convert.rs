@@ -255,6 +255,12 @@ impl<T: ScanScalar> Keep<T> for BestTwo<T> {
             unsafe { best_two_avx512(col, nb, idx, b1, &mut self.second, i1) };
             return;
         }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            unsafe { best_two_avx2(col, nb, idx, b1, &mut self.second, i1) };
+            return;
+        }
         best_two(col, nb, idx, b1, &mut self.second, i1);
     }
 }
@@ -262,14 +268,7 @@ impl<T: ScanScalar> Keep<T> for BestTwo<T> {
 /// [`BestTwo::update`]'s loop: both candidates computed, then selected, over equal-length
 /// slices (the loop vectorises).
 #[inline(always)]
-fn best_two<T: ScanScalar>(
-    col: &[T],
-    nb: T,
-    idx: u32,
-    b1: &mut [T],
-    b2: &mut [T],
-    i1: &mut [u32],
-) {
+fn best_two<T: ScanScalar>(col: &[T], nb: T, idx: u32, b1: &mut [T], b2: &mut [T], i1: &mut [u32]) {
     let n = col.len();
     let (b1, i1, b2) = (&mut b1[..n], &mut i1[..n], &mut b2[..n]);
     for r in 0..n {
@@ -284,22 +283,28 @@ fn best_two<T: ScanScalar>(
     }
 }
 
-/// [`best_two`] compiled for AVX-512 (16 lanes of f32; the binary's baseline is SSE2).
-///
-/// # Safety
-/// The CPU must support AVX-512F.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn best_two_avx512<T: ScanScalar>(
-    col: &[T],
-    nb: T,
-    idx: u32,
-    b1: &mut [T],
-    b2: &mut [T],
-    i1: &mut [u32],
-) {
-    best_two(col, nb, idx, b1, b2, i1)
+/// `$name`: [`best_two`] compiled with the target feature `$feature` (the binary's baseline is
+/// SSE2: AVX2 gives 8 lanes of f32, AVX-512 16).
+macro_rules! best_two_with_feature {
+    ($name:ident, $feature:literal) => {
+        /// # Safety
+        /// The CPU must support the target feature this is compiled for.
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $feature)]
+        unsafe fn $name<T: ScanScalar>(
+            col: &[T],
+            nb: T,
+            idx: u32,
+            b1: &mut [T],
+            b2: &mut [T],
+            i1: &mut [u32],
+        ) {
+            best_two(col, nb, idx, b1, b2, i1)
+        }
+    };
 }
+best_two_with_feature!(best_two_avx512, "avx512f");
+best_two_with_feature!(best_two_avx2, "avx2");
 
 /// The one tiled scan of [`nearest_rows`] and [`nearest_rows_f64`]: for every tile of `TQ`
 /// query rows (rayon), the GEMM `-2 Q dt` over tiles of `TD` data columns (`Par::Seq`), each
@@ -485,6 +490,64 @@ mod tests {
             Par::Seq,
         );
         (bn.evecs.clone(), data)
+    }
+
+    /// The best/second-best update as it runs (AVX-512, AVX2 or portable, whichever the CPU
+    /// has) against a plain scalar reference with branches, on columns with ties (values on a
+    /// coarse grid), infinities and NaN: same best values, indices and second values.
+    #[test]
+    fn best_two_update_matches_a_scalar_reference_on_every_path() {
+        let mut rng = crate::linalg::Rng::lcg(5);
+        let len = 203; // not a multiple of any vector width
+        let mut keep = BestTwo::<f32>::new(len);
+        let mut portable = BestTwo::<f32>::new(len);
+        let mut avx2 = BestTwo::<f32>::new(len);
+        #[cfg(target_arch = "x86_64")]
+        let has_avx2 = std::arch::is_x86_feature_detected!("avx2");
+        let (mut r1, mut r2, mut ri) = (
+            vec![f32::INFINITY; len],
+            vec![f32::INFINITY; len],
+            vec![0u32; len],
+        );
+        for idx in 0..300u32 {
+            let col: Vec<f32> = (0..len)
+                .map(|r| match (idx as usize + r) % 97 {
+                    0 => f32::INFINITY,
+                    1 => f32::NAN,
+                    _ => (rng.uniform() * 16.0).floor() as f32 - 8.0,
+                })
+                .collect();
+            let nb = (idx % 7) as f32;
+            keep.update(&col, nb, idx);
+            let Best { v, i } = &mut portable.best;
+            best_two(&col, nb, idx, v, &mut portable.second, i);
+            #[cfg(target_arch = "x86_64")]
+            if has_avx2 {
+                let Best { v, i } = &mut avx2.best;
+                // SAFETY: the CPU has AVX2 (checked above).
+                unsafe { best_two_avx2(&col, nb, idx, v, &mut avx2.second, i) };
+            }
+            for r in 0..len {
+                let x = nb + col[r];
+                if x < r1[r] {
+                    r2[r] = r1[r];
+                    r1[r] = x;
+                    ri[r] = idx;
+                } else if x < r2[r] {
+                    r2[r] = x;
+                }
+            }
+        }
+        let mut paths = vec![(&keep, "dispatched"), (&portable, "portable")];
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2 {
+            paths.push((&avx2, "avx2"));
+        }
+        for (k, name) in paths {
+            assert_eq!(k.best.i, ri, "{name}: indices");
+            assert_eq!(k.best.v, r1, "{name}: best values");
+            assert_eq!(k.second, r2, "{name}: second values");
+        }
     }
 
     /// Exact brute force: `argmin_j sum_c (a_c - b_c)^2`, ties to the lowest index.

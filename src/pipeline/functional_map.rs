@@ -488,8 +488,14 @@ pub fn zoomout_of_initial_map(
     cancel: &crate::cancel::CancelToken,
 ) -> Result<(Estimate, f64), PipelineError> {
     cancel.check()?;
-    let z = zoomout_sampled(c_t0, basis_n, basis_m, samples.get(), &ZoomOutOptions::default())
-        .map_err(fmap_error)?;
+    let z = zoomout_sampled(
+        c_t0,
+        basis_n,
+        basis_m,
+        samples.get(),
+        &ZoomOutOptions::default(),
+    )
+    .map_err(fmap_error)?;
     let e = Estimate {
         origin: FmapOrigin::ZoomoutOfInitialMap,
         orient_weight: None,
@@ -713,6 +719,37 @@ mod tests {
         }
         let a = t0_agreement(&shifted, &t0, &m, &b);
         assert!((a - hit / all).abs() < 1e-12 && a < 0.5, "{a}");
+    }
+
+    /// The blocked GEMM of `energy_of_rows` against the plain per-vertex sum, on a mesh of more
+    /// than [`ENERGY_ROWS`] vertices and a rectangular C.
+    #[test]
+    fn zoomout_energy_equals_the_per_vertex_sum_across_blocks() {
+        let m = crate::mesh::generate::ellipsoid(4, [1.2, 0.8, 0.6]);
+        assert!(m.n_vertices() > ENERGY_ROWS);
+        let b =
+            compute_eigenbasis(&m, 10, &EigenOptions::default(), &CancelToken::never()).unwrap();
+        let n = m.n_vertices();
+        let map: Vec<u32> = (0..n).map(|p| ((p * 7 + 3) % n) as u32).collect();
+        let c = Mat::<f64>::from_fn(8, 10, |i, j| ((i * 10 + j) as f64 * 0.37).sin());
+        let (mut total, mut area) = (0.0, 0.0);
+        for p in 0..n {
+            let q = map[p] as usize;
+            let d: f64 = (0..8)
+                .map(|i| {
+                    let img: f64 = (0..10).map(|j| c[(i, j)] * b.evecs[(q, j)]).sum();
+                    (b.evecs[(p, i)] - img).powi(2)
+                })
+                .sum();
+            total += b.mass[p] * d;
+            area += b.mass[p];
+        }
+        let e = zoomout_energy(c.as_ref(), &map, &b, &b);
+        assert!(
+            (e - total / area).abs() <= 1e-12 * (total / area),
+            "{e} vs {}",
+            total / area
+        );
     }
 
     #[test]

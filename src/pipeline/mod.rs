@@ -256,17 +256,15 @@ fn compute(
             }];
             (est, None)
         }
-        None => {
-            functional_map::descriptor_estimate(
-                src,
-                &basis_n,
-                tgt,
-                &basis_m,
-                opts.zoomout,
-                &zoomout_samples,
-                rec,
-            )?
-        }
+        None => functional_map::descriptor_estimate(
+            src,
+            &basis_n,
+            tgt,
+            &basis_m,
+            opts.zoomout,
+            &zoomout_samples,
+            rec,
+        )?,
     };
     let guides = functional_map::guides(&first, &basis_n, &basis_m, opts.choose_by);
     let guide_maps: Vec<&[u32]> = guides.iter().map(|&i| &first[i].map[..]).collect();
