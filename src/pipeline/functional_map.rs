@@ -733,8 +733,8 @@ mod tests {
         let map: Vec<u32> = (0..n).map(|p| ((p * 7 + 3) % n) as u32).collect();
         let c = Mat::<f64>::from_fn(8, 10, |i, j| ((i * 10 + j) as f64 * 0.37).sin());
         let (mut total, mut area) = (0.0, 0.0);
-        for p in 0..n {
-            let q = map[p] as usize;
+        for (p, &q) in map.iter().enumerate() {
+            let q = q as usize;
             let d: f64 = (0..8)
                 .map(|i| {
                     let img: f64 = (0..10).map(|j| c[(i, j)] * b.evecs[(q, j)]).sum();
