@@ -337,8 +337,10 @@ pub fn run(args: Args) -> CliResult {
                 fit_k: zo_fit_k,
                 orient_weight: args.orient_weight,
                 zoomout: zo.clone(),
-                samples: args.zo_samples,
             };
+            let samples = args
+                .zo_samples
+                .map(|count| crate::fmap::ZoomOutSamples::farthest(&source, &target, count));
             oriented_zoomout(
                 &source,
                 &bn,
@@ -349,6 +351,7 @@ pub fn run(args: Args) -> CliResult {
                 &opts.descriptors,
                 &opts.estimate,
                 &oz,
+                samples.as_ref(),
             )?
             .refined
         } else if let Some(count) = args.zo_samples {

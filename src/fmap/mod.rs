@@ -16,9 +16,7 @@ pub mod zoomout;
 
 pub use convert::{nearest_rows, nn_vertex_map, pointmap_to_fmap, surface_map_to_fmap};
 pub use estimate::{EstimateInfo, EstimateOptions, estimate};
-pub use oriented_zoomout::{
-    OrientedZoomOut, OrientedZoomOutOptions, oriented_zoomout, oriented_zoomout_on,
-};
+pub use oriented_zoomout::{OrientedZoomOut, OrientedZoomOutOptions, oriented_zoomout};
 pub use zoomout::{ZoomOutOptions, ZoomOutResult, ZoomOutSamples, zoomout, zoomout_sampled};
 
 use crate::cancel::CancelToken;

@@ -33,9 +33,6 @@ pub struct OrientedZoomOutOptions {
     pub orient_weight: f64,
     /// ZoomOut from the K x K fit (its `k0` is capped at K).
     pub zoomout: ZoomOutOptions,
-    /// Run ZoomOut on this many farthest-point samples per mesh (`zoomout_sampled`); `None` =
-    /// on every vertex.
-    pub samples: Option<usize>,
 }
 
 impl Default for OrientedZoomOutOptions {
@@ -44,7 +41,6 @@ impl Default for OrientedZoomOutOptions {
             fit_k: 30,
             orient_weight: 0.1,
             zoomout: ZoomOutOptions::default(),
-            samples: None,
         }
     }
 }
@@ -59,41 +55,12 @@ pub struct OrientedZoomOut {
 }
 
 /// Oriented K x K fit of Eq. (1) from the descriptors `dn` (source, n_N x q) and `dm` (target,
-/// n_M x q), then ZoomOut to the full bases. The orientation operators use the HKS and WKS
-/// columns (the first `hks + wks` of `descriptor_options`), as pyFM does.
+/// n_M x q), then ZoomOut to the full bases: on the vertex samples `samples`
+/// (`zoomout_sampled`; drawn once by the caller, so that several fits share them) or, with
+/// `None`, on every vertex. The orientation operators use the HKS and WKS columns (the first
+/// `hks + wks` of `descriptor_options`), as pyFM does.
 #[allow(clippy::too_many_arguments)]
 pub fn oriented_zoomout(
-    source: &Mesh,
-    source_basis: &Eigenbasis,
-    source_descriptors: &Descriptors,
-    target: &Mesh,
-    target_basis: &Eigenbasis,
-    target_descriptors: &Descriptors,
-    descriptor_options: &DescriptorOptions,
-    estimate_options: &EstimateOptions,
-    opts: &OrientedZoomOutOptions,
-) -> Result<OrientedZoomOut, FmapError> {
-    let samples = opts
-        .samples
-        .map(|count| ZoomOutSamples::farthest(source, target, count));
-    oriented_zoomout_on(
-        source,
-        source_basis,
-        source_descriptors,
-        target,
-        target_basis,
-        target_descriptors,
-        descriptor_options,
-        estimate_options,
-        opts,
-        samples.as_ref(),
-    )
-}
-
-/// [`oriented_zoomout`] with its vertex samples already drawn (`samples` replaces
-/// `opts.samples`; `None` = ZoomOut on every vertex), so that several fits share them.
-#[allow(clippy::too_many_arguments)]
-pub fn oriented_zoomout_on(
     source: &Mesh,
     source_basis: &Eigenbasis,
     source_descriptors: &Descriptors,
@@ -205,8 +172,10 @@ mod tests {
             ..OrientedZoomOutOptions::default()
         };
         let eopts = EstimateOptions::default();
-        let r =
-            oriented_zoomout(&source, &bn, &dn, &target, &bm, &dm, &dopts, &eopts, &opts).unwrap();
+        let r = oriented_zoomout(
+            &source, &bn, &dn, &target, &bm, &dm, &dopts, &eopts, &opts, None,
+        )
+        .unwrap();
         assert_eq!((r.initial.nrows(), r.initial.ncols()), (15, 15));
         assert_eq!((r.refined.c.nrows(), r.refined.c.ncols()), (40, 40));
         let right = (0..source.n_vertices())
@@ -222,7 +191,9 @@ mod tests {
             ..opts
         };
         assert!(matches!(
-            oriented_zoomout(&source, &bn, &dn, &target, &bm, &dm, &dopts, &eopts, &bad),
+            oriented_zoomout(
+                &source, &bn, &dn, &target, &bm, &dm, &dopts, &eopts, &bad, None
+            ),
             Err(FmapError::InvalidOption(_))
         ));
     }

@@ -40,7 +40,7 @@ use crate::cancel::Canceled;
 use crate::descriptors::Descriptors;
 use crate::fmap::{
     FmapError, FmapOptions, OrientedZoomOutOptions, ZoomOutOptions, ZoomOutSamples,
-    both_descriptors, oriented_zoomout_on, zoomout_sampled,
+    both_descriptors, oriented_zoomout, zoomout_sampled,
 };
 use crate::mesh::{Mesh, SurfacePoint, norm, sub};
 use crate::spectral::Eigenbasis;
@@ -200,7 +200,7 @@ pub fn descriptor_estimate(
                 if let Some(f) = families {
                     estimate.weights = Some(fo.descriptors.family_column_weights(&f));
                 }
-                let oz = oriented_zoomout_on(
+                let oz = oriented_zoomout(
                     source,
                     basis_n,
                     &dn,
@@ -210,7 +210,6 @@ pub fn descriptor_estimate(
                     &fo.descriptors,
                     &estimate,
                     &OrientedZoomOutOptions {
-                        samples: Some(ZOOMOUT_SAMPLES),
                         orient_weight: w,
                         ..OrientedZoomOutOptions::default()
                     },
